@@ -1,0 +1,73 @@
+// R -> C̄⁻¹: the symmetric square root of the ellipsoid matrix (paper eqs. 28-29).
+#pragma once
+
+#include <magarray/types.hpp>
+
+#include <Eigen/Eigenvalues>
+#include <Eigen/SVD>
+
+#include <cmath>
+#include <limits>
+#include <optional>
+
+namespace magarray {
+
+/// Smallest eigenvalue ratio λ_min/λ_max accepted as positive definite.
+/// Below this the root would amplify rounding error past the scalar's precision.
+template <class S>
+constexpr S min_eigenvalue_ratio() {
+  return S(64) * std::numeric_limits<S>::epsilon();
+}
+
+/// Eigen-decomposition R = U Q Uᵀ of a symmetric 3x3 matrix, refusing one that
+/// is not finite, not symmetric (to a relative 1e3·ε) or not positive definite.
+/// For SPD R this equals the SVD of eq. (28): U is orthogonal, Q > 0.
+template <class S>
+std::optional<Eigen::SelfAdjointEigenSolver<Matrix3<S>>> spd_eigen(const Matrix3<S>& R) {
+  if (!detail::all_finite(R)) return std::nullopt;
+  const S scale = R.cwiseAbs().maxCoeff();
+  if (!(scale > S(0))) return std::nullopt;
+  if ((R - R.transpose()).cwiseAbs().maxCoeff() >
+      S(1000) * std::numeric_limits<S>::epsilon() * scale)
+    return std::nullopt;
+  // The iterative solver (not computeDirect) keeps full accuracy in float.
+  Eigen::SelfAdjointEigenSolver<Matrix3<S>> es(S(0.5) * (R + R.transpose()));
+  if (es.info() != Eigen::Success) return std::nullopt;
+  const Vector3<S> q = es.eigenvalues();  // ascending
+  if (!(q(0) > min_eigenvalue_ratio<S>() * q(2))) return std::nullopt;
+  return es;
+}
+
+/// The symmetric root C̄⁻¹ = U √Q Uᵀ of R (eq. 29), so that C̄⁻ᵀ C̄⁻¹ = R and
+/// C̄⁻¹ = C̄⁻ᵀ. Empty when R is not symmetric positive definite. This is the
+/// default gauge: any Q_o C̄⁻¹ with Q_o orthogonal fits the data equally well.
+template <class S>
+std::optional<Matrix3<S>> symmetric_root(const Matrix3<S>& R) {
+  const auto es = spd_eigen(R);
+  if (!es) return std::nullopt;
+  const Matrix3<S>& U = es->eigenvectors();
+  Matrix3<S> root = U * es->eigenvalues().cwiseSqrt().asDiagonal() * U.transpose();
+  return Matrix3<S>(S(0.5) * (root + root.transpose()));
+}
+
+/// Inverse of the symmetric root, C̄ = U Q^{-1/2} Uᵀ, so that (C̄ C̄ᵀ)⁻¹ = R.
+template <class S>
+std::optional<Matrix3<S>> symmetric_root_inverse(const Matrix3<S>& R) {
+  const auto es = spd_eigen(R);
+  if (!es) return std::nullopt;
+  const Matrix3<S>& U = es->eigenvectors();
+  Matrix3<S> c = U * es->eigenvalues().cwiseSqrt().cwiseInverse().asDiagonal() * U.transpose();
+  return Matrix3<S>(S(0.5) * (c + c.transpose()));
+}
+
+/// Closest rotation to M (the orthogonal polar factor), via SVD: M = U Σ Vᵀ,
+/// polar(M) = U diag(1, 1, det(U Vᵀ)) Vᵀ. Used to fix or compare gauges.
+template <class S>
+Matrix3<S> polar_rotation(const Matrix3<S>& M) {
+  Eigen::JacobiSVD<Matrix3<S>> svd(M, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Matrix3<S> D = Matrix3<S>::Identity();
+  D(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < S(0) ? S(-1) : S(1);
+  return svd.matrixU() * D * svd.matrixV().transpose();
+}
+
+}  // namespace magarray

@@ -1,0 +1,10 @@
+// Umbrella header: everything in magarray that needs only Eigen.
+#pragma once
+
+#include <magarray/config.hpp>
+#include <magarray/status.hpp>
+#include <magarray/types.hpp>
+#include <magarray/array_model.hpp>
+#include <magarray/ellipsoid.hpp>
+#include <magarray/factorization.hpp>
+#include <magarray/metrics.hpp>

@@ -1,0 +1,53 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# magarray_add_test(NAME name SOURCES a.cpp ... [LIBS ...] [LABELS ...] [TIMEOUT s])
+# One executable, one ctest entry. Tests labelled `long` are left out of the
+# sanitizer pass (scripts/test runs it with -LE long).
+function(magarray_add_test)
+  cmake_parse_arguments(T "" "NAME;TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
+  add_executable(${T_NAME} ${T_SOURCES})
+  target_link_libraries(${T_NAME} PRIVATE magarray::magarray magarray_dev_options
+    GTest::gtest_main ${T_LIBS})
+  add_test(NAME ${T_NAME} COMMAND ${T_NAME} --gtest_brief=1)
+  if(NOT T_TIMEOUT)
+    set(T_TIMEOUT 600)
+  endif()
+  set_tests_properties(${T_NAME} PROPERTIES TIMEOUT ${T_TIMEOUT} LABELS "unit;${T_LABELS}")
+endfunction()
+
+magarray_add_test(NAME test_ellipsoid SOURCES test_ellipsoid.cpp)
+magarray_add_test(NAME test_array_model SOURCES test_array_model.cpp)
+magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
+magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)
+
+# --- Static size checks: each case must fail to compile, the control must build.
+foreach(case 0 1 2 3 4 5)
+  add_executable(compile_fail_${case} EXCLUDE_FROM_ALL compile_fail/static_sizes.cpp)
+  target_link_libraries(compile_fail_${case} PRIVATE magarray::magarray)
+  target_compile_definitions(compile_fail_${case} PRIVATE MAGARRAY_CASE=${case})
+  add_test(NAME compile_fail_${case}
+    COMMAND ${CMAKE_COMMAND} --build ${CMAKE_BINARY_DIR} --target compile_fail_${case})
+  set_tests_properties(compile_fail_${case} PROPERTIES LABELS "compile" TIMEOUT 300)
+  if(NOT case EQUAL 0)
+    set_tests_properties(compile_fail_${case} PROPERTIES WILL_FAIL TRUE)
+  endif()
+endforeach()
+
+# --- Packaging: an installed-tree consumer and an add_subdirectory consumer ---
+if(MAGARRAY_INSTALL)
+  add_test(NAME package_consumer_find_package
+    COMMAND ${CMAKE_COMMAND}
+      -DMAGARRAY_BINARY_DIR=${CMAKE_BINARY_DIR}
+      -DCONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/consumer
+      -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_find_package
+      -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_installed.cmake)
+  set_tests_properties(package_consumer_find_package PROPERTIES LABELS "package" TIMEOUT 900)
+endif()
+add_test(NAME package_consumer_add_subdirectory
+  COMMAND ${CMAKE_COMMAND}
+    -DMAGARRAY_SOURCE_DIR=${PROJECT_SOURCE_DIR}
+    -DCONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/subdir_consumer
+    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_add_subdirectory
+    -P ${CMAKE_CURRENT_SOURCE_DIR}/subdir_consumer/run.cmake)
+set_tests_properties(package_consumer_add_subdirectory PROPERTIES LABELS "package" TIMEOUT 900)
