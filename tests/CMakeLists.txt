@@ -20,6 +20,7 @@ magarray_add_test(NAME test_ellipsoid SOURCES test_ellipsoid.cpp)
 magarray_add_test(NAME test_array_model SOURCES test_array_model.cpp)
 magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
 magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)
+magarray_add_test(NAME test_symmetric_eigen SOURCES test_symmetric_eigen.cpp)
 
 # --- Static size checks: each case must fail to compile, the control must build.
 foreach(case 0 1 2 3 4 5)
