@@ -20,6 +20,10 @@ magarray_add_test(NAME test_ellipsoid SOURCES test_ellipsoid.cpp)
 magarray_add_test(NAME test_array_model SOURCES test_array_model.cpp)
 magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
 magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)
+magarray_add_test(NAME test_akf SOURCES test_akf.cpp)
+# Replaces the global operator new (to count allocations): an executable of its own.
+magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
+magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
 
 # --- Static size checks: each case must fail to compile, the control must build.
 foreach(case 0 1 2 3 4 5)

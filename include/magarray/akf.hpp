@@ -1,0 +1,545 @@
+// The paper's adaptive Kalman filter (eqs. 19-24) on the 9-parameter ellipsoid model, then eqs. 25-29.
+#pragma once
+
+#include <magarray/config.hpp>
+#include <magarray/ellipsoid.hpp>
+#include <magarray/factorization.hpp>
+#include <magarray/status.hpp>
+#include <magarray/types.hpp>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
+
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <optional>
+#include <type_traits>
+
+namespace magarray {
+
+/// How Λ, the filter's measurement-noise variance, is updated at each sample.
+enum class LambdaRecursion : std::uint8_t {
+  /// Default: Λ is the variance of v in y = h x + v, learnt jointly with P (the conjugate
+  /// "unknown observation variance" Kalman filter). P is carried as P = Λ P̃, so that
+  /// eqs. (22-24) read K = P̃hᵀ/(hP̃hᵀ + 1), P̃_k = P̃ − K(hP̃hᵀ + 1)Kᵀ: x̂ does not depend
+  /// on Λ at all and start-up innovations cannot reweight the data. Λ is then
+  ///   Λ_k = (k₀Λ₀ + Σ_j e_j²/(1 + h_j P̃_{j−1} h_jᵀ)) / (k₀ + ν_k),
+  ///   ν_k = Σ_j [1 − ‖P̃_{j−1}h_jᵀ‖²/(p̃₀ (1 + h_j P̃_{j−1} h_jᵀ))],
+  /// the residual sum of squares of the (ridge) least-squares fit over its exact degrees
+  /// of freedom (p̃₀ = P₀/Λ₀ the prior variance of P̃). A start-up innovation, dominated
+  /// by the state's uncertainty (hP̃hᵀ ≫ 1), enters divided by 1 + hP̃hᵀ and adds ≈ 0 to
+  /// both sums: it neither inflates nor deflates Λ. E[Λ_k] is the true variance of v.
+  noise_variance = 0,
+  /// Paper-exact eq. (21): Λ_k = Λ_{k−1} + (e_k² − Λ_{k−1})/k, used in eq. (22) with P as
+  /// it is. Λ_1 = e_1² whatever Λ_0 is, Λ keeps the start-up innovations in its mean
+  /// (≈ e_1²/k long after convergence) and tracks the innovation variance hPhᵀ + var(v);
+  /// P is inflated by the same factor and the data get weights ∝ 1/Λ_k. For comparison.
+  paper_eq21 = 1,
+};
+
+namespace detail {
+
+/// CRC-32 (IEEE 802.3, reflected polynomial 0xEDB88320), bitwise: no table, no heap.
+inline std::uint32_t crc32(const std::uint8_t* data, std::size_t n) noexcept {
+  std::uint32_t c = 0xFFFFFFFFu;
+  for (std::size_t i = 0; i < n; ++i) {
+    c ^= data[i];
+    for (int b = 0; b < 8; ++b) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+  }
+  return ~c;
+}
+
+/// Sequential writer/reader of trivially copyable values into a caller's byte buffer.
+class ByteWriter {
+ public:
+  explicit ByteWriter(std::uint8_t* p) : p_(p) {}
+  template <class T>
+  void put(const T& v) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    std::memcpy(p_ + n_, &v, sizeof(T));
+    n_ += sizeof(T);
+  }
+  std::size_t size() const { return n_; }
+
+ private:
+  std::uint8_t* p_;
+  std::size_t n_ = 0;
+};
+
+class ByteReader {
+ public:
+  explicit ByteReader(const std::uint8_t* p) : p_(p) {}
+  template <class T>
+  T get() {
+    static_assert(std::is_trivially_copyable_v<T>);
+    T v;
+    std::memcpy(&v, p_ + n_, sizeof(T));
+    n_ += sizeof(T);
+    return v;
+  }
+  std::size_t size() const { return n_; }
+
+ private:
+  const std::uint8_t* p_;
+  std::size_t n_ = 0;
+};
+
+}  // namespace detail
+
+/// The adaptive Kalman filter of the paper (eqs. 19-24) on the ellipsoid model of eq. (16):
+///   x_k = x_{k−1},   y_k = h_k x_k + v_k,   y = −m̃x², h = h(m̃), x of eq. (18);
+///   e_k = y_k − h_k x̂_{k−1}                                    (20)
+///   Λ_k: eq. (21), or the default variant (LambdaRecursion)      (21)
+///   K_k = P_{k−1} h_kᵀ (h_k P_{k−1} h_kᵀ + Λ_k)⁻¹                 (22)
+///   x̂_k = x̂_{k−1} + K_k e_k                                      (23)
+///   P_k = P_{k−1} − K_k (h_k P_{k−1} h_kᵀ + Λ_k) K_kᵀ              (24)
+/// then x̂ → (R, b) by eqs. (25-27) and R → C̄⁻¹ by eqs. (28-29) (ellipsoid.hpp).
+///
+/// Numerics (the paper gives none; a literal transcription diverges on a few percent
+/// of the paper's single-sensor runs):
+/// - Preconditioning. The filter runs on m' = (m̃ − c)/s, with c the first sample (or
+///   Options::centre) and s = F (or Options::scale), so h' is O(1) instead of spanning
+///   raw⁰..raw⁴. The ellipsoid family is closed under this change: x = T x' + t exactly
+///   (T, t depend on c and s only), so the raw x̂ and P are T x̂' + t and T P' Tᵀ, while
+///   R, b come from x' directly (R is unchanged, b = c + s b').
+/// - Square-root information form. With a scalar measurement, eqs. (22-24) are the same
+///   as P_k⁻¹ = P_{k−1}⁻¹ + h_kᵀh_k/Λ_k and P_k⁻¹x̂_k = P_{k−1}⁻¹x̂_{k−1} + h_kᵀy_k/Λ_k. The
+///   filter keeps an upper-triangular U with UᵀU ∝ P⁻¹ and z = U x̂, and appends the row
+///   [h | y]/√Λ by Givens rotations: orthogonal, backward stable, and free of the
+///   subtraction of nearly equal numbers in (24). P = U⁻¹U⁻ᵀ is symmetric positive
+///   definite by construction in float as in double, whatever P₀. h P hᵀ = ‖U⁻ᵀhᵀ‖² and
+///   x̂ = U⁻¹z are triangular solves: O(9²) per sample.
+/// - The forgetting factor λ_f (default 1: off, as in the paper) divides P by λ_f before
+///   each update (U and z scaled by √λ_f): an exponential memory of about 1/(1 − λ_f)
+///   samples, for a slowly varying hard iron.
+/// No heap, exceptions or I/O. Not internally synchronized.
+template <class S>
+class AdaptiveKalmanFilter {
+  static_assert(std::is_same_v<S, float> || std::is_same_v<S, double>,
+                "AdaptiveKalmanFilter is for float and double");
+
+ public:
+  /// Options. Λ₀ and P₀ are in the filter's normalized coordinates (data m' = (m̃ − c)/s,
+  /// with s = F by default), where they are dimensionless and |x'| is O(1).
+  struct Options {
+    /// F, in the units of the raw data (> 0, finite). Required: 0 makes update() fail.
+    S field_norm = S(0);
+    /// Preconditioning scale s, raw units; 0 (default) means s = F.
+    S scale = S(0);
+    /// Preconditioning centre c, raw units; empty (default) means the first sample.
+    /// A rough hard iron (e.g. a previous b) conditions the problem best.
+    std::optional<Vector3<S>> centre;
+    /// x̂₀ in raw coordinates (e.g. a previous Calibration::parameters()); empty (default)
+    /// means the sphere of radius F around c: x' = [1 1 0 0 0 0 0 0 −(F/s)²].
+    std::optional<Vector9<S>> initial_x;
+    /// P₀ = initial_variance · I in normalized coordinates. Default 1e4 (a std of 100
+    /// where the entries of x' are O(1)): uninformative, and harmless in this form.
+    S initial_variance = S(1e4);
+    /// Λ₀ (normalized units, > 0). Default 1e-5, a noise std of ~0.16% of F. With the
+    /// default recursion it only sets P before the first samples and, with weight k₀,
+    /// Λ itself; eq. (21) forgets it at once.
+    S initial_lambda = S(1e-5);
+    LambdaRecursion lambda_recursion = LambdaRecursion::noise_variance;
+    /// k₀: prior weight of Λ₀ in samples (noise_variance only; > 0). Default 0.1.
+    S lambda_prior_weight = S(0.1);
+    /// Lower bound of Λ (normalized units, > 0), which keeps P positive definite on
+    /// noise-free data. Default 1e-30.
+    S lambda_floor = S(1e-30);
+    /// λ_f in (0, 1]; default 1 = no forgetting (the paper).
+    S forgetting = S(1);
+    /// calibration() stays empty before this many samples (≥ 1). Default 9, the
+    /// number of unknowns.
+    std::uint32_t min_samples = 9;
+  };
+
+  /// Status::ok, or the first invalid option (invalid_field_norm, invalid_argument).
+  static Status validate(const Options& o) {
+    if (!(std::isfinite(o.field_norm) && o.field_norm > S(0))) return Status::invalid_field_norm;
+    if (!(std::isfinite(o.scale) && o.scale >= S(0))) return Status::invalid_argument;
+    if (o.centre && !detail::all_finite(*o.centre)) return Status::invalid_argument;
+    if (o.initial_x && !detail::all_finite(*o.initial_x)) return Status::invalid_argument;
+    if (!(std::isfinite(o.initial_variance) && o.initial_variance > S(0)))
+      return Status::invalid_argument;
+    if (!(std::isfinite(o.initial_lambda) && o.initial_lambda > S(0))) return Status::invalid_argument;
+    if (o.lambda_recursion != LambdaRecursion::noise_variance &&
+        o.lambda_recursion != LambdaRecursion::paper_eq21)
+      return Status::invalid_argument;
+    if (!(std::isfinite(o.lambda_prior_weight) && o.lambda_prior_weight > S(0)))
+      return Status::invalid_argument;
+    if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0))) return Status::invalid_argument;
+    if (!(o.forgetting > S(0) && o.forgetting <= S(1))) return Status::invalid_argument;
+    if (o.min_samples < 1) return Status::invalid_argument;
+    return Status::ok;
+  }
+
+  explicit AdaptiveKalmanFilter(const Options& o) : opt_(o), opt_status_(validate(o)) { reset(); }
+
+  /// Status::ok when the options are valid; otherwise what every update() returns.
+  Status options_status() const { return opt_status_; }
+  const Options& options() const { return opt_; }
+
+  /// Back to the state before the first sample (same options).
+  void reset() {
+    st_ = State{};
+    st_.lambda = opt_.initial_lambda;
+  }
+
+  /// One raw sample m̃ (eqs. 20-24). A refusal leaves the state bit-for-bit unchanged:
+  /// the options' status when they are invalid, non_finite_sample for NaN/Inf,
+  /// out_of_range when the sample is so far out that the update would overflow S.
+  [[nodiscard]] Status update(const Vector3<S>& sample) {
+    if (opt_status_ != Status::ok) return opt_status_;
+    if (!detail::all_finite(sample)) return Status::non_finite_sample;
+    State s = st_;  // work on a copy, commit only a finite result
+    if (s.count == 0) start(s, sample);
+    const Vector3<S> m = (sample - s.centre) / s.scale;
+    const RowVector9<S> h = regressor(m);
+    const S y = target(m);
+    if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
+    if (opt_.forgetting < S(1) && s.count > 0) discount(s);
+
+    ++s.count;
+    const S e = y - h.dot(s.x.transpose());  // (20)
+    const Vector9<S> u =
+        s.U.transpose().template triangularView<Eigen::Lower>().solve(h.transpose());
+    const S hPh = u.squaredNorm();  // h P hᵀ (paper) or h P̃ hᵀ (default), exact ≥ 0
+    S row_weight = S(1);
+    if (opt_.lambda_recursion == LambdaRecursion::paper_eq21) {
+      s.lambda += (e * e - s.lambda) / static_cast<S>(s.count);  // (21)
+      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
+      row_weight = S(1) / std::sqrt(s.lambda);
+    } else {
+      const S q = S(1) / (S(1) + hPh);
+      const Vector9<S> Ph = s.U.template triangularView<Eigen::Upper>().solve(u);  // P̃ hᵀ
+      s.rss += e * e * q;
+      s.dof += S(1) - s.prior_info * Ph.squaredNorm() * q;
+      const S l = s.rss / s.dof;
+      s.lambda = l > opt_.lambda_floor ? l : opt_.lambda_floor;
+    }
+    append_row(s, Vector9<S>(h.transpose() * row_weight), y * row_weight);  // (22-24)
+    s.x = s.U.template triangularView<Eigen::Upper>().solve(s.z);
+    if (!detail::all_finite(s.x) || !detail::all_finite(s.U.diagonal()) ||
+        !std::isfinite(s.lambda) || !std::isfinite(s.rss))
+      return Status::out_of_range;
+    st_ = s;
+    return Status::ok;
+  }
+
+  /// The calibration of x̂ (eqs. 25-29): empty before min_samples samples and while x̂
+  /// is not a real ellipsoid (A not positive definite, r11 ≤ 0). No allocation.
+  std::optional<Calibration<S>> calibration() const {
+    if (opt_status_ != Status::ok || st_.count < opt_.min_samples) return std::nullopt;
+    Ellipsoid<S> e;
+    if (ellipsoid_from_parameters(st_.x, opt_.field_norm / st_.scale, e) != Status::ok)
+      return std::nullopt;
+    return Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
+                                          opt_.field_norm);
+  }
+
+  /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F).
+  Vector9<S> x() const { return to_raw(st_.x, st_.centre, st_.scale); }
+  /// P in raw coordinates, T P' Tᵀ (symmetric).
+  Matrix9<S> P() const {
+    const Matrix9<S> T = raw_jacobian(st_.centre, st_.scale);
+    return symmetrized(T * normalized_P() * T.transpose());
+  }
+  /// Λ in raw units (those of y², raw⁴): s⁴ Λ'.
+  S lambda() const {
+    const S s2 = st_.scale * st_.scale;
+    return st_.lambda * s2 * s2;
+  }
+  /// Number k of accepted samples.
+  std::uint64_t samples() const { return st_.count; }
+
+  /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
+  const Vector9<S>& normalized_x() const { return st_.x; }
+  Matrix9<S> normalized_P() const {
+    const Matrix9<S> Ui =
+        st_.U.template triangularView<Eigen::Upper>().solve(Matrix9<S>::Identity());
+    const Matrix9<S> Pn = Ui.template triangularView<Eigen::Upper>() * Ui.transpose();
+    return symmetrized(p_scale() * Pn);
+  }
+  S normalized_lambda() const { return st_.lambda; }
+  /// Preconditioning centre c and scale s (set by the first sample).
+  const Vector3<S>& centre() const { return st_.centre; }
+  S scale() const { return st_.scale; }
+
+  /// Cov(b̂), raw units², by the delta method from P: J_b P J_bᵀ; empty with calibration().
+  /// It is the covariance under the filter's own model (constant Λ, v independent).
+  std::optional<Matrix3<S>> bias_covariance() const {
+    Eigen::Matrix<S, 3, 9> Jb;
+    Matrix9<S> JR;
+    if (!jacobians(Jb, JR)) return std::nullopt;
+    const Matrix3<S> C = Jb * normalized_P() * Jb.transpose();
+    return Matrix3<S>(S(0.5) * (C + C.transpose()));
+  }
+  /// Cov(vec R̂) (column-major vec; 9x9 of rank 6 since R is symmetric), delta method.
+  std::optional<Matrix9<S>> R_covariance() const {
+    Eigen::Matrix<S, 3, 9> Jb;
+    Matrix9<S> JR;
+    if (!jacobians(Jb, JR)) return std::nullopt;
+    return symmetrized(JR * normalized_P() * JR.transpose());
+  }
+  /// ∂b/∂x' (raw units) and ∂vec R/∂x' at x̂' (normalized coordinates), for the delta
+  /// method; false when calibration() is empty.
+  bool jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
+    if (!calibration()) return false;
+    const Vector9<S>& xn = st_.x;
+    const Matrix3<S> A = shape_from_parameters(xn);
+    const Eigen::LLT<Matrix3<S>> llt(A);
+    const Vector3<S> g = xn.template segment<3>(2);
+    const Vector3<S> b = llt.solve(g);
+    // b' = A⁻¹g, d = gᵀA⁻¹g − x9, r11 = F'²/d, R = r11 A (eqs. 25-27), differentiated:
+    // db' = A⁻¹(dg − dA b'), dd = 2 dgᵀb' − b'ᵀ dA b' − dx9, dr11 = −(r11/d) dd.
+    const S d = g.dot(b) - xn(8);
+    const S Fn = opt_.field_norm / st_.scale;
+    const S r11 = Fn * Fn / d;
+    const Matrix3<S> A0 = shape_from_parameters(Vector9<S>(Vector9<S>::Zero()));
+    for (int i = 0; i < 9; ++i) {
+      const Vector9<S> ei = Vector9<S>::Unit(i);  // A, g and x9 are affine in x'
+      const Matrix3<S> dA = shape_from_parameters(ei) - A0;
+      const Vector3<S> dg = ei.template segment<3>(2);
+      const S dx9 = ei(8);
+      Jb.col(i) = st_.scale * llt.solve(Vector3<S>(dg - dA * b));  // b = c + s b'
+      const S dd = S(2) * dg.dot(b) - b.dot(dA * b) - dx9;
+      const Matrix3<S> dR = (-(r11 / d) * dd) * A + r11 * dA;
+      JR.col(i) = Eigen::Map<const Vector9<S>>(dR.data());
+    }
+    return true;
+  }
+
+  // --- Save / restore ---------------------------------------------------------------
+  /// Format version of a saved state; a blob of another version is refused.
+  static constexpr std::uint16_t state_version = 1;
+  static constexpr std::uint32_t state_magic = 0x464B414Du;  // "MAKF" in little-endian bytes
+  /// Size in bytes of a header: magic, version, scalar size, reserved byte, payload length.
+  static constexpr std::size_t state_header_bytes = 4 + 2 + 1 + 1 + 4;
+  /// Exact size of a saved state: header, payload (options, state), CRC-32 of the rest.
+  static constexpr std::size_t state_bytes =
+      state_header_bytes +
+      (7 + 3 + 9) * sizeof(S) + 1 + 1 + 1 + 4 +                  // options
+      8 + (3 + 1 + 1 + 1 + 1 + 1 + 45 + 9 + 9) * sizeof(S) +      // state
+      4;                                                         // CRC-32
+
+  /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
+  /// is touched. Status::size_mismatch when capacity < state_bytes. Native byte order.
+  Status save(std::uint8_t* out, std::size_t capacity) const {
+    if (out == nullptr || capacity < state_bytes) return Status::size_mismatch;
+    detail::ByteWriter w(out);
+    w.put(state_magic);
+    w.put(state_version);
+    w.put(static_cast<std::uint8_t>(sizeof(S)));
+    w.put(static_cast<std::uint8_t>(0));
+    w.put(static_cast<std::uint32_t>(state_bytes - state_header_bytes));
+    const Vector3<S> c0 = opt_.centre.value_or(Vector3<S>::Zero());
+    const Vector9<S> x0 = opt_.initial_x.value_or(Vector9<S>::Zero());
+    for (S v : {opt_.field_norm, opt_.scale, opt_.initial_variance, opt_.initial_lambda,
+                opt_.lambda_prior_weight, opt_.lambda_floor, opt_.forgetting})
+      w.put(v);
+    for (int i = 0; i < 3; ++i) w.put(c0(i));
+    for (int i = 0; i < 9; ++i) w.put(x0(i));
+    w.put(static_cast<std::uint8_t>(opt_.centre.has_value()));
+    w.put(static_cast<std::uint8_t>(opt_.initial_x.has_value()));
+    w.put(static_cast<std::uint8_t>(opt_.lambda_recursion));
+    w.put(opt_.min_samples);
+    w.put(st_.count);
+    for (int i = 0; i < 3; ++i) w.put(st_.centre(i));
+    for (S v : {st_.scale, st_.lambda, st_.rss, st_.dof, st_.prior_info}) w.put(v);
+    for (int r = 0; r < 9; ++r)
+      for (int c = r; c < 9; ++c) w.put(st_.U(r, c));
+    for (int i = 0; i < 9; ++i) w.put(st_.z(i));
+    for (int i = 0; i < 9; ++i) w.put(st_.x(i));
+    w.put(detail::crc32(out, w.size()));
+    MAGARRAY_ASSERT(w.size() == state_bytes);
+    return Status::ok;
+  }
+
+  /// Replaces the whole filter (options included) by a saved one. Refused, leaving the
+  /// filter untouched: corrupt_state (truncated, damaged, or an impossible state) or
+  /// version_mismatch (another format version, or saved with the other scalar type).
+  Status restore(const std::uint8_t* in, std::size_t size) {
+    if (in == nullptr || size < state_header_bytes) return Status::corrupt_state;
+    detail::ByteReader r(in);
+    if (r.get<std::uint32_t>() != state_magic) return Status::corrupt_state;
+    const auto version = r.get<std::uint16_t>();
+    const auto scalar = r.get<std::uint8_t>();
+    (void)r.get<std::uint8_t>();
+    const auto length = r.get<std::uint32_t>();
+    const bool other_format = version != state_version || scalar != sizeof(S);
+    if (size < state_bytes || length != state_bytes - state_header_bytes)
+      return other_format ? Status::version_mismatch : Status::corrupt_state;
+    std::uint32_t crc;
+    std::memcpy(&crc, in + state_bytes - 4, 4);
+    if (crc != detail::crc32(in, state_bytes - 4)) return Status::corrupt_state;
+    if (other_format) return Status::version_mismatch;
+
+    Options o;
+    o.field_norm = r.get<S>();
+    o.scale = r.get<S>();
+    o.initial_variance = r.get<S>();
+    o.initial_lambda = r.get<S>();
+    o.lambda_prior_weight = r.get<S>();
+    o.lambda_floor = r.get<S>();
+    o.forgetting = r.get<S>();
+    Vector3<S> c0;
+    Vector9<S> x0;
+    for (int i = 0; i < 3; ++i) c0(i) = r.get<S>();
+    for (int i = 0; i < 9; ++i) x0(i) = r.get<S>();
+    const auto has_c0 = r.get<std::uint8_t>();
+    const auto has_x0 = r.get<std::uint8_t>();
+    const auto mode = r.get<std::uint8_t>();
+    o.min_samples = r.get<std::uint32_t>();
+    if (has_c0 > 1 || has_x0 > 1 || mode > 1) return Status::corrupt_state;
+    if (has_c0) o.centre = c0;
+    if (has_x0) o.initial_x = x0;
+    o.lambda_recursion = static_cast<LambdaRecursion>(mode);
+    if (validate(o) != Status::ok) return Status::corrupt_state;
+
+    State s;
+    s.count = r.get<std::uint64_t>();
+    for (int i = 0; i < 3; ++i) s.centre(i) = r.get<S>();
+    s.scale = r.get<S>();
+    s.lambda = r.get<S>();
+    s.rss = r.get<S>();
+    s.dof = r.get<S>();
+    s.prior_info = r.get<S>();
+    s.U.setZero();
+    for (int row = 0; row < 9; ++row)
+      for (int c = row; c < 9; ++c) s.U(row, c) = r.get<S>();
+    for (int i = 0; i < 9; ++i) s.z(i) = r.get<S>();
+    for (int i = 0; i < 9; ++i) s.x(i) = r.get<S>();
+    MAGARRAY_ASSERT(r.size() == state_bytes - 4);
+    const bool finite = detail::all_finite(s.centre) && std::isfinite(s.scale) &&
+                        std::isfinite(s.lambda) && std::isfinite(s.rss) &&
+                        std::isfinite(s.dof) && std::isfinite(s.prior_info) &&
+                        detail::all_finite(s.U) && detail::all_finite(s.z) &&
+                        detail::all_finite(s.x);
+    if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.rss >= S(0)) ||
+        !(s.dof > S(0)) || !(s.prior_info > S(0)) || !(s.U.diagonal().minCoeff() > S(0)))
+      return Status::corrupt_state;
+    opt_ = o;
+    opt_status_ = Status::ok;
+    st_ = s;
+    return Status::ok;
+  }
+
+  // --- The exact map between normalized and raw coordinates ---------------------------
+  /// x = T x' + t for data m' = (m̃ − c)/s: A is unchanged, A b = A c + s A b',
+  /// x9 = cᵀAc + 2s cᵀ(A b') + s² x9'.
+  static Vector9<S> to_raw(const Vector9<S>& xn, const Vector3<S>& c, S s) {
+    const Matrix3<S> A = shape_from_parameters(xn);
+    const Vector3<S> g = xn.template segment<3>(2);
+    Vector9<S> x = xn;
+    x.template segment<3>(2) = A * c + s * g;
+    x(8) = c.dot(A * c) + S(2) * s * c.dot(g) + s * s * xn(8);
+    return x;
+  }
+  /// The inverse map x' = T⁻¹(x − t).
+  static Vector9<S> to_normalized(const Vector9<S>& x, const Vector3<S>& c, S s) {
+    const Matrix3<S> A = shape_from_parameters(x);
+    const Vector3<S> g = (x.template segment<3>(2) - A * c) / s;
+    Vector9<S> xn = x;
+    xn.template segment<3>(2) = g;
+    xn(8) = (x(8) - c.dot(A * c) - S(2) * s * c.dot(g)) / (s * s);
+    return xn;
+  }
+  /// T = ∂x/∂x' (constant: the map is affine in x').
+  static Matrix9<S> raw_jacobian(const Vector3<S>& c, S s) {
+    Matrix9<S> T = Matrix9<S>::Identity();
+    T(2, 2) = T(3, 3) = T(4, 4) = s;
+    T(2, 5) = c(1), T(2, 6) = c(2);
+    T(3, 5) = c(0), T(3, 0) = c(1), T(3, 7) = c(2);
+    T(4, 6) = c(0), T(4, 7) = c(1), T(4, 1) = c(2);
+    T(8, 0) = c(1) * c(1), T(8, 1) = c(2) * c(2);
+    T(8, 5) = S(2) * c(0) * c(1), T(8, 6) = S(2) * c(0) * c(2), T(8, 7) = S(2) * c(1) * c(2);
+    T(8, 2) = S(2) * s * c(0), T(8, 3) = S(2) * s * c(1), T(8, 4) = S(2) * s * c(2);
+    T(8, 8) = s * s;
+    return T;
+  }
+
+ private:
+  struct State {
+    std::uint64_t count = 0;
+    Vector3<S> centre = Vector3<S>::Zero();
+    S scale = S(1);
+    S lambda = S(1);
+    S rss = S(0);         ///< k₀Λ₀ + Σ e²/(1 + hP̃hᵀ) (noise_variance)
+    S dof = S(1);         ///< k₀ + ν_k (noise_variance)
+    S prior_info = S(1);  ///< 1/p̃₀, discounted by the forgetting factor
+    Matrix9<S> U = Matrix9<S>::Identity();  ///< upper triangular, UᵀU = (P / p_scale())⁻¹
+    Vector9<S> z = Vector9<S>::Zero();      ///< U x̂
+    Vector9<S> x = Vector9<S>::Zero();      ///< x̂ in normalized coordinates
+  };
+
+  /// P = p_scale · (UᵀU)⁻¹: Λ for the default recursion (P = Λ P̃), 1 for eq. (21).
+  S p_scale() const {
+    return opt_.lambda_recursion == LambdaRecursion::paper_eq21 ? S(1) : st_.lambda;
+  }
+
+  /// Fixes the preconditioning at the first sample and sets x̂₀, P₀, Λ₀.
+  void start(State& s, const Vector3<S>& first) const {
+    s.centre = opt_.centre.value_or(first);
+    s.scale = opt_.scale > S(0) ? opt_.scale : opt_.field_norm;
+    const S Fn = opt_.field_norm / s.scale;
+    if (opt_.initial_x) {
+      s.x = to_normalized(*opt_.initial_x, s.centre, s.scale);
+    } else {
+      s.x << S(1), S(1), S(0), S(0), S(0), S(0), S(0), S(0), -Fn * Fn;
+    }
+    s.lambda = opt_.initial_lambda;
+    // Default recursion: P̃₀ = P₀/Λ₀. Eq. (21): P₀ itself.
+    const S p0 = opt_.lambda_recursion == LambdaRecursion::paper_eq21
+                     ? opt_.initial_variance
+                     : opt_.initial_variance / opt_.initial_lambda;
+    s.U = Matrix9<S>::Identity() / std::sqrt(p0);
+    s.z = s.U * s.x;
+    s.prior_info = S(1) / p0;
+    s.rss = opt_.lambda_prior_weight * opt_.initial_lambda;
+    s.dof = opt_.lambda_prior_weight;
+  }
+
+  /// Forgetting: P_{k−1} ← P_{k−1}/λ_f, and the same discount on Λ's sums.
+  void discount(State& s) const {
+    const S r = std::sqrt(opt_.forgetting);
+    s.U.template triangularView<Eigen::Upper>() *= r;
+    s.z *= r;
+    s.rss *= opt_.forgetting;
+    s.dof *= opt_.forgetting;
+    s.prior_info *= opt_.forgetting;
+  }
+
+  /// [U | z] ← the triangular factor of [[U, z], [aᵀ, β]], by Givens rotations.
+  static void append_row(State& s, Vector9<S> a, S beta) {
+    for (int j = 0; j < 9; ++j) {
+      if (a(j) == S(0)) continue;
+      const S r = std::hypot(s.U(j, j), a(j));
+      const S c = s.U(j, j) / r;
+      const S sn = a(j) / r;
+      s.U(j, j) = r;
+      for (int l = j + 1; l < 9; ++l) {
+        const S t = s.U(j, l);
+        s.U(j, l) = c * t + sn * a(l);
+        a(l) = c * a(l) - sn * t;
+      }
+      const S t = s.z(j);
+      s.z(j) = c * t + sn * beta;
+      beta = c * beta - sn * t;
+    }
+  }
+
+  static Matrix9<S> symmetrized(const Matrix9<S>& M) {
+    Matrix9<S> out = M;
+    for (int r = 0; r < 9; ++r)
+      for (int c = r + 1; c < 9; ++c) out(r, c) = out(c, r) = S(0.5) * (M(r, c) + M(c, r));
+    return out;
+  }
+
+  Options opt_;
+  Status opt_status_;
+  State st_;
+};
+
+}  // namespace magarray

@@ -1,0 +1,450 @@
+// Unit tests of the adaptive Kalman filter: options, refusals, convergence, coordinates, P, Λ, state blobs.
+#include <magarray/akf.hpp>
+
+#include "akf_test_util.hpp"
+#include "test_util.hpp"
+
+#include <Eigen/Cholesky>
+
+#include <cstring>
+#include <limits>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+using test::Scalars;
+using test::Source;
+
+template <class S>
+class AkfTest : public ::testing::Test {};
+TYPED_TEST_SUITE(AkfTest, Scalars);
+
+template <class S>
+using Filter = AdaptiveKalmanFilter<S>;
+
+TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
+  using S = TypeParam;
+  const Vector3<S> m(S(100), S(200), S(300));
+  {
+    typename Filter<S>::Options o;  // field_norm not set
+    Filter<S> f(o);
+    EXPECT_EQ(f.options_status(), Status::invalid_field_norm);
+    EXPECT_EQ(f.update(m), Status::invalid_field_norm);
+    EXPECT_EQ(f.samples(), 0u);
+    EXPECT_FALSE(f.calibration().has_value());
+  }
+  auto bad = [&](auto change) {
+    auto o = test::akf_options<S>(491.682);
+    change(o);
+    Filter<S> f(o);
+    EXPECT_EQ(f.update(m), Status::invalid_argument);
+    EXPECT_EQ(f.samples(), 0u);
+  };
+  bad([](auto& o) { o.scale = S(-1); });
+  bad([](auto& o) { o.initial_variance = S(0); });
+  bad([](auto& o) { o.initial_lambda = std::numeric_limits<S>::quiet_NaN(); });
+  bad([](auto& o) { o.lambda_prior_weight = S(0); });
+  bad([](auto& o) { o.lambda_floor = S(0); });
+  bad([](auto& o) { o.forgetting = S(0); });
+  bad([](auto& o) { o.forgetting = S(1.01); });
+  bad([](auto& o) { o.min_samples = 0; });
+  bad([](auto& o) { o.centre = Vector3<S>(S(0), std::numeric_limits<S>::infinity(), S(0)); });
+  bad([](auto& o) { o.lambda_recursion = static_cast<LambdaRecursion>(7); });
+  EXPECT_EQ(Filter<S>::validate(test::akf_options<S>(491.682)), Status::ok);
+}
+
+TYPED_TEST(AkfTest, RejectedSampleLeavesStateBitIdentical) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(1, 300, Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  const S nan = std::numeric_limits<S>::quiet_NaN();
+  const S inf = std::numeric_limits<S>::infinity();
+  for (int phase = 0; phase < 2; ++phase) {  // before the first sample, then mid-run
+    const auto before = test::state_blob(f);
+    EXPECT_EQ(f.update(Vector3<S>(nan, S(1), S(1))), Status::non_finite_sample);
+    EXPECT_EQ(f.update(Vector3<S>(S(1), -inf, S(1))), Status::non_finite_sample);
+    EXPECT_EQ(f.update(Vector3<S>(S(1), S(1), inf)), Status::non_finite_sample);
+    if (phase == 1) {  // (before any sample, any finite sample is a valid centre)
+      // So large that its square overflows S: refused, not absorbed.
+      const S huge = std::sqrt(std::numeric_limits<S>::max()) * S(4) * static_cast<S>(run.F);
+      EXPECT_EQ(f.update(Vector3<S>(huge, S(0), S(0))), Status::out_of_range);
+    }
+    EXPECT_EQ(test::state_blob(f), before);
+    for (std::size_t k = 0; k < 150; ++k) ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+  }
+  EXPECT_EQ(f.samples(), 300u);
+}
+
+TYPED_TEST(AkfTest, CalibrationEmptyUntilMinSamples) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(2, 300, Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  EXPECT_FALSE(f.calibration().has_value());
+  EXPECT_FALSE(f.bias_covariance().has_value());
+  for (std::size_t k = 0; k < 8; ++k) {
+    ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+    EXPECT_FALSE(f.calibration().has_value()) << k;
+  }
+  for (std::size_t k = 8; k < run.samples.size(); ++k) ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+  ASSERT_TRUE(f.calibration().has_value());
+  EXPECT_TRUE(f.bias_covariance().has_value());
+  EXPECT_TRUE(f.R_covariance().has_value());
+}
+
+// Noise-free data over the whole sphere determine the ellipsoid exactly.
+TYPED_TEST(AkfTest, NoiseFreeFullSphereConvergesToTruth) {
+  using S = TypeParam;
+  const double tol = std::is_same_v<S, double> ? 1e-6 : 5e-5;  // float: its rounding of the raw samples
+  for (std::uint64_t seed = 1; seed <= 3; ++seed) {
+    auto p = sim::full_sphere_params(3000, seed);
+    p.noise_std = 0.0;
+    for (Source src : {Source::sensor1, Source::array}) {
+      const auto run = test::scenario_run<S>(p, src);
+      Filter<S> f(test::akf_options<S>(run.F));
+      ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+      const auto cal = f.calibration();
+      ASSERT_TRUE(cal.has_value());
+      const auto e = test::errors(*cal, run);
+      EXPECT_LE(e.e_R, tol) << "seed " << seed;
+      EXPECT_LE(e.e_b, tol) << "seed " << seed;
+      const Eigen::Matrix<double, 9, 1> xt = ellipsoid_parameters(run.R, run.b, run.F);
+      EXPECT_LE(test::rel_err(f.x().template cast<double>(), xt), 10 * tol) << "seed " << seed;
+    }
+  }
+}
+
+TYPED_TEST(AkfTest, RawCoordinatesMapExactly) {
+  using S = TypeParam;
+  sim::NormalSampler rng(5);
+  for (int trial = 0; trial < 50; ++trial) {
+    Vector9<double> xn;
+    for (int i = 0; i < 9; ++i) xn(i) = rng();
+    const Eigen::Vector3d c(500 * rng(), 500 * rng(), 500 * rng());
+    const double s = 100 + 400 * rng.uniform();
+    const Vector9<double> x = Filter<double>::to_raw(xn, c, s);
+    EXPECT_LE(test::rel_err(Filter<double>::to_normalized(x, c, s), xn), 1e-9);
+    // The map is affine: x(xn + d) − x(xn) = T d.
+    Vector9<double> d;
+    for (int i = 0; i < 9; ++i) d(i) = rng();
+    const Vector9<double> dx = Filter<double>::to_raw(xn + d, c, s) - x;
+    EXPECT_LE(test::rel_err(Filter<double>::raw_jacobian(c, s) * d, dx), 1e-9);
+  }
+  // The filter's raw x̂ is the x of its own calibration (eq. 18), and its P is T P' Tᵀ.
+  const auto run = test::paper_run<S>(3, 3000, Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  const auto cal = f.calibration();
+  ASSERT_TRUE(cal.has_value());
+  const Vector9<double> x_cal = cal->template cast<double>().parameters();
+  const Vector9<double> x_raw =
+      Filter<double>::to_raw(f.normalized_x().template cast<double>(), f.centre().template cast<double>(),
+                             static_cast<double>(f.scale()));
+  const double tol_cal = std::is_same_v<S, double> ? 1e-9 : 1e-5;
+  EXPECT_LE(test::rel_err(x_raw, x_cal), tol_cal);
+  const double tol_x = std::is_same_v<S, double> ? 1e-12 : 1e-5;
+  EXPECT_LE(test::rel_err(f.x().template cast<double>(), x_raw), tol_x);
+  const Matrix9<S> T = Filter<S>::raw_jacobian(f.centre(), f.scale());
+  EXPECT_LE(test::rel_err(f.P(), Matrix9<S>(T * f.normalized_P() * T.transpose())), 10 * test::Tol<S>::rel);
+}
+
+// The preconditioning is a change of coordinates: the centre does not change the answer.
+TEST(AkfDouble, CentreChoiceDoesNotChangeTheEstimate) {
+  const auto run = test::paper_run<double>(4, 3000, Source::sensor1);
+  Filter<double> a(test::akf_options<double>(run.F));
+  auto o = test::akf_options<double>(run.F);
+  o.centre = run.b;  // the true centre instead of the first sample
+  o.scale = 300.0;
+  Filter<double> b(o);
+  ASSERT_EQ(test::feed(a, run.samples), Status::ok);
+  ASSERT_EQ(test::feed(b, run.samples), Status::ok);
+  EXPECT_NE(a.centre(), b.centre());
+  const auto ca = a.calibration(), cb = b.calibration();
+  ASSERT_TRUE(ca && cb);
+  EXPECT_LE(test::rel_err(ca->R, cb->R), 1e-7);
+  EXPECT_LE(test::rel_err(ca->b, cb->b), 1e-7);
+  EXPECT_LE(test::rel_err(a.x(), b.x()), 1e-7);
+  // P₀ = p₀I is not invariant under the change of coordinates: it moves ν by a small
+  // fraction of one degree of freedom in the weakly excited directions.
+  EXPECT_NEAR(a.lambda() / b.lambda(), 1.0, 1e-4);
+}
+
+// P stays exactly symmetric and positive definite, in float as in double, and the float
+// filter follows the double one sample for sample.
+TYPED_TEST(AkfTest, CovarianceSymmetricPositiveDefinite) {
+  using S = TypeParam;
+  for (Source src : {Source::sensor1, Source::array}) {
+    const auto run = test::paper_run<S>(5, 3000, src);
+    const auto run_d = test::paper_run<double>(5, 3000, src);
+    Filter<S> f(test::akf_options<S>(run.F));
+    Filter<double> g(test::akf_options<double>(run.F));
+    for (std::size_t k = 0; k < run.samples.size(); ++k) {
+      ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+      ASSERT_EQ(g.update(run_d.samples[k]), Status::ok);
+      if (k % 250 != 249) continue;
+      const Matrix9<S> P = f.normalized_P();
+      ASSERT_EQ((P - P.transpose()).cwiseAbs().maxCoeff(), S(0)) << k;
+      ASSERT_EQ(Eigen::LLT<Matrix9<S>>(P).info(), Eigen::Success) << k;
+      const Matrix9<S> Pr = f.P();
+      ASSERT_EQ((Pr - Pr.transpose()).cwiseAbs().maxCoeff(), S(0)) << k;
+      // Same P up to float rounding (the relative change of P per sample is O(1/k)).
+      const double tol = std::is_same_v<S, double> ? 1e-12 : 1e-3;
+      EXPECT_LE(test::rel_err(P.template cast<double>(), g.normalized_P()), tol) << k;
+    }
+  }
+}
+
+// Start-up Λ: eq. (21) keeps the first innovations in its mean; the default does not.
+TYPED_TEST(AkfTest, StartupInnovationsDoNotPoisonLambda) {
+  using S = TypeParam;
+  for (std::uint64_t seed = 1; seed <= 3; ++seed) {
+    const auto run = test::paper_run<S>(seed, 3000, Source::array);
+    auto paper = test::akf_options<S>(run.F);
+    paper.lambda_recursion = LambdaRecursion::paper_eq21;
+    // A poor start as well: x̂₀ = 0 in raw coordinates, as a literal transcription has.
+    auto poor = test::akf_options<S>(run.F);
+    poor.initial_x = Vector9<S>::Zero();
+    Filter<S> fd(test::akf_options<S>(run.F)), fp(paper), fz(poor);
+    // v_k = y'_k − h'_k x'_true: the noise of the linear model, in the filter's coordinates
+    // (centre = first sample, scale = F, the defaults).
+    const Eigen::Vector3d c = run.samples[0].template cast<double>();
+    const Vector9<double> xt =
+        Filter<double>::to_normalized(ellipsoid_parameters(run.R, run.b, run.F), c, run.F);
+    double v2_sum = 0;
+    for (std::size_t k = 0; k < run.samples.size(); ++k) {
+      ASSERT_EQ(fd.update(run.samples[k]), Status::ok);
+      ASSERT_EQ(fp.update(run.samples[k]), Status::ok);
+      ASSERT_EQ(fz.update(run.samples[k]), Status::ok);
+      const Eigen::Vector3d mn = (run.samples[k].template cast<double>() - c) / run.F;
+      const double v = target(mn) - regressor(mn).dot(xt.transpose());
+      v2_sum += v * v;
+      const double ratio = static_cast<double>(fd.normalized_lambda()) / (v2_sum / static_cast<double>(k + 1));
+      // Never inflated once the first dozen innovations are in. (On this weakly exciting
+      // motion the early fit is nearly exact and Λ reads low for a while: x̂ is unaffected.)
+      if (k >= 12) {
+        ASSERT_LT(ratio, 2.0) << "seed " << seed << " k " << k;
+      }
+      if (k >= 1000) {
+        ASSERT_NEAR(ratio, 1.0, 0.1) << "seed " << seed << " k " << k;
+      }
+    }
+    ASSERT_EQ(fd.centre().template cast<double>(), c);
+    const double v2 = v2_sum / static_cast<double>(run.samples.size());
+    const double ratio_default = static_cast<double>(fd.normalized_lambda()) / v2;
+    const double ratio_poor = static_cast<double>(fz.normalized_lambda()) / v2;
+    const double ratio_paper = static_cast<double>(fp.normalized_lambda()) / v2;
+    EXPECT_NEAR(ratio_default, 1.0, 0.05) << "seed " << seed;
+    EXPECT_NEAR(ratio_poor, 1.0, 0.05) << "seed " << seed;
+    EXPECT_GT(ratio_paper, 100.0) << "seed " << seed;  // measured ≈ 560
+    // Eq. (21) forgets Λ₀ at the first sample: Λ_1 = e_1².
+    auto paper2 = paper;
+    paper2.initial_lambda = S(1e3);
+    Filter<S> a(paper), b(paper2);
+    ASSERT_EQ(a.update(run.samples[0]), Status::ok);
+    ASSERT_EQ(b.update(run.samples[0]), Status::ok);
+    EXPECT_EQ(a.normalized_lambda(), b.normalized_lambda());
+    // The inflated Λ inflates P, so eq. (21)'s covariance of b̂ is too wide by ~the same factor.
+    const auto Cd = fd.bias_covariance(), Cp = fp.bias_covariance();
+    ASSERT_TRUE(Cd && Cp);
+    EXPECT_GT(static_cast<double>(Cp->trace() / Cd->trace()), 50.0) << "seed " << seed;
+  }
+}
+
+TYPED_TEST(AkfTest, PaperRecursionAlsoCalibrates) {
+  using S = TypeParam;
+  for (Source src : {Source::sensor1, Source::array}) {
+    const auto run = test::paper_run<S>(6, 3000, src);
+    auto o = test::akf_options<S>(run.F);
+    o.lambda_recursion = LambdaRecursion::paper_eq21;
+    Filter<S> f(o);
+    ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+    const auto cal = f.calibration();
+    ASSERT_TRUE(cal.has_value());
+    const auto e = test::errors(*cal, run);
+    EXPECT_LT(e.e_R, src == Source::array ? 0.01 : 0.2);
+    EXPECT_LT(e.e_b, src == Source::array ? 0.003 : 0.05);
+  }
+}
+
+// The delta-method Jacobians match finite differences of eqs. (25-27).
+TEST(AkfDouble, DeltaMethodJacobiansMatchFiniteDifferences) {
+  const auto run = test::paper_run<double>(7, 3000, Source::array);
+  Filter<double> f(test::akf_options<double>(run.F));
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  Eigen::Matrix<double, 3, 9> Jb;
+  Matrix9<double> JR;
+  ASSERT_TRUE(f.jacobians(Jb, JR));
+  const double Fn = run.F / f.scale();
+  for (int i = 0; i < 9; ++i) {
+    const double h = 1e-6;
+    Vector9<double> xp = f.normalized_x(), xm = f.normalized_x();
+    xp(i) += h;
+    xm(i) -= h;
+    const auto ep = ellipsoid_from_parameters(xp, Fn), em = ellipsoid_from_parameters(xm, Fn);
+    ASSERT_TRUE(ep && em);
+    const Eigen::Vector3d db = f.scale() * (ep->b - em->b) / (2 * h);
+    const Eigen::Matrix3d dR = (ep->R - em->R) / (2 * h);
+    EXPECT_LE((Jb.col(i) - db).norm(), 1e-6 * (1 + db.norm())) << i;
+    EXPECT_LE((JR.col(i) - Eigen::Map<const Vector9<double>>(dR.data())).norm(), 1e-6 * (1 + dR.norm()))
+        << i;
+  }
+  // Cov(b̂) and Cov(vec R̂) are symmetric PSD; vec R's covariance is that of a symmetric R.
+  const auto Cb = f.bias_covariance();
+  const auto CR = f.R_covariance();
+  ASSERT_TRUE(Cb && CR);
+  EXPECT_EQ(Eigen::LLT<Eigen::Matrix3d>(*Cb).info(), Eigen::Success);
+  EXPECT_NEAR((*CR)(1, 1), (*CR)(3, 3), 1e-12 * CR->norm());  // R(1,0) and R(0,1)
+  EXPECT_NEAR((*CR)(1, 3), (*CR)(1, 1), 1e-12 * CR->norm());
+}
+
+// A hard iron that jumps half-way is tracked with forgetting and averaged without.
+TYPED_TEST(AkfTest, ForgettingTracksChangingHardIron) {
+  using S = TypeParam;
+  auto p = sim::full_sphere_params(3000, 8);
+  auto run = test::scenario_run<S>(p, Source::sensor1);
+  const Vector3<S> jump(S(40), S(-30), S(20));  // mG
+  const std::size_t n = run.samples.size();
+  for (std::size_t k = 0; k < n; ++k) run.samples.push_back(run.samples[k] + jump);
+  const Eigen::Vector3d b2 = run.b + jump.template cast<double>();
+  auto o = test::akf_options<S>(run.F);
+  o.forgetting = S(0.995);  // memory ≈ 200 samples
+  Filter<S> with(o), without(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(with, run.samples), Status::ok);
+  ASSERT_EQ(test::feed(without, run.samples), Status::ok);
+  const auto cw = with.calibration(), co = without.calibration();
+  ASSERT_TRUE(cw && co);
+  const double F = run.F;
+  EXPECT_LT(error_b(cw->template cast<double>().b, b2, F), 1e-3);
+  EXPECT_GT(error_b(co->template cast<double>().b, b2, F), 0.02);
+  // Λ keeps estimating the noise under forgetting: v ≈ 2σ'·|A(m'−b')| ~ 2σ/F.
+  const double sigma_n = p.noise_std / F;
+  EXPECT_GT(static_cast<double>(with.normalized_lambda()), 0.5 * sigma_n * sigma_n);
+  EXPECT_LT(static_cast<double>(with.normalized_lambda()), 20 * sigma_n * sigma_n);
+}
+
+TYPED_TEST(AkfTest, ResetReturnsToTheInitialState) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(9, 300, Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  const auto fresh = test::state_blob(f);
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  EXPECT_NE(test::state_blob(f), fresh);
+  f.reset();
+  EXPECT_EQ(test::state_blob(f), fresh);
+  EXPECT_EQ(f.samples(), 0u);
+  EXPECT_FALSE(f.calibration().has_value());
+  // And it runs the same again.
+  Filter<S> g(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  ASSERT_EQ(test::feed(g, run.samples), Status::ok);
+  EXPECT_EQ(test::state_blob(f), test::state_blob(g));
+}
+
+TYPED_TEST(AkfTest, SaveRestoreResumesBitIdentically) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(10, 3000, Source::sensor1);
+  auto o = test::akf_options<S>(run.F);
+  o.forgetting = S(0.999);
+  o.centre = run.samples[5];
+  Filter<S> a(o);
+  for (std::size_t k = 0; k < 1500; ++k) ASSERT_EQ(a.update(run.samples[k]), Status::ok);
+  std::uint8_t blob[Filter<S>::state_bytes + 3];  // a caller's fixed buffer
+  ASSERT_EQ(a.save(blob, sizeof blob), Status::ok);
+  EXPECT_EQ(a.save(blob, Filter<S>::state_bytes - 1), Status::size_mismatch);
+
+  Filter<S> b(test::akf_options<S>(1.0));  // other options: restore replaces them
+  ASSERT_EQ(b.restore(blob, sizeof blob), Status::ok);
+  EXPECT_EQ(b.options().field_norm, o.field_norm);
+  EXPECT_EQ(b.options().forgetting, o.forgetting);
+  ASSERT_TRUE(b.options().centre.has_value());
+  EXPECT_EQ(*b.options().centre, *o.centre);
+  EXPECT_EQ(test::state_blob(b), test::state_blob(a));
+  for (std::size_t k = 1500; k < run.samples.size(); ++k) {
+    ASSERT_EQ(a.update(run.samples[k]), Status::ok);
+    ASSERT_EQ(b.update(run.samples[k]), Status::ok);
+  }
+  EXPECT_EQ(std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)), 0);
+  EXPECT_EQ(test::state_blob(b), test::state_blob(a));
+  EXPECT_EQ(b.samples(), 3000u);
+}
+
+TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
+  using S = TypeParam;
+  using F = Filter<S>;
+  const auto run = test::paper_run<S>(11, 300, Source::array);
+  F src(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(src, run.samples), Status::ok);
+  const auto good = test::state_blob(src);
+
+  F dst(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(dst, std::vector<Vector3<S>>(run.samples.begin(), run.samples.begin() + 50)),
+            Status::ok);
+  const auto dst_before = test::state_blob(dst);
+  auto untouched = [&] { return test::state_blob(dst) == dst_before; };
+
+  // Truncated (every length) and absent.
+  for (std::size_t n = 0; n < good.size(); ++n) {
+    ASSERT_EQ(dst.restore(good.data(), n), Status::corrupt_state) << n;
+  }
+  EXPECT_EQ(dst.restore(nullptr, good.size()), Status::corrupt_state);
+  // Every single-bit flip is caught (CRC-32 catches all of them).
+  for (std::size_t i = 0; i < good.size(); ++i) {
+    for (int bit = 0; bit < 8; bit += 3) {
+      auto bad = good;
+      bad[i] = static_cast<std::uint8_t>(bad[i] ^ (1u << bit));
+      const Status st = dst.restore(bad.data(), bad.size());
+      ASSERT_TRUE(st == Status::corrupt_state || st == Status::version_mismatch) << i << " " << bit;
+    }
+  }
+  EXPECT_TRUE(untouched());
+
+  auto with_crc = [](std::vector<std::uint8_t> b) {
+    const std::uint32_t crc = detail::crc32(b.data(), b.size() - 4);
+    std::memcpy(b.data() + b.size() - 4, &crc, 4);
+    return b;
+  };
+  // Another version, with a valid checksum.
+  {
+    auto other = good;
+    const std::uint16_t v = F::state_version + 1;
+    std::memcpy(other.data() + 4, &v, 2);
+    EXPECT_EQ(dst.restore(with_crc(other).data(), other.size()), Status::version_mismatch);
+  }
+  // A blob of the other scalar type.
+  {
+    using T = std::conditional_t<std::is_same_v<S, float>, double, float>;
+    AdaptiveKalmanFilter<T> other(test::akf_options<T>(run.F));
+    std::vector<std::uint8_t> ob(AdaptiveKalmanFilter<T>::state_bytes);
+    ASSERT_EQ(other.save(ob.data(), ob.size()), Status::ok);
+    EXPECT_EQ(dst.restore(ob.data(), ob.size()), Status::version_mismatch);
+  }
+  // A valid checksum over an impossible state: a non-positive diagonal of U, a NaN.
+  {
+    const std::size_t state_start = F::state_header_bytes + 19 * sizeof(S) + 7 + 8;
+    const std::size_t u00 = state_start + 8 * sizeof(S);  // after centre, scale, Λ, rss, ν, prior
+    auto bad = good;
+    const S neg = S(-1);
+    std::memcpy(bad.data() + u00, &neg, sizeof(S));
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
+    const S nan = std::numeric_limits<S>::quiet_NaN();
+    bad = good;
+    std::memcpy(bad.data() + state_start, &nan, sizeof(S));  // centre x
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
+    bad = good;
+    const S zero = S(0);
+    std::memcpy(bad.data() + F::state_header_bytes, &zero, sizeof(S));  // F = 0
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
+  }
+  EXPECT_TRUE(untouched());
+  // The good blob is accepted.
+  EXPECT_EQ(dst.restore(good.data(), good.size()), Status::ok);
+  EXPECT_EQ(test::state_blob(dst), good);
+}
+
+TEST(AkfCrc, MatchesTheStandardCheckValue) {
+  const char* s = "123456789";
+  EXPECT_EQ(detail::crc32(reinterpret_cast<const std::uint8_t*>(s), 9), 0xCBF43926u);
+}
+
+}  // namespace
+}  // namespace magarray
