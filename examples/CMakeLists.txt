@@ -1,7 +1,11 @@
 add_executable(scenario_truth scenario_truth.cpp)
 target_link_libraries(scenario_truth PRIVATE magarray::magarray magarray_dev_options)
+add_executable(paper_table1 paper_table1.cpp)
+target_link_libraries(paper_table1 PRIVATE magarray::magarray magarray_dev_options)
 
 if(MAGARRAY_BUILD_TESTS)
   add_test(NAME example_scenario_truth COMMAND scenario_truth)
   set_tests_properties(example_scenario_truth PROPERTIES LABELS "example" TIMEOUT 120)
+  add_test(NAME example_paper_table1 COMMAND paper_table1 1 5)
+  set_tests_properties(example_paper_table1 PROPERTIES LABELS "example" TIMEOUT 300)
 endif()

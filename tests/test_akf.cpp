@@ -421,7 +421,7 @@ TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
   // A valid checksum over an impossible state: a non-positive diagonal of U, a NaN.
   {
     const std::size_t state_start = F::state_header_bytes + 19 * sizeof(S) + 7 + 8;
-    const std::size_t u00 = state_start + 8 * sizeof(S);  // after centre, scale, Λ, rss, ν, prior
+    const std::size_t u00 = state_start + 7 * sizeof(S);  // after centre, scale, Λ, ν, prior
     auto bad = good;
     const S neg = S(-1);
     std::memcpy(bad.data() + u00, &neg, sizeof(S));

@@ -31,7 +31,9 @@ enum class LambdaRecursion : std::uint8_t {
   /// the residual sum of squares of the (ridge) least-squares fit over its exact degrees
   /// of freedom (p̃₀ = P₀/Λ₀ the prior variance of P̃). A start-up innovation, dominated
   /// by the state's uncertainty (hP̃hᵀ ≫ 1), enters divided by 1 + hP̃hᵀ and adds ≈ 0 to
-  /// both sums: it neither inflates nor deflates Λ. E[Λ_k] is the true variance of v.
+  /// both sums: it neither inflates nor deflates Λ. On the paper's runs Λ ends within 1%
+  /// of the true variance of v. (On weakly exciting motion the early fit is nearly exact
+  /// and Λ reads low until the motion covers more directions; x̂ is not affected.)
   noise_variance = 0,
   /// Paper-exact eq. (21): Λ_k = Λ_{k−1} + (e_k² − Λ_{k−1})/k, used in eq. (22) with P as
   /// it is. Λ_1 = e_1² whatever Λ_0 is, Λ keeps the start-up innovations in its mean
@@ -98,20 +100,22 @@ class ByteReader {
 ///   P_k = P_{k−1} − K_k (h_k P_{k−1} h_kᵀ + Λ_k) K_kᵀ              (24)
 /// then x̂ → (R, b) by eqs. (25-27) and R → C̄⁻¹ by eqs. (28-29) (ellipsoid.hpp).
 ///
-/// Numerics (the paper gives none; a literal transcription diverges on a few percent
-/// of the paper's single-sensor runs):
+/// Numerics (the paper gives none; a literal transcription, x̂₀ = 0 and P₀ = 1e4·I in raw
+/// coordinates, ends invalid or with e_R > 10 on over a third of the paper's single-sensor
+/// runs, and with preconditioning alone its P turns indefinite in float):
 /// - Preconditioning. The filter runs on m' = (m̃ − c)/s, with c the first sample (or
 ///   Options::centre) and s = F (or Options::scale), so h' is O(1) instead of spanning
-///   raw⁰..raw⁴. The ellipsoid family is closed under this change: x = T x' + t exactly
+///   raw⁰..raw². The ellipsoid family is closed under this change: x = T x' + t exactly
 ///   (T, t depend on c and s only), so the raw x̂ and P are T x̂' + t and T P' Tᵀ, while
 ///   R, b come from x' directly (R is unchanged, b = c + s b').
 /// - Square-root information form. With a scalar measurement, eqs. (22-24) are the same
 ///   as P_k⁻¹ = P_{k−1}⁻¹ + h_kᵀh_k/Λ_k and P_k⁻¹x̂_k = P_{k−1}⁻¹x̂_{k−1} + h_kᵀy_k/Λ_k. The
 ///   filter keeps an upper-triangular U with UᵀU ∝ P⁻¹ and z = U x̂, and appends the row
-///   [h | y]/√Λ by Givens rotations: orthogonal, backward stable, and free of the
-///   subtraction of nearly equal numbers in (24). P = U⁻¹U⁻ᵀ is symmetric positive
-///   definite by construction in float as in double, whatever P₀. h P hᵀ = ‖U⁻ᵀhᵀ‖² and
-///   x̂ = U⁻¹z are triangular solves: O(9²) per sample.
+///   [h | y]/√Λ_k (eq. 21; [h | y] by default, where P = Λ P̃) by Givens rotations:
+///   orthogonal, backward stable, and free of the subtraction of nearly equal numbers in
+///   (24). P ∝ U⁻¹U⁻ᵀ is symmetric positive definite by construction in float as in
+///   double, whatever P₀. h P hᵀ ∝ ‖U⁻ᵀhᵀ‖² and x̂ = U⁻¹z are triangular solves: O(9²)
+///   per sample.
 /// - The forgetting factor λ_f (default 1: off, as in the paper) divides P by λ_f before
 ///   each update (U and z scaled by √λ_f): an exponential memory of about 1/(1 − λ_f)
 ///   samples, for a slowly varying hard iron.
@@ -212,17 +216,19 @@ class AdaptiveKalmanFilter {
       if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
       row_weight = S(1) / std::sqrt(s.lambda);
     } else {
+      // Λ = (residual sum of squares)/ν kept as a running mean, so that neither sum
+      // stops growing in float on long runs: Λ += (e²q − Λ dν)/ν.
       const S q = S(1) / (S(1) + hPh);
       const Vector9<S> Ph = s.U.template triangularView<Eigen::Upper>().solve(u);  // P̃ hᵀ
-      s.rss += e * e * q;
-      s.dof += S(1) - s.prior_info * Ph.squaredNorm() * q;
-      const S l = s.rss / s.dof;
-      s.lambda = l > opt_.lambda_floor ? l : opt_.lambda_floor;
+      const S dnu = S(1) - s.prior_info * Ph.squaredNorm() * q;
+      s.dof += dnu;
+      s.lambda += (e * e * q - s.lambda * dnu) / s.dof;
+      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
     }
     append_row(s, Vector9<S>(h.transpose() * row_weight), y * row_weight);  // (22-24)
     s.x = s.U.template triangularView<Eigen::Upper>().solve(s.z);
     if (!detail::all_finite(s.x) || !detail::all_finite(s.U.diagonal()) ||
-        !std::isfinite(s.lambda) || !std::isfinite(s.rss))
+        !std::isfinite(s.lambda))
       return Status::out_of_range;
     st_ = s;
     return Status::ok;
@@ -239,7 +245,8 @@ class AdaptiveKalmanFilter {
                                           opt_.field_norm);
   }
 
-  /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F).
+  /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F). Before the first
+  /// sample (which fixes the coordinates) x̂ and P hold no prior yet.
   Vector9<S> x() const { return to_raw(st_.x, st_.centre, st_.scale); }
   /// P in raw coordinates, T P' Tᵀ (symmetric).
   Matrix9<S> P() const {
@@ -321,7 +328,7 @@ class AdaptiveKalmanFilter {
   static constexpr std::size_t state_bytes =
       state_header_bytes +
       (7 + 3 + 9) * sizeof(S) + 1 + 1 + 1 + 4 +                  // options
-      8 + (3 + 1 + 1 + 1 + 1 + 1 + 45 + 9 + 9) * sizeof(S) +      // state
+      8 + (3 + 1 + 1 + 1 + 1 + 45 + 9 + 9) * sizeof(S) +          // state
       4;                                                         // CRC-32
 
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
@@ -347,7 +354,7 @@ class AdaptiveKalmanFilter {
     w.put(opt_.min_samples);
     w.put(st_.count);
     for (int i = 0; i < 3; ++i) w.put(st_.centre(i));
-    for (S v : {st_.scale, st_.lambda, st_.rss, st_.dof, st_.prior_info}) w.put(v);
+    for (S v : {st_.scale, st_.lambda, st_.dof, st_.prior_info}) w.put(v);
     for (int r = 0; r < 9; ++r)
       for (int c = r; c < 9; ++c) w.put(st_.U(r, c));
     for (int i = 0; i < 9; ++i) w.put(st_.z(i));
@@ -403,7 +410,6 @@ class AdaptiveKalmanFilter {
     for (int i = 0; i < 3; ++i) s.centre(i) = r.get<S>();
     s.scale = r.get<S>();
     s.lambda = r.get<S>();
-    s.rss = r.get<S>();
     s.dof = r.get<S>();
     s.prior_info = r.get<S>();
     s.U.setZero();
@@ -413,12 +419,10 @@ class AdaptiveKalmanFilter {
     for (int i = 0; i < 9; ++i) s.x(i) = r.get<S>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
     const bool finite = detail::all_finite(s.centre) && std::isfinite(s.scale) &&
-                        std::isfinite(s.lambda) && std::isfinite(s.rss) &&
-                        std::isfinite(s.dof) && std::isfinite(s.prior_info) &&
+                        std::isfinite(s.lambda) && std::isfinite(s.dof) && std::isfinite(s.prior_info) &&
                         detail::all_finite(s.U) && detail::all_finite(s.z) &&
                         detail::all_finite(s.x);
-    if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.rss >= S(0)) ||
-        !(s.dof > S(0)) || !(s.prior_info > S(0)) || !(s.U.diagonal().minCoeff() > S(0)))
+    if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) || !(s.prior_info > S(0)) || !(s.U.diagonal().minCoeff() > S(0)))
       return Status::corrupt_state;
     opt_ = o;
     opt_status_ = Status::ok;
@@ -466,7 +470,6 @@ class AdaptiveKalmanFilter {
     Vector3<S> centre = Vector3<S>::Zero();
     S scale = S(1);
     S lambda = S(1);
-    S rss = S(0);         ///< k₀Λ₀ + Σ e²/(1 + hP̃hᵀ) (noise_variance)
     S dof = S(1);         ///< k₀ + ν_k (noise_variance)
     S prior_info = S(1);  ///< 1/p̃₀, discounted by the forgetting factor
     Matrix9<S> U = Matrix9<S>::Identity();  ///< upper triangular, UᵀU = (P / p_scale())⁻¹
@@ -497,7 +500,6 @@ class AdaptiveKalmanFilter {
     s.U = Matrix9<S>::Identity() / std::sqrt(p0);
     s.z = s.U * s.x;
     s.prior_info = S(1) / p0;
-    s.rss = opt_.lambda_prior_weight * opt_.initial_lambda;
     s.dof = opt_.lambda_prior_weight;
   }
 
@@ -506,8 +508,7 @@ class AdaptiveKalmanFilter {
     const S r = std::sqrt(opt_.forgetting);
     s.U.template triangularView<Eigen::Upper>() *= r;
     s.z *= r;
-    s.rss *= opt_.forgetting;
-    s.dof *= opt_.forgetting;
+    s.dof *= opt_.forgetting;  // Λ, a ratio of discounted sums, is unchanged
     s.prior_info *= opt_.forgetting;
   }
 
