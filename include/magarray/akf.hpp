@@ -251,7 +251,7 @@ class AdaptiveKalmanFilter {
   /// P in raw coordinates, T P' Tᵀ (symmetric).
   Matrix9<S> P() const {
     const Matrix9<S> T = raw_jacobian(st_.centre, st_.scale);
-    return symmetrized(T * normalized_P() * T.transpose());
+    return symmetrized(sandwich(T, normalized_P()));
   }
   /// Λ in raw units (those of y², raw⁴): s⁴ Λ'.
   S lambda() const {
@@ -264,10 +264,12 @@ class AdaptiveKalmanFilter {
   /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
   const Vector9<S>& normalized_x() const { return st_.x; }
   Matrix9<S> normalized_P() const {
-    const Matrix9<S> Ui =
-        st_.U.template triangularView<Eigen::Upper>().solve(Matrix9<S>::Identity());
-    const Matrix9<S> Pn = Ui.template triangularView<Eigen::Upper>() * Ui.transpose();
-    return symmetrized(p_scale() * Pn);
+    // U⁻¹ column by column: Eigen's triangular solve with a matrix right-hand side pulls
+    // in blocked kernels that reference malloc (heap-free firmware could not link).
+    Matrix9<S> Ui;
+    for (int j = 0; j < 9; ++j)
+      Ui.col(j) = st_.U.template triangularView<Eigen::Upper>().solve(Vector9<S>(Vector9<S>::Unit(j)));
+    return symmetrized(p_scale() * Matrix9<S>(Ui.lazyProduct(Ui.transpose())));
   }
   S normalized_lambda() const { return st_.lambda; }
   /// Preconditioning centre c and scale s (set by the first sample).
@@ -280,7 +282,7 @@ class AdaptiveKalmanFilter {
     Eigen::Matrix<S, 3, 9> Jb;
     Matrix9<S> JR;
     if (!jacobians(Jb, JR)) return std::nullopt;
-    const Matrix3<S> C = Jb * normalized_P() * Jb.transpose();
+    const Matrix3<S> C = sandwich(Jb, normalized_P());
     return Matrix3<S>(S(0.5) * (C + C.transpose()));
   }
   /// Cov(vec R̂) (column-major vec; 9x9 of rank 6 since R is symmetric), delta method.
@@ -288,7 +290,7 @@ class AdaptiveKalmanFilter {
     Eigen::Matrix<S, 3, 9> Jb;
     Matrix9<S> JR;
     if (!jacobians(Jb, JR)) return std::nullopt;
-    return symmetrized(JR * normalized_P() * JR.transpose());
+    return symmetrized(sandwich(JR, normalized_P()));
   }
   /// ∂b/∂x' (raw units) and ∂vec R/∂x' at x̂' (normalized coordinates), for the delta
   /// method; false when calibration() is empty.
@@ -529,6 +531,14 @@ class AdaptiveKalmanFilter {
       s.z(j) = c * t + sn * beta;
       beta = c * beta - sn * t;
     }
+  }
+
+  /// J P Jᵀ with coefficient-wise products: at these sizes Eigen's operator* dispatches to
+  /// its GEMM kernel, which references malloc.
+  template <int Rows>
+  static Eigen::Matrix<S, Rows, Rows> sandwich(const Eigen::Matrix<S, Rows, 9>& J, const Matrix9<S>& P) {
+    const Eigen::Matrix<S, Rows, 9> JP = J.lazyProduct(P);
+    return JP.lazyProduct(J.transpose());
   }
 
   static Matrix9<S> symmetrized(const Matrix9<S>& M) {
