@@ -20,6 +20,9 @@ magarray_add_test(NAME test_ellipsoid SOURCES test_ellipsoid.cpp)
 magarray_add_test(NAME test_array_model SOURCES test_array_model.cpp)
 magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
 magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)
+magarray_add_test(NAME test_consistent SOURCES test_consistent.cpp)
+magarray_add_test(NAME test_consistent_mc SOURCES test_consistent_mc.cpp LABELS long)
+magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LABELS long)
 
 # --- Static size checks: each case must fail to compile, the control must build.
 foreach(case 0 1 2 3 4 5)

@@ -1,0 +1,705 @@
+// The consistent streaming ellipsoid fit: adjusted least squares of the 9-parameter model (DESIGN.md §4.2).
+#pragma once
+
+#include <magarray/config.hpp>
+#include <magarray/ellipsoid.hpp>
+#include <magarray/status.hpp>
+#include <magarray/types.hpp>
+
+#include <Eigen/Core>
+#include <Eigen/Eigenvalues>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <optional>
+#include <type_traits>
+
+namespace magarray {
+
+namespace detail {
+
+/// The 35 monomials u_x^a u_y^b u_z^c of degree a+b+c ≤ 4, in graded lexicographic
+/// order (1; x, y, z; xx, xy, xz, yy, yz, zz; xxx, ...; ...; zzzz).
+inline constexpr int kMonomials = 35;
+
+/// Position of u_x^a u_y^b u_z^c in that order.
+constexpr int monomial_index(int a, int b, int c) {
+  const int d = a + b + c;
+  return d * (d + 1) * (d + 2) / 6 + (d - a) * (d - a + 1) / 2 + (d - a - b);
+}
+
+struct MonomialExponents {
+  std::array<std::array<int, 3>, kMonomials> e{};
+};
+
+constexpr MonomialExponents make_monomial_exponents() {
+  MonomialExponents t{};
+  for (int d = 0; d <= 4; ++d)
+    for (int a = d; a >= 0; --a)
+      for (int b = d - a; b >= 0; --b) {
+        const int c = d - a - b;
+        const int i = monomial_index(a, b, c);
+        t.e[static_cast<std::size_t>(i)][0] = a;
+        t.e[static_cast<std::size_t>(i)][1] = b;
+        t.e[static_cast<std::size_t>(i)][2] = c;
+      }
+  return t;
+}
+inline constexpr MonomialExponents kMonomialExponents = make_monomial_exponents();
+
+constexpr int binomial(int n, int k) {
+  int r = 1;
+  for (int i = 1; i <= k; ++i) r = r * (n - k + i) / i;
+  return r;
+}
+
+/// Coefficient of u^k in the probabilists' Hermite polynomial He_n for noise
+/// variance t, with the power of t factored out: He_n(u) = Σ_k coef(n,k) t^((n−k)/2) u^k.
+/// E[He_n(μ + e)] = μ^n for e ~ N(0, t): x² → x² − t, x³ → x³ − 3tx, x⁴ → x⁴ − 6tx² + 3t².
+constexpr int hermite_coefficient(int n, int k) {
+  if (k > n || (n - k) % 2 != 0) return 0;
+  constexpr int table[5][5] = {{1, 0, 0, 0, 0},
+                               {0, 1, 0, 0, 0},
+                               {-1, 0, 1, 0, 0},
+                               {0, -3, 0, 1, 0},
+                               {3, 0, -6, 0, 1}};
+  return table[n][k];
+}
+
+/// The 10 components of z = [x², h] with h the regressor of eq. (16):
+/// z = [x², y², z², −2x, −2y, −2z, 2xy, 2xz, 2yz, 1]; z·[1; x] = x² + h x = h x − y.
+inline constexpr int kZExponent[10][3] = {{2, 0, 0}, {0, 2, 0}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0},
+                                          {0, 0, 1}, {1, 1, 0}, {1, 0, 1}, {0, 1, 1}, {0, 0, 0}};
+inline constexpr int kZCoefficient[10] = {1, 1, 1, -2, -2, -2, 2, 2, 2, 1};
+
+}  // namespace detail
+
+/// Options of ConsistentEstimator<S, T> (independent of the solve scalar T).
+template <class S>
+struct ConsistentOptions {
+  /// F, the field magnitude in raw units. Required (> 0): R and F² trade freely, so
+  /// with F unknown pass any F and use Calibration::with_unit_determinant().
+  S field_norm = S(0);
+  /// σ², per-axis noise variance of the samples fed, raw units². Empty: estimated
+  /// from the data. 0: plain batch LS of eq. (16) (the biased baseline).
+  std::optional<S> noise_variance;
+  /// Fewest samples for a fit (never fewer than 10: 9 unknowns, plus one for σ²).
+  std::uint64_t min_samples = 10;
+
+  /// Options of the plain least-squares baseline of eq. (16): σ² forced to 0.
+  static ConsistentOptions least_squares(S field_norm) {
+    ConsistentOptions o;
+    o.field_norm = field_norm;
+    o.noise_variance = S(0);
+    return o;
+  }
+};
+
+/// Everything one ConsistentEstimator fit produces. Covariances are first order in σ (homoscedastic
+/// algebraic residual, σ² taken as exact): Cov(x̂) ≈ (ē²/n) Ψ̄_hh(σ²)⁻¹ with ē² the
+/// mean squared algebraic residual, mapped to b and R by the Jacobian of eqs. (25-27).
+template <class S>
+struct ConsistentSolution {
+  Calibration<S> calibration;  ///< R, b, C̄⁻¹, F
+  S noise_variance = S(0);     ///< σ² used (given, 0 for LS, or estimated), raw units²
+  Matrix3<S> covariance_b;     ///< Cov(b̂), raw units²
+  Matrix9<S> covariance_R;     ///< Cov(vec R̂), vec column-major (R dimensionless for F in raw units)
+  S residual_rms = S(0);       ///< RMS over the samples of residual(m̃) (dimensionless)
+  S condition = S(0);          ///< condition number of the equilibrated 9x9 normal matrix
+  std::uint64_t samples = 0;
+
+  /// Normalized algebraic residual of one sample under this estimate:
+  /// e = ((m̃ − b)ᵀ R (m̃ − b) − F²) / F² ≈ 2 (‖C̄⁻¹(m̃ − b)‖ − F) / F. It is the residual
+  /// h x − y of eq. (16) times r11/F².
+  S residual(const Vector3<S>& m) const {
+    const Vector3<S> d = m - calibration.b;
+    const S F2 = calibration.field_norm * calibration.field_norm;
+    return (d.dot(calibration.R * d) - F2) / F2;
+  }
+  /// First-order standard deviation of residual(m̃) due to the noise alone,
+  /// 2 σ ‖R (m̃ − b)‖ / F²; residual / residual_std is ~N(0, 1) for inliers.
+  S residual_std(const Vector3<S>& m) const {
+    const S F2 = calibration.field_norm * calibration.field_norm;
+    return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() / F2;
+  }
+};
+
+/// The accumulated state of a ConsistentEstimator: sums Σ u^α of u = (m̃ − centre)·inv_scale,
+/// α in the graded lexicographic order of detail::monomial_index (index 0 is the count).
+template <class S>
+struct ConsistentMoments {
+  std::uint64_t count = 0;
+  Vector3<S> centre = Vector3<S>::Zero();
+  S scale = S(1);      ///< the frame's scale, ≈ 1/inv_scale
+  S inv_scale = S(1);  ///< the exact multiplier add() applies: u = (m̃ − centre)·inv_scale
+  Eigen::Array<S, 35, 1> sums = Eigen::Array<S, 35, 1>::Zero();
+};
+
+/// Consistent (bias-free) streaming fit of the ellipsoid model y = h x + v of eq. (16)
+/// by adjusted least squares (Markovsky, Kukush & Van Huffel 2004), DESIGN.md §4.2.
+///
+/// Model: m̃ = m + η, η ~ N(0, σ² I), (m − b)ᵀ R (m − b) = F². Plain LS solves
+/// Σ hᵀh x = Σ hᵀy; both sides hold monomials of the noisy m̃ of degree ≤ 4, so their
+/// expectation carries terms in σ² and the fit a bias ∝ σ² that more samples never
+/// remove. Here every monomial is replaced by its unbiased Hermite counterpart
+/// (x² → x² − σ², x³ → x³ − 3σ²x, x⁴ → x⁴ − 6σ²x² + 3σ⁴, products of axes multiply),
+/// giving the corrected moment matrix Ψ(σ²) of z = [x², h]; the estimate solves the
+/// corrected 9x9 normal equations Ψ_hh(σ²) x = −Ψ_h,x²(σ²). With σ² = 0 this is plain
+/// batch LS of eq. (16). When σ² is not given it is estimated as the smallest
+/// positive root of λ_min(Ψ(σ²)) = 0 (the corrected moments of noise-free points on
+/// a quadric are singular).
+///
+/// State: the 35 sums Σ u^α, |α| ≤ 4, of the preconditioned samples u = (m̃ − c)/s.
+/// The frame (c, s) follows the data (the samples' mean and RMS spread, re-fitted when
+/// the count reaches a power of two and the frame is off by more than 1/8 of the spread);
+/// every change of frame transforms the sums exactly (binomial expansion). Summation is
+/// cascaded: 8 samples are summed plainly into a block, then the block is folded into
+/// the total with an error-free transformation (Knuth's TwoSum), so the total carries its
+/// own rounding error: it stays accurate to about ε over any number of samples, and
+/// its hi + lo pair holds more than S's precision (which a wider solve scalar T uses).
+///
+/// Units: samples, b and σ in raw units; σ² is the per-axis noise variance of the
+/// samples actually fed (σ²/N for the average of N equal sensors). Not internally
+/// synchronized.
+template <class S, class T = S>
+class ConsistentEstimator {
+  static_assert(std::is_same_v<S, float> || std::is_same_v<S, double>,
+                "ConsistentEstimator<S> supports S = float or double");
+  static_assert((std::is_same_v<T, float> || std::is_same_v<T, double>) && sizeof(T) >= sizeof(S),
+                "the solve scalar T must be float or double and at least as precise as S");
+
+ public:
+  using Scalar = S;       ///< samples, sums and results
+  using SolveScalar = T;  ///< the O(1) solve in solve()/calibration()/noise_variance()
+  using Sums = Eigen::Array<S, 36, 1>;  ///< 35 monomial sums, padded to 36 for SIMD
+  using Options = ConsistentOptions<S>;
+  using Solution = ConsistentSolution<S>;
+  using Moments = ConsistentMoments<S>;
+
+  /// Samples summed plainly before being folded into the compensated total.
+  static constexpr std::uint32_t block_size = 8;
+  static_assert((block_size & (block_size - 1)) == 0 && block_size <= 16,
+                "every power of two from 16 on must end a block (the frame refit flushes there)");
+  /// Fewest samples accepted for a fit: 9 unknowns, plus one for σ².
+  static constexpr std::uint64_t minimum_samples = 10;
+
+
+
+
+  ConsistentEstimator() : ConsistentEstimator(Options{}) {}
+  explicit ConsistentEstimator(const Options& options) : options_(options) { reset(); }
+
+  const Options& options() const { return options_; }
+  /// Number of samples accepted since construction or reset().
+  std::uint64_t count() const { return n_; }
+  /// Current internal frame (diagnostics): samples enter as u = (m̃ − centre)/scale.
+  const Vector3<S>& centre() const { return centre_; }
+  S scale() const { return scale_; }
+
+  /// Forget every sample (options are kept).
+  void reset() {
+    block_.setZero();
+    hi_.setZero();
+    lo_.setZero();
+    centre_.setZero();
+    scale_ = S(1);
+    inv_scale_ = S(1);
+    n_ = 0;
+    block_n_ = 0;
+  }
+
+  /// Accumulate one sample: 35 monomials added to the block sums. Refused, state
+  /// unchanged: non_finite_sample (NaN/Inf), out_of_range (a finite sample whose
+  /// offset from the frame centre overflows S).
+  Status add(const Vector3<S>& m) {
+    if (n_ == 0) return add_first(m);
+    const Vector3<S> u = (m - centre_) * inv_scale_;
+    // One test catches NaN, Inf and far samples alike; they take the slow path.
+    const S L = max_coordinate();
+    if (!(std::abs(u(0)) <= L && std::abs(u(1)) <= L && std::abs(u(2)) <= L)) return add_far(m, u);
+    accumulate(u);
+    ++n_;
+    if (++block_n_ == block_size) end_block();
+    return Status::ok;
+  }
+
+  /// Add the samples of another estimator (its options are ignored). The sums of both
+  /// are transformed exactly into a common frame (the pooled mean and spread) and added,
+  /// so a merge equals one pass over both streams up to rounding. Status::out_of_range
+  /// (state unchanged) if the frames are so far apart that the transformed sums overflow.
+  Status merge(const ConsistentEstimator& other) {
+    if (other.n_ == 0) return Status::ok;
+    if (n_ == 0) {
+      block_ = other.block_;
+      hi_ = other.hi_;
+      lo_ = other.lo_;
+      centre_ = other.centre_;
+      scale_ = other.scale_;
+      inv_scale_ = other.inv_scale_;
+      n_ = other.n_;
+      block_n_ = other.block_n_;
+      return Status::ok;
+    }
+    Sums ahi, alo, bhi, blo;
+    folded(ahi, alo);
+    other.folded(bhi, blo);
+    // Pooled mean and spread in raw units, from each side's first and second moments.
+    const S na = static_cast<S>(n_), nb = static_cast<S>(other.n_);
+    const Vector3<S> ma = centre_ + scale_ * first_moments(ahi + alo) / na;
+    const Vector3<S> mb = other.centre_ + other.scale_ * first_moments(bhi + blo) / nb;
+    const Vector3<S> mean = (na * ma + nb * mb) / (na + nb);
+    const S va = spread_squared(ahi + alo, na) * scale_ * scale_ + (ma - mean).squaredNorm();
+    const S vb = spread_squared(bhi + blo, nb) * other.scale_ * other.scale_ +
+                 (mb - mean).squaredNorm();
+    S s = std::sqrt((na * va + nb * vb) / (na + nb));
+    if (!(std::isfinite(s) && s > S(0))) s = scale_;
+    const Vector3<S> c = mean;
+    const S inv = S(1) / s;
+    transform_total(ahi, alo, centre_, inv_scale_, c, inv);
+    transform_total(bhi, blo, other.centre_, other.inv_scale_, c, inv);
+    if (!(ahi.allFinite() && alo.allFinite() && bhi.allFinite() && blo.allFinite()))
+      return Status::out_of_range;
+    two_sum_into(ahi, alo, bhi);
+    alo += blo;
+    hi_ = ahi;
+    lo_ = alo;
+    block_.setZero();
+    block_n_ = 0;
+    centre_ = c;
+    scale_ = s;
+    inv_scale_ = inv;
+    n_ += other.n_;
+    return Status::ok;
+  }
+
+  /// The accumulated sums in the current frame (partial block included).
+  Moments moments() const {
+    Sums hi, lo;
+    folded(hi, lo);
+    Moments m;
+    m.count = n_;
+    m.centre = centre_;
+    m.scale = scale_;
+    m.inv_scale = inv_scale_;
+    m.sums = (hi + lo).template head<35>();
+    return m;
+  }
+
+  /// The fit, or why there is none: invalid_field_norm (F not positive finite),
+  /// invalid_argument (σ² given negative or not finite), too_few_samples,
+  /// singular (the normal matrix is numerically singular: too little excitation),
+  /// not_positive_definite (the corrected matrix, or the ellipsoid found, is not
+  /// positive definite), not_converged (the σ² root search failed).
+  /// `out` is written only on Status::ok.
+  Status solve(Solution& out) const {
+    Problem p;
+    Status st = prepare(p);
+    if (st != Status::ok) return st;
+    T t = T(0);
+    st = noise_variance_frame(p, t);
+    if (st != Status::ok) return st;
+    return fit(p, t, out);
+  }
+
+  /// The calibration, empty until the data determine it (see solve() for the reasons).
+  std::optional<Calibration<S>> calibration() const {
+    Solution s;
+    if (solve(s) != Status::ok) return std::nullopt;
+    return s.calibration;
+  }
+
+  /// σ² (raw units²): the given value, or the estimate from the data.
+  /// Status as for solve() (too_few_samples, singular, not_converged, invalid_argument).
+  Status noise_variance(S& out) const {
+    Problem p;
+    Status st = prepare(p);
+    if (st == Status::invalid_field_norm) st = prepare_moments(p);  // σ² needs no F
+    if (st != Status::ok) return st;
+    if (options_.noise_variance) {
+      out = *options_.noise_variance;
+      return Status::ok;
+    }
+    T t = T(0);
+    st = noise_variance_frame(p, t);
+    if (st != Status::ok) return st;
+    out = static_cast<S>(t / (T(inv_scale_) * T(inv_scale_)));
+    return Status::ok;
+  }
+  std::optional<S> noise_variance() const {
+    S v;
+    if (noise_variance(v) != Status::ok) return std::nullopt;
+    return v;
+  }
+
+ private:
+  /// Largest |u| accepted into the sums before the scale is widened: u⁴ ≤ 2^64 leaves
+  /// float 2^64 samples of headroom below its overflow.
+  static constexpr S max_coordinate() { return S(65536); }
+
+  /// The corrected moments as a matrix polynomial Ψ(t) = P0 + t P1 + t² P2 in the frame's
+  /// noise variance t = σ²/s², equilibrated by D = diag(Ψ(0))^-1/2 (Ψ and DΨD have the
+  /// same inertia, so the σ² root is unchanged).
+  using Matrix10T = Eigen::Matrix<T, 10, 10>;
+  using Vector10T = Eigen::Matrix<T, 10, 1>;
+  using Matrix9T = Matrix9<T>;
+  using Vector9T = Vector9<T>;
+  struct Problem {
+    Matrix10T P0, P1, P2;  // equilibrated
+    Vector10T D;           // equilibration
+    Matrix10T raw0;        // Ψ̄(0) unequilibrated (mean moments), for the residual
+    T t_max = T(0);        // λ_min(Ψ(t_max)) ≤ 0: a zero on the diagonal
+  };
+
+  /// The first sample opens the frame: centre at the sample, scale its magnitude (refitted
+  /// to the data's mean and spread from the 16th sample on).
+  Status add_first(const Vector3<S>& m) {
+    if (!detail::all_finite(m)) return Status::non_finite_sample;
+    centre_ = m;
+    const S a = m.cwiseAbs().maxCoeff();
+    scale_ = (a >= std::numeric_limits<S>::min() && std::isfinite(S(1) / a)) ? a : S(1);
+    inv_scale_ = S(1) / scale_;
+    accumulate(Vector3<S>::Zero());
+    ++n_;
+    ++block_n_;
+    return Status::ok;
+  }
+
+  /// A sample with a non-finite or large frame coordinate.
+  Status add_far(const Vector3<S>& m, const Vector3<S>& u) {
+    if (!detail::all_finite(m)) return Status::non_finite_sample;
+    if (!detail::all_finite(u)) return Status::out_of_range;
+    // Far outside the frame: widen the scale first so that u⁴ cannot overflow.
+    flush();
+    reframe(centre_, scale_ * u.cwiseAbs().maxCoeff());
+    accumulate((m - centre_) * inv_scale_);
+    ++n_;
+    if (++block_n_ == block_size) end_block();
+    return Status::ok;
+  }
+
+  /// A full block: fold it into the total; at powers of two (a multiple of the block size
+  /// from 16 on) refit the frame.
+  void end_block() {
+    flush();
+    if (n_ >= 16 && (n_ & (n_ - 1)) == 0) refit_frame();
+  }
+
+  void accumulate(const Vector3<S>& u) {
+    const S x = u(0), y = u(1), z = u(2);
+    const S xx = x * x, xy = x * y, xz = x * z, yy = y * y, yz = y * z, zz = z * z;
+    Sums p;
+    p << S(1), x, y, z, xx, xy, xz, yy, yz, zz,                                     //
+        xx * x, xx * y, xx * z, x * yy, x * yz, x * zz, yy * y, yy * z, y * zz, zz * z,  //
+        xx * xx, xx * xy, xx * xz, xx * yy, xx * yz, xx * zz, xy * yy, xy * yz, xy * zz, xz * zz,
+        yy * yy, yy * yz, yy * zz, yz * zz, zz * zz, S(0);
+    block_ += p;
+  }
+
+  /// hi += b exactly as hi + lo (TwoSum, branch-free, elementwise).
+  static void two_sum_into(Sums& hi, Sums& lo, const Sums& b) {
+    const Sums s = hi + b;
+    const Sums bb = s - hi;
+    lo += (hi - (s - bb)) + (b - bb);
+    hi = s;
+  }
+
+  void flush() {
+    if (block_n_ == 0) return;
+    two_sum_into(hi_, lo_, block_);
+    block_.setZero();
+    block_n_ = 0;
+  }
+
+  /// The total as (hi, lo) with the partial block folded in, without changing state.
+  void folded(Sums& hi, Sums& lo) const {
+    hi = hi_;
+    lo = lo_;
+    if (block_n_ != 0) two_sum_into(hi, lo, block_);
+  }
+
+  static Vector3<S> first_moments(const Sums& s) { return Vector3<S>(s(1), s(2), s(3)); }
+  /// E|u − ū|² from sums (the squared RMS distance from the mean, frame units).
+  static S spread_squared(const Sums& s, S n) {
+    const Vector3<S> mean = first_moments(s) / n;
+    const S e2 = (s(detail::monomial_index(2, 0, 0)) + s(detail::monomial_index(0, 2, 0)) +
+                  s(detail::monomial_index(0, 0, 2))) /
+                 n;
+    return e2 - mean.squaredNorm();
+  }
+
+  /// Sums in the frame u' = (u − d)/k from sums in the frame u (exact in exact arithmetic):
+  /// Σ u'^α = k^−|α| Σ_{β≤α} Π_i C(α_i, β_i) (−d_i)^(α_i−β_i) Σ u^β.
+  template <class U>
+  static Eigen::Array<U, 36, 1> transform(const Eigen::Array<U, 36, 1>& s, const Vector3<U>& d, U k) {
+    std::array<std::array<U, 5>, 3> pw{};  // (−d_i)^j
+    for (std::size_t i = 0; i < 3; ++i) {
+      pw[i][0] = U(1);
+      for (std::size_t j = 1; j <= 4; ++j) pw[i][j] = pw[i][j - 1] * -d(static_cast<int>(i));
+    }
+    const U ik = U(1) / k;
+    const U ikp[5] = {U(1), ik, ik * ik, ik * ik * ik, ik * ik * ik * ik};
+    Eigen::Array<U, 36, 1> out = Eigen::Array<U, 36, 1>::Zero();
+    for (int m = 0; m < detail::kMonomials; ++m) {
+      const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
+      U acc = U(0);
+      for (int i = 0; i <= e[0]; ++i)
+        for (int j = 0; j <= e[1]; ++j)
+          for (int l = 0; l <= e[2]; ++l) {
+            const U coef = static_cast<U>(detail::binomial(e[0], i) * detail::binomial(e[1], j) *
+                                          detail::binomial(e[2], l)) *
+                           pw[0][static_cast<std::size_t>(e[0] - i)] *
+                           pw[1][static_cast<std::size_t>(e[1] - j)] *
+                           pw[2][static_cast<std::size_t>(e[2] - l)];
+            acc += coef * s(detail::monomial_index(i, j, l));
+          }
+      out(m) = acc * ikp[e[0] + e[1] + e[2]];
+    }
+    return out;
+  }
+
+  /// A compensated total (hi, lo) of sums in the frame (c0, 1/inv0) moved to the frame
+  /// (c1, 1/inv1). The frames are taken as add() applies them: u = (m̃ − c)·inv. When T is
+  /// wider than S the transform runs on hi + lo in T and is split back, keeping the
+  /// total's extra precision; otherwise hi and lo are transformed separately.
+  static void transform_total(Sums& hi, Sums& lo, const Vector3<S>& c0, S inv0,
+                              const Vector3<S>& c1, S inv1) {
+    const Vector3<T> d = (c1.template cast<T>() - c0.template cast<T>()) * T(inv0);
+    const T k = T(inv0) / T(inv1);
+    if constexpr (sizeof(T) > sizeof(S)) {
+      const Eigen::Array<T, 36, 1> r =
+          transform<T>(hi.template cast<T>() + lo.template cast<T>(), d, k);
+      hi = r.template cast<S>();
+      lo = (r - hi.template cast<T>()).template cast<S>();
+    } else {
+      hi = transform<S>(hi, d, k);
+      lo = transform<S>(lo, d, k);
+    }
+  }
+
+  /// Move the frame to (c, s), transforming the (flushed) sums exactly.
+  void reframe(const Vector3<S>& c, S s) {
+    const S inv = S(1) / s;
+    transform_total(hi_, lo_, centre_, inv_scale_, c, inv);
+    centre_ = c;
+    scale_ = s;
+    inv_scale_ = inv;
+  }
+
+  /// At powers of two: move the frame to the samples' mean and RMS spread when it is off
+  /// by more than 1/8 of the spread (either way), so u stays O(1) and sums do not cancel.
+  void refit_frame() {
+    flush();
+    const S n = static_cast<S>(n_);
+    const Vector3<S> mean = first_moments(hi_ + lo_) / n;
+    const S v = spread_squared(hi_ + lo_, n);
+    if (!(std::isfinite(v) && v > S(0))) return;
+    const S k = std::sqrt(v);
+    if (!(k >= std::numeric_limits<S>::min())) return;
+    if (mean.cwiseAbs().maxCoeff() <= S(0.125) * k && k >= S(0.8) && k <= S(1.25)) return;
+    reframe(centre_ + scale_ * mean, scale_ * k);
+  }
+
+  Status check_options() const {
+    if (options_.noise_variance &&
+        !(std::isfinite(*options_.noise_variance) && *options_.noise_variance >= S(0)))
+      return Status::invalid_argument;
+    return Status::ok;
+  }
+
+  Status prepare(Problem& p) const {
+    if (!(std::isfinite(options_.field_norm) && options_.field_norm > S(0)))
+      return Status::invalid_field_norm;
+    return prepare_moments(p);
+  }
+
+  Status prepare_moments(Problem& p) const {
+    const Status st = check_options();
+    if (st != Status::ok) return st;
+    if (n_ < std::max(options_.min_samples, minimum_samples)) return Status::too_few_samples;
+    Sums hi, lo;
+    folded(hi, lo);
+    // Mean moments in the frame; hi + lo is rounded only in T.
+    const Eigen::Array<T, 36, 1> mu =
+        (hi.template cast<T>() + lo.template cast<T>()) / static_cast<T>(n_);
+    // Hermite-corrected mean moments as a polynomial in t: M0 + t M1 + t² M2.
+    std::array<T, detail::kMonomials> M[3];
+    for (int m = 0; m < detail::kMonomials; ++m) {
+      const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
+      T acc[3] = {T(0), T(0), T(0)};
+      for (int i = 0; i <= e[0]; ++i)
+        for (int j = 0; j <= e[1]; ++j)
+          for (int l = 0; l <= e[2]; ++l) {
+            const int c = detail::hermite_coefficient(e[0], i) *
+                          detail::hermite_coefficient(e[1], j) *
+                          detail::hermite_coefficient(e[2], l);
+            if (c == 0) continue;
+            const int power = (e[0] + e[1] + e[2] - i - j - l) / 2;
+            acc[power] += static_cast<T>(c) * mu(detail::monomial_index(i, j, l));
+          }
+      for (int q = 0; q < 3; ++q)
+        M[q][static_cast<std::size_t>(m)] = acc[q];
+    }
+    Matrix10T Q[3];
+    for (int q = 0; q < 3; ++q)
+      for (int i = 0; i < 10; ++i)
+        for (int j = 0; j < 10; ++j) {
+          const int a = detail::kZExponent[i][0] + detail::kZExponent[j][0];
+          const int b = detail::kZExponent[i][1] + detail::kZExponent[j][1];
+          const int c = detail::kZExponent[i][2] + detail::kZExponent[j][2];
+          Q[q](i, j) = static_cast<T>(detail::kZCoefficient[i] * detail::kZCoefficient[j]) *
+                       M[q][static_cast<std::size_t>(detail::monomial_index(a, b, c))];
+        }
+    p.raw0 = Q[0];
+    const Vector10T diag = Q[0].diagonal();
+    if (!(diag.allFinite() && diag.minCoeff() > T(0))) return Status::singular;
+    p.D = diag.cwiseSqrt().cwiseInverse();
+    p.P0 = p.D.asDiagonal() * Q[0] * p.D.asDiagonal();
+    p.P1 = p.D.asDiagonal() * Q[1] * p.D.asDiagonal();
+    p.P2 = p.D.asDiagonal() * Q[2] * p.D.asDiagonal();
+    // At t = E[u_i²] the diagonal entry 4(E[u_i²] − t) of the −2u_i column vanishes.
+    p.t_max = std::min({mu(detail::monomial_index(2, 0, 0)), mu(detail::monomial_index(0, 2, 0)),
+                        mu(detail::monomial_index(0, 0, 2))});
+    return Status::ok;
+  }
+
+  /// λ_min(Ψ(t)) (equilibrated) and its derivative vᵀ Ψ'(t) v (Hellmann-Feynman).
+  static void lambda_min(const Problem& p, T t, T& f, T& df) {
+    const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
+    const Eigen::SelfAdjointEigenSolver<Matrix10T> es(P);
+    f = es.eigenvalues()(0);
+    const Vector10T v = es.eigenvectors().col(0);
+    df = v.dot((p.P1 + (T(2) * t) * p.P2) * v);
+  }
+
+  /// σ²/s² of the frame: given, or the smallest positive root of f(t) = λ_min(Ψ(t)).
+  /// Root search: bracketed Newton on [0, t_max] (f(0) > 0 for noisy data, f(t_max) ≤ 0).
+  /// Ψ(t) ≈ Ψ0 − t Ψ1 is a linear pencil up to O(t²), so f is concave near its first root:
+  /// the first Newton step from 0 lands right of it and Newton then descends to it
+  /// monotonically. A step leaving the bracket, or a non-negative slope, bisects instead
+  /// (geometrically, as t may lie many decades below t_max). f(0) at the eigenvalue
+  /// noise level of T means data on a quadric to working precision: σ² = 0.
+  Status noise_variance_frame(const Problem& p, T& t_out) const {
+    if (options_.noise_variance) {
+      t_out = static_cast<T>(*options_.noise_variance) * (T(inv_scale_) * T(inv_scale_));
+      return std::isfinite(t_out) ? Status::ok : Status::invalid_argument;
+    }
+    const T eps = std::numeric_limits<T>::epsilon();
+    const T ftol = T(32) * eps;  // eigenvalue noise level of a unit-diagonal 10x10
+    T f, df;
+    lambda_min(p, T(0), f, df);
+    if (!std::isfinite(f)) return Status::singular;
+    if (f <= ftol) {
+      t_out = T(0);
+      return Status::ok;
+    }
+    if (!(p.t_max > T(0))) return Status::singular;
+    T lo = T(0), hi = p.t_max, t = T(0);
+    for (int iter = 0; iter < 100; ++iter) {
+      T tn = (df < T(0)) ? t - f / df : std::numeric_limits<T>::quiet_NaN();
+      if (!(tn > lo && tn < hi)) tn = lo > T(0) ? std::sqrt(lo * hi) : hi * T(0.0625);
+      const T step = std::abs(tn - t);
+      t = tn;
+      lambda_min(p, t, f, df);
+      if (!std::isfinite(f)) return Status::not_converged;
+      if (f > T(0))
+        lo = t;
+      else
+        hi = t;
+      if (std::abs(f) <= ftol || step <= T(16) * eps * t || hi - lo <= T(16) * eps * hi) {
+        t_out = t;
+        return Status::ok;
+      }
+    }
+    return Status::not_converged;
+  }
+
+  Status fit(const Problem& p, T t, Solution& out) const {
+    const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
+    const Matrix9T H = P.template bottomRightCorner<9, 9>();
+    const Vector9T g = -P.template block<9, 1>(1, 0);
+    const Eigen::SelfAdjointEigenSolver<Matrix9T> es(H);
+    if (es.info() != Eigen::Success) return Status::singular;
+    const Vector9T lam = es.eigenvalues();
+    const T lmax = lam(8);
+    if (!(lmax > T(0)) || !std::isfinite(lmax)) return Status::singular;
+    const T tol = T(100) * std::numeric_limits<T>::epsilon() * lmax;
+    if (lam(0) < -tol) return Status::not_positive_definite;  // only a corrected matrix can be
+    if (lam(0) <= tol) return Status::singular;
+    const Matrix9T& V = es.eigenvectors();
+    const Vector9T w = V * (V.transpose() * g).cwiseQuotient(lam);
+    const Vector9T Dh = p.D.template tail<9>();
+    // P = DΨD, so H w = g gives Ψ_hh (D_h w) = −Ψ_h0 D_0.
+    const Vector9T x = Dh.cwiseProduct(w) / p.D(0);  // parameters in the frame
+    const T s = T(1) / T(inv_scale_);  // the scale add() applies
+    const T Fu = T(options_.field_norm) / s;
+    Ellipsoid<T> e;
+    const Status st = ellipsoid_from_parameters(x, Fu, e);
+    if (st != Status::ok) return st;
+    const Vector3<T> b = centre_.template cast<T>() + s * e.b;
+    const auto cal = Calibration<S>::from_ellipsoid(e.R.template cast<S>(), b.template cast<S>(),
+                                                    options_.field_norm);
+    if (!cal) return Status::not_positive_definite;
+
+    // First-order covariance of x, then of b and vec R by the Jacobian of eqs. (25-27).
+    Vector10T z;
+    z(0) = T(1);
+    z.template tail<9>() = x;
+    const T e2 = std::max(T(0), z.dot(p.raw0 * z));  // mean squared algebraic residual
+    const Matrix9T Hinv = V * lam.cwiseInverse().asDiagonal() * V.transpose();
+    // Ψ̄_hh⁻¹ = D_h H⁻¹ D_h.
+    Matrix9T cov_x = (e2 / static_cast<T>(n_)) * (Dh.asDiagonal() * Hinv * Dh.asDiagonal());
+    cov_x = T(0.5) * (cov_x + cov_x.transpose());
+    const Matrix3<T> A = shape_from_parameters(x);
+    const Eigen::LLT<Matrix3<T>> llt(A);
+    const Vector3<T>& bu = e.b;
+    const T d0 = bu.dot(A * bu) - x(8);  // F_u² / r11
+    const T r11 = Fu * Fu / d0;
+    Eigen::Matrix<T, 3, 9> Jb;
+    Matrix9T JR;
+    for (int i = 0; i < 9; ++i) {
+      Matrix3<T> dA = Matrix3<T>::Zero();
+      Vector3<T> dg = Vector3<T>::Zero();
+      T dx9 = T(0);
+      switch (i) {
+        case 0: dA(1, 1) = T(1); break;
+        case 1: dA(2, 2) = T(1); break;
+        case 2: case 3: case 4: dg(i - 2) = T(1); break;
+        case 5: dA(0, 1) = dA(1, 0) = T(1); break;
+        case 6: dA(0, 2) = dA(2, 0) = T(1); break;
+        case 7: dA(1, 2) = dA(2, 1) = T(1); break;
+        default: dx9 = T(1); break;
+      }
+      // b = A⁻¹g, d = gᵀb − x9, r11 = F²/d, R = r11 A (eqs. 25-27), differentiated.
+      const Vector3<T> db = llt.solve(dg - dA * bu);
+      const T dd = T(2) * dg.dot(bu) - bu.dot(dA * bu) - dx9;
+      const Matrix3<T> dR = (-r11 / d0 * dd) * A + r11 * dA;
+      Jb.col(i) = s * db;
+      JR.col(i) = Eigen::Map<const Vector9T>(dR.data());
+    }
+    const Matrix3<T> cov_b = Jb * cov_x * Jb.transpose();
+    const Matrix9T cov_R = JR * cov_x * JR.transpose();
+
+    out.calibration = *cal;
+    out.noise_variance = options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
+    out.covariance_b = (T(0.5) * (cov_b + cov_b.transpose())).template cast<S>();
+    out.covariance_R = (T(0.5) * (cov_R + cov_R.transpose())).template cast<S>();
+    out.residual_rms = static_cast<S>(std::sqrt(e2) * r11 / (Fu * Fu));
+    out.condition = static_cast<S>(lmax / lam(0));
+    out.samples = n_;
+    return Status::ok;
+  }
+
+  Options options_;
+  Sums block_;          // plain sums of the current block
+  Sums hi_, lo_;        // compensated total: hi_ + lo_
+  Vector3<S> centre_;   // frame: u = (m̃ − centre_) / scale_
+  S scale_ = S(1);
+  S inv_scale_ = S(1);
+  std::uint64_t n_ = 0;
+  std::uint32_t block_n_ = 0;
+};
+
+}  // namespace magarray

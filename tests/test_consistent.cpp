@@ -1,0 +1,463 @@
+// Tests of the consistent (adjusted least squares) streaming estimator: sums, frames, merge,
+// the LS baseline, the σ² estimate, refusals, covariances and residuals (short runs).
+#include <magarray/magarray.hpp>  // umbrella only: it must provide consistent.hpp
+#include <magarray/sim/dataset.hpp>
+
+#include "test_util.hpp"
+
+#include <Eigen/QR>
+
+#include <cmath>
+#include <limits>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+using test::Scalars;
+using test::Tol;
+
+constexpr double kF = 491.682;
+template <class S>
+constexpr bool is_float = std::is_same_v<S, float>;
+
+template <class S>
+class ConsistentTest : public ::testing::Test {};
+TYPED_TEST_SUITE(ConsistentTest, Scalars);
+
+template <class Est, class Range>
+void feed(Est& est, const Range& samples) {
+  using S = typename Est::Scalar;
+  for (const auto& m : samples) ASSERT_EQ(est.add(Vector3<S>(m.template cast<S>())), Status::ok);
+}
+
+template <class S>
+typename ConsistentEstimator<S>::Options options(std::optional<S> noise_variance = std::nullopt) {
+  typename ConsistentEstimator<S>::Options o;
+  o.field_norm = static_cast<S>(kF);
+  o.noise_variance = noise_variance;
+  return o;
+}
+
+sim::ScenarioParams sphere(std::uint64_t M, std::uint64_t seed, double noise = 1.0) {
+  sim::ScenarioParams p = sim::full_sphere_params(M, seed);
+  p.noise_std = noise;
+  return p;
+}
+
+sim::ScenarioParams paper(std::uint64_t M, std::uint64_t seed, double noise = 1.0) {
+  sim::ScenarioParams p;
+  p.samples = M;
+  p.seed = seed;
+  p.noise_std = noise;
+  return p;
+}
+
+TEST(ConsistentMonomials, IndexTableIsGradedLexicographic) {
+  int expected = 0;
+  for (int d = 0; d <= 4; ++d)
+    for (int a = d; a >= 0; --a)
+      for (int b = d - a; b >= 0; --b) {
+        EXPECT_EQ(detail::monomial_index(a, b, d - a - b), expected);
+        const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(expected)];
+        EXPECT_EQ(e[0], a);
+        EXPECT_EQ(e[1], b);
+        EXPECT_EQ(e[2], d - a - b);
+        ++expected;
+      }
+  EXPECT_EQ(expected, detail::kMonomials);
+}
+
+TYPED_TEST(ConsistentTest, SumsEqualDirectMonomialsInTheFrame) {
+  // Frames change at powers of two and on far samples; whatever the path, the sums must
+  // equal Σ ((m − c)/s)^α computed directly in the final frame.
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(1000, 3));
+  ConsistentEstimator<S> est(options<S>());
+  const auto data = d.sensor(0);
+  feed(est, data);
+  const auto mo = est.moments();
+  ASSERT_EQ(mo.count, 1000u);
+  for (int m = 0; m < detail::kMonomials; ++m) {
+    const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
+    double ref = 0, abs_ref = 0;
+    for (const auto& v : data) {
+      const Eigen::Vector3d u =
+          (v.template cast<S>().template cast<double>() - mo.centre.template cast<double>()) *
+          static_cast<double>(mo.inv_scale);
+      const double t = std::pow(u(0), e[0]) * std::pow(u(1), e[1]) * std::pow(u(2), e[2]);
+      ref += t;
+      abs_ref += std::abs(t);
+    }
+    EXPECT_LE(std::abs(static_cast<double>(mo.sums(m)) - ref), 100 * Tol<S>::rel * abs_ref)
+        << "monomial " << m;
+  }
+  // The frame followed the data: the centre is within a fraction of the spread of the mean.
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& v : data) mean += v;
+  mean /= 1000.0;
+  EXPECT_LE((mo.centre.template cast<double>() - mean).norm(), 0.25 * static_cast<double>(mo.scale));
+}
+
+TYPED_TEST(ConsistentTest, NoiseFreeDataGiveTheTruthAndZeroNoise) {
+  using S = TypeParam;
+  for (const auto& p : {sphere(500, 1, 0.0), paper(3000, 1, 0.0)}) {
+    const auto d = sim::generate<double, 32>(p);
+    ConsistentEstimator<S> est(options<S>());
+    feed(est, d.sensor(0));
+    typename ConsistentEstimator<S>::Solution sol;
+    ASSERT_EQ(est.solve(sol), Status::ok);
+    const Matrix3<S> R = d.truth.R_sensor(0).template cast<S>();
+    const Vector3<S> b = d.truth.b_sensor(0).template cast<S>();
+    // float: the paper's ±20° tilt amplifies rounding by the condition number (~6e3).
+    const double tol = is_float<S> ? (p.motion == sim::Motion::paper_tilt ? 2e-3 : 1e-4)
+                                                : 1e-9;
+    EXPECT_LE(static_cast<double>(error_R(sol.calibration.R, R)), tol);
+    EXPECT_LE(static_cast<double>(error_b(sol.calibration.b, b, S(kF))), tol);
+    EXPECT_LE(static_cast<double>(sol.noise_variance), is_float<S> ? 1e-2 : 1e-12);
+    EXPECT_EQ(sol.samples, 3000u * (p.motion == sim::Motion::paper_tilt) +
+                               500u * (p.motion == sim::Motion::full_sphere));
+  }
+}
+
+TEST(ConsistentLeastSquares, ZeroNoiseVarianceIsPlainLeastSquaresOfEq16) {
+  // Reference: the same LS problem min Σ (h x − y)² solved by QR on the stacked regressor
+  // of ellipsoid.hpp, in coordinates centred at a point of our choosing (LS is
+  // translation-equivariant), a different algorithm from the moment normal equations.
+  const auto d = sim::generate<double, 1>(paper(800, 4, 3.0));
+  const auto data = d.sensor(0);
+  const Eigen::Vector3d c = data[17];
+  Eigen::MatrixXd Hm(static_cast<Eigen::Index>(data.size()), 9);
+  Eigen::VectorXd y(static_cast<Eigen::Index>(data.size()));
+  for (std::size_t k = 0; k < data.size(); ++k) {
+    const Eigen::Vector3d u = (data[k] - c) / 400.0;
+    Hm.row(static_cast<Eigen::Index>(k)) = regressor(u);
+    y(static_cast<Eigen::Index>(k)) = target(u);
+  }
+  const Vector9<double> x = Hm.colPivHouseholderQr().solve(y);
+  const auto e = ellipsoid_from_parameters<double>(x, kF / 400.0);
+  ASSERT_TRUE(e.has_value());
+  const Eigen::Vector3d b_ref = c + 400.0 * e->b;
+
+  ConsistentEstimator<double> est(ConsistentEstimator<double>::Options::least_squares(kF));
+  feed(est, data);
+  ConsistentEstimator<double>::Solution sol;
+  ASSERT_EQ(est.solve(sol), Status::ok);
+  EXPECT_EQ(sol.noise_variance, 0.0);
+  EXPECT_LE(test::rel_err(sol.calibration.R, e->R), 1e-9);
+  EXPECT_LE(test::rel_err(sol.calibration.b, b_ref), 1e-9);
+
+  // And the consistent fit of the same data is a different (bias-corrected) answer.
+  ConsistentEstimator<double> als(options<double>());
+  feed(als, data);
+  const auto cal = als.calibration();
+  ASSERT_TRUE(cal.has_value());
+  EXPECT_GT(test::rel_err(cal->R, e->R), 1e-3);
+}
+
+TYPED_TEST(ConsistentTest, NoiseVarianceEstimateAcrossNoiseLevels) {
+  // Full sphere, M = 3000: σ̂ within 10% of σ for σ from 0.1 to 20 mG (seeds 1..5 each).
+  using S = TypeParam;
+  for (double sigma : {0.1, 1.0, 20.0}) {
+    if (is_float<S> && sigma < 1.0) continue;  // σ²/s² ~ 3e-8 < float's ε
+    for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+      const auto d = sim::generate<double, 1>(sphere(3000, seed, sigma));
+      ConsistentEstimator<S> est(options<S>());
+      feed(est, d.sensor(0));
+      const auto v = est.noise_variance();
+      ASSERT_TRUE(v.has_value());
+      EXPECT_NEAR(std::sqrt(static_cast<double>(*v)), sigma, 0.1 * sigma)
+          << "sigma " << sigma << " seed " << seed;
+    }
+  }
+}
+
+TEST(ConsistentNoise, FloatSamplesWithDoubleSolveResolveSmallNoise) {
+  // The paper's 32-sensor average has σ = 1/√32 mG: σ²/s² ≈ 2e-7 in the frame, about 2ε
+  // of float, too small for a float solve (it finds σ² ≈ 0 and falls back to LS). The
+  // float sums' hi + lo carry it, and ConsistentEstimator<float, double> resolves it.
+  const double sigma = 1.0 / std::sqrt(32.0);
+  for (std::uint64_t seed = 1; seed <= 8; ++seed) {
+    const auto d = sim::generate<double, 1>(paper(3000, seed, sigma));
+    ConsistentEstimator<float, double> est(options<float>());
+    ConsistentEstimator<double> ref(options<double>());
+    feed(est, d.sensor(0));
+    feed(ref, d.sensor(0));
+    const auto v = est.noise_variance();
+    const auto vr = ref.noise_variance();
+    ASSERT_TRUE(v.has_value() && vr.has_value());
+    EXPECT_NEAR(std::sqrt(static_cast<double>(*v)), sigma, 0.05 * sigma) << "seed " << seed;
+    EXPECT_NEAR(std::sqrt(static_cast<double>(*v)), std::sqrt(*vr), 0.03 * sigma) << "seed " << seed;
+  }
+}
+
+TYPED_TEST(ConsistentTest, KnownNoiseVarianceIsUsedAsGiven) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(3000, 2, 2.0));
+  ConsistentEstimator<S> given(options<S>(S(4)));
+  ConsistentEstimator<S> estimated(options<S>());
+  feed(given, d.sensor(0));
+  feed(estimated, d.sensor(0));
+  typename ConsistentEstimator<S>::Solution a, b;
+  ASSERT_EQ(given.solve(a), Status::ok);
+  ASSERT_EQ(estimated.solve(b), Status::ok);
+  EXPECT_NEAR(static_cast<double>(a.noise_variance), 4.0, 4.0 * Tol<S>::rel);
+  EXPECT_EQ(*given.noise_variance(), S(4));
+  EXPECT_NEAR(static_cast<double>(b.noise_variance), 4.0, 0.4);
+  // Both consistent: the two fits agree far better than either agrees with plain LS.
+  ConsistentEstimator<S> ls(ConsistentEstimator<S>::Options::least_squares(S(kF)));
+  feed(ls, d.sensor(0));
+  const auto c = ls.calibration();
+  ASSERT_TRUE(c.has_value());
+  const Matrix3<S> R = d.truth.R_sensor(0).template cast<S>();
+  EXPECT_LT(error_R(a.calibration.R, b.calibration.R), S(0.5) * error_R(c->R, R));
+}
+
+TYPED_TEST(ConsistentTest, RawUnitsAndOffsetsMapConsistently) {
+  // The same data in other units (×1e-6, e.g. mG → a unit a million times larger) and
+  // shifted by an offset: R unchanged, b and σ² follow the units, σ² scales by the square.
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(3000, 5, 2.0));
+  const double k = 1e-6;
+  const Eigen::Vector3d off(3e3, -2e3, 1e3);
+  ConsistentEstimator<S> a(options<S>());
+  typename ConsistentEstimator<S>::Options ob;
+  ob.field_norm = static_cast<S>(kF * k);
+  ConsistentEstimator<S> bk(ob);
+  ConsistentEstimator<S> c(options<S>());
+  for (const auto& m : d.sensor(0)) {
+    ASSERT_EQ(a.add(m.template cast<S>()), Status::ok);
+    ASSERT_EQ(bk.add((k * m).template cast<S>()), Status::ok);
+    ASSERT_EQ(c.add((m + off).template cast<S>()), Status::ok);
+  }
+  typename ConsistentEstimator<S>::Solution sa, sb, sc;
+  ASSERT_EQ(a.solve(sa), Status::ok);
+  ASSERT_EQ(bk.solve(sb), Status::ok);
+  ASSERT_EQ(c.solve(sc), Status::ok);
+  const double tol = is_float<S> ? 2e-4 : 1e-9;
+  EXPECT_LE(test::rel_err(sb.calibration.R, sa.calibration.R), tol);
+  EXPECT_LE(test::rel_err(Vector3<S>(sb.calibration.b / S(k)), sa.calibration.b), tol);
+  EXPECT_NEAR(static_cast<double>(sb.noise_variance) / (k * k), static_cast<double>(sa.noise_variance),
+              is_float<S> ? 0.05 : 1e-6);
+  EXPECT_LE(test::rel_err(sc.calibration.R, sa.calibration.R), tol);
+  EXPECT_LE(test::rel_err(Vector3<S>(sc.calibration.b - off.cast<S>()), sa.calibration.b),
+            is_float<S> ? 1e-3 : 1e-9);  // float: |b + off| ~ 3e3 loses digits
+  EXPECT_NEAR(static_cast<double>(sc.noise_variance), static_cast<double>(sa.noise_variance),
+              is_float<S> ? 0.05 : 1e-6);
+}
+
+template <class S, class T>
+void check_merge(double tol) {
+  // Halves of the paper's run: yaw 0..180° and 180..360°, so their frames differ.
+  const auto d = sim::generate<double, 1>(paper(3000, 9));
+  const auto data = d.sensor(0);
+  using Est = ConsistentEstimator<S, T>;
+  Est one(options<S>()), first(options<S>()), second(options<S>());
+  const std::size_t half = 1234;  // not a block or power-of-two boundary
+  for (std::size_t k = 0; k < data.size(); ++k) {
+    ASSERT_EQ(one.add(data[k].template cast<S>()), Status::ok);
+    ASSERT_EQ((k < half ? first : second).add(data[k].template cast<S>()), Status::ok);
+  }
+  ASSERT_GT((first.centre() - second.centre()).norm(), S(100));
+  ASSERT_NE(first.scale(), second.scale());
+  Est merged = first;
+  ASSERT_EQ(merged.merge(second), Status::ok);
+  EXPECT_EQ(merged.count(), one.count());
+  typename Est::Solution a, b;
+  ASSERT_EQ(one.solve(a), Status::ok);
+  ASSERT_EQ(merged.solve(b), Status::ok);
+  EXPECT_LE(test::rel_err(b.calibration.R, a.calibration.R), tol);
+  EXPECT_LE(test::rel_err(b.calibration.b, a.calibration.b), tol);
+  EXPECT_NEAR(static_cast<double>(b.noise_variance), static_cast<double>(a.noise_variance),
+              1e3 * tol * static_cast<double>(a.noise_variance));
+  // Merging in the other order, and into an empty estimator, gives the same.
+  Est reversed = second;
+  ASSERT_EQ(reversed.merge(first), Status::ok);
+  const auto cr = reversed.calibration();
+  ASSERT_TRUE(cr.has_value());
+  EXPECT_LE(test::rel_err(cr->R, a.calibration.R), tol);
+  Est empty(options<S>());
+  ASSERT_EQ(empty.merge(one), Status::ok);
+  ASSERT_EQ(empty.merge(Est(options<S>())), Status::ok);  // merging nothing is a no-op
+  const auto ce = empty.calibration();
+  ASSERT_TRUE(ce.has_value());
+  EXPECT_EQ(ce->R, a.calibration.R);
+}
+
+TEST(ConsistentMerge, HalvesEqualOnePassDouble) { check_merge<double, double>(1e-9); }
+TEST(ConsistentMerge, HalvesEqualOnePassFloat) { check_merge<float, float>(1e-3); }
+
+TEST(ConsistentMerge, FarApartFramesEqualOnePass) {
+  // Frames forced far apart: one part fed in mG offset by 10⁴ radii would not be the same
+  // data, so instead split the full sphere by octant: each part's frame sits at its own
+  // cap, 0.5–1 radius from the ellipsoid centre, with a small spread.
+  const auto d = sim::generate<double, 1>(sphere(4000, 6));
+  const auto data = d.sensor(0);
+  const Eigen::Vector3d b = d.truth.b_sensor(0);
+  ConsistentEstimator<double> one(options<double>());
+  std::vector<ConsistentEstimator<double>> parts(8, ConsistentEstimator<double>(options<double>()));
+  for (const auto& m : data) {
+    ASSERT_EQ(one.add(m), Status::ok);
+    const Eigen::Vector3d r = m - b;
+    const int oct = (r(0) > 0) + 2 * (r(1) > 0) + 4 * (r(2) > 0);
+    ASSERT_EQ(parts[static_cast<std::size_t>(oct)].add(m), Status::ok);
+  }
+  ConsistentEstimator<double> merged(options<double>());
+  for (const auto& p : parts) ASSERT_EQ(merged.merge(p), Status::ok);
+  EXPECT_EQ(merged.count(), 4000u);
+  ConsistentEstimator<double>::Solution a, c;
+  ASSERT_EQ(one.solve(a), Status::ok);
+  ASSERT_EQ(merged.solve(c), Status::ok);
+  EXPECT_LE(test::rel_err(c.calibration.R, a.calibration.R), 1e-9);
+  EXPECT_LE(test::rel_err(c.calibration.b, a.calibration.b), 1e-9);
+  EXPECT_NEAR(c.noise_variance, a.noise_variance, 1e-6 * a.noise_variance);
+}
+
+TYPED_TEST(ConsistentTest, RefusalsSayWhy) {
+  using S = TypeParam;
+  using Est = ConsistentEstimator<S>;
+  typename Est::Solution sol;
+  const auto d = sim::generate<double, 1>(sphere(600, 1));
+  const auto data = d.sensor(0);
+
+  Est no_f;  // F not set
+  feed(no_f, data);
+  EXPECT_EQ(no_f.solve(sol), Status::invalid_field_norm);
+  EXPECT_FALSE(no_f.calibration().has_value());
+  EXPECT_TRUE(no_f.noise_variance().has_value());  // σ² needs no F
+
+  Est few(options<S>());
+  for (std::size_t k = 0; k < 9; ++k) ASSERT_EQ(few.add(data[k].template cast<S>()), Status::ok);
+  EXPECT_EQ(few.solve(sol), Status::too_few_samples);
+  EXPECT_EQ(Est(options<S>()).solve(sol), Status::too_few_samples);
+  typename Est::Options omin = options<S>();
+  omin.min_samples = 1000;
+  Est more(omin);
+  feed(more, data);
+  EXPECT_EQ(more.solve(sol), Status::too_few_samples);
+
+  Est same(options<S>());  // one point repeated: no ellipsoid
+  for (int k = 0; k < 100; ++k) ASSERT_EQ(same.add(data[0].template cast<S>()), Status::ok);
+  EXPECT_EQ(same.solve(sol), Status::singular);
+
+  Est circle(options<S>());  // noise-free points on one circle: a one-parameter family fits
+  for (int k = 0; k < 200; ++k) {
+    const double a = 2 * 3.14159265358979 * k / 200.0;
+    ASSERT_EQ(circle.add(Vector3<S>(S(100 + 400 * std::cos(a)), S(-50 + 400 * std::sin(a)), S(7))),
+              Status::ok);
+  }
+  EXPECT_EQ(circle.solve(sol), Status::singular);
+
+  Est huge(options<S>(S(1e5)));  // σ² given far above the data's spread: Ψ not PD
+  feed(huge, data);
+  EXPECT_EQ(huge.solve(sol), Status::not_positive_definite);
+
+  Est neg(options<S>(S(-1)));
+  feed(neg, data);
+  EXPECT_EQ(neg.solve(sol), Status::invalid_argument);
+  EXPECT_FALSE(neg.noise_variance().has_value());
+  Est nan(options<S>(std::numeric_limits<S>::quiet_NaN()));
+  feed(nan, data);
+  EXPECT_EQ(nan.solve(sol), Status::invalid_argument);
+
+  // A refused solve leaves `out` untouched.
+  sol.samples = 12345;
+  EXPECT_EQ(same.solve(sol), Status::singular);
+  EXPECT_EQ(sol.samples, 12345u);
+}
+
+TYPED_TEST(ConsistentTest, RejectedSamplesLeaveStateUnchanged) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(300, 2));
+  ConsistentEstimator<S> est(options<S>());
+  feed(est, d.sensor(0));
+  const auto before = est.moments();
+  const S inf = std::numeric_limits<S>::infinity();
+  EXPECT_EQ(est.add(Vector3<S>(std::numeric_limits<S>::quiet_NaN(), S(0), S(0))),
+            Status::non_finite_sample);
+  EXPECT_EQ(est.add(Vector3<S>(S(0), inf, S(0))), Status::non_finite_sample);
+  const S big = std::numeric_limits<S>::max();
+  EXPECT_EQ(est.add(Vector3<S>(-big, S(0), S(0))), Status::ok);  // far, but representable
+  ConsistentEstimator<S> far(options<S>());
+  ASSERT_EQ(far.add(Vector3<S>(-big, S(0), S(0))), Status::ok);
+  const auto far_before = far.moments();
+  EXPECT_EQ(far.add(Vector3<S>(big, S(0), S(0))), Status::out_of_range);  // m − c overflows
+  const auto far_after = far.moments();
+  EXPECT_EQ(far_after.count, far_before.count);
+  EXPECT_TRUE((far_after.sums == far_before.sums).all());
+  // The NaN/Inf refusals changed nothing in `est`.
+  ConsistentEstimator<S> ref(options<S>());
+  feed(ref, d.sensor(0));
+  const auto r = ref.moments();
+  EXPECT_EQ(before.count, r.count);
+  EXPECT_TRUE((before.sums == r.sums).all());
+}
+
+TYPED_TEST(ConsistentTest, FarSampleWidensTheFrameWithoutOverflow) {
+  // First sample near the origin fixes a tiny scale; the rest lie on a sphere of radius 10⁶:
+  // u would reach 10⁹ (u⁴ = 10³⁶, overflowing float's sums), so the frame is widened.
+  using S = TypeParam;
+  typename ConsistentEstimator<S>::Options o;
+  o.field_norm = S(1e6);
+  ConsistentEstimator<S> est(o);
+  const Vector3<S> b(S(2e5), S(-1e5), S(3e5));
+  ASSERT_EQ(est.add(Vector3<S>(S(1e-3), S(1e-3), S(1e-3))), Status::ok);
+  sim::NormalSampler rng(8);
+  for (int k = 0; k < 5000; ++k) {
+    const Vector3<S> u = test::random_unit(rng).cast<S>();
+    ASSERT_EQ(est.add(Vector3<S>(b + S(1e6) * u)), Status::ok);
+  }
+  EXPECT_TRUE(est.moments().sums.allFinite());
+  // The one stray point near the origin is an outlier; the fit is still close.
+  const auto cal = est.calibration();
+  ASSERT_TRUE(cal.has_value());
+  EXPECT_LE(static_cast<double>(error_R(cal->R, Matrix3<S>(Matrix3<S>::Identity()))), 2e-3);
+}
+
+TYPED_TEST(ConsistentTest, ResetForgetsEverything) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(500, 3));
+  ConsistentEstimator<S> est(options<S>());
+  feed(est, d.sensor(0));
+  const auto first = est.calibration();
+  ASSERT_TRUE(first.has_value());
+  est.reset();
+  EXPECT_EQ(est.count(), 0u);
+  typename ConsistentEstimator<S>::Solution sol;
+  EXPECT_EQ(est.solve(sol), Status::too_few_samples);
+  feed(est, d.sensor(0));
+  const auto again = est.calibration();
+  ASSERT_TRUE(again.has_value());
+  EXPECT_EQ(again->R, first->R);
+  EXPECT_EQ(again->b, first->b);
+}
+
+TYPED_TEST(ConsistentTest, ResidualsMatchTheirDefinitionAndNoiseModel) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(3000, 4, 2.0));
+  const auto data = d.sensor(0);
+  ConsistentEstimator<S> est(options<S>());
+  feed(est, data);
+  typename ConsistentEstimator<S>::Solution sol;
+  ASSERT_EQ(est.solve(sol), Status::ok);
+  RunningStats<double> e2, z;
+  for (const auto& m : data) {
+    const Vector3<S> ms = m.template cast<S>();
+    const double e = static_cast<double>(sol.residual(ms));
+    const Eigen::Vector3d r = ms.template cast<double>() - sol.calibration.b.template cast<double>();
+    const double F = static_cast<double>(sol.calibration.field_norm);
+    const double e_ref = (r.dot(sol.calibration.R.template cast<double>() * r) - F * F) / (F * F);
+    EXPECT_NEAR(e, e_ref, is_float<S> ? 1e-5 : 1e-12);
+    e2.add(e * e);
+    z.add(e / static_cast<double>(sol.residual_std(ms)));
+  }
+  // residual_rms comes from the moments; it must equal the RMS of residual() over the data.
+  EXPECT_NEAR(static_cast<double>(sol.residual_rms), std::sqrt(e2.mean()),
+              (is_float<S> ? 2e-2 : 1e-6) * std::sqrt(e2.mean()));
+  // Standardized residuals of inliers are ~N(0, 1).
+  EXPECT_NEAR(z.mean(), 0.0, 0.1);
+  EXPECT_NEAR(z.std(), 1.0, 0.05);
+}
+
+}  // namespace
+}  // namespace magarray

@@ -1,0 +1,168 @@
+// Monte Carlo acceptance of the consistent estimator on the paper's scenario (seeds 1..K):
+// σ estimate, accuracy at M = 3000, consistency in M against the LS floor, covariances.
+#include <magarray/consistent.hpp>
+#include <magarray/metrics.hpp>
+#include <magarray/sim/dataset.hpp>
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+constexpr double kF = 491.682;
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+/// One fit of a stream with estimator ConsistentEstimator<S, T>; errors against (R, b).
+struct Fit {
+  Status status = Status::ok;
+  double e_R = 0, e_b = 0, sigma = 0;
+  Eigen::Vector3d b_err = Eigen::Vector3d::Zero();  // b̂ − b, raw units
+  Eigen::Matrix<double, 9, 1> R_err = Eigen::Matrix<double, 9, 1>::Zero();
+  double var_b = 0, var_R = 0;  // predicted tr Cov(b̂), tr Cov(vec R̂)
+};
+
+template <class S, class T = S>
+Fit fit(const std::vector<Eigen::Vector3d>& data, const Eigen::Matrix3d& R, const Eigen::Vector3d& b,
+        std::optional<double> noise_variance = std::nullopt) {
+  typename ConsistentEstimator<S, T>::Options o;
+  o.field_norm = static_cast<S>(kF);
+  if (noise_variance) o.noise_variance = static_cast<S>(*noise_variance);
+  ConsistentEstimator<S, T> est(o);
+  for (const auto& m : data) EXPECT_EQ(est.add(m.cast<S>()), Status::ok);
+  typename ConsistentEstimator<S, T>::Solution sol;
+  Fit f;
+  f.status = est.solve(sol);
+  if (f.status != Status::ok) return f;
+  const Eigen::Matrix3d Rh = sol.calibration.R.template cast<double>();
+  const Eigen::Vector3d bh = sol.calibration.b.template cast<double>();
+  f.e_R = error_R(Rh, R);
+  f.e_b = error_b(bh, b, kF);
+  f.sigma = std::sqrt(static_cast<double>(sol.noise_variance));
+  f.b_err = bh - b;
+  const Eigen::Matrix3d dR = Rh - R;
+  f.R_err = Eigen::Map<const Eigen::Matrix<double, 9, 1>>(dR.data());
+  f.var_b = static_cast<double>(sol.covariance_b.trace());
+  f.var_R = static_cast<double>(sol.covariance_R.trace());
+  return f;
+}
+
+sim::ScenarioParams paper(std::uint64_t M, std::uint64_t seed) {
+  sim::ScenarioParams p;
+  p.samples = M;
+  p.seed = seed;
+  return p;
+}
+
+TEST(ConsistentMonteCarlo, NoiseEstimateWithinTenPercentM3000) {
+  // Median over seeds 1..50 of σ̂: sensor #1 (column 0 of the 32-sensor run, σ = 1 mG) and
+  // the 32-sensor average (σ/√32). float works for sensor #1; for the average a float solve
+  // cannot resolve σ²/s² ≈ 2ε, so float samples take the double solve there.
+  std::vector<double> s1, s1f, avg, avgfd;
+  for (std::uint64_t seed = 1; seed <= 50; ++seed) {
+    const auto d = sim::generate<double, 32>(paper(3000, seed));
+    const auto x1 = d.sensor(0), xa = d.average();
+    const Fit a = fit<double>(x1, d.truth.R_sensor(0), d.truth.b_sensor(0));
+    const Fit af = fit<float>(x1, d.truth.R_sensor(0), d.truth.b_sensor(0));
+    const Fit b = fit<double>(xa, d.truth.R_bar, d.truth.b_bar);
+    const Fit bf = fit<float, double>(xa, d.truth.R_bar, d.truth.b_bar);
+    ASSERT_EQ(a.status, Status::ok);
+    ASSERT_EQ(af.status, Status::ok);
+    ASSERT_EQ(b.status, Status::ok);
+    ASSERT_EQ(bf.status, Status::ok);
+    s1.push_back(a.sigma);
+    s1f.push_back(af.sigma);
+    avg.push_back(b.sigma);
+    avgfd.push_back(bf.sigma);
+  }
+  const double sa = 1.0 / std::sqrt(32.0);
+  std::printf("median sigma: sensor #1 %.4f (float %.4f) of 1; average %.4f (float/double %.4f) of %.4f\n",
+              median(s1), median(s1f), median(avg), median(avgfd), sa);
+  EXPECT_NEAR(median(s1), 1.0, 0.1);
+  EXPECT_NEAR(median(s1f), 1.0, 0.1);
+  EXPECT_NEAR(median(avg), sa, 0.1 * sa);
+  EXPECT_NEAR(median(avgfd), sa, 0.1 * sa);
+}
+
+TEST(ConsistentMonteCarlo, AccuracyM3000TwoHundredSeeds) {
+  // Median e_R over seeds 1..200: sensor #1 ≤ 0.012, 32-sensor average ≤ 0.0015.
+  // The first-order covariances are checked against the spread of the same runs.
+  std::vector<double> eR1, eR1f, eRa, eRafd, eb1, eba;
+  double sq_b = 0, pred_b = 0, sq_R = 0, pred_R = 0;
+  for (std::uint64_t seed = 1; seed <= 200; ++seed) {
+    const auto d = sim::generate<double, 32>(paper(3000, seed));
+    const auto x1 = d.sensor(0), xa = d.average();
+    const Fit a = fit<double>(x1, d.truth.R_sensor(0), d.truth.b_sensor(0));
+    const Fit af = fit<float>(x1, d.truth.R_sensor(0), d.truth.b_sensor(0));
+    const Fit b = fit<double>(xa, d.truth.R_bar, d.truth.b_bar);
+    const Fit bf = fit<float, double>(xa, d.truth.R_bar, d.truth.b_bar);
+    ASSERT_EQ(a.status, Status::ok) << "seed " << seed;
+    ASSERT_EQ(af.status, Status::ok) << "seed " << seed;
+    ASSERT_EQ(b.status, Status::ok) << "seed " << seed;
+    ASSERT_EQ(bf.status, Status::ok) << "seed " << seed;
+    eR1.push_back(a.e_R);
+    eR1f.push_back(af.e_R);
+    eRa.push_back(b.e_R);
+    eRafd.push_back(bf.e_R);
+    eb1.push_back(a.e_b);
+    eba.push_back(b.e_b);
+    sq_b += a.b_err.squaredNorm();
+    pred_b += a.var_b;
+    sq_R += a.R_err.squaredNorm();
+    pred_R += a.var_R;
+  }
+  const double rms_b = std::sqrt(sq_b / 200), rms_R = std::sqrt(sq_R / 200);
+  const double cov_b = std::sqrt(pred_b / 200), cov_R = std::sqrt(pred_R / 200);
+  std::printf("median e_R: sensor #1 %.5f (float %.5f), average %.5f (float/double %.5f)\n",
+              median(eR1), median(eR1f), median(eRa), median(eRafd));
+  std::printf("median e_b: sensor #1 %.5f, average %.5f\n", median(eb1), median(eba));
+  std::printf("sensor #1 RMS |b err| %.4f mG vs predicted %.4f; RMS e_R %.5f vs predicted %.5f\n",
+              rms_b, cov_b, rms_R, cov_R);
+  EXPECT_LE(median(eR1), 0.012);
+  EXPECT_LE(median(eR1f), 0.012);
+  EXPECT_LE(median(eRa), 0.0015);
+  EXPECT_LE(median(eRafd), 0.0015);
+  // First-order covariance: within a factor 1.5 of the Monte Carlo spread (homoscedastic
+  // approximation of the algebraic residual; see ConsistentSolution).
+  EXPECT_GT(cov_b / rms_b, 1 / 1.5);
+  EXPECT_LT(cov_b / rms_b, 1.5);
+  EXPECT_GT(cov_R / rms_R, 1 / 1.5);
+  EXPECT_LT(cov_R / rms_R, 1.5);
+}
+
+TEST(ConsistentMonteCarlo, ErrorFallsWithMWhileLeastSquaresHasAFloor) {
+  // Sensor #1, double, seeds 1..50, M = 3000 and 30000 (the same trajectory sampled 10x
+  // denser). The consistent estimator keeps improving; plain LS of eq. (16) (σ² = 0, the
+  // baseline with the AKF's bias) stays on its σ²-bias floor.
+  std::vector<double> c3, c30, l3, l30;
+  for (std::uint64_t seed = 1; seed <= 50; ++seed) {
+    for (std::uint64_t M : {3000u, 30000u}) {
+      const auto d = sim::generate<double, 32>(paper(M, seed));
+      const auto x1 = d.sensor(0);
+      const Fit c = fit<double>(x1, d.truth.R_sensor(0), d.truth.b_sensor(0));
+      const Fit l = fit<double>(x1, d.truth.R_sensor(0), d.truth.b_sensor(0), 0.0);
+      ASSERT_EQ(c.status, Status::ok);
+      ASSERT_EQ(l.status, Status::ok);
+      (M == 3000 ? c3 : c30).push_back(c.e_R);
+      (M == 3000 ? l3 : l30).push_back(l.e_R);
+    }
+  }
+  std::printf("median e_R consistent: M=3000 %.5f, M=30000 %.5f; LS: M=3000 %.5f, M=30000 %.5f\n",
+              median(c3), median(c30), median(l3), median(l30));
+  EXPECT_LE(median(c30), median(c3) / 2);    // consistency: at least 2x lower with 10x the data
+  EXPECT_LE(median(c30), median(l30) / 5);   // at most 1/5 of the biased baseline
+  EXPECT_LT(median(l30), 2 * median(l3));    // the LS floor: changes by less than 2x ...
+  EXPECT_GT(median(l30), median(l3) / 2);    // ... in either direction
+}
+
+}  // namespace
+}  // namespace magarray
