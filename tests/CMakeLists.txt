@@ -51,3 +51,6 @@ add_test(NAME package_consumer_add_subdirectory
     -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_add_subdirectory
     -P ${CMAKE_CURRENT_SOURCE_DIR}/subdir_consumer/run.cmake)
 set_tests_properties(package_consumer_add_subdirectory PROPERTIES LABELS "package" TIMEOUT 900)
+
+# --- Cramér-Rao bounds (Eigen only) and the Ceres maximum-likelihood solver ---
+magarray_add_test(NAME test_crlb SOURCES test_crlb.cpp)
