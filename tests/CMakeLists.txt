@@ -54,3 +54,7 @@ set_tests_properties(package_consumer_add_subdirectory PROPERTIES LABELS "packag
 
 # --- Cramér-Rao bounds (Eigen only) and the Ceres maximum-likelihood solver ---
 magarray_add_test(NAME test_crlb SOURCES test_crlb.cpp)
+if(TARGET magarray::ceres)
+  magarray_add_test(NAME test_ml SOURCES test_ml.cpp LIBS magarray::ceres)
+  magarray_add_test(NAME test_ml_mc SOURCES test_ml_mc.cpp LIBS magarray::ceres LABELS long)
+endif()

@@ -1,0 +1,338 @@
+// Maximum-likelihood calibration of one magnetometer with Ceres (Wu & Shi 2015; DESIGN.md §4.3).
+#pragma once
+
+#include <magarray/crlb.hpp>
+#include <magarray/ellipsoid.hpp>
+#include <magarray/factorization.hpp>
+#include <magarray/status.hpp>
+#include <magarray/types.hpp>
+
+#include <ceres/ceres.h>
+
+#include <Eigen/Core>
+#include <Eigen/QR>
+
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace magarray {
+
+/// How the ML solve starts when no starting Calibration is given.
+enum class MLStart : std::uint8_t {
+  /// Plain least-squares fit of the linear ellipsoid model y = h x (eq. 16) on centred,
+  /// scaled data; falls back to sphere_fit when the fit is no ellipsoid. The default.
+  ellipsoid_fit,
+  /// Least-squares sphere |m̃ − b|² = r²: b its centre, C = (r/F) I.
+  sphere_fit,
+  /// b at the mean of the data, C = (ρ/F) I with ρ the RMS distance to the mean
+  /// (the identity start, scaled to the data). Only sensible for data all around the sphere.
+  data_mean,
+};
+
+/// Ceres settings shared by the single-sensor and the joint array solvers. The
+/// tolerances are tighter than Ceres' defaults: this is the reference estimator.
+struct MLSolverOptions {
+  int max_iterations = 200;
+  double function_tolerance = 1e-12;   ///< relative cost decrease to stop
+  double parameter_tolerance = 1e-12;  ///< relative step size to stop
+  double gradient_tolerance = 1e-16;   ///< projected gradient max-norm to stop
+  /// A Schur-type solver (DENSE_SCHUR, SPARSE_SCHUR, ITERATIVE_SCHUR) eliminates the
+  /// directions, so one iteration costs O(M); any other type is refused.
+  ceres::LinearSolverType linear_solver = ceres::DENSE_SCHUR;
+  int num_threads = 1;
+};
+
+/// What the solver did, filled whether or not it converged.
+struct MLReport {
+  double initial_cost = 0.0;  ///< ½ Σ ‖r_k‖² at the start (weighted residuals for arrays)
+  double final_cost = 0.0;    ///< ½ Σ ‖r_k‖² at the end
+  int iterations = 0;         ///< Levenberg-Marquardt iterations (steps tried, accepted or not)
+  int successful_steps = 0;   ///< iterations whose step was accepted (Ceres counts the start as one)
+  ceres::TerminationType termination = ceres::FAILURE;
+  std::string message;        ///< Ceres' explanation of the termination
+};
+
+/// Options of the single-sensor ML solve.
+struct MLOptions {
+  double field_norm = 0.0;          ///< F, in the raw units; required
+  std::optional<double> noise_std;  ///< σ per axis if known; otherwise estimated (see MLResult)
+  MLStart start = MLStart::ellipsoid_fit;
+  bool compute_covariance = true;
+  MLSolverOptions solver;
+};
+
+/// Result of a single-sensor ML solve. `calibration` (and `covariance`) are present only
+/// when `status == Status::ok`; a solve that did not converge is reported as
+/// Status::not_converged with `report` filled and no calibration.
+struct MLResult {
+  Status status = Status::not_converged;
+  std::optional<Calibration<double>> calibration;  ///< symmetric gauge: Cinv = symmetric root of R
+  /// Cov of [vec R; b] at the solution: the Schur-complement information of the model
+  /// at the estimate, with noise_std (the same formula as crlb()).
+  std::optional<CalibrationCovariance<double>> covariance;
+  double noise_std = 0.0;  ///< σ given, or estimated √(Σ‖r_k‖² / (M − 9)) (3M residuals, 2M + 9 unknowns)
+  Eigen::Matrix3d C = Eigen::Matrix3d::Zero();  ///< Ĉ = Cinv⁻¹ (symmetric)
+  std::vector<Eigen::Vector3d> directions;      ///< û_k, in the frame of the calibrated output
+  MLReport report;
+
+  bool ok() const { return status == Status::ok; }
+};
+
+namespace detail {
+
+/// m̃_k − F (G u_k + β) for θ = [g (6, symmetric G as in symmetric_basis), β (3)], β = b/F.
+struct SymmetricSensorResidual {
+  SymmetricSensorResidual(const Eigen::Vector3d& m, double F, const double* w)
+      : m_(m), F_(F), w_(w) {}
+  template <class T>
+  bool operator()(const T* theta, const T* u, T* r) const {
+    const T g0 = theta[0] * u[0] + theta[3] * u[1] + theta[4] * u[2];
+    const T g1 = theta[3] * u[0] + theta[1] * u[1] + theta[5] * u[2];
+    const T g2 = theta[4] * u[0] + theta[5] * u[1] + theta[2] * u[2];
+    r[0] = *w_ * (m_(0) - F_ * (g0 + theta[6]));
+    r[1] = *w_ * (m_(1) - F_ * (g1 + theta[7]));
+    r[2] = *w_ * (m_(2) - F_ * (g2 + theta[8]));
+    return true;
+  }
+
+ private:
+  Eigen::Vector3d m_;
+  double F_;
+  const double* w_;  ///< residual weight 1/σ_i (owned by the caller, may change between solves)
+};
+
+inline Eigen::Matrix3d symmetric_from_theta(const double* t) {
+  Eigen::Matrix3d G;
+  G << t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2];
+  return G;
+}
+
+inline void theta_from_symmetric(const Eigen::Matrix3d& G, double* t) {
+  t[0] = G(0, 0);
+  t[1] = G(1, 1);
+  t[2] = G(2, 2);
+  t[3] = 0.5 * (G(0, 1) + G(1, 0));
+  t[4] = 0.5 * (G(0, 2) + G(2, 0));
+  t[5] = 0.5 * (G(1, 2) + G(2, 1));
+}
+
+inline bool is_schur_solver(ceres::LinearSolverType t) {
+  return t == ceres::DENSE_SCHUR || t == ceres::SPARSE_SCHUR || t == ceres::ITERATIVE_SCHUR;
+}
+
+inline ceres::Solver::Options ceres_options(const MLSolverOptions& o) {
+  ceres::Solver::Options s;
+  s.linear_solver_type = o.linear_solver;
+  if (o.linear_solver == ceres::ITERATIVE_SCHUR) s.preconditioner_type = ceres::SCHUR_JACOBI;
+  s.max_num_iterations = o.max_iterations;
+  s.function_tolerance = o.function_tolerance;
+  s.parameter_tolerance = o.parameter_tolerance;
+  s.gradient_tolerance = o.gradient_tolerance;
+  s.num_threads = o.num_threads;
+  s.logging_type = ceres::SILENT;
+  s.minimizer_progress_to_stdout = false;
+  return s;
+}
+
+inline bool valid_solver_options(const MLSolverOptions& o) {
+  return is_schur_solver(o.linear_solver) && o.max_iterations >= 1 && o.num_threads >= 1 &&
+         o.function_tolerance >= 0.0 && o.parameter_tolerance >= 0.0 && o.gradient_tolerance >= 0.0;
+}
+
+inline MLReport report_from(const ceres::Solver::Summary& s) {
+  MLReport r;
+  r.initial_cost = s.initial_cost;
+  r.final_cost = s.final_cost;
+  r.iterations = static_cast<int>(s.iterations.size()) - 1;  // entry 0 is the start
+  r.successful_steps = s.num_successful_steps;
+  r.termination = s.termination_type;
+  r.message = s.message;
+  return r;
+}
+
+/// Unit direction of the calibrated sample Cinv (m̃ − b); a sample at the centre gets x̂.
+inline Eigen::Vector3d start_direction(const Eigen::Matrix3d& Cinv, const Eigen::Vector3d& b,
+                                       const Eigen::Vector3d& m) {
+  const Eigen::Vector3d v = Cinv * (m - b);
+  const double n = v.norm();
+  return n > 0.0 && std::isfinite(n) ? Eigen::Vector3d(v / n) : Eigen::Vector3d::UnitX();
+}
+
+}  // namespace detail
+
+/// A built-in starting calibration for field norm F (see MLStart). Empty when the data
+/// do not define one (fewer than 10 samples, non-finite samples, or all at one point).
+inline std::optional<Calibration<double>> ml_start(const std::vector<Eigen::Vector3d>& samples,
+                                                   double field_norm, MLStart how) {
+  const Eigen::Index M = static_cast<Eigen::Index>(samples.size());
+  if (M < 10 || !(std::isfinite(field_norm) && field_norm > 0.0)) return std::nullopt;
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  for (const auto& m : samples) {
+    if (!detail::all_finite(m)) return std::nullopt;
+    c += m;
+  }
+  c /= static_cast<double>(M);
+  double rho2 = 0.0;
+  for (const auto& m : samples) rho2 += (m - c).squaredNorm();
+  const double rho = std::sqrt(rho2 / static_cast<double>(M));
+  if (!(rho > 0.0)) return std::nullopt;
+  // Centred, scaled data z = (m̃ − c)/ρ keep the fits well conditioned (ellipsoid.hpp).
+  const auto z = [&](Eigen::Index k) -> Eigen::Vector3d {
+    return (samples[static_cast<std::size_t>(k)] - c) / rho;
+  };
+  if (how == MLStart::ellipsoid_fit) {
+    Eigen::MatrixXd H(M, 9);
+    Eigen::VectorXd y(M);
+    for (Eigen::Index k = 0; k < M; ++k) {
+      const Eigen::Vector3d zk = z(k);
+      H.row(k) = regressor(zk);
+      y(k) = target(zk);
+    }
+    const Vector9<double> x = H.colPivHouseholderQr().solve(y);
+    if (const auto e = ellipsoid_from_parameters(x, 1.0)) {
+      // (z − b_z)ᵀ R_z (z − b_z) = 1 with z = (m̃ − c)/ρ  ⇔  (m̃ − b)ᵀ R (m̃ − b) = F².
+      const Eigen::Matrix3d R = (field_norm * field_norm / (rho * rho)) * e->R;
+      const Eigen::Vector3d b = c + rho * e->b;
+      if (auto cal = Calibration<double>::from_ellipsoid(R, b, field_norm)) return cal;
+    }
+    how = MLStart::sphere_fit;
+  }
+  if (how == MLStart::sphere_fit) {
+    // |z|² = 2 zᵀ c_z + d, r_z² = d + |c_z|².
+    Eigen::MatrixXd A(M, 4);
+    Eigen::VectorXd y(M);
+    for (Eigen::Index k = 0; k < M; ++k) {
+      const Eigen::Vector3d zk = z(k);
+      A.row(k) << 2.0 * zk.transpose(), 1.0;
+      y(k) = zk.squaredNorm();
+    }
+    const Eigen::Vector4d s = A.colPivHouseholderQr().solve(y);
+    const double r2 = s(3) + s.head<3>().squaredNorm();
+    if (std::isfinite(r2) && r2 > 0.0) {
+      const double r = rho * std::sqrt(r2);
+      const Eigen::Matrix3d R = (field_norm * field_norm / (r * r)) * Eigen::Matrix3d::Identity();
+      return Calibration<double>::from_ellipsoid(R, c + rho * s.head<3>(), field_norm);
+    }
+  }
+  const Eigen::Matrix3d R = (field_norm * field_norm / (rho * rho)) * Eigen::Matrix3d::Identity();
+  return Calibration<double>::from_ellipsoid(R, c, field_norm);
+}
+
+/// Maximum-likelihood calibration of one sensor (Wu & Shi 2015; DESIGN.md §4.3):
+///   m̃_k = C F u_k + b + η_k,   |u_k| = 1,   η_k ~ N(0, σ² I)   (eq. 3, m^b = F u),
+/// minimizing Σ_k ‖m̃_k − (C F u_k + b)‖² over C, b and one direction u_k per sample,
+/// kept on the sphere by ceres::SphereManifold<3>. The gauge (C → C Qᵀ, u → Q u) is fixed
+/// by C symmetric (6 unknowns), so Ĉ⁻¹ is the symmetric root of R̂ = (Ĉ Ĉᵀ)⁻¹ — the
+/// library's default gauge (eq. 29). The directions are eliminated by a Schur solver
+/// like the points of bundle adjustment. Starts from `start` when given (any gauge and
+/// field norm: it is rescaled to options.field_norm), else from options.start.
+/// Refusals (nothing solved): non_finite_sample, invalid_field_norm, too_few_samples
+/// (M < 10), invalid_argument (bad start, σ or solver options), weak_excitation (no
+/// built-in start, or the information at the solution is singular). After a solve:
+/// not_converged (Ceres stopped without convergence), not_positive_definite (R̂ not SPD).
+template <class Range>
+MLResult ml_calibrate(const Range& samples, const MLOptions& options,
+                      const std::optional<Calibration<double>>& start = std::nullopt) {
+  MLResult res;
+  const auto fail = [&res](Status st) {
+    res.status = st;
+    return res;
+  };
+  const double F = options.field_norm;
+  if (!(std::isfinite(F) && F > 0.0)) return fail(Status::invalid_field_norm);
+  std::vector<Eigen::Vector3d> m;
+  for (const auto& s : samples) {
+    const Eigen::Vector3d v = s.template cast<double>();
+    if (!detail::all_finite(v)) return fail(Status::non_finite_sample);
+    m.push_back(v);
+  }
+  const int M = static_cast<int>(m.size());
+  if (M < 10) return fail(Status::too_few_samples);
+  if (options.noise_std && !(std::isfinite(*options.noise_std) && *options.noise_std > 0.0))
+    return fail(Status::invalid_argument);
+  if (!detail::valid_solver_options(options.solver)) return fail(Status::invalid_argument);
+
+  std::optional<Calibration<double>> init;
+  if (start) {
+    if (!(std::isfinite(start->field_norm) && start->field_norm > 0.0))
+      return fail(Status::invalid_argument);
+    init = Calibration<double>::from_ellipsoid(start->R, start->b, start->field_norm);
+    if (!init) return fail(Status::invalid_argument);
+    init = init->with_field_norm(F);
+  } else {
+    init = ml_start(m, F, options.start);
+    if (!init) return fail(Status::weak_excitation);
+  }
+
+  // Unknowns: θ = [g, β] and the directions, all O(1) (β = b/F) so that Ceres'
+  // relative tolerances mean the same thing for every block.
+  double theta[9];
+  const auto G0 = symmetric_root_inverse(init->R);  // C of the start in the symmetric gauge
+  if (!G0) return fail(Status::invalid_argument);
+  detail::theta_from_symmetric(*G0, theta);
+  for (int a = 0; a < 3; ++a) theta[6 + a] = init->b(a) / F;
+  std::vector<double> u(3 * static_cast<std::size_t>(M));
+  for (int k = 0; k < M; ++k) {
+    Eigen::Map<Eigen::Vector3d> uk(&u[3 * static_cast<std::size_t>(k)]);
+    uk = detail::start_direction(init->Cinv, init->b, m[static_cast<std::size_t>(k)]);
+  }
+
+  const double weight = 1.0;
+  ceres::SphereManifold<3> sphere;  // outlives the problem, which does not own it
+  ceres::Problem::Options po;
+  po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  ceres::Problem problem(po);
+  auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
+  for (int k = 0; k < M; ++k) {
+    double* uk = &u[3 * static_cast<std::size_t>(k)];
+    problem.AddResidualBlock(
+        new ceres::AutoDiffCostFunction<detail::SymmetricSensorResidual, 3, 9, 3>(
+            new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, &weight)),
+        nullptr, theta, uk);
+    problem.SetManifold(uk, &sphere);
+    ordering->AddElementToGroup(uk, 0);  // eliminated first (Schur)
+  }
+  ordering->AddElementToGroup(theta, 1);
+  ceres::Solver::Options so = detail::ceres_options(options.solver);
+  so.linear_solver_ordering = ordering;
+  ceres::Solver::Summary summary;
+  ceres::Solve(so, &problem, &summary);
+  res.report = detail::report_from(summary);
+  if (summary.termination_type != ceres::CONVERGENCE) return fail(Status::not_converged);
+
+  const Eigen::Matrix3d G = detail::symmetric_from_theta(theta);
+  const Eigen::Vector3d b = F * Eigen::Vector3d(theta[6], theta[7], theta[8]);
+  if (!detail::all_finite(G) || !detail::all_finite(b)) return fail(Status::not_converged);
+  const auto gauge = detail::symmetric_gauge(G);  // (G Gᵀ)^½: equals G unless G is indefinite
+  if (!gauge) return fail(Status::not_positive_definite);
+  const Eigen::Matrix3d R = (G * G.transpose()).llt().solve(Eigen::Matrix3d::Identity());
+  auto cal = Calibration<double>::from_ellipsoid(R, b, F);
+  if (!cal) return fail(Status::not_positive_definite);
+  // Directions in the frame of the calibrated output: Cinv (C u) = (G₊⁻¹ G) u.
+  const Eigen::Matrix3d to_output = gauge->inverse() * G;
+  res.directions.resize(static_cast<std::size_t>(M));
+  for (int k = 0; k < M; ++k)
+    res.directions[static_cast<std::size_t>(k)] =
+        (to_output * Eigen::Map<const Eigen::Vector3d>(&u[3 * static_cast<std::size_t>(k)])).normalized();
+  // 3M residuals, 2M + 9 unknowns: M − 9 degrees of freedom.
+  res.noise_std = options.noise_std ? *options.noise_std
+                                    : std::sqrt(2.0 * summary.final_cost / static_cast<double>(M - 9));
+  if (options.compute_covariance) {
+    // crlb() needs σ > 0: compute for σ = 1, scale by σ² (zero for noise-free data).
+    auto cov = crlb(*gauge, F, 1.0, res.directions);
+    if (!cov) return fail(Status::weak_excitation);
+    cov->covariance *= res.noise_std * res.noise_std;
+    res.covariance = cov;
+  }
+  res.C = *gauge;
+  res.calibration = cal;
+  res.status = Status::ok;
+  return res;
+}
+
+}  // namespace magarray

@@ -1,0 +1,236 @@
+// Tests of the single-sensor maximum-likelihood solver (Ceres): recovery, starts, gauge, refusals.
+#include <magarray/ceres/ml.hpp>
+#include <magarray/crlb.hpp>
+#include <magarray/metrics.hpp>
+#include <magarray/sim/dataset.hpp>
+
+#include "test_util.hpp"
+
+#include <cmath>
+#include <limits>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+constexpr double kF = 491.682;
+
+sim::Dataset<double, 1> sphere_data(std::uint64_t M, std::uint64_t seed, double noise = 1.0) {
+  sim::ScenarioParams p = sim::full_sphere_params(M, seed);
+  p.noise_std = noise;
+  return sim::generate<double, 1>(p);
+}
+
+std::vector<Eigen::Vector3d> unit_directions(const std::vector<Eigen::Vector3d>& field_body) {
+  std::vector<Eigen::Vector3d> u;
+  for (const auto& f : field_body) u.push_back(f.normalized());
+  return u;
+}
+
+MLOptions options() {
+  MLOptions o;
+  o.field_norm = kF;
+  return o;
+}
+
+TEST(ML, NoiseFreeDataGiveTheTruth) {
+  const auto d = sphere_data(200, 4, 0.0);
+  const MLResult r = ml_calibrate(d.sensor(0), options());
+  ASSERT_TRUE(r.ok()) << to_string(r.status) << ": " << r.report.message;
+  EXPECT_EQ(r.report.termination, ceres::CONVERGENCE);
+  const auto e = calibration_error(*r.calibration, d.truth.R_sensor(0), d.truth.b_sensor(0));
+  EXPECT_LT(e.e_R, 1e-9);
+  EXPECT_LT(e.e_b, 1e-11);
+  EXPECT_LT(r.report.final_cost, 1e-12);
+  EXPECT_LT(r.noise_std, 1e-6);
+  ASSERT_TRUE(r.covariance.has_value());
+  EXPECT_LT(r.covariance->rms_R(), 1e-9);
+}
+
+TEST(ML, EveryStartReachesTheSameOptimum) {
+  const auto d = sphere_data(500, 3);
+  const auto m = d.sensor(0);
+  MLOptions o = options();
+  const MLResult ref = ml_calibrate(m, o);
+  ASSERT_TRUE(ref.ok());
+  // Bad given start: a sphere of the wrong radius, 300 mG away from the centre.
+  const auto bad = Calibration<double>::from_ellipsoid(Eigen::Matrix3d::Identity() * 0.3,
+                                                       d.truth.b_sensor(0) + Eigen::Vector3d(200, -150, 150), kF);
+  ASSERT_TRUE(bad.has_value());
+  std::vector<MLResult> runs;
+  o.start = MLStart::sphere_fit;
+  runs.push_back(ml_calibrate(m, o));
+  o.start = MLStart::data_mean;
+  runs.push_back(ml_calibrate(m, o));
+  runs.push_back(ml_calibrate(m, options(), bad));
+  // A start in another gauge and field norm (Q Cinv, 2F) is the same ellipsoid.
+  sim::NormalSampler rng(9);
+  Calibration<double> rotated = ref.calibration->with_field_norm(2 * kF);
+  rotated.Cinv = test::random_rotation(rng) * rotated.Cinv;
+  runs.push_back(ml_calibrate(m, options(), rotated));
+  for (std::size_t i = 0; i < runs.size(); ++i) {
+    const MLResult& r = runs[i];
+    ASSERT_TRUE(r.ok()) << "run " << i << ": " << to_string(r.status) << " " << r.report.message;
+    EXPECT_LT((r.calibration->R - ref.calibration->R).norm(), 1e-8) << "run " << i;
+    EXPECT_LT((r.calibration->b - ref.calibration->b).norm(), 1e-6) << "run " << i;
+    EXPECT_NEAR(r.report.final_cost, ref.report.final_cost, 1e-8 * ref.report.final_cost);
+  }
+  // The optimum is where the data say: within 4 bounds of the truth.
+  const auto bound = crlb(d.truth.C_sensor(0), kF, 1.0, unit_directions(d.field_body));
+  ASSERT_TRUE(bound.has_value());
+  const auto e = calibration_error(*ref.calibration, d.truth.R_sensor(0), d.truth.b_sensor(0));
+  EXPECT_LT(e.e_R, 4 * bound->rms_R());
+  EXPECT_LT(e.e_b, 4 * bound->rms_b());
+}
+
+TEST(ML, WeakPaperExcitationConvergesFromBuiltInStarts) {
+  sim::ScenarioParams p;  // ±20° tilt: the paper's hard case
+  p.samples = 1000;
+  p.seed = 2;
+  const auto d = sim::generate<double, 1>(p);
+  const auto bound = crlb(d.truth.C_sensor(0), kF, 1.0, unit_directions(d.field_body));
+  ASSERT_TRUE(bound.has_value());
+  for (MLStart s : {MLStart::ellipsoid_fit, MLStart::sphere_fit}) {
+    MLOptions o = options();
+    o.start = s;
+    const MLResult r = ml_calibrate(d.sensor(0), o);
+    ASSERT_TRUE(r.ok()) << to_string(r.status) << ": " << r.report.message;
+    const auto e = calibration_error(*r.calibration, d.truth.R_sensor(0), d.truth.b_sensor(0));
+    EXPECT_LT(e.e_R, 4 * bound->rms_R());
+    EXPECT_LT(e.e_b, 4 * bound->rms_b());
+  }
+}
+
+TEST(ML, ResultIsInTheSymmetricGaugeAndConsistent) {
+  const auto d = sphere_data(1000, 6);
+  const auto m = d.sensor(0);
+  const MLResult r = ml_calibrate(m, options());
+  ASSERT_TRUE(r.ok());
+  const Calibration<double>& c = *r.calibration;
+  EXPECT_EQ(c.field_norm, kF);
+  EXPECT_LT((c.Cinv - *symmetric_root(c.R)).norm(), 1e-12);
+  EXPECT_LT((r.C * c.Cinv - Eigen::Matrix3d::Identity()).norm(), 1e-12);
+  EXPECT_LT((r.C - r.C.transpose()).norm(), 1e-14);
+  // Calibrated samples point along the estimated directions, |m| ≈ F within the noise.
+  ASSERT_EQ(r.directions.size(), m.size());
+  double worst = 0;
+  for (std::size_t k = 0; k < m.size(); ++k) {
+    EXPECT_NEAR(r.directions[k].norm(), 1.0, 1e-12);
+    worst = std::max(worst, (c.apply(m[k]) / kF - r.directions[k]).norm());
+  }
+  EXPECT_LT(worst, 6.0 / kF);  // 6σ (per-axis σ = 1 mG, |C⁻¹| ≈ 1.4)
+  // σ̂ from M − 9 degrees of freedom: within 6% (≈ 3 standard errors at M = 1000).
+  EXPECT_NEAR(r.noise_std, 1.0, 0.06);
+  // The covariance at the solution agrees with the bound at the truth.
+  const auto bound = crlb(d.truth.C_sensor(0), kF, 1.0, unit_directions(d.field_body));
+  ASSERT_TRUE(bound && r.covariance);
+  EXPECT_NEAR(r.covariance->rms_R(), bound->rms_R(), 0.1 * bound->rms_R());
+  EXPECT_NEAR(r.covariance->rms_b(), bound->rms_b(), 0.1 * bound->rms_b());
+  EXPECT_LT((r.covariance->covariance - r.covariance->covariance.transpose()).norm(),
+            1e-12 * r.covariance->covariance.norm());
+}
+
+TEST(ML, KnownNoiseAndFieldNorm) {
+  const auto d = sphere_data(400, 8);
+  MLOptions o = options();
+  o.noise_std = 2.0;
+  const MLResult r2 = ml_calibrate(d.sensor(0), o);
+  o.noise_std = 1.0;
+  const MLResult r1 = ml_calibrate(d.sensor(0), o);
+  ASSERT_TRUE(r1.ok() && r2.ok());
+  EXPECT_EQ(r1.noise_std, 1.0);
+  EXPECT_NEAR(r2.covariance->rms_R(), 2 * r1.covariance->rms_R(), 1e-9 * r1.covariance->rms_R());
+  // R and F² trade freely: twice the field norm gives 4 R, the same b.
+  o.field_norm = 2 * kF;
+  const MLResult rF = ml_calibrate(d.sensor(0), o);
+  ASSERT_TRUE(rF.ok());
+  EXPECT_LT((rF.calibration->R - 4 * r1.calibration->R).norm(), 1e-8);
+  EXPECT_LT((rF.calibration->b - r1.calibration->b).norm(), 1e-6);
+}
+
+TEST(ML, SchurSolversAgreeAndFloatInputIsAccepted) {
+  const auto d = sphere_data(300, 10);
+  const MLResult dense = ml_calibrate(d.sensor(0), options());
+  ASSERT_TRUE(dense.ok());
+  for (auto t : {ceres::SPARSE_SCHUR, ceres::ITERATIVE_SCHUR}) {
+    MLOptions o = options();
+    o.solver.linear_solver = t;
+    const MLResult r = ml_calibrate(d.sensor(0), o);
+    ASSERT_TRUE(r.ok()) << ceres::LinearSolverTypeToString(t);
+    EXPECT_LT((r.calibration->R - dense.calibration->R).norm(), 1e-8);
+  }
+  std::vector<Eigen::Vector3f> mf;
+  for (const auto& v : d.sensor(0)) mf.push_back(v.cast<float>());
+  const MLResult rf = ml_calibrate(mf, options());
+  ASSERT_TRUE(rf.ok());
+  EXPECT_LT((rf.calibration->R - dense.calibration->R).norm(), 1e-4);  // float rounding of the data
+}
+
+TEST(ML, RefusesBadInputBeforeSolving) {
+  const auto d = sphere_data(100, 1);
+  auto m = d.sensor(0);
+  const auto refused = [](const MLResult& r, Status s) {
+    EXPECT_EQ(r.status, s) << to_string(r.status);
+    EXPECT_FALSE(r.calibration.has_value());
+    EXPECT_FALSE(r.covariance.has_value());
+    EXPECT_EQ(r.report.iterations, 0);
+  };
+  auto bad = m;
+  bad[17](2) = std::numeric_limits<double>::quiet_NaN();
+  refused(ml_calibrate(bad, options()), Status::non_finite_sample);
+  bad[17](2) = std::numeric_limits<double>::infinity();
+  refused(ml_calibrate(bad, options()), Status::non_finite_sample);
+  MLOptions o = options();
+  o.field_norm = 0;
+  refused(ml_calibrate(m, o), Status::invalid_field_norm);
+  o.field_norm = std::numeric_limits<double>::quiet_NaN();
+  refused(ml_calibrate(m, o), Status::invalid_field_norm);
+  refused(ml_calibrate(std::vector<Eigen::Vector3d>(m.begin(), m.begin() + 9), options()),
+          Status::too_few_samples);
+  o = options();
+  o.noise_std = -1.0;
+  refused(ml_calibrate(m, o), Status::invalid_argument);
+  o = options();
+  o.solver.linear_solver = ceres::DENSE_QR;  // not a Schur solver: cost would grow as M³
+  refused(ml_calibrate(m, o), Status::invalid_argument);
+  Calibration<double> not_spd{-Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(),
+                              Eigen::Matrix3d::Identity(), kF};
+  refused(ml_calibrate(m, options(), not_spd), Status::invalid_argument);
+  refused(ml_calibrate(std::vector<Eigen::Vector3d>(50, Eigen::Vector3d(1, 2, 3)), options()),
+          Status::weak_excitation);
+}
+
+TEST(ML, NonConvergenceIsReportedNotReturned) {
+  const auto d = sphere_data(500, 2);
+  MLOptions o = options();
+  o.solver.max_iterations = 2;
+  const auto far = Calibration<double>::from_ellipsoid(Eigen::Matrix3d::Identity() * 0.2,
+                                                       Eigen::Vector3d(900, -900, 900), kF);
+  const MLResult r = ml_calibrate(d.sensor(0), o, far);
+  EXPECT_EQ(r.status, Status::not_converged);
+  EXPECT_FALSE(r.ok());
+  EXPECT_FALSE(r.calibration.has_value());
+  EXPECT_FALSE(r.covariance.has_value());
+  EXPECT_EQ(r.report.termination, ceres::NO_CONVERGENCE);
+  EXPECT_EQ(r.report.iterations, 2);
+  EXPECT_LE(r.report.final_cost, r.report.initial_cost);
+  // The same start with the default iteration budget converges.
+  const MLResult ok = ml_calibrate(d.sensor(0), options(), far);
+  EXPECT_TRUE(ok.ok()) << to_string(ok.status) << ": " << ok.report.message;
+}
+
+TEST(ML, StartFitsAreCloseOnWellExcitedData) {
+  const auto d = sphere_data(1000, 12);
+  const auto m = d.sensor(0);
+  for (MLStart s : {MLStart::ellipsoid_fit, MLStart::sphere_fit, MLStart::data_mean}) {
+    const auto c = ml_start(m, kF, s);
+    ASSERT_TRUE(c.has_value());
+    // The sphere and mean starts ignore the soft iron: only the centre is close.
+    EXPECT_LT((c->b - d.truth.b_sensor(0)).norm(), s == MLStart::ellipsoid_fit ? 1.0 : 0.5 * kF);
+  }
+  EXPECT_FALSE(ml_start(std::vector<Eigen::Vector3d>(m.begin(), m.begin() + 5), kF, MLStart::ellipsoid_fit));
+  EXPECT_FALSE(ml_start(m, -1.0, MLStart::sphere_fit));
+}
+
+}  // namespace
+}  // namespace magarray
