@@ -56,5 +56,8 @@ set_tests_properties(package_consumer_add_subdirectory PROPERTIES LABELS "packag
 magarray_add_test(NAME test_crlb SOURCES test_crlb.cpp)
 if(TARGET magarray::ceres)
   magarray_add_test(NAME test_ml SOURCES test_ml.cpp LIBS magarray::ceres)
+  magarray_add_test(NAME test_ml_array SOURCES test_ml_array.cpp LIBS magarray::ceres)
   magarray_add_test(NAME test_ml_mc SOURCES test_ml_mc.cpp LIBS magarray::ceres LABELS long)
+  magarray_add_test(NAME test_crlb_mc SOURCES test_crlb_mc.cpp LIBS magarray::ceres LABELS long)
+  magarray_add_test(NAME test_ml_array_mc SOURCES test_ml_array_mc.cpp LIBS magarray::ceres LABELS long)
 endif()
