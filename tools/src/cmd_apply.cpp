@@ -1,0 +1,105 @@
+// `magarray apply`: append calibrated columns to a log.
+#include "atomic_file.hpp"
+#include "commands.hpp"
+#include "csv.hpp"
+#include "errors.hpp"
+#include "json_io.hpp"
+#include "layout.hpp"
+#include "log.hpp"
+#include "sensor_count.hpp"
+
+#include <magarray/array_model.hpp>
+
+#include <limits>
+
+namespace magarray::tool {
+
+void run_apply(const ApplyOptions& o) {
+  const CalibrationFile calib = read_calibration(o.calibration);
+  CsvReader csv(o.log);
+  const Layout layout = detect_layout(csv, o.columns);
+  if (layout.sensors() != calib.sensors)
+    throw InputError(o.log + ": the log has " + std::to_string(layout.sensors()) +
+                     " sensor(s) but " + o.calibration + " calibrates the average of " +
+                     std::to_string(calib.sensors) + " (the unified calibration belongs to its sensor set)");
+  std::vector<Eigen::Matrix3d> mounting;
+  if (o.mounting) mounting = read_mounting(*o.mounting, layout.sensors());
+  const bool per_sensor = !calib.per_sensor.empty();
+  if (per_sensor && static_cast<int>(calib.per_sensor.size()) != layout.sensors())
+    throw InputError(o.calibration + ": /per_sensor has " + std::to_string(calib.per_sensor.size()) +
+                     " entries for " + std::to_string(layout.sensors()) + " sensors");
+
+  AtomicFile out(o.output);
+  std::string line;
+  {
+    std::string h;
+    for (std::size_t i = 0; i < csv.header().size(); ++i) {
+      const std::string& name = csv.header()[i];
+      const bool needs_quotes = name.find_first_of(",\"") != std::string::npos;
+      std::string q = name;
+      if (needs_quotes) {
+        q = "\"";
+        for (char c : name) q += c == '"' ? std::string("\"\"") : std::string(1, c);
+        q += "\"";
+      }
+      h += (i ? "," : "") + q;
+    }
+    h += ",cal_x,cal_y,cal_z";
+    if (per_sensor)
+      for (int i = 0; i < layout.sensors(); ++i)
+        for (char a : {'x', 'y', 'z'}) h += ",m" + std::to_string(i) + "_cal_" + a;
+    out.write(h + "\n");
+  }
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  with_sensor_count(layout.sensors(), [&](auto N_) {
+    constexpr int N = decltype(N_)::value;
+    using Array = SensorArray<double, N>;
+    typename Array::Mountings mounts;
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
+      mounts[i] = mounting.empty() ? Eigen::Matrix3d::Identity() : mounting[i];
+    Array array(mounts);
+    typename Array::Readings readings;
+    typename Array::Mask valid;
+    while (csv.next()) {
+      valid.reset();
+      for (int i = 0; i < N; ++i) {
+        bool ok = true;
+        for (int a = 0; a < 3; ++a) {
+          const std::size_t f = layout.mag[static_cast<std::size_t>(i)][static_cast<std::size_t>(a)];
+          const Cell c = csv.number(f);
+          if (!c.finite() && o.strict)
+            throw InputError(csv.where(f) + (c.kind == Cell::empty ? "empty cell" : "non-finite value " +
+                                                                        quote(std::string(csv.field(f)))) +
+                             " in column " + quote(csv.header()[f]) + " (--strict)");
+          readings(a, i) = c.finite() ? c.value : nan;
+          ok = ok && c.finite();
+        }
+        valid[static_cast<std::size_t>(i)] = ok;
+      }
+      line.assign(csv.text());
+      Eigen::Vector3d avg;
+      if (array.average(readings, valid, avg) == Status::ok) {
+        const Eigen::Vector3d m = calib.cal.apply(avg);
+        for (int a = 0; a < 3; ++a) line += "," + number_text(m(a));
+      } else {
+        line += ",,,";
+      }
+      if (per_sensor) {
+        for (int i = 0; i < N; ++i) {
+          if (valid[static_cast<std::size_t>(i)]) {
+            const Eigen::Vector3d board = mounts[static_cast<std::size_t>(i)].transpose() * readings.col(i);
+            const Eigen::Vector3d m = calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(board);
+            for (int a = 0; a < 3; ++a) line += "," + number_text(m(a));
+          } else {
+            line += ",,,";
+          }
+        }
+      }
+      line += "\n";
+      out.write(line);
+    }
+  });
+  out.commit();
+}
+
+}  // namespace magarray::tool

@@ -1,0 +1,68 @@
+// `magarray export`: a calibration in ArduPilot's, PX4's or a C header's convention.
+#include "atomic_file.hpp"
+#include "commands.hpp"
+#include "errors.hpp"
+#include "export.hpp"
+#include "json_io.hpp"
+
+#include <cctype>
+#include <cstdio>
+
+namespace magarray::tool {
+
+void run_export(const ExportOptions& o) {
+  const CalibrationFile calib = read_calibration(o.calibration);
+  const Calibration<double>& cal = calib.cal;
+  std::string comment = "magarray " + calib.method + " calibration from " + o.calibration +
+                        (calib.unit.empty() ? "" : " (unit " + calib.unit + ")");
+  std::string text;
+  std::vector<std::string> warnings;
+  if (o.format == "c-header") {
+    bool ident = !o.name.empty() && !std::isdigit(static_cast<unsigned char>(o.name[0]));
+    for (char c : o.name) ident = ident && (std::isalnum(static_cast<unsigned char>(c)) || c == '_');
+    if (!ident) throw InputError("--name: " + quote(o.name) + " is not a C identifier");
+    text = format_c_header(cal, o.name, comment);
+  } else if (o.format == "ardupilot" || o.format == "px4") {
+    if (!symmetric_cinv(cal))
+      throw InputError(o.calibration + ": /Cinv is not symmetric; " + o.format +
+                       " stores a symmetric correction matrix (export the symmetric-root gauge)");
+    double g = 0;
+    if (o.gauss_per_unit) {
+      g = *o.gauss_per_unit;
+      if (!(g > 0)) throw InputError("--gauss-per-unit must be positive");
+    } else if (const auto k = gauss_per_unit(calib.unit)) {
+      g = *k;
+    } else {
+      throw InputError(o.calibration + ": /unit " + quote(calib.unit) + " is not a known magnetic unit "
+                       "(G, mG, uT, nT, T); pass --gauss-per-unit");
+    }
+    if (o.format == "ardupilot") {
+      const int inst = o.instance < 0 ? 1 : o.instance;
+      if (inst < 1 || inst > 3) throw InputError("--instance: ArduPilot compasses are 1..3");
+      const ArduPilotParams p = to_ardupilot(cal, 1000.0 * g);
+      comment += "\nArduPilot: corrected = M (COMPASS_SCALE (raw_mG + COMPASS_OFS)), M from DIA (diagonal), "
+                 "ODI (xy, xz, yz)\nraw in milligauss, in the frame ArduPilot corrects (after COMPASS_ORIENT)";
+      text = format_ardupilot(p, inst, comment);
+      warnings = ardupilot_warnings(p, 1000.0 * g * cal.field_norm);
+    } else {
+      const int inst = o.instance < 0 ? 0 : o.instance;
+      if (inst < 0 || inst > 3) throw InputError("--instance: PX4 magnetometer calibrations are 0..3");
+      const Px4Params p = to_px4(cal, g);
+      comment += "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
+                 "sensor frame";
+      text = format_px4(p, inst, comment);
+      warnings = px4_warnings(p);
+    }
+  } else {
+    throw InputError("--format: " + quote(o.format) + " is not ardupilot, px4 or c-header");
+  }
+  for (const auto& w : warnings) std::fprintf(stderr, "magarray export: warning: %s\n", w.c_str());
+  if (o.output) {
+    write_file_atomic(*o.output, text);
+  } else {
+    std::fwrite(text.data(), 1, text.size(), stdout);
+    std::fflush(stdout);
+  }
+}
+
+}  // namespace magarray::tool

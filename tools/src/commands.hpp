@@ -1,0 +1,61 @@
+// The five commands of `magarray` and their options.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+
+namespace magarray::tool {
+
+struct CalibrateOptions {
+  std::string log, output;
+  std::string method = "consistent";
+  std::optional<double> field_norm, noise_sigma;
+  std::string unit;
+  std::optional<std::string> columns, mounting;
+  bool strict = false, quiet = false;
+};
+
+struct ApplyOptions {
+  std::string log, calibration, output;
+  std::optional<std::string> columns, mounting;
+  bool strict = false;
+};
+
+struct SimulateOptions {
+  std::string scenario = "paper";
+  int sensors = 32;
+  std::uint64_t samples = 3000, seed = 1;
+  double noise_sigma = 1.0, bias_std = 490.0, field_norm = 491.682;
+  double tilt_amplitude_deg = 20.0, mounting_std_deg = 0.1, soft_iron_std = 0.0, rate_hz = 50.0;
+  bool accelerometer = false;
+  std::string output;
+  std::optional<std::string> truth;
+};
+
+struct ReportOptions {
+  std::string log, calibration, output_dir;
+  std::optional<std::string> columns, mounting;
+  std::string format = "png";
+  std::size_t max_points = 4000;
+  bool strict = false;
+};
+
+struct ExportOptions {
+  std::string calibration, format;
+  std::optional<std::string> output;
+  std::optional<double> gauss_per_unit;
+  int instance = -1;  ///< -1: the format's first instance
+  std::string name = "magarray";
+};
+
+void run_calibrate(const CalibrateOptions& o);
+void run_apply(const ApplyOptions& o);
+void run_simulate(const SimulateOptions& o);
+void run_report(const ReportOptions& o);
+void run_export(const ExportOptions& o);
+
+/// Shortest text that reads back as the same double.
+std::string number_text(double v);
+
+}  // namespace magarray::tool

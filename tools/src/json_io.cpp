@@ -1,0 +1,306 @@
+// The calibration JSON format (see json_io.hpp).
+#include "json_io.hpp"
+
+#include "errors.hpp"
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+
+namespace magarray::tool {
+
+Json json_of(const Eigen::Matrix3d& M) {
+  Json j = Json::array();
+  for (int r = 0; r < 3; ++r) j.push_back(Json::array({M(r, 0), M(r, 1), M(r, 2)}));
+  return j;
+}
+
+Json json_of(const Eigen::Vector3d& v) { return Json::array({v(0), v(1), v(2)}); }
+
+namespace {
+
+[[noreturn]] void bad(const std::string& path, const std::string& pointer, const std::string& what) {
+  throw InputError(path + ": " + (pointer.empty() ? "/" : pointer) + ": " + what);
+}
+
+double number_at(const Json& j, const std::string& path, const std::string& pointer) {
+  if (!j.is_number()) bad(path, pointer, "expected a number, found " + quote(j.dump()));
+  const double v = j.get<double>();
+  if (!std::isfinite(v)) bad(path, pointer, "expected a finite number");
+  return v;
+}
+
+const Json& member(const Json& j, const char* key, const std::string& path) {
+  if (!j.contains(key)) bad(path, "", std::string("missing member \"") + key + "\"");
+  return j[key];
+}
+
+Json calibration_members(const Calibration<double>& c) {
+  Json j;
+  j["field_norm"] = c.field_norm;
+  j["b"] = json_of(c.b);
+  j["R"] = json_of(c.R);
+  j["Cinv"] = json_of(c.Cinv);
+  return j;
+}
+
+Calibration<double> calibration_at(const Json& j, const std::string& path, const std::string& at) {
+  Calibration<double> c;
+  if (!j.contains("field_norm")) bad(path, at, "missing member \"field_norm\"");
+  c.field_norm = number_at(j["field_norm"], path, at + "/field_norm");
+  if (!(c.field_norm > 0)) bad(path, at + "/field_norm", "must be positive");
+  for (const char* k : {"b", "R", "Cinv"})
+    if (!j.contains(k)) bad(path, at, std::string("missing member \"") + k + "\"");
+  c.b = json_vector3(j["b"], path, at + "/b");
+  c.R = json_matrix3(j["R"], path, at + "/R");
+  c.Cinv = json_matrix3(j["Cinv"], path, at + "/Cinv");
+  // apply() uses Cinv; R must be the same calibration (R = Cinvᵀ Cinv).
+  const Eigen::Matrix3d R2 = c.Cinv.transpose() * c.Cinv;
+  if ((R2 - c.R).norm() > 1e-6 * c.R.norm())
+    bad(path, at + "/Cinv", "does not match R (R must equal Cinvᵀ Cinv)");
+  if (!(c.Cinv.determinant() > 0)) bad(path, at + "/Cinv", "must have a positive determinant");
+  return c;
+}
+
+}  // namespace
+
+Eigen::Matrix3d json_matrix3(const Json& j, const std::string& path, const std::string& pointer) {
+  if (!j.is_array() || j.size() != 3) bad(path, pointer, "expected 3 rows of 3 numbers (row-major)");
+  Eigen::Matrix3d M;
+  for (std::size_t r = 0; r < 3; ++r) {
+    const std::string p = pointer + "/" + std::to_string(r);
+    if (!j[r].is_array() || j[r].size() != 3) bad(path, p, "expected a row of 3 numbers");
+    for (std::size_t c = 0; c < 3; ++c)
+      M(static_cast<int>(r), static_cast<int>(c)) = number_at(j[r][c], path, p + "/" + std::to_string(c));
+  }
+  return M;
+}
+
+Eigen::Vector3d json_vector3(const Json& j, const std::string& path, const std::string& pointer) {
+  if (!j.is_array() || j.size() != 3) bad(path, pointer, "expected 3 numbers");
+  Eigen::Vector3d v;
+  for (std::size_t i = 0; i < 3; ++i)
+    v(static_cast<int>(i)) = number_at(j[i], path, pointer + "/" + std::to_string(i));
+  return v;
+}
+
+namespace {
+
+bool flat_array(const Json& j) {
+  if (!j.is_array()) return false;
+  for (const auto& e : j)
+    if (!(e.is_number() || e.is_null() || e.is_boolean() || e.is_string())) return false;
+  return true;
+}
+
+void pretty(const Json& j, int indent, std::string& out) {
+  const std::string pad(static_cast<std::size_t>(indent + 2), ' ');
+  if (j.is_object() && !j.empty()) {
+    out += "{\n";
+    std::size_t i = 0;
+    for (auto it = j.begin(); it != j.end(); ++it, ++i) {
+      out += pad + Json(it.key()).dump() + ": ";
+      pretty(it.value(), indent + 2, out);
+      out += i + 1 < j.size() ? ",\n" : "\n";
+    }
+    out += std::string(static_cast<std::size_t>(indent), ' ') + "}";
+  } else if (j.is_array() && !j.empty() && !flat_array(j)) {
+    out += "[\n";
+    for (std::size_t i = 0; i < j.size(); ++i) {
+      out += pad;
+      pretty(j[i], indent + 2, out);
+      out += i + 1 < j.size() ? ",\n" : "\n";
+    }
+    out += std::string(static_cast<std::size_t>(indent), ' ') + "]";
+  } else if (j.is_array()) {
+    out += "[";
+    for (std::size_t i = 0; i < j.size(); ++i) out += (i ? ", " : "") + j[i].dump();
+    out += "]";
+  } else {
+    out += j.dump();
+  }
+}
+
+}  // namespace
+
+std::string pretty_json(const Json& j) {
+  std::string out;
+  pretty(j, 0, out);
+  return out + "\n";
+}
+
+Json parse_json_file(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw InputError(path + ": cannot open file for reading");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  const std::string text = ss.str();
+  if (text.find_first_not_of(" \t\r\n") == std::string::npos)
+    throw InputError(path + ": empty file (expected JSON)");
+  try {
+    return Json::parse(text);
+  } catch (const nlohmann::json::parse_error& e) {
+    // e.byte is 1-based: the position where parsing stopped.
+    std::size_t line = 1, col = 1;
+    const std::size_t stop = e.byte > 0 ? std::min<std::size_t>(e.byte - 1, text.size()) : 0;
+    for (std::size_t i = 0; i < stop; ++i) {
+      if (text[i] == '\n') {
+        ++line;
+        col = 1;
+      } else {
+        ++col;
+      }
+    }
+    const std::size_t from = stop >= 10 ? stop - 10 : 0;
+    std::string what = e.what();
+    // nlohmann's message: "[json.exception.parse_error.101] parse error at line 1, column 5: ..."
+    if (const auto p = what.find(": "); p != std::string::npos) what = what.substr(p + 2);
+    throw InputError(path + ":" + std::to_string(line) + ":" + std::to_string(col) +
+                     ": JSON syntax error near " + quote(text.substr(from, 20)) + " (" + what + ")");
+  }
+}
+
+Json to_json(const CalibrationFile& c) {
+  Json j;
+  j["format"] = calibration_format_name;
+  j["version"] = c.version;
+  j["method"] = c.method;
+  j["unit"] = c.unit;
+  j["field_norm"] = c.cal.field_norm;
+  j["field_norm_source"] = c.field_norm_source;
+  j["b"] = json_of(c.cal.b);
+  j["R"] = json_of(c.cal.R);
+  j["Cinv"] = json_of(c.cal.Cinv);
+  j["noise_sigma"] = c.noise_sigma ? Json(*c.noise_sigma) : Json(nullptr);
+  j["noise_sigma_source"] = c.noise_sigma_source;
+  j["sensors"] = c.sensors;
+  Json s;
+  s["rows"] = c.rows;
+  s["used"] = c.used;
+  s["rejected"] = c.rejected;
+  Json reasons = Json::object();
+  for (const auto& [k, v] : c.rejected_by_reason) reasons[k] = v;
+  s["rejected_by_reason"] = reasons;
+  j["samples"] = s;
+  if (c.quality) {
+    const Quality& q = *c.quality;
+    Json jq;
+    jq["magnitude_rel_std"] = q.magnitude_rel_std;
+    jq["direction_coverage"] = q.direction_coverage;
+    jq["direction_bins"] = q.direction_bins;
+    jq["fit_condition"] = q.fit_condition;
+    if (q.field_gravity_cos_std) {
+      jq["field_gravity_cos_mean"] = *q.field_gravity_cos_mean;
+      jq["field_gravity_cos_std"] = *q.field_gravity_cos_std;
+      jq["field_gravity_samples"] = q.field_gravity_samples;
+    }
+    j["quality"] = jq;
+  }
+  if (!c.per_sensor.empty()) {
+    Json arr = Json::array();
+    for (const auto& s2 : c.per_sensor) {
+      Json e;
+      e["index"] = s2.index;
+      const Json members = calibration_members(s2.cal);
+      for (auto& [k, v] : members.items()) e[k] = v;
+      arr.push_back(e);
+    }
+    j["per_sensor"] = arr;
+  }
+  if (!c.input.empty()) j["input"] = c.input;
+  for (auto& [k, v] : c.extra.items()) j[k] = v;
+  return j;
+}
+
+namespace {
+CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string& path) {
+  if (!j.is_object()) bad(path, "", "expected a JSON object (a magarray calibration)");
+  const Json& fmt = member(j, "format", path);
+  if (!fmt.is_string() || fmt.get<std::string>() != calibration_format_name)
+    bad(path, "/format", std::string("expected \"") + calibration_format_name + "\"");
+  const Json& ver = member(j, "version", path);
+  if (!ver.is_number_integer()) bad(path, "/version", "expected an integer");
+  CalibrationFile c;
+  c.version = ver.get<int>();
+  if (c.version != calibration_format_version)
+    bad(path, "/version", "format version " + std::to_string(c.version) +
+                              " is not supported (this program reads version " +
+                              std::to_string(calibration_format_version) + ")");
+  const Json& method = member(j, "method", path);
+  if (!method.is_string()) bad(path, "/method", "expected a string");
+  c.method = method.get<std::string>();
+  if (j.contains("unit") && j["unit"].is_string()) c.unit = j["unit"].get<std::string>();
+  if (j.contains("field_norm_source") && j["field_norm_source"].is_string())
+    c.field_norm_source = j["field_norm_source"].get<std::string>();
+  c.cal = calibration_at(j, path, "");
+  if (j.contains("noise_sigma") && !j["noise_sigma"].is_null())
+    c.noise_sigma = number_at(j["noise_sigma"], path, "/noise_sigma");
+  if (j.contains("noise_sigma_source") && j["noise_sigma_source"].is_string())
+    c.noise_sigma_source = j["noise_sigma_source"].get<std::string>();
+  if (j.contains("sensors")) {
+    if (!j["sensors"].is_number_integer() || j["sensors"].get<int>() < 1)
+      bad(path, "/sensors", "expected a positive integer");
+    c.sensors = j["sensors"].get<int>();
+  }
+  if (j.contains("samples") && j["samples"].is_object()) {
+    const Json& s = j["samples"];
+    if (s.contains("rows")) c.rows = s["rows"].get<std::uint64_t>();
+    if (s.contains("used")) c.used = s["used"].get<std::uint64_t>();
+    if (s.contains("rejected")) c.rejected = s["rejected"].get<std::uint64_t>();
+    if (s.contains("rejected_by_reason") && s["rejected_by_reason"].is_object())
+      for (auto& [k, v] : s["rejected_by_reason"].items()) c.rejected_by_reason[k] = v.get<std::uint64_t>();
+  }
+  if (j.contains("quality") && j["quality"].is_object()) {
+    const Json& q = j["quality"];
+    Quality Q;
+    if (q.contains("magnitude_rel_std")) Q.magnitude_rel_std = number_at(q["magnitude_rel_std"], path, "/quality/magnitude_rel_std");
+    if (q.contains("direction_coverage")) Q.direction_coverage = number_at(q["direction_coverage"], path, "/quality/direction_coverage");
+    if (q.contains("direction_bins")) Q.direction_bins = q["direction_bins"].get<int>();
+    if (q.contains("fit_condition")) Q.fit_condition = number_at(q["fit_condition"], path, "/quality/fit_condition");
+    if (q.contains("field_gravity_cos_std")) {
+      Q.field_gravity_cos_std = number_at(q["field_gravity_cos_std"], path, "/quality/field_gravity_cos_std");
+      Q.field_gravity_cos_mean = number_at(q["field_gravity_cos_mean"], path, "/quality/field_gravity_cos_mean");
+      if (q.contains("field_gravity_samples")) Q.field_gravity_samples = q["field_gravity_samples"].get<std::uint64_t>();
+    }
+    c.quality = Q;
+  }
+  if (j.contains("per_sensor")) {
+    if (!j["per_sensor"].is_array()) bad(path, "/per_sensor", "expected an array");
+    for (std::size_t i = 0; i < j["per_sensor"].size(); ++i) {
+      const std::string at = "/per_sensor/" + std::to_string(i);
+      const Json& e = j["per_sensor"][i];
+      if (!e.is_object()) bad(path, at, "expected an object");
+      SensorCalibration s;
+      s.index = e.contains("index") && e["index"].is_number_integer() ? e["index"].get<int>() : static_cast<int>(i);
+      s.cal = calibration_at(e, path, at);
+      c.per_sensor.push_back(s);
+    }
+  }
+  if (j.contains("input") && j["input"].is_object()) c.input = j["input"];
+  static const char* known[] = {"format", "version", "method", "unit", "field_norm",
+                                "field_norm_source", "b", "R", "Cinv", "noise_sigma",
+                                "noise_sigma_source", "sensors", "samples", "quality",
+                                "per_sensor", "input"};
+  for (auto& [k, v] : j.items()) {
+    bool is_known = false;
+    for (const char* n : known) is_known = is_known || k == n;
+    if (!is_known) c.extra[k] = v;
+  }
+  return c;
+}
+
+}  // namespace
+
+CalibrationFile calibration_from_json(const Json& j, const std::string& path) {
+  try {
+    return calibration_from_json_unchecked(j, path);
+  } catch (const nlohmann::json::exception& e) {
+    throw InputError(path + ": malformed calibration (" + std::string(e.what()) + ")");
+  }
+}
+
+CalibrationFile read_calibration(const std::string& path) {
+  return calibration_from_json(parse_json_file(path), path);
+}
+
+}  // namespace magarray::tool

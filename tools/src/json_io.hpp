@@ -1,0 +1,76 @@
+// The calibration JSON format (version 1) and JSON file helpers with line:column errors.
+#pragma once
+
+#include <magarray/ellipsoid.hpp>
+
+#include <nlohmann/json.hpp>
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace magarray::tool {
+
+using Json = nlohmann::ordered_json;
+
+inline constexpr int calibration_format_version = 1;
+inline constexpr const char* calibration_format_name = "magarray-calibration";
+
+/// Quality figures of a calibration on the samples it was fitted to.
+struct Quality {
+  double magnitude_rel_std = 0;    ///< std(|m|) / mean(|m|) of the calibrated samples
+  double direction_coverage = 0;   ///< share of equal-area direction bins visited
+  int direction_bins = 0;          ///< number of bins (12 z-bands x 24 sectors)
+  double fit_condition = 0;        ///< condition number of the normal matrix of eq. (16)
+  /// Cosine of the angle between the calibrated field and the accelerometer vector
+  /// (constant for a fixed place; its std measures the calibration). Only with ax,ay,az.
+  std::optional<double> field_gravity_cos_mean, field_gravity_cos_std;
+  std::uint64_t field_gravity_samples = 0;
+};
+
+/// One sensor's own calibration when an array is solved jointly.
+struct SensorCalibration {
+  int index = 0;
+  Calibration<double> cal;
+};
+
+/// Everything a calibration file holds. `cal` is the calibration of the
+/// samples fitted (the unified average for an array).
+struct CalibrationFile {
+  int version = calibration_format_version;
+  std::string method;
+  std::string unit;
+  std::string field_norm_source;  ///< "given" or "unit determinant" (det Cinv = 1)
+  Calibration<double> cal{};
+  std::optional<double> noise_sigma;  ///< per-sensor σ, data units
+  std::string noise_sigma_source;     ///< "given", "estimated" or "residual"
+  int sensors = 1;                    ///< sensors averaged into each sample
+  std::uint64_t rows = 0, used = 0, rejected = 0;
+  std::map<std::string, std::uint64_t> rejected_by_reason;
+  std::optional<Quality> quality;
+  std::vector<SensorCalibration> per_sensor;
+  Json input = Json::object();  ///< provenance: file, columns, ...
+  Json extra = Json::object();  ///< further members written as they are (e.g. "scenario")
+};
+
+Json to_json(const CalibrationFile& c);
+/// Validates and reads a calibration. Throws InputError naming `path` and the
+/// JSON member (e.g. "calib.json: /R/1/2: expected a number").
+CalibrationFile calibration_from_json(const Json& j, const std::string& path);
+CalibrationFile read_calibration(const std::string& path);
+
+/// Indented JSON text, with vectors and matrix rows of numbers kept on one line.
+std::string pretty_json(const Json& j);
+
+/// Parses a JSON file; a syntax error throws InputError "FILE:LINE:COL: ...".
+Json parse_json_file(const std::string& path);
+
+/// Row-major nested arrays <-> Eigen, with errors naming the member.
+Json json_of(const Eigen::Matrix3d& M);
+Json json_of(const Eigen::Vector3d& v);
+Eigen::Matrix3d json_matrix3(const Json& j, const std::string& path, const std::string& pointer);
+Eigen::Vector3d json_vector3(const Json& j, const std::string& path, const std::string& pointer);
+
+}  // namespace magarray::tool

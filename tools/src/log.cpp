@@ -1,0 +1,150 @@
+// Reading logs into samples (see log.hpp).
+#include "log.hpp"
+
+#include "errors.hpp"
+#include "json_io.hpp"
+#include "sensor_count.hpp"
+
+#include <magarray/array_model.hpp>
+
+#include <cmath>
+#include <fstream>
+#include <limits>
+
+namespace magarray::tool {
+
+std::uint64_t LogData::rejected_total() const {
+  std::uint64_t n = 0;
+  for (const auto& [k, v] : rejected) n += v;
+  return n;
+}
+
+namespace {
+
+constexpr double nan = std::numeric_limits<double>::quiet_NaN();
+
+/// Parses one magnetometer triple. Returns false (and counts why in `reason`)
+/// when a cell is empty or NaN/Inf; under strict that is an error.
+bool read_triple(const CsvReader& csv, const std::array<std::size_t, 3>& f, bool strict,
+                 Eigen::Vector3d& out, const char*& reason) {
+  bool ok = true;
+  for (int a = 0; a < 3; ++a) {
+    const std::size_t i = f[static_cast<std::size_t>(a)];
+    const Cell c = csv.number(i);  // throws on a malformed number
+    if (c.kind == Cell::number) {
+      out(a) = c.value;
+      continue;
+    }
+    if (strict)
+      throw InputError(csv.where(i) + (c.kind == Cell::empty ? "empty cell" : "non-finite value " +
+                                                                   quote(std::string(csv.field(i)))) +
+                       " in column " + quote(csv.header()[i]) + " (--strict)");
+    if (c.kind == Cell::non_finite || reason == nullptr) reason = c.kind == Cell::empty ? "empty cell" : "non-finite cell";
+    ok = false;
+  }
+  return ok;
+}
+
+}  // namespace
+
+LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
+  LogData d;
+  d.layout = layout;
+  const int n = layout.sensors();
+  if (!opt.mounting.empty() && static_cast<int>(opt.mounting.size()) != n)
+    throw InputError("--mounting gives " + std::to_string(opt.mounting.size()) +
+                     " rotations for " + std::to_string(n) + " sensors");
+  with_sensor_count(n, [&](auto N_) {
+    constexpr int N = decltype(N_)::value;
+    using Array = SensorArray<double, N>;
+    typename Array::Mountings mounts;
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
+      mounts[i] = opt.mounting.empty() ? Eigen::Matrix3d::Identity() : opt.mounting[i];
+    Array array(mounts);
+    typename Array::Readings readings;
+    typename Array::Mask valid;
+    std::uint64_t row = 0;
+    while (csv.next()) {
+      ++row;
+      const char* reason = nullptr;
+      valid.reset();
+      for (int i = 0; i < N; ++i) {
+        Eigen::Vector3d m = Eigen::Vector3d::Constant(nan);
+        const bool ok = read_triple(csv, layout.mag[static_cast<std::size_t>(i)], opt.strict, m, reason);
+        readings.col(i) = m;
+        valid[static_cast<std::size_t>(i)] = ok;
+      }
+      double t = nan;
+      if (layout.t) {
+        const Cell c = csv.number(*layout.t);
+        if (c.finite()) t = c.value;
+      }
+      Eigen::Vector3d acc = Eigen::Vector3d::Constant(nan);
+      if (layout.acc) {
+        for (int a = 0; a < 3; ++a) {
+          const Cell c = csv.number((*layout.acc)[static_cast<std::size_t>(a)]);
+          if (c.finite()) acc(a) = c.value;
+        }
+        if (!acc.allFinite()) acc.setConstant(nan);
+      }
+      Eigen::Vector3d avg;
+      const Status st = array.average(readings, valid, avg);
+      if (st != Status::ok) {
+        d.rejected[reason ? reason : to_string(st)]++;
+      } else {
+        d.samples.push_back(avg);
+        d.line.push_back(csv.line());
+        d.t.push_back(t);
+        d.acc.push_back(acc);
+        if (opt.keep_sensors) {
+          std::vector<Eigen::Vector3d> s(static_cast<std::size_t>(N));
+          for (int i = 0; i < N; ++i) s[static_cast<std::size_t>(i)] = mounts[static_cast<std::size_t>(i)].transpose() * readings.col(i);
+          d.sensors.push_back(std::move(s));
+        }
+      }
+      if (opt.progress && (row & 1023u) == 0)
+        opt.progress->update(static_cast<double>(csv.bytes_read()) /
+                             static_cast<double>(std::max<std::uint64_t>(csv.file_size(), 1)));
+    }
+    d.rows = row;
+  });
+  if (opt.progress) opt.progress->update(1.0);
+  return d;
+}
+
+std::vector<Eigen::Matrix3d> read_mounting(const std::string& path, int sensors) {
+  const nlohmann::json j = parse_json_file(path);
+  if (!j.is_object() || !j.contains("mounting") || !j["mounting"].is_array())
+    throw InputError(path + ": expected an object with a \"mounting\" array of 3x3 rotations");
+  const auto& a = j["mounting"];
+  if (static_cast<int>(a.size()) != sensors)
+    throw InputError(path + ": \"mounting\" has " + std::to_string(a.size()) + " rotations; the log has " +
+                     std::to_string(sensors) + " sensors");
+  std::vector<Eigen::Matrix3d> out;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    const Eigen::Matrix3d M = json_matrix3(a[i], path, "/mounting/" + std::to_string(i));
+    if ((M.transpose() * M - Eigen::Matrix3d::Identity()).norm() > 1e-6 || M.determinant() < 0)
+      throw InputError(path + ": /mounting/" + std::to_string(i) + " is not a rotation matrix");
+    out.push_back(M);
+  }
+  return out;
+}
+
+double estimate_rows(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return 0;
+  in.seekg(0, std::ios::end);
+  const double size = static_cast<double>(in.tellg());
+  in.seekg(0, std::ios::beg);
+  std::string line;
+  double bytes = 0;
+  int lines = 0;
+  while (lines < 1000 && std::getline(in, line)) {
+    bytes += static_cast<double>(line.size() + 1);
+    ++lines;
+  }
+  if (lines < 2 || bytes <= 0) return lines;
+  return size / (bytes / lines);
+}
+
+}  // namespace magarray::tool

@@ -1,0 +1,56 @@
+// Reading a magnetometer log (one sensor or an array) into samples for the estimators.
+#pragma once
+
+#include "csv.hpp"
+#include "layout.hpp"
+#include "progress.hpp"
+
+#include <Eigen/Core>
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace magarray::tool {
+
+struct ReadOptions {
+  bool strict = false;  ///< NaN/Inf or empty magnetometer cells are errors, not skipped
+  /// Nominal mounting rotations C_b^{b_i} of an array (identity when empty).
+  std::vector<Eigen::Matrix3d> mounting;
+  bool keep_sensors = false;  ///< also keep every sensor's reading (joint solvers)
+  Progress* progress = nullptr;
+};
+
+/// One epoch that can be calibrated: the sample (the unified average for an
+/// array, eqs. 6-10), its source line, time and accelerometer reading.
+struct LogData {
+  Layout layout;
+  std::vector<Eigen::Vector3d> samples;
+  std::vector<std::size_t> line;
+  std::vector<double> t;            ///< NaN when the log has no t or the cell is empty
+  std::vector<Eigen::Vector3d> acc;  ///< NaN when the log has no ax,ay,az or a cell is bad
+  /// With keep_sensors: readings of sensor i at sample k, board frame, sensors[k][i].
+  std::vector<std::vector<Eigen::Vector3d>> sensors;
+  std::uint64_t rows = 0;  ///< data records read
+  /// Refused epochs by reason ("non-finite cell", "empty cell"), never averaged.
+  std::map<std::string, std::uint64_t> rejected;
+  std::uint64_t rejected_total() const;
+  bool has_acc() const { return layout.acc.has_value(); }
+};
+
+/// Reads every record of `csv` with `layout`. Malformed numbers (and, with
+/// strict, NaN/Inf/empty magnetometer cells) throw InputError naming the place.
+/// An array epoch lacking a sensor of the set (empty or NaN cell) is refused and
+/// counted, never averaged over fewer sensors (SensorArray, DESIGN.md §2).
+LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& options);
+
+/// Per-sensor nominal mounting rotations from a JSON file
+/// {"mounting": [[[r00,r01,r02],[r10,..],[r20,..]], ...]} (one 3x3 per sensor, row-major).
+std::vector<Eigen::Matrix3d> read_mounting(const std::string& path, int sensors);
+
+/// Estimated number of data rows from the first lines and the file size.
+double estimate_rows(const std::string& path);
+
+}  // namespace magarray::tool
