@@ -93,6 +93,7 @@ double residual_sigma(const Calibration<double>& cal, const std::vector<Eigen::V
 
 Excitation analyse_excitation(const std::vector<Eigen::Vector3d>& raw) {
   Excitation e{};
+  e.step_ratio = 1.0;
   if (raw.size() < 2) {
     e.spread.setZero();
     e.normal = Eigen::Vector3d::UnitZ();
@@ -110,6 +111,12 @@ Excitation analyse_excitation(const std::vector<Eigen::Vector3d>& raw) {
   e.normal = es.eigenvectors().col(0);
   e.planarity = e.spread(0) > 0 ? e.spread(2) / e.spread(0) : 0.0;
   e.linearity = e.spread(0) > 0 ? e.spread(1) / e.spread(0) : 0.0;
+  std::vector<double> steps;
+  steps.reserve(raw.size() - 1);
+  for (std::size_t k = 1; k < raw.size(); ++k) steps.push_back((raw[k] - raw[k - 1]).norm());
+  std::nth_element(steps.begin(), steps.begin() + static_cast<std::ptrdiff_t>(steps.size() / 2), steps.end());
+  const double median_step = steps[steps.size() / 2];
+  e.step_ratio = e.spread(0) > 0 ? median_step / e.spread(0) : 1.0;
   return e;
 }
 
@@ -129,10 +136,9 @@ std::string excitation_problem(const Excitation& e, std::size_t samples) {
   if (samples < min_samples)
     return "too few samples to calibrate (" + std::to_string(samples) + "; at least " +
            std::to_string(min_samples) + " needed): record while rotating the board about the x, y and z axes";
-  if (e.linearity < min_linearity) {
-    std::snprintf(buf, sizeof buf, "%.2g%%", 100 * e.linearity);
-    return std::string("too little motion to calibrate: the samples barely move (their second "
-                       "spread is ") + buf + " of the first); rotate the board about the x, y and z axes";
+  if (e.linearity < min_linearity || e.step_ratio > max_step_ratio) {
+    return "too little motion to calibrate: the samples barely move (consecutive samples differ as much as "
+           "the whole log spreads, or it spreads along one line only); rotate the board about the x, y and z axes";
   }
   if (e.planarity < min_planarity) {
     std::snprintf(buf, sizeof buf, "%.2g%%", 100 * e.planarity);

@@ -48,12 +48,17 @@ struct Excitation {
   Eigen::Vector3d normal;  ///< principal axis of least spread (raw frame)
   double planarity;        ///< spread(2) / spread(0): 0 for a plane
   double linearity;        ///< spread(1) / spread(0): 0 for a line
+  /// Median distance between consecutive samples / spread(0): about 2.2 when the
+  /// board does not move (consecutive samples differ by noise only), well below 1
+  /// for a log recorded in time order while turning. Logs must be in time order.
+  double step_ratio;
 };
 Excitation analyse_excitation(const std::vector<Eigen::Vector3d>& raw);
 
 /// Below these the log is refused as too little motion.
 inline constexpr double min_planarity = 0.03;   ///< out-of-plane / in-plane spread
 inline constexpr double min_linearity = 0.03;
+inline constexpr double max_step_ratio = 1.0;  // noise alone gives about 2.2
 inline constexpr double max_fit_condition = 1e6;
 inline constexpr std::size_t min_samples = 20;
 

@@ -1,0 +1,97 @@
+// Helpers for the command-line tests: run `magarray`, read and write files, temp dirs.
+#pragma once
+
+#include <gtest/gtest.h>
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+namespace magarray::tool::test {
+
+namespace fs = std::filesystem;
+
+struct RunResult {
+  int code = -1;
+  std::string out, err;
+};
+
+inline std::string shell_quote(const std::string& s) {
+  std::string q = "'";
+  for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return q + "'";
+}
+
+inline std::string read_text(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+inline void write_text(const fs::path& p, const std::string& s) {
+  std::ofstream out(p, std::ios::binary);
+  out << s;
+}
+
+/// A fresh directory under the build tree's temp area, removed at the end.
+class TempDir {
+ public:
+  TempDir() {
+    std::string tmpl = (fs::temp_directory_path() / "magarray-cli-XXXXXX").string();
+    std::vector<char> buf(tmpl.begin(), tmpl.end());
+    buf.push_back('\0');
+    if (!::mkdtemp(buf.data())) std::abort();
+    path_ = buf.data();
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  fs::path operator/(const std::string& name) const { return path_ / name; }
+  const fs::path& path() const { return path_; }
+  /// Names of files whose name holds ".tmp." (left-over temporaries).
+  std::vector<std::string> temporaries() const {
+    std::vector<std::string> t;
+    for (const auto& e : fs::recursive_directory_iterator(path_))
+      if (e.path().filename().string().find(".tmp.") != std::string::npos) t.push_back(e.path().string());
+    return t;
+  }
+
+ private:
+  fs::path path_;
+};
+
+#ifdef MAGARRAY_CLI_PATH
+/// Runs the magarray binary with `args`; stdout and stderr captured.
+inline RunResult run_magarray(const std::vector<std::string>& args, const std::string& prefix = "") {
+  static int counter = 0;
+  const fs::path base = fs::temp_directory_path() /
+                        ("magarray-cli-run-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
+  std::string cmd = prefix + shell_quote(MAGARRAY_CLI_PATH);
+  for (const auto& a : args) cmd += " " + shell_quote(a);
+  cmd += " >" + shell_quote(base.string() + ".out") + " 2>" + shell_quote(base.string() + ".err") + " </dev/null";
+  const int status = std::system(cmd.c_str());
+  RunResult r;
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  r.out = read_text(base.string() + ".out");
+  r.err = read_text(base.string() + ".err");
+  std::error_code ec;
+  fs::remove(base.string() + ".out", ec);
+  fs::remove(base.string() + ".err", ec);
+  return r;
+}
+#endif
+
+inline bool contains(const std::string& hay, const std::string& needle) {
+  return hay.find(needle) != std::string::npos;
+}
+
+}  // namespace magarray::tool::test

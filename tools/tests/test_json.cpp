@@ -1,0 +1,130 @@
+// Unit tests of the calibration JSON format: exact round trip, validation, syntax errors.
+#include "cli_util.hpp"
+#include "errors.hpp"
+#include "json_io.hpp"
+
+#include <magarray/sim/random.hpp>
+
+namespace magarray::tool::test {
+namespace {
+
+template <class F>
+std::string error_of(F&& f) {
+  try {
+    f();
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+Calibration<double> random_calibration(sim::NormalSampler& rng) {
+  Eigen::Matrix3d A;
+  for (int i = 0; i < 9; ++i) A(i / 3, i % 3) = rng();
+  const Eigen::Matrix3d R = A * A.transpose() + 0.5 * Eigen::Matrix3d::Identity();
+  return *Calibration<double>::from_ellipsoid(R, Eigen::Vector3d(rng(), rng(), rng()) * 300.0, 1.0 + rng.uniform());
+}
+
+CalibrationFile sample_file(sim::NormalSampler& rng) {
+  CalibrationFile c;
+  c.method = "consistent";
+  c.unit = "uT";
+  c.field_norm_source = "given";
+  c.cal = random_calibration(rng);
+  c.noise_sigma = 0.0123456789012345;
+  c.noise_sigma_source = "estimated";
+  c.sensors = 3;
+  c.rows = 1000;
+  c.used = 997;
+  c.rejected = 3;
+  c.rejected_by_reason = {{"empty cell", 2}, {"non-finite cell", 1}};
+  Quality q;
+  q.magnitude_rel_std = 0.0123;
+  q.direction_coverage = 0.875;
+  q.direction_bins = 288;
+  q.fit_condition = 41.5;
+  q.field_gravity_cos_mean = -0.7;
+  q.field_gravity_cos_std = 0.01;
+  q.field_gravity_samples = 990;
+  c.quality = q;
+  for (int i = 0; i < 3; ++i) c.per_sensor.push_back({i, random_calibration(rng)});
+  c.input["file"] = "log.csv";
+  c.extra["scenario"] = Json{{"name", "paper"}};
+  return c;
+}
+
+TEST(CalibrationJson, RoundTripIsExact) {
+  sim::NormalSampler rng(11);
+  for (int trial = 0; trial < 20; ++trial) {
+    const CalibrationFile c = sample_file(rng);
+    const std::string text = pretty_json(to_json(c));
+    const CalibrationFile d = calibration_from_json(Json::parse(text), "mem.json");
+    EXPECT_EQ(d.method, c.method);
+    EXPECT_EQ(d.unit, c.unit);
+    EXPECT_EQ(d.field_norm_source, c.field_norm_source);
+    EXPECT_EQ(d.cal.R, c.cal.R);  // bit for bit: JSON numbers round-trip doubles
+    EXPECT_EQ(d.cal.b, c.cal.b);
+    EXPECT_EQ(d.cal.Cinv, c.cal.Cinv);
+    EXPECT_EQ(d.cal.field_norm, c.cal.field_norm);
+    EXPECT_EQ(*d.noise_sigma, *c.noise_sigma);
+    EXPECT_EQ(d.sensors, 3);
+    EXPECT_EQ(d.used, 997u);
+    EXPECT_EQ(d.rejected_by_reason, c.rejected_by_reason);
+    ASSERT_TRUE(d.quality);
+    EXPECT_EQ(d.quality->fit_condition, 41.5);
+    EXPECT_EQ(*d.quality->field_gravity_cos_std, 0.01);
+    ASSERT_EQ(d.per_sensor.size(), 3u);
+    EXPECT_EQ(d.per_sensor[2].cal.R, c.per_sensor[2].cal.R);
+    EXPECT_EQ(d.extra["scenario"]["name"], "paper");
+    // And the text is stable: writing what was read gives the same bytes.
+    EXPECT_EQ(pretty_json(to_json(d)), text);
+  }
+}
+
+TEST(CalibrationJson, LayoutIsRowMajorNestedArrays) {
+  sim::NormalSampler rng(3);
+  const CalibrationFile c = sample_file(rng);
+  const Json j = to_json(c);
+  EXPECT_EQ(j["format"], "magarray-calibration");
+  EXPECT_EQ(j["version"], 1);
+  EXPECT_EQ(j["R"][0][1].get<double>(), c.cal.R(0, 1));
+  EXPECT_EQ(j["Cinv"][2][0].get<double>(), c.cal.Cinv(2, 0));
+  EXPECT_EQ(j["b"][1].get<double>(), c.cal.b(1));
+  EXPECT_EQ(j["samples"]["rejected_by_reason"]["empty cell"], 2);
+  const std::string text = pretty_json(j);
+  EXPECT_TRUE(contains(text, "  \"b\": [")) << text;  // vectors stay on one line
+}
+
+TEST(CalibrationJson, ValidationNamesTheMember) {
+  sim::NormalSampler rng(5);
+  const Json good = to_json(sample_file(rng));
+  auto err = [&](auto edit) {
+    Json j = good;
+    edit(j);
+    return error_of([&] { (void)calibration_from_json(j, "c.json"); });
+  };
+  EXPECT_EQ(err([](Json&) {}), "");
+  EXPECT_EQ(err([](Json& j) { j["format"] = "other"; }), "c.json: /format: expected \"magarray-calibration\"");
+  EXPECT_EQ(err([](Json& j) { j["version"] = 7; }),
+            "c.json: /version: format version 7 is not supported (this program reads version 1)");
+  EXPECT_EQ(err([](Json& j) { j.erase("Cinv"); }), "c.json: /: missing member \"Cinv\"");
+  EXPECT_EQ(err([](Json& j) { j["R"][1][2] = "x"; }), "c.json: /R/1/2: expected a number, found '\"x\"'");
+  EXPECT_EQ(err([](Json& j) { j["b"] = Json::array({1, 2}); }), "c.json: /b: expected 3 numbers");
+  EXPECT_EQ(err([](Json& j) { j["R"][0][0] = j["R"][0][0].get<double>() * 2; }),
+            "c.json: /Cinv: does not match R (R must equal Cinvᵀ Cinv)");
+  EXPECT_EQ(err([](Json& j) { j["field_norm"] = -1; }), "c.json: /field_norm: must be positive");
+  EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }), "c.json: /per_sensor/1/b: expected 3 numbers");
+}
+
+TEST(CalibrationJson, SyntaxErrorsGiveLineAndColumn) {
+  TempDir dir;
+  write_text(dir / "s.json", "{\n  \"a\": 1,\n  \"b\": [1, 2,, 3]\n}\n");
+  const std::string e = error_of([&] { (void)parse_json_file((dir / "s.json").string()); });
+  EXPECT_TRUE(contains(e, (dir / "s.json").string() + ":3:14: JSON syntax error near")) << e;
+  write_text(dir / "e.json", "  \n");
+  EXPECT_EQ(error_of([&] { (void)parse_json_file((dir / "e.json").string()); }),
+            (dir / "e.json").string() + ": empty file (expected JSON)");
+}
+
+}  // namespace
+}  // namespace magarray::tool::test
