@@ -87,8 +87,8 @@ void run_apply(const ApplyOptions& o) {
       if (per_sensor) {
         for (int i = 0; i < N; ++i) {
           if (valid[static_cast<std::size_t>(i)]) {
-            const Eigen::Vector3d board = mounts[static_cast<std::size_t>(i)].transpose() * readings.col(i);
-            const Eigen::Vector3d m = calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(board);
+            // Sensor i's own calibration maps its raw reading into the common frame.
+            const Eigen::Vector3d m = calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(readings.col(i));
             for (int a = 0; a < 3; ++a) line += "," + number_text(m(a));
           } else {
             line += ",,,";

@@ -76,6 +76,7 @@ void run_calibrate(const CalibrateOptions& o) {
   const double N = static_cast<double>(layout.sensors());
   FitInput in(data.samples);
   in.sensors = ro.keep_sensors ? &data.sensors : nullptr;
+  in.mounting = ro.mounting;
   in.field_norm = F0;
   // σ is per sensor; the unified average of N equal sensors has σ²/N (DESIGN.md §2).
   if (o.noise_sigma) in.noise_variance = (*o.noise_sigma) * (*o.noise_sigma) / N;

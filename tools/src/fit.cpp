@@ -14,6 +14,10 @@
 #include <magarray/akf.hpp>
 #define MAGARRAY_TOOL_HAVE_AKF 1
 #endif
+#ifdef MAGARRAY_TOOL_HAVE_ML  // set by CMake when Ceres and magarray/ceres/ are present
+#include <magarray/ceres/ml.hpp>
+#include <magarray/ceres/ml_array.hpp>
+#endif
 
 #include <cmath>
 
@@ -137,8 +141,11 @@ FitResult fit_consistent(const FitInput& in) {
     if (in.progress && (k & 4095u) == 0) in.progress->update(static_cast<double>(k) / static_cast<double>(n));
   }
   r.cal = est.calibration();
-  if (!r.cal) r.failure = "the consistent estimator found no valid ellipsoid";
-  else r.noise_variance = static_cast<double>(est.noise_variance());
+  if (!r.cal) {
+    r.failure = "the consistent estimator found no valid ellipsoid";
+    return r;
+  }
+  if (const auto v = est.noise_variance()) r.noise_variance = static_cast<double>(*v);
   return r;
 #else
   (void)in;
@@ -150,6 +157,17 @@ FitResult fit_akf(const FitInput& in) {
 #ifdef MAGARRAY_TOOL_HAVE_AKF
   typename AdaptiveKalmanFilter<double>::Options o;
   o.field_norm = in.field_norm;
+  // Precondition on the data's own centre and spread (the filter's default is the
+  // first sample and F): it conditions the problem best.
+  if (!in.samples.empty()) {
+    Eigen::Vector3d c = Eigen::Vector3d::Zero();
+    for (const auto& m : in.samples) c += m;
+    c /= static_cast<double>(in.samples.size());
+    double s2 = 0;
+    for (const auto& m : in.samples) s2 += (m - c).squaredNorm();
+    o.centre = c;
+    o.scale = std::sqrt(s2 / static_cast<double>(in.samples.size()));
+  }
   AdaptiveKalmanFilter<double> akf(o);
   FitResult r;
   const std::size_t n = in.samples.size();
@@ -169,10 +187,52 @@ FitResult fit_akf(const FitInput& in) {
 
 FitResult fit_ml(const FitInput& in) {
 #ifdef MAGARRAY_TOOL_HAVE_ML
-#error "wire the ML solver here"
+  FitResult r;
+  if (in.progress) in.progress->update(0.0);
+  if (in.sensors && !in.sensors->empty() && in.sensors->front().size() > 1) {
+    // An array is solved jointly: every sensor gets its own C_i, b_i (DESIGN.md §4.3).
+    const std::size_t N = in.sensors->front().size();
+    std::vector<Eigen::Matrix<double, 3, Eigen::Dynamic>> readings;
+    readings.reserve(in.sensors->size());
+    for (const auto& epoch : *in.sensors) {
+      Eigen::Matrix<double, 3, Eigen::Dynamic> m(3, static_cast<Eigen::Index>(N));
+      for (std::size_t i = 0; i < N; ++i) m.col(static_cast<Eigen::Index>(i)) = epoch[i];
+      readings.push_back(std::move(m));
+    }
+    MLArrayOptions o;
+    o.field_norm = in.field_norm;
+    o.nominal_mounting = in.mounting;
+    if (in.noise_variance) o.noise_std.assign(N, std::sqrt(*in.noise_variance * static_cast<double>(N)));
+    o.compute_covariance = false;
+    const MLArrayResult a = ml_calibrate_array(readings, o);
+    if (in.progress) in.progress->update(1.0);
+    if (!a.ok() || !a.unified) {
+      r.failure = std::string("the joint maximum-likelihood solve failed (") + to_string(a.status) + ")";
+      return r;
+    }
+    r.cal = a.unified;
+    double v = 0;
+    for (double s : a.noise_std) v += s * s;
+    r.noise_variance = v / static_cast<double>(a.noise_std.size()) / static_cast<double>(N);
+    for (std::size_t i = 0; i < a.sensors.size(); ++i) r.per_sensor.push_back({static_cast<int>(i), a.sensors[i]});
+    return r;
+  }
+  MLOptions o;
+  o.field_norm = in.field_norm;
+  if (in.noise_variance) o.noise_std = std::sqrt(*in.noise_variance);
+  o.compute_covariance = false;
+  const MLResult m = ml_calibrate(in.samples, o);
+  if (in.progress) in.progress->update(1.0);
+  if (!m.ok() || !m.calibration) {
+    r.failure = std::string("the maximum-likelihood solve failed (") + to_string(m.status) + ")";
+    return r;
+  }
+  r.cal = m.calibration;
+  r.noise_variance = m.noise_std * m.noise_std;
+  return r;
 #else
   (void)in;
-  unavailable(Method::ml, "the Ceres maximum-likelihood solver (magarray/ceres/) is not part of it yet");
+  unavailable(Method::ml, "it was built without Ceres (magarray/ceres/)");
 #endif
 }
 

@@ -27,8 +27,10 @@ bool method_available(Method m);
 struct FitInput {
   explicit FitInput(const std::vector<Eigen::Vector3d>& s) : samples(s) {}
   const std::vector<Eigen::Vector3d>& samples;  ///< the samples fitted (array: unified average)
-  /// Every sensor's reading per sample (board frame), for joint solvers; may be null.
+  /// Every sensor's own reading per sample (sensor frame), for joint solvers; may be null.
   const std::vector<std::vector<Eigen::Vector3d>>* sensors = nullptr;
+  /// Nominal mounting rotations C_b^{b_i} of those sensors (empty: identity).
+  std::vector<Eigen::Matrix3d> mounting;
   double field_norm = 1.0;                      ///< F handed to the estimator
   std::optional<double> noise_variance;         ///< σ² of `samples`, when the user gave σ
   Progress* progress = nullptr;

@@ -98,7 +98,7 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
         d.acc.push_back(acc);
         if (opt.keep_sensors) {
           std::vector<Eigen::Vector3d> s(static_cast<std::size_t>(N));
-          for (int i = 0; i < N; ++i) s[static_cast<std::size_t>(i)] = mounts[static_cast<std::size_t>(i)].transpose() * readings.col(i);
+          for (int i = 0; i < N; ++i) s[static_cast<std::size_t>(i)] = readings.col(i);
           d.sensors.push_back(std::move(s));
         }
       }

@@ -31,7 +31,7 @@ struct LogData {
   std::vector<std::size_t> line;
   std::vector<double> t;            ///< NaN when the log has no t or the cell is empty
   std::vector<Eigen::Vector3d> acc;  ///< NaN when the log has no ax,ay,az or a cell is bad
-  /// With keep_sensors: readings of sensor i at sample k, board frame, sensors[k][i].
+  /// With keep_sensors: sensor i's own reading (its frame) at sample k, sensors[k][i].
   std::vector<std::vector<Eigen::Vector3d>> sensors;
   std::uint64_t rows = 0;  ///< data records read
   /// Refused epochs by reason ("non-finite cell", "empty cell"), never averaged.

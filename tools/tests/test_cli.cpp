@@ -624,3 +624,44 @@ TEST_F(Cli, ExportCHeaderCompilesAndReproducesApply) {
 
 }  // namespace
 }  // namespace magarray::tool::test
+
+namespace magarray::tool::test {
+namespace {
+
+TEST_F(Cli, MlSolvesAnArrayJointlyAndApplyUsesEverySensor) {
+  if (!method_available(Method::ml)) {
+    const RunResult r = run_magarray({"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ml"});
+    EXPECT_EQ(r.code, 2);
+    EXPECT_TRUE(contains(r.err, "method 'ml' is not available")) << r.err;
+    return;
+  }
+  const fs::path sim = dir / "arr.csv", truth = dir / "truth.json";
+  ASSERT_EQ(run_magarray({"simulate", "--sensors", "4", "--samples", "600", "-o", sim.string(), "--truth", truth.string()}).code, 0);
+  const RunResult r = run_magarray({"calibrate", sim.string(), "-o", (dir / "c.json").string(), "--method", "ml",
+                                    "--field-norm", "491.682"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const CalibrationFile c = read_calibration((dir / "c.json").string());
+  const CalibrationFile t = read_calibration(truth.string());
+  ASSERT_EQ(c.per_sensor.size(), 4u);
+  EXPECT_EQ(c.noise_sigma_source, "estimated");
+  EXPECT_NEAR(*c.noise_sigma, 1.0, 0.1);
+  EXPECT_LE(error_R(c.cal.R, t.cal.R), 0.02);
+  for (int i = 0; i < 4; ++i) EXPECT_LE(error_R(c.per_sensor[i].cal.R, t.per_sensor[i].cal.R), 0.02) << i;
+  const RunResult a = run_magarray({"apply", "-c", (dir / "c.json").string(), sim.string(), "-o", (dir / "out.csv").string()});
+  ASSERT_EQ(a.code, 0) << a.err;
+  const std::string out = read_text(dir / "out.csv");
+  EXPECT_TRUE(contains(out.substr(0, out.find('\n')), ",cal_x,cal_y,cal_z,m0_cal_x,m0_cal_y,m0_cal_z,")) << out.substr(0, 300);
+}
+
+TEST_F(Cli, AkfCalibrates) {
+  if (!method_available(Method::akf)) GTEST_SKIP() << "akf not in this build";
+  write_text(dir / "a.csv", sphere_log(2000, 6));
+  const RunResult r = run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "akf",
+                                    "--field-norm", "491.682"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  sim::Scenario<double, 1> sc(sim::full_sphere_params(2000, 6));
+  EXPECT_LE(error_R(read_calibration((dir / "c.json").string()).cal.R, sc.truth().R_sensor(0)), 0.02);
+}
+
+}  // namespace
+}  // namespace magarray::tool::test
