@@ -68,7 +68,7 @@ bool method_available(Method m) {
 
 namespace {
 
-[[noreturn]] void unavailable(Method m, const char* what) {
+[[noreturn, maybe_unused]] void unavailable(Method m, const char* what) {
   throw InputError(std::string("method '") + method_name(m) + "' is not available in this build (" +
                    what + "); available: " +
                    (method_available(Method::consistent) ? "consistent " : "") +
