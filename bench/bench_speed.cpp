@@ -1,0 +1,208 @@
+// Google Benchmark speed suite: AKF update beside a plain reference AKF, consistent add,
+// calibration(), and the 32-sensor unified average; float and double.
+//
+// Every streaming benchmark cycles over one paper-scenario run of kRun samples and
+// restarts its estimator at the end of each cycle (amortized over kRun updates), so
+// every filter always sees the data it was built for and never runs away numerically.
+// Run with --benchmark_repetitions and --benchmark_enable_random_interleaving: the
+// report compares medians measured side by side in the same run.
+#include <magarray/akf.hpp>
+#include <magarray/array_model.hpp>
+#include <magarray/sim/dataset.hpp>
+
+#if __has_include(<magarray/consistent.hpp>)
+#include <magarray/consistent.hpp>
+#define MAGARRAY_BENCH_HAVE_CONSISTENT 1
+#endif
+
+#include <benchmark/benchmark.h>
+
+#include <cstddef>
+#include <vector>
+
+#include "reference_akf.hpp"
+
+namespace {
+
+using namespace magarray;
+
+constexpr double kF = 491.682;
+constexpr std::uint64_t kRun = 3000;  // the paper's M: one cycle of the streaming benchmarks
+
+// One paper-scenario run (32-sensor average), reused cyclically by every benchmark.
+template <class S>
+const std::vector<Vector3<S>>& samples() {
+  static const std::vector<Vector3<S>> s = [] {
+    sim::ScenarioParams p;
+    p.samples = kRun;
+    return sim::generate<S, 32>(p).average();
+  }();
+  return s;
+}
+
+template <class S>
+const std::vector<Eigen::Matrix<S, 3, 32>>& epochs() {
+  static const std::vector<Eigen::Matrix<S, 3, 32>> e = [] {
+    sim::ScenarioParams p;
+    p.samples = 1024;
+    return sim::generate<S, 32>(p).readings;
+  }();
+  return e;
+}
+
+template <class S>
+typename AdaptiveKalmanFilter<S>::Options akf_options() {
+  typename AdaptiveKalmanFilter<S>::Options o;
+  o.field_norm = static_cast<S>(kF);
+  return o;
+}
+
+// Library AKF, one update per iteration (latency bound: each step needs the last x̂, P).
+template <class S>
+void BM_AkfUpdate(benchmark::State& state) {
+  const auto& s = samples<S>();
+  AdaptiveKalmanFilter<S> akf(akf_options<S>());
+  std::size_t k = 0;
+  std::size_t refused = 0;
+  for (auto _ : state) {
+    const Status st = akf.update(s[k]);
+    benchmark::DoNotOptimize(st);
+    refused += st != Status::ok;
+    if (++k == s.size()) {
+      k = 0;
+      akf.reset();
+    }
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
+  state.counters["refused"] = static_cast<double>(refused);
+}
+
+// The plain transcription of eqs. 20-24, same data, same restarts.
+template <class S>
+void BM_ReferenceAkfUpdate(benchmark::State& state) {
+  const auto& s = samples<S>();
+  bench::ReferenceAkf<S> akf;
+  std::size_t k = 0;
+  for (auto _ : state) {
+    akf.update(s[k]);
+    benchmark::DoNotOptimize(akf.x().data());
+    if (++k == s.size()) {
+      k = 0;
+      akf = bench::ReferenceAkf<S>();
+    }
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
+  // Whether the plain filter still holds finite numbers at the end (NaN arithmetic
+  // would make its timing meaningless).
+  state.counters["finite"] = detail::all_finite(akf.x()) ? 1.0 : 0.0;
+}
+
+template <class S>
+void BM_AkfCalibration(benchmark::State& state) {
+  AdaptiveKalmanFilter<S> akf(akf_options<S>());
+  for (const auto& m : samples<S>()) (void)akf.update(m);
+  for (auto _ : state) {
+    auto cal = akf.calibration();
+    benchmark::DoNotOptimize(cal);
+  }
+}
+
+#ifdef MAGARRAY_BENCH_HAVE_CONSISTENT
+template <class S>
+typename ConsistentEstimator<S>::Options consistent_options(bool least_squares) {
+  typename ConsistentEstimator<S>::Options o;
+  o.field_norm = static_cast<S>(kF);
+  if (least_squares) o.noise_variance = S(0);
+  return o;
+}
+
+template <class S>
+void BM_ConsistentAdd(benchmark::State& state) {
+  const auto& s = samples<S>();
+  ConsistentEstimator<S> est(consistent_options<S>(false));
+  std::size_t k = 0;
+  std::size_t refused = 0;
+  for (auto _ : state) {
+    const Status st = est.add(s[k]);
+    benchmark::DoNotOptimize(st);
+    refused += st != Status::ok;
+    if (++k == s.size()) {
+      k = 0;
+      est.reset();
+    }
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
+  state.counters["refused"] = static_cast<double>(refused);
+}
+
+// calibration() with σ² estimated (the default: root search + solve), and with σ² = 0 (LS).
+template <class S>
+void BM_ConsistentCalibration(benchmark::State& state) {
+  ConsistentEstimator<S> est(consistent_options<S>(false));
+  for (const auto& m : samples<S>()) (void)est.add(m);
+  for (auto _ : state) {
+    auto cal = est.calibration();
+    benchmark::DoNotOptimize(cal);
+  }
+}
+
+template <class S>
+void BM_LeastSquaresCalibration(benchmark::State& state) {
+  ConsistentEstimator<S> est(consistent_options<S>(true));
+  for (const auto& m : samples<S>()) (void)est.add(m);
+  for (auto _ : state) {
+    auto cal = est.calibration();
+    benchmark::DoNotOptimize(cal);
+  }
+}
+#endif
+
+// unified_average: identity mounting, all sensors valid (ns per epoch of 32 sensors).
+template <class S>
+void BM_UnifiedAverage32(benchmark::State& state) {
+  const auto& e = epochs<S>();
+  std::size_t k = 0;
+  for (auto _ : state) {
+    auto avg = unified_average(e[k]);
+    benchmark::DoNotOptimize(avg);
+    if (++k == e.size()) k = 0;
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
+}
+
+// SensorArray::average: nominal mounting rotations applied, validity mask checked.
+template <class S>
+void BM_SensorArrayAverage32(benchmark::State& state) {
+  const auto& e = epochs<S>();
+  SensorArray<S, 32> array;
+  std::size_t k = 0;
+  for (auto _ : state) {
+    auto avg = array.average(e[k]);
+    benchmark::DoNotOptimize(avg);
+    if (++k == e.size()) k = 0;
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
+}
+
+BENCHMARK_TEMPLATE(BM_AkfUpdate, float);
+BENCHMARK_TEMPLATE(BM_AkfUpdate, double);
+BENCHMARK_TEMPLATE(BM_ReferenceAkfUpdate, float);
+BENCHMARK_TEMPLATE(BM_ReferenceAkfUpdate, double);
+BENCHMARK_TEMPLATE(BM_AkfCalibration, float);
+BENCHMARK_TEMPLATE(BM_AkfCalibration, double);
+#ifdef MAGARRAY_BENCH_HAVE_CONSISTENT
+BENCHMARK_TEMPLATE(BM_ConsistentAdd, float);
+BENCHMARK_TEMPLATE(BM_ConsistentAdd, double);
+BENCHMARK_TEMPLATE(BM_ConsistentCalibration, float);
+BENCHMARK_TEMPLATE(BM_ConsistentCalibration, double);
+BENCHMARK_TEMPLATE(BM_LeastSquaresCalibration, float);
+BENCHMARK_TEMPLATE(BM_LeastSquaresCalibration, double);
+#endif
+BENCHMARK_TEMPLATE(BM_UnifiedAverage32, float);
+BENCHMARK_TEMPLATE(BM_UnifiedAverage32, double);
+BENCHMARK_TEMPLATE(BM_SensorArrayAverage32, float);
+BENCHMARK_TEMPLATE(BM_SensorArrayAverage32, double);
+
+}  // namespace
+
+BENCHMARK_MAIN();
