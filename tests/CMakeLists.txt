@@ -24,6 +24,7 @@ magarray_add_test(NAME test_akf SOURCES test_akf.cpp)
 # Replaces the global operator new (to count allocations): an executable of its own.
 magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
 magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
+magarray_add_test(NAME test_symmetric_eigen SOURCES test_symmetric_eigen.cpp)
 
 # --- Static size checks: each case must fail to compile, the control must build.
 foreach(case 0 1 2 3 4 5)
