@@ -394,8 +394,8 @@ bool parse(int argc, char** argv, Config& c) {
     }
   }
   if (c.quick) {  // the CI smoke run: few seeds, the M the thresholds are stated at
-    if (!seeds_given) c.seeds = 12;
-    if (!ml_given) c.ml_seeds = 4;
+    if (!seeds_given) c.seeds = 30;
+    if (!ml_given) c.ml_seeds = 8;
     if (!M_given) c.Ms = {300, 3000};
   }
   for (int N : c.Ns)
