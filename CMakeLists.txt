@@ -65,6 +65,7 @@ endif()
 if(MAGARRAY_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+  add_subdirectory(firmware)  # host side of the Cortex-M4F firmware test
 endif()
 if(MAGARRAY_BUILD_EXAMPLES)
   add_subdirectory(examples)

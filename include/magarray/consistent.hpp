@@ -2,12 +2,12 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/detail/symmetric_eigen.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
 
 #include <Eigen/Core>
-#include <Eigen/Eigenvalues>
 
 #include <algorithm>
 #include <array>
@@ -568,9 +568,9 @@ class ConsistentEstimator {
   /// λ_min(Ψ(t)) (equilibrated) and its derivative vᵀ Ψ'(t) v (Hellmann-Feynman).
   static void lambda_min(const Problem& p, T t, T& f, T& df) {
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
-    const Eigen::SelfAdjointEigenSolver<Matrix10T> es(P);
-    f = es.eigenvalues()(0);
-    const Vector10T v = es.eigenvectors().col(0);
+    const auto es = detail::symmetric_eigen(P);  // heap-free: links on bare-metal targets
+    f = es.values(0);
+    const Vector10T v = es.vectors.col(0);
     df = v.dot((p.P1 + (T(2) * t) * p.P2) * v);
   }
 
@@ -620,15 +620,15 @@ class ConsistentEstimator {
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
     const Matrix9T H = P.template bottomRightCorner<9, 9>();
     const Vector9T g = -P.template block<9, 1>(1, 0);
-    const Eigen::SelfAdjointEigenSolver<Matrix9T> es(H);
-    if (es.info() != Eigen::Success) return Status::singular;
-    const Vector9T lam = es.eigenvalues();
+    const auto es = detail::symmetric_eigen(H);
+    if (!es.converged) return Status::singular;
+    const Vector9T lam = es.values;
     const T lmax = lam(8);
     if (!(lmax > T(0)) || !std::isfinite(lmax)) return Status::singular;
     const T tol = T(100) * std::numeric_limits<T>::epsilon() * lmax;
     if (lam(0) < -tol) return Status::not_positive_definite;  // only a corrected matrix can be
     if (lam(0) <= tol) return Status::singular;
-    const Matrix9T& V = es.eigenvectors();
+    const Matrix9T& V = es.vectors;
     const Vector9T w = V * (V.transpose() * g).cwiseQuotient(lam);
     const Vector9T Dh = p.D.template tail<9>();
     // P = DΨD, so H w = g gives Ψ_hh (D_h w) = −Ψ_h0 D_0.
@@ -648,7 +648,9 @@ class ConsistentEstimator {
     z(0) = T(1);
     z.template tail<9>() = x;
     const T e2 = std::max(T(0), z.dot(p.raw0 * z));  // mean squared algebraic residual
-    const Matrix9T Hinv = V * lam.cwiseInverse().asDiagonal() * V.transpose();
+    // lazyProduct: Eigen's 9x9 operator* goes through its blocked GEMM kernel, which
+    // references malloc and so keeps firmware from linking heap-free.
+    const Matrix9T Hinv = (V * lam.cwiseInverse().asDiagonal()).lazyProduct(V.transpose());
     // Ψ̄_hh⁻¹ = D_h H⁻¹ D_h.
     Matrix9T cov_x = (e2 / static_cast<T>(n_)) * (Dh.asDiagonal() * Hinv * Dh.asDiagonal());
     cov_x = T(0.5) * (cov_x + cov_x.transpose());
@@ -679,8 +681,10 @@ class ConsistentEstimator {
       Jb.col(i) = s * db;
       JR.col(i) = Eigen::Map<const Vector9T>(dR.data());
     }
-    const Matrix3<T> cov_b = Jb * cov_x * Jb.transpose();
-    const Matrix9T cov_R = JR * cov_x * JR.transpose();
+    const Eigen::Matrix<T, 3, 9> Jb_cov = Jb.lazyProduct(cov_x);
+    const Matrix3<T> cov_b = Jb_cov.lazyProduct(Jb.transpose());
+    const Matrix9T JR_cov = JR.lazyProduct(cov_x);
+    const Matrix9T cov_R = JR_cov.lazyProduct(JR.transpose());
 
     out.calibration = *cal;
     out.noise_variance = options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
