@@ -6,6 +6,7 @@
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <Eigen/Eigenvalues>
 
@@ -108,7 +109,7 @@ struct ConsistentSolution {
   Matrix3<S> covariance_b;     ///< Cov(b̂), raw units²
   Matrix9<S> covariance_R;     ///< Cov(vec R̂), vec column-major (R dimensionless for F in raw units)
   S residual_rms = S(0);       ///< RMS over the samples of residual(m̃) (dimensionless)
-  S condition = S(0);          ///< condition number of the equilibrated 9x9 normal matrix
+  S condition = S(0);          ///< largest/smallest LDLᵀ pivot of the equilibrated 9x9 normal matrix
   std::uint64_t samples = 0;
 
   /// Normalized algebraic residual of one sample under this estimate:
@@ -186,9 +187,6 @@ class ConsistentEstimator {
   /// Fewest samples accepted for a fit: 9 unknowns, plus one for σ².
   static constexpr std::uint64_t minimum_samples = 10;
 
-
-
-
   ConsistentEstimator() : ConsistentEstimator(Options{}) {}
   explicit ConsistentEstimator(const Options& options) : options_(options) { reset(); }
 
@@ -196,6 +194,7 @@ class ConsistentEstimator {
   /// Number of samples accepted since construction or reset().
   std::uint64_t count() const { return n_; }
   /// Current internal frame (diagnostics): samples enter as u = (m̃ − centre)/scale.
+  /// It moves with the data; results never depend on it beyond rounding.
   const Vector3<S>& centre() const { return centre_; }
   S scale() const { return scale_; }
 
@@ -311,17 +310,18 @@ class ConsistentEstimator {
     return s.calibration;
   }
 
-  /// σ² (raw units²): the given value, or the estimate from the data.
-  /// Status as for solve() (too_few_samples, singular, not_converged, invalid_argument).
+  /// σ² (raw units²): the given value, or the estimate from the data (which needs no F).
+  /// Status as for solve(): invalid_argument, too_few_samples, singular, not_converged.
   Status noise_variance(S& out) const {
-    Problem p;
-    Status st = prepare(p);
-    if (st == Status::invalid_field_norm) st = prepare_moments(p);  // σ² needs no F
+    Status st = check_options();
     if (st != Status::ok) return st;
     if (options_.noise_variance) {
       out = *options_.noise_variance;
       return Status::ok;
     }
+    Problem p;
+    st = prepare_moments(p);
+    if (st != Status::ok) return st;
     T t = T(0);
     st = noise_variance_frame(p, t);
     if (st != Status::ok) return st;
@@ -339,13 +339,14 @@ class ConsistentEstimator {
   /// float 2^64 samples of headroom below its overflow.
   static constexpr S max_coordinate() { return S(65536); }
 
-  /// The corrected moments as a matrix polynomial Ψ(t) = P0 + t P1 + t² P2 in the frame's
-  /// noise variance t = σ²/s², equilibrated by D = diag(Ψ(0))^-1/2 (Ψ and DΨD have the
-  /// same inertia, so the σ² root is unchanged).
   using Matrix10T = Eigen::Matrix<T, 10, 10>;
   using Vector10T = Eigen::Matrix<T, 10, 1>;
   using Matrix9T = Matrix9<T>;
   using Vector9T = Vector9<T>;
+
+  /// The corrected moments as a matrix polynomial Ψ(t) = P0 + t P1 + t² P2 in the frame's
+  /// noise variance t = σ²/s², equilibrated by D = diag(Ψ(0))^-1/2 (Ψ and DΨD have the
+  /// same inertia, so the σ² root is unchanged).
   struct Problem {
     Matrix10T P0, P1, P2;  // equilibrated
     Vector10T D;           // equilibration
@@ -363,7 +364,7 @@ class ConsistentEstimator {
     inv_scale_ = S(1) / scale_;
     accumulate(Vector3<S>::Zero());
     ++n_;
-    ++block_n_;
+    if (++block_n_ == block_size) end_block();
     return Status::ok;
   }
 
@@ -620,16 +621,18 @@ class ConsistentEstimator {
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
     const Matrix9T H = P.template bottomRightCorner<9, 9>();
     const Vector9T g = -P.template block<9, 1>(1, 0);
-    const Eigen::SelfAdjointEigenSolver<Matrix9T> es(H);
-    if (es.info() != Eigen::Success) return Status::singular;
-    const Vector9T lam = es.eigenvalues();
-    const T lmax = lam(8);
-    if (!(lmax > T(0)) || !std::isfinite(lmax)) return Status::singular;
-    const T tol = T(100) * std::numeric_limits<T>::epsilon() * lmax;
-    if (lam(0) < -tol) return Status::not_positive_definite;  // only a corrected matrix can be
-    if (lam(0) <= tol) return Status::singular;
-    const Matrix9T& V = es.eigenvectors();
-    const Vector9T w = V * (V.transpose() * g).cwiseQuotient(lam);
+    // Pivoted LDLᵀ: its pivots D reveal the inertia and the rank. A negative pivot means an
+    // indefinite matrix, which only a corrected one (t > 0) can be; a Gram matrix (t = 0)
+    // with one is singular to rounding. A pivot at rounding level means singular.
+    const Eigen::LDLT<Matrix9T> ldlt(H);
+    if (ldlt.info() != Eigen::Success) return Status::singular;
+    const Vector9T piv = ldlt.vectorD();
+    const T dmax = piv.cwiseAbs().maxCoeff(), dmin = piv.minCoeff();
+    const T tol = T(100) * std::numeric_limits<T>::epsilon() * dmax;
+    if (!(dmax > T(0)) || !std::isfinite(dmax)) return Status::singular;
+    if (dmin < -tol) return t > T(0) ? Status::not_positive_definite : Status::singular;
+    if (dmin <= tol) return Status::singular;
+    const Vector9T w = ldlt.solve(g);
     const Vector9T Dh = p.D.template tail<9>();
     // P = DΨD, so H w = g gives Ψ_hh (D_h w) = −Ψ_h0 D_0.
     const Vector9T x = Dh.cwiseProduct(w) / p.D(0);  // parameters in the frame
@@ -648,12 +651,12 @@ class ConsistentEstimator {
     z(0) = T(1);
     z.template tail<9>() = x;
     const T e2 = std::max(T(0), z.dot(p.raw0 * z));  // mean squared algebraic residual
-    const Matrix9T Hinv = V * lam.cwiseInverse().asDiagonal() * V.transpose();
+    const Matrix9T Hinv = ldlt.solve(Matrix9T::Identity());
     // Ψ̄_hh⁻¹ = D_h H⁻¹ D_h.
     Matrix9T cov_x = (e2 / static_cast<T>(n_)) * (Dh.asDiagonal() * Hinv * Dh.asDiagonal());
     cov_x = T(0.5) * (cov_x + cov_x.transpose());
     const Matrix3<T> A = shape_from_parameters(x);
-    const Eigen::LLT<Matrix3<T>> llt(A);
+    const Eigen::LLT<Matrix3<T>> llt_A(A);
     const Vector3<T>& bu = e.b;
     const T d0 = bu.dot(A * bu) - x(8);  // F_u² / r11
     const T r11 = Fu * Fu / d0;
@@ -673,21 +676,22 @@ class ConsistentEstimator {
         default: dx9 = T(1); break;
       }
       // b = A⁻¹g, d = gᵀb − x9, r11 = F²/d, R = r11 A (eqs. 25-27), differentiated.
-      const Vector3<T> db = llt.solve(dg - dA * bu);
+      const Vector3<T> db = llt_A.solve(dg - dA * bu);
       const T dd = T(2) * dg.dot(bu) - bu.dot(dA * bu) - dx9;
       const Matrix3<T> dR = (-r11 / d0 * dd) * A + r11 * dA;
       Jb.col(i) = s * db;
       JR.col(i) = Eigen::Map<const Vector9T>(dR.data());
     }
-    const Matrix3<T> cov_b = Jb * cov_x * Jb.transpose();
-    const Matrix9T cov_R = JR * cov_x * JR.transpose();
+    // lazyProduct: coefficient-wise products, cheaper to compile than GEMM at these sizes.
+    const Matrix3<T> cov_b = Jb.lazyProduct(cov_x).lazyProduct(Jb.transpose());
+    const Matrix9T cov_R = JR.lazyProduct(cov_x).lazyProduct(JR.transpose());
 
     out.calibration = *cal;
     out.noise_variance = options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
     out.covariance_b = (T(0.5) * (cov_b + cov_b.transpose())).template cast<S>();
     out.covariance_R = (T(0.5) * (cov_R + cov_R.transpose())).template cast<S>();
     out.residual_rms = static_cast<S>(std::sqrt(e2) * r11 / (Fu * Fu));
-    out.condition = static_cast<S>(lmax / lam(0));
+    out.condition = static_cast<S>(dmax / dmin);
     out.samples = n_;
     return Status::ok;
   }
