@@ -2,6 +2,7 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/detail/symmetric_eigen.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
@@ -569,9 +570,10 @@ class ConsistentEstimator {
   /// λ_min(Ψ(t)) (equilibrated) and its derivative vᵀ Ψ'(t) v (Hellmann-Feynman).
   static void lambda_min(const Problem& p, T t, T& f, T& df) {
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
-    const Eigen::SelfAdjointEigenSolver<Matrix10T> es(P);
-    f = es.eigenvalues()(0);
-    const Vector10T v = es.eigenvectors().col(0);
+    // Jacobi, not Eigen's solver: above 3x3 that one references malloc (firmware links heap-free).
+    const auto es = detail::symmetric_eigen(P);
+    f = es.values(0);
+    const Vector10T v = es.vectors.col(0);
     df = v.dot((p.P1 + (T(2) * t) * p.P2) * v);
   }
 
@@ -621,18 +623,21 @@ class ConsistentEstimator {
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
     const Matrix9T H = P.template bottomRightCorner<9, 9>();
     const Vector9T g = -P.template block<9, 1>(1, 0);
-    // Pivoted LDLᵀ: its pivots D reveal the inertia and the rank. A negative pivot means an
-    // indefinite matrix, which only a corrected one (t > 0) can be; a Gram matrix (t = 0)
-    // with one is singular to rounding. A pivot at rounding level means singular.
-    const Eigen::LDLT<Matrix9T> ldlt(H);
-    if (ldlt.info() != Eigen::Success) return Status::singular;
-    const Vector9T piv = ldlt.vectorD();
-    const T dmax = piv.cwiseAbs().maxCoeff(), dmin = piv.minCoeff();
+    // The eigenvalues reveal the inertia and the rank. A negative one means an indefinite
+    // matrix, which only a corrected one (t > 0) can be; a Gram matrix (t = 0) with one is
+    // singular to rounding. One at rounding level means singular. (Jacobi, not Eigen's
+    // LDLT or eigensolver: at 9x9 those reference malloc through Eigen's generic kernels,
+    // and firmware must link heap-free.)
+    const auto es = detail::symmetric_eigen(H);
+    if (!es.converged) return Status::singular;
+    const Vector9T& lam = es.values;
+    const T dmax = lam.cwiseAbs().maxCoeff(), dmin = lam(0);
     const T tol = T(100) * std::numeric_limits<T>::epsilon() * dmax;
     if (!(dmax > T(0)) || !std::isfinite(dmax)) return Status::singular;
     if (dmin < -tol) return t > T(0) ? Status::not_positive_definite : Status::singular;
     if (dmin <= tol) return Status::singular;
-    const Vector9T w = ldlt.solve(g);
+    const Matrix9T& V = es.vectors;
+    const Vector9T w = V * (V.transpose() * g).cwiseQuotient(lam);
     const Vector9T Dh = p.D.template tail<9>();
     // P = DΨD, so H w = g gives Ψ_hh (D_h w) = −Ψ_h0 D_0.
     const Vector9T x = Dh.cwiseProduct(w) / p.D(0);  // parameters in the frame
@@ -651,7 +656,7 @@ class ConsistentEstimator {
     z(0) = T(1);
     z.template tail<9>() = x;
     const T e2 = std::max(T(0), z.dot(p.raw0 * z));  // mean squared algebraic residual
-    const Matrix9T Hinv = ldlt.solve(Matrix9T::Identity());
+    const Matrix9T Hinv = (V * lam.cwiseInverse().asDiagonal()).lazyProduct(V.transpose());
     // Ψ̄_hh⁻¹ = D_h H⁻¹ D_h.
     Matrix9T cov_x = (e2 / static_cast<T>(n_)) * (Dh.asDiagonal() * Hinv * Dh.asDiagonal());
     cov_x = T(0.5) * (cov_x + cov_x.transpose());
