@@ -247,7 +247,7 @@ TYPED_TEST(ConsistentTest, RawUnitsAndOffsetsMapConsistently) {
 }
 
 template <class S, class T>
-void check_merge(double tol) {
+void check_merge(double tol, double sigma2_tol) {
   // Halves of the paper's run: yaw 0..180° and 180..360°, so their frames differ.
   const auto d = sim::generate<double, 1>(paper(3000, 9));
   const auto data = d.sensor(0);
@@ -269,7 +269,7 @@ void check_merge(double tol) {
   EXPECT_LE(test::rel_err(b.calibration.R, a.calibration.R), tol);
   EXPECT_LE(test::rel_err(b.calibration.b, a.calibration.b), tol);
   EXPECT_NEAR(static_cast<double>(b.noise_variance), static_cast<double>(a.noise_variance),
-              1e3 * tol * static_cast<double>(a.noise_variance));
+              sigma2_tol * static_cast<double>(a.noise_variance));
   // Merging in the other order, and into an empty estimator, gives the same.
   Est reversed = second;
   ASSERT_EQ(reversed.merge(first), Status::ok);
@@ -284,8 +284,13 @@ void check_merge(double tol) {
   EXPECT_EQ(ce->R, a.calibration.R);
 }
 
-TEST(ConsistentMerge, HalvesEqualOnePassDouble) { check_merge<double, double>(1e-9); }
-TEST(ConsistentMerge, HalvesEqualOnePassFloat) { check_merge<float, float>(1e-3); }
+TEST(ConsistentMerge, HalvesEqualOnePassDouble) { check_merge<double, double>(1e-9, 1e-9); }
+// float: the merged and one-pass sums differ by rounding (~ε), which the paper's weak
+// excitation (condition ~6e3) amplifies in R; measured 6e-5 (R) and 2e-3 (σ²).
+TEST(ConsistentMerge, HalvesEqualOnePassFloat) { check_merge<float, float>(5e-4, 2e-2); }
+TEST(ConsistentMerge, HalvesEqualOnePassFloatSamplesDoubleSolve) {
+  check_merge<float, double>(2e-4, 1e-3);
+}
 
 TEST(ConsistentMerge, FarApartFramesEqualOnePass) {
   // Frames forced far apart: one part fed in mG offset by 10⁴ radii would not be the same

@@ -142,7 +142,8 @@ TEST(ConsistentMonteCarlo, AccuracyM3000TwoHundredSeeds) {
 TEST(ConsistentMonteCarlo, ErrorFallsWithMWhileLeastSquaresHasAFloor) {
   // Sensor #1, double, seeds 1..50, M = 3000 and 30000 (the same trajectory sampled 10x
   // denser). The consistent estimator keeps improving; plain LS of eq. (16) (σ² = 0, the
-  // baseline with the AKF's bias) stays on its σ²-bias floor.
+  // baseline with the AKF's bias) stays on its σ²-bias floor. The same comparison against
+  // AdaptiveKalmanFilter (akf.hpp) on these data belongs next to this one.
   std::vector<double> c3, c30, l3, l30;
   for (std::uint64_t seed = 1; seed <= 50; ++seed) {
     for (std::uint64_t M : {3000u, 30000u}) {

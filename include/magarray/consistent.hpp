@@ -121,7 +121,8 @@ struct ConsistentSolution {
     return (d.dot(calibration.R * d) - F2) / F2;
   }
   /// First-order standard deviation of residual(m̃) due to the noise alone,
-  /// 2 σ ‖R (m̃ − b)‖ / F²; residual / residual_std is ~N(0, 1) for inliers.
+  /// 2 σ ‖R (m̃ − b)‖ / F²; residual / residual_std is ~N(0, 1) for inliers (0 for the LS
+  /// baseline, whose σ² is 0).
   S residual_std(const Vector3<S>& m) const {
     const S F2 = calibration.field_norm * calibration.field_norm;
     return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() / F2;
