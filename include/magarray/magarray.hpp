@@ -10,3 +10,4 @@
 #include <magarray/factorization.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/akf.hpp>
+#include <magarray/crlb.hpp>
