@@ -22,7 +22,15 @@ target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(magarray_tool
   PUBLIC magarray::magarray nlohmann_json::nlohmann_json
   PRIVATE magarray_dev_options)
-if(TARGET magarray::ceres AND EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/ceres/ml.hpp)
+# Each estimator is offered when its header is part of the tree (ML also needs Ceres);
+# a method that is missing is a clear error at run time, never a substitute.
+if(EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/consistent.hpp)
+  target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_CONSISTENT=1)
+endif()
+if(EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/akf.hpp)
+  target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_AKF=1)
+endif()
+if(TARGET magarray::ceres AND EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/ceres/ml_array.hpp)
   target_link_libraries(magarray_tool PUBLIC magarray::ceres)
   target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_ML=1)
 endif()

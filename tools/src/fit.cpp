@@ -6,15 +6,15 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
-#if __has_include(<magarray/consistent.hpp>)
+// CMake sets MAGARRAY_TOOL_HAVE_<METHOD> for each estimator header present (and Ceres
+// for ML), so a header that appears later rebuilds this file.
+#ifdef MAGARRAY_TOOL_HAVE_CONSISTENT
 #include <magarray/consistent.hpp>
-#define MAGARRAY_TOOL_HAVE_CONSISTENT 1
 #endif
-#if __has_include(<magarray/akf.hpp>)
+#ifdef MAGARRAY_TOOL_HAVE_AKF
 #include <magarray/akf.hpp>
-#define MAGARRAY_TOOL_HAVE_AKF 1
 #endif
-#ifdef MAGARRAY_TOOL_HAVE_ML  // set by CMake when Ceres and magarray/ceres/ are present
+#ifdef MAGARRAY_TOOL_HAVE_ML
 #include <magarray/ceres/ml.hpp>
 #include <magarray/ceres/ml_array.hpp>
 #endif

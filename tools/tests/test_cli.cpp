@@ -176,15 +176,15 @@ TEST_F(Cli, DefaultFieldNormKeepsTheRawScale) {
 TEST_F(Cli, DefaultMethodIsConsistent) {
   const fs::path out = dir / "c.json";
   const RunResult r = run_magarray({"calibrate", good().string(), "-o", out.string()});
-#if __has_include(<magarray/consistent.hpp>)
-  ASSERT_EQ(r.code, 0) << r.err;
-  EXPECT_EQ(read_calibration(out.string()).method, "consistent");
-#else
-  // Not in this build: a clear error and no file, never another method's result.
-  EXPECT_EQ(r.code, 2);
-  EXPECT_TRUE(contains(r.err, "method 'consistent' is not available")) << r.err;
-  EXPECT_FALSE(fs::exists(out));
-#endif
+  if (method_available(Method::consistent)) {
+    ASSERT_EQ(r.code, 0) << r.err;
+    EXPECT_EQ(read_calibration(out.string()).method, "consistent");
+  } else {
+    // Not in this build: a clear error and no file, never another method's result.
+    EXPECT_EQ(r.code, 2);
+    EXPECT_TRUE(contains(r.err, "method 'consistent' is not available")) << r.err;
+    EXPECT_FALSE(fs::exists(out));
+  }
 }
 
 TEST_F(Cli, UnavailableMethodsAreClearErrors) {
