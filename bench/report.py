@@ -281,7 +281,10 @@ def speed_section(speed, ml, lines, headline):
     lines.append("## Speed\n")
     lines.append(f"Google Benchmark, {reps} repetitions interleaved at random "
                  "(`--benchmark_enable_random_interleaving`), one thread; medians of the CPU time "
-                 "per call. Ratios are of medians measured side by side in the same run.\n")
+                 "per call (on a shared machine the wall time also counts the time the process "
+                 "waits for a core). Ratios are of medians measured side by side in the same run. "
+                 "The streaming benchmarks cycle over one 3000-sample run of the paper's "
+                 "scenario (32-sensor average) and restart the estimator at the end of each cycle.\n")
     lines.append("| operation | float (ns) | double (ns) |")
     lines.append("| --- | ---: | ---: |")
     for label, base in (("AKF `update` (library)", "BM_AkfUpdate"),
@@ -348,21 +351,28 @@ def bias_table(acc, lines):
     Ms = acc["config"]["M"]
     ests = acc["estimators"]
     lines.append("### Single sensor vs 32-sensor array: bias\n")
-    lines.append("| estimator | M | bias e_R: sensor #1 | bias e_R: array | ratio | "
+    lines.append("Bias = ‖mean over the seeds of (R̂ − R)‖ (resp. of (b̂ − b)/F). The Monte Carlo "
+                 "resolution of such a mean is √(RMS² − bias²)/√K = √(tr Cov)/√K for K valid runs "
+                 "(column *resolution*, for e_R): a bias below it is not resolved.\n")
+    lines.append("| estimator | M | bias e_R: sensor #1 | bias e_R: array | ratio | resolution of bias e_R (#1 / array) | "
                  "bias e_b: sensor #1 | bias e_b: array | ratio |")
-    lines.append("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    lines.append("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for est in ests:
         for M in Ms:
             s, a = cell(acc, est, M, 1), cell(acc, est, M, 32)
             if not s or not a or not s["valid"]:
                 continue
+            # √(RMS² − bias²) = √tr Cov(vec R̂): the noise of the mean is that over √K.
+            res = lambda c: (math.sqrt(max(c["rms_e_R"] ** 2 - c["bias_R"] ** 2, 0.0) / c["valid"])
+                             if c["valid"] and c["rms_e_R"] else None)
             lines.append(f"| {est} | {M} | {fmt(s['bias_R'])} | {fmt(a['bias_R'])} | "
-                         f"{fmt(ratio(s['bias_R'], a['bias_R']))} | {fmt(s['bias_b'])} | "
+                         f"{fmt(ratio(s['bias_R'], a['bias_R']))} | {fmt(res(s))} / {fmt(res(a))} | "
+                         f"{fmt(s['bias_b'])} | "
                          f"{fmt(a['bias_b'])} | {fmt(ratio(s['bias_b'], a['bias_b']))} |")
     lines.append("")
-    lines.append("For the biased fits (AKF, LS) the bias is ∝ σ², so it falls ~N-fold with the "
-                 "array (σ²/N) and does not fall with M; for the consistent estimator and ML it "
-                 "is below the Monte Carlo resolution (≈ RMS/√seeds).\n")
+    lines.append("For the algebraic fits (AKF, LS) the bias is ∝ σ²: it falls ~N-fold with the "
+                 "array (σ²/N) and does not fall with M, so it is the floor of their error. The "
+                 "consistent estimator and ML remove it.\n")
 
 
 
@@ -385,6 +395,11 @@ def accuracy_section(acc, lines, headline, img):
                  "eq. 16, σ² = 0), consistent (adjusted LS, σ² estimated from the data), ML "
                  f"(Ceres, σ estimated). The study took {fmt(acc['wall_seconds'], 3)} s "
                  f"on {cfg['threads']} threads.\n")
+    a, l = cell(acc, "AKF", 3000, 1), cell(acc, "LS", 3000, 1)
+    if a and l and a["median_e_R"] and l["median_e_R"] and abs(a["median_e_R"] / l["median_e_R"] - 1) < 1e-3:
+        lines.append("The AKF and plain LS agree to all printed digits: with its default Λ "
+                     "recursion the library's AKF is recursive least squares with a negligible "
+                     "prior (x̂ does not depend on Λ; P₀/Λ₀ = 1e9), the same fit as batch LS.\n")
 
     # Paper Table I beside ours.
     p = acc["paper_table1"]
