@@ -457,13 +457,30 @@ std::vector<Check> regression_checks(const std::vector<Cell>& cells, const Confi
   add("ML sensor #1 RMS e_b / CRLB (M=3000) <= 2 x 1.15", kMl, 1, &Cell::ratio_b, 1.15);
   add("ML array RMS e_R / CRLB (M=3000) <= 2 x 1.15", kMl, kArray, &Cell::ratio_R, 1.15);
   add("ML array RMS e_b / CRLB (M=3000) <= 2 x 1.15", kMl, kArray, &Cell::ratio_b, 1.15);
-  // No divergence: every AKF run returns a calibration, at every M and N.
-  for (const auto& c : cells) {
-    if (c.estimator != kAkf) continue;
-    const double failed = c.attempted - c.valid;
-    out.push_back({"AKF failed runs (M=" + std::to_string(c.M) + ", N=" + std::to_string(c.N) +
-                       ") == 0",
-                   failed, 0.0, failed == 0});
+  // No divergence: every AKF run returns a calibration, at every M and N; the consistent
+  // estimator and ML on every run at M = 3000 (a median over the valid runs alone would
+  // hide refusals).
+  double akf_failed = 0;
+  int akf_runs = 0;
+  for (const auto& c : cells)
+    if (c.estimator == kAkf) {
+      akf_failed += c.attempted - c.valid;
+      akf_runs += c.attempted;
+    }
+  out.push_back({"AKF failed runs (every M and N, " + std::to_string(akf_runs) + " runs) == 0",
+                 akf_failed, 0.0, akf_failed == 0});
+  for (const int e : {kConsistent, kMl}) {
+    if (!available(e) || (e == kMl && cfg.ml_seeds == 0)) continue;
+    double failed = 0;
+    int runs = 0;
+    for (const auto& c : cells)
+      if (c.estimator == e && c.M == 3000) {
+        failed += c.attempted - c.valid;
+        runs += c.attempted;
+      }
+    out.push_back({std::string(kNames[static_cast<std::size_t>(e)]) + " failed runs (M=3000, " +
+                       std::to_string(runs) + " runs) == 0",
+                   failed, 0.0, runs > 0 && failed == 0});
   }
   return out;
 }
