@@ -38,4 +38,9 @@ if(MAGARRAY_BUILD_TESTS)
   add_test(NAME bench_speed_smoke
     COMMAND bench_speed --benchmark_min_time=0.001 --benchmark_filter=double)
   set_tests_properties(bench_speed_smoke PROPERTIES LABELS "bench" TIMEOUT 120)
+  if(TARGET bench_ml)
+    add_test(NAME bench_ml_smoke
+      COMMAND bench_ml --benchmark_min_time=0.001 --benchmark_filter=/300$)
+    set_tests_properties(bench_ml_smoke PROPERTIES LABELS "bench" TIMEOUT 120)
+  endif()
 endif()
