@@ -6,6 +6,10 @@ include(GoogleTest)
 # sanitizer pass (scripts/test runs it with -LE long).
 function(magarray_add_test)
   cmake_parse_arguments(T "" "NAME;TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
+  # The sanitizer pass never runs `long` tests, so it does not build them either.
+  if(MAGARRAY_SANITIZE AND "long" IN_LIST T_LABELS)
+    return()
+  endif()
   add_executable(${T_NAME} ${T_SOURCES})
   target_link_libraries(${T_NAME} PRIVATE magarray::magarray magarray_dev_options
     GTest::gtest_main ${T_LIBS})

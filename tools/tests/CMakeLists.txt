@@ -10,6 +10,8 @@ target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:mag
 add_dependencies(test_cli magarray_cli)
 
 magarray_add_test(NAME test_cli_accuracy SOURCES test_cli_accuracy.cpp LIBS magarray_tool LABELS "cli;long" TIMEOUT 1800)
-target_compile_definitions(test_cli_accuracy PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"
-  MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
-add_dependencies(test_cli_accuracy magarray_cli)
+if(TARGET test_cli_accuracy)  # `long` tests are not built in the sanitizer pass
+  target_compile_definitions(test_cli_accuracy PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"
+    MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
+  add_dependencies(test_cli_accuracy magarray_cli)
+endif()
