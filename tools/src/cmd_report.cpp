@@ -171,9 +171,9 @@ void run_report(const ReportOptions& o) {
   std::string gp;
   gp += "cd " + gp_quote(pdir) + "\n";
   gp += "set terminal " + term + "\nset output 'projections." + ext + ".tmp'\n";
-  gp += "set multiplot layout 2,3 title 'Raw samples with the fitted ellipsoid (top), calibrated samples / F "
-        "with the unit circle (bottom)'\n";
-  gp += "set size ratio -1\nset grid\nset key above\n";
+  // No overall title: each panel's key says what it shows (raw + fit, calibrated + unit circle).
+  gp += "set multiplot layout 2,3\n";
+  gp += "set size ratio -1\nset grid\nset key above horizontal maxrows 1\n";
   const char* ax[3] = {"x", "y", "z"};
   const int pairs[3][2] = {{0, 1}, {0, 2}, {1, 2}};
   const char* names[3] = {"xy", "xz", "yz"};
