@@ -28,7 +28,7 @@ double coverage(const CoverageMap& map);
 
 /// Condition number λmax/λmin of the normal matrix (1/n) Σ hᵀh of eq. (16),
 /// computed on the calibrated samples scaled to the unit sphere, z = C̄⁻¹(m̃ − b)/F,
-/// so it measures the motion, not the sensor. A uniform sphere gives about 23;
+/// so it measures the motion, not the sensor. A uniformly covered sphere gives 37;
 /// it grows without bound as the motion degenerates to a plane.
 double fit_condition(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& raw);
 
