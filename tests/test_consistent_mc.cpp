@@ -1,5 +1,6 @@
 // Monte Carlo acceptance of the consistent estimator on the paper's scenario (seeds 1..K):
 // σ estimate, accuracy at M = 3000, consistency in M against the LS floor, covariances.
+#include <magarray/akf.hpp>
 #include <magarray/consistent.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/sim/dataset.hpp>
@@ -142,9 +143,9 @@ TEST(ConsistentMonteCarlo, AccuracyM3000TwoHundredSeeds) {
 TEST(ConsistentMonteCarlo, ErrorFallsWithMWhileLeastSquaresHasAFloor) {
   // Sensor #1, double, seeds 1..50, M = 3000 and 30000 (the same trajectory sampled 10x
   // denser). The consistent estimator keeps improving; plain LS of eq. (16) (σ² = 0, the
-  // baseline with the AKF's bias) stays on its σ²-bias floor. The same comparison against
-  // AdaptiveKalmanFilter (akf.hpp) on these data belongs next to this one.
-  std::vector<double> c3, c30, l3, l30;
+  // baseline with the AKF's bias) stays on its σ²-bias floor, and so does the paper's AKF
+  // (eqs. 20-24) run on the same samples.
+  std::vector<double> c3, c30, l3, l30, a3, a30;
   for (std::uint64_t seed = 1; seed <= 50; ++seed) {
     for (std::uint64_t M : {3000u, 30000u}) {
       const auto d = sim::generate<double, 32>(paper(M, seed));
@@ -155,8 +156,19 @@ TEST(ConsistentMonteCarlo, ErrorFallsWithMWhileLeastSquaresHasAFloor) {
       ASSERT_EQ(l.status, Status::ok);
       (M == 3000 ? c3 : c30).push_back(c.e_R);
       (M == 3000 ? l3 : l30).push_back(l.e_R);
+      AdaptiveKalmanFilter<double>::Options ao;
+      ao.field_norm = kF;
+      AdaptiveKalmanFilter<double> akf(ao);
+      for (const auto& m : x1) ASSERT_EQ(akf.update(m), Status::ok);
+      const auto cal = akf.calibration();
+      ASSERT_TRUE(cal.has_value());
+      (M == 3000 ? a3 : a30).push_back(error_R(cal->R, d.truth.R_sensor(0)));
     }
   }
+  std::printf("median e_R AKF: M=3000 %.5f, M=30000 %.5f\n", median(a3), median(a30));
+  EXPECT_LE(median(c30), median(a30) / 5);   // at most 1/5 of the AKF's on the same data
+  EXPECT_LT(median(a30), 2 * median(a3));    // the AKF's floor: changes by less than 2x ...
+  EXPECT_GT(median(a30), median(a3) / 2);    // ... in either direction
   std::printf("median e_R consistent: M=3000 %.5f, M=30000 %.5f; LS: M=3000 %.5f, M=30000 %.5f\n",
               median(c3), median(c30), median(l3), median(l30));
   EXPECT_LE(median(c30), median(c3) / 2);    // consistency: at least 2x lower with 10x the data
