@@ -42,9 +42,22 @@ std::optional<Calibration<double>> akf_paper_eq21(const Samples& samples, double
   return f.calibration();
 }
 
+template <bool least_squares>
+std::optional<Calibration<double>> consistent(const Samples& samples, double field_norm) {
+  magarray::ConsistentEstimator<double>::Options o;
+  o.field_norm = field_norm;
+  if (least_squares) o.noise_variance = 0.0;  // σ² = 0: the plain LS fit of eq. (16)
+  magarray::ConsistentEstimator<double> est(o);
+  for (const auto& m : samples)
+    if (est.add(m) != magarray::Status::ok) return std::nullopt;
+  return est.calibration();
+}
+
 const Estimator estimators[] = {
     {"AKF", akf},
     {"AKF, eq. (21)", akf_paper_eq21},
+    {"LS, eq. (16)", consistent<true>},
+    {"consistent", consistent<false>},
 };
 
 /// The paper's Table I and Sec. IV.A text (its own random draw, M = 300 by its subscripts).
