@@ -57,7 +57,12 @@ magarray_add_test(NAME test_crlb SOURCES test_crlb.cpp)
 if(TARGET magarray::ceres)
   magarray_add_test(NAME test_ml SOURCES test_ml.cpp LIBS magarray::ceres)
   magarray_add_test(NAME test_ml_array SOURCES test_ml_array.cpp LIBS magarray::ceres)
-  magarray_add_test(NAME test_ml_mc SOURCES test_ml_mc.cpp LIBS magarray::ceres LABELS long)
-  magarray_add_test(NAME test_crlb_mc SOURCES test_crlb_mc.cpp LIBS magarray::ceres LABELS long)
-  magarray_add_test(NAME test_ml_array_mc SOURCES test_ml_array_mc.cpp LIBS magarray::ceres LABELS long)
+  # Monte Carlo acceptance studies (release: about 30 s, 30 s and 10 s). The sanitizer
+  # pass never runs `long` tests, so it does not build them either (each costs minutes
+  # of compilation with ASan + UBSan).
+  if(NOT MAGARRAY_SANITIZE)
+    magarray_add_test(NAME test_ml_mc SOURCES test_ml_mc.cpp LIBS magarray::ceres LABELS long)
+    magarray_add_test(NAME test_crlb_mc SOURCES test_crlb_mc.cpp LIBS magarray::ceres LABELS long)
+    magarray_add_test(NAME test_ml_array_mc SOURCES test_ml_array_mc.cpp LIBS magarray::ceres LABELS long)
+  endif()
 endif()

@@ -1,10 +1,13 @@
 // Tests of the single-sensor maximum-likelihood solver (Ceres): recovery, starts, gauge, refusals.
 #include <magarray/ceres/ml.hpp>
+#include <magarray/ceres/ml_array.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/sim/dataset.hpp>
 
 #include "test_util.hpp"
+
+#include <ceres/gradient_checker.h>
 
 #include <cmath>
 #include <limits>
@@ -31,6 +34,38 @@ MLOptions options() {
   MLOptions o;
   o.field_norm = kF;
   return o;
+}
+
+// The analytic Jacobians of both residuals against Ceres' numeric differentiation,
+// in the sphere's tangent space for the direction.
+TEST(ML, ResidualJacobiansMatchNumericDifferentiation) {
+  sim::NormalSampler rng(13);
+  const double w = 0.7;
+  ceres::SphereManifold<3> sphere;
+  const std::vector<const ceres::Manifold*> manifolds = {nullptr, &sphere};
+  ceres::NumericDiffOptions nd;
+  for (int trial = 0; trial < 20; ++trial) {
+    const Eigen::Vector3d m(300 * rng(), 300 * rng(), 300 * rng());
+    const Eigen::Vector3d u = test::random_unit(rng);
+    std::vector<double> sym(9), full(12);
+    for (double& t : sym) t = rng();
+    for (double& t : full) t = rng();
+    const detail::SymmetricSensorResidual rs(m, kF, &w);
+    const detail::FullSensorResidual rf(m, kF, &w);
+    ceres::GradientChecker::ProbeResults res;
+    const double* ps[2] = {sym.data(), u.data()};
+    EXPECT_TRUE(ceres::GradientChecker(&rs, &manifolds, nd).Probe(ps, 1e-7, &res)) << res.error_log;
+    const double* pf[2] = {full.data(), u.data()};
+    EXPECT_TRUE(ceres::GradientChecker(&rf, &manifolds, nd).Probe(pf, 1e-7, &res)) << res.error_log;
+    // Residual values: w (m̃ − F (C u + β)).
+    double r[3];
+    ASSERT_TRUE(rs.Evaluate(ps, r, nullptr));
+    const Eigen::Vector3d beta_s(sym[6], sym[7], sym[8]);
+    EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) - w * (m - kF * (detail::symmetric_from_theta(sym.data()) * u + beta_s))).norm(), 1e-9);
+    ASSERT_TRUE(rf.Evaluate(pf, r, nullptr));
+    const Eigen::Vector3d beta_f(full[9], full[10], full[11]);
+    EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) - w * (m - kF * (Eigen::Map<const Eigen::Matrix3d>(full.data()) * u + beta_f))).norm(), 1e-9);
+  }
 }
 
 TEST(ML, NoiseFreeDataGiveTheTruth) {

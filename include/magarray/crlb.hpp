@@ -80,6 +80,21 @@ std::optional<Matrix3<S>> symmetric_gauge(const Matrix3<S>& C) {
 
 }  // namespace detail
 
+namespace detail {
+
+/// Adds one sample's information a aᵀ (lower triangle) for direction u (unit, symmetric
+/// gauge frame): a = [nᵀ E_j u (j < 6), n], n = G⁻¹u / |G⁻¹u| the ellipsoid's unit normal.
+template <class S>
+void add_direction_information(Matrix9<S>& info, const Matrix3<S>& G_inv, const Vector3<S>& u) {
+  const Vector3<S> n = (G_inv * u).normalized();
+  Vector9<S> a;
+  a << n(0) * u(0), n(1) * u(1), n(2) * u(2), n(0) * u(1) + n(1) * u(0),
+      n(0) * u(2) + n(2) * u(0), n(1) * u(2) + n(2) * u(1), n;
+  info.template selfadjointView<Eigen::Lower>().rankUpdate(a);
+}
+
+}  // namespace detail
+
 /// Fisher information of θ = (g, β) in the symmetric gauge, after the directions are
 /// eliminated (Schur complement), in units of F²/σ²: the model is
 ///   m̃_k = F (G u_k + β) + η_k,   G = Gᵀ (6 parameters g),  β = b / F,  |u_k| = 1,
@@ -90,14 +105,8 @@ std::optional<Matrix3<S>> symmetric_gauge(const Matrix3<S>& C) {
 template <class S, class Range>
 Matrix9<S> symmetric_gauge_information(const Matrix3<S>& G_inv, const Range& directions) {
   Matrix9<S> info = Matrix9<S>::Zero();
-  for (const auto& d : directions) {
-    const Vector3<S> u = Vector3<S>(d).normalized();
-    const Vector3<S> n = (G_inv * u).normalized();
-    Vector9<S> a;
-    a << n(0) * u(0), n(1) * u(1), n(2) * u(2), n(0) * u(1) + n(1) * u(0),
-        n(0) * u(2) + n(2) * u(0), n(1) * u(2) + n(2) * u(1), n;
-    info.template selfadjointView<Eigen::Lower>().rankUpdate(a);
-  }
+  for (const auto& d : directions)
+    detail::add_direction_information(info, G_inv, Vector3<S>(Vector3<S>(d).normalized()));
   return info.template selfadjointView<Eigen::Lower>();
 }
 
@@ -110,7 +119,7 @@ Matrix9<S> symmetric_gauge_information(const Matrix3<S>& G_inv, const Range& dir
 /// b does not enter: the model is translation invariant. Empty when F or σ is not a
 /// positive finite number, C is singular or not finite, or the directions do not
 /// determine the ellipsoid (information not positive definite: too few or too
-/// clustered directions).
+/// clustered directions). No allocation: usable wherever Eigen is.
 template <class S, class Range>
 std::optional<CalibrationCovariance<S>> crlb(const Matrix3<S>& C, S field_norm, S sigma,
                                              const Range& directions) {
@@ -121,15 +130,16 @@ std::optional<CalibrationCovariance<S>> crlb(const Matrix3<S>& C, S field_norm, 
   const Matrix3<S> G_inv = G->inverse();  // 3x3 SPD with a checked eigenvalue ratio
   // Directions in the symmetric gauge frame: u' = Q u = G⁻¹ C u.
   const Matrix3<S> Q = G_inv * C;
-  std::vector<Vector3<S>> u;
+  Matrix9<S> info = Matrix9<S>::Zero();
+  std::size_t count = 0;
   for (const auto& d : directions) {
     const Vector3<S> v(d);
     if (!detail::all_finite(v) || !(v.norm() > S(0))) return std::nullopt;
-    u.push_back(Q * v.normalized());
+    detail::add_direction_information(info, G_inv, Vector3<S>(Q * v.normalized()));
+    ++count;
   }
-  if (u.size() < 9) return std::nullopt;
-  const Matrix9<S> info = symmetric_gauge_information(G_inv, u);
-  const Eigen::LLT<Matrix9<S>> llt(info);
+  if (count < 9) return std::nullopt;
+  const Eigen::LLT<Matrix9<S>, Eigen::Lower> llt(info);  // reads the lower triangle only
   if (llt.info() != Eigen::Success) return std::nullopt;
   // D: ∂(vec R, b)/∂(g, β) with R = G⁻², b = F β.
   const Matrix3<S> R = G_inv * G_inv;

@@ -8,3 +8,4 @@
 #include <magarray/ellipsoid.hpp>
 #include <magarray/factorization.hpp>
 #include <magarray/metrics.hpp>
+#include <magarray/crlb.hpp>

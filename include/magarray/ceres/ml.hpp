@@ -7,10 +7,16 @@
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
 
-#include <ceres/ceres.h>
+#include <ceres/manifold.h>
+#include <ceres/ordered_groups.h>
+#include <ceres/problem.h>
+#include <ceres/sized_cost_function.h>
+#include <ceres/solver.h>
+#include <ceres/sphere_manifold.h>
+#include <ceres/types.h>
 
 #include <Eigen/Core>
-#include <Eigen/QR>
+#include <Eigen/Cholesky>
 
 #include <cmath>
 #include <cstddef>
@@ -85,18 +91,43 @@ struct MLResult {
 
 namespace detail {
 
-/// m̃_k − F (G u_k + β) for θ = [g (6, symmetric G as in symmetric_basis), β (3)], β = b/F.
-struct SymmetricSensorResidual {
+/// Residual w (m̃_k − F (G u_k + β)) for θ = [g (6, symmetric G as in symmetric_basis),
+/// β (3)], β = b/F, with analytic Jacobians (row-major, as Ceres wants):
+///   ∂r/∂g_j = −w F E_j u,  ∂r/∂β = −w F I,  ∂r/∂u = −w F G.
+/// The model is bilinear, so these are exact; tests compare them with finite differences.
+class SymmetricSensorResidual final : public ceres::SizedCostFunction<3, 9, 3> {
+ public:
   SymmetricSensorResidual(const Eigen::Vector3d& m, double F, const double* w)
       : m_(m), F_(F), w_(w) {}
-  template <class T>
-  bool operator()(const T* theta, const T* u, T* r) const {
-    const T g0 = theta[0] * u[0] + theta[3] * u[1] + theta[4] * u[2];
-    const T g1 = theta[3] * u[0] + theta[1] * u[1] + theta[5] * u[2];
-    const T g2 = theta[4] * u[0] + theta[5] * u[1] + theta[2] * u[2];
-    r[0] = *w_ * (m_(0) - F_ * (g0 + theta[6]));
-    r[1] = *w_ * (m_(1) - F_ * (g1 + theta[7]));
-    r[2] = *w_ * (m_(2) - F_ * (g2 + theta[8]));
+  bool Evaluate(double const* const* p, double* r, double** J) const override {
+    const double* t = p[0];
+    const double* u = p[1];
+    const double wF = *w_ * F_;
+    const double Gu[3] = {t[0] * u[0] + t[3] * u[1] + t[4] * u[2],
+                          t[3] * u[0] + t[1] * u[1] + t[5] * u[2],
+                          t[4] * u[0] + t[5] * u[1] + t[2] * u[2]};
+    for (int a = 0; a < 3; ++a) r[a] = *w_ * m_(a) - wF * (Gu[a] + t[6 + a]);
+    if (J == nullptr) return true;
+    if (J[0] != nullptr) {
+      Eigen::Map<Eigen::Matrix<double, 3, 9, Eigen::RowMajor>> Jt(J[0]);
+      Jt.setZero();
+      // g = [G00, G11, G22, G01, G02, G12]: (E_j u) for each parameter.
+      Jt(0, 0) = -wF * u[0];
+      Jt(1, 1) = -wF * u[1];
+      Jt(2, 2) = -wF * u[2];
+      Jt(0, 3) = -wF * u[1];
+      Jt(1, 3) = -wF * u[0];
+      Jt(0, 4) = -wF * u[2];
+      Jt(2, 4) = -wF * u[0];
+      Jt(1, 5) = -wF * u[2];
+      Jt(2, 5) = -wF * u[1];
+      Jt(0, 6) = Jt(1, 7) = Jt(2, 8) = -wF;
+    }
+    if (J[1] != nullptr) {
+      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> Ju(J[1]);
+      Ju << t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2];
+      Ju *= -wF;
+    }
     return true;
   }
 
@@ -186,15 +217,19 @@ inline std::optional<Calibration<double>> ml_start(const std::vector<Eigen::Vect
     return (samples[static_cast<std::size_t>(k)] - c) / rho;
   };
   if (how == MLStart::ellipsoid_fit) {
-    Eigen::MatrixXd H(M, 9);
-    Eigen::VectorXd y(M);
+    // Normal equations: fixed size, and well conditioned on the centred, scaled data.
+    Matrix9<double> HtH = Matrix9<double>::Zero();
+    Vector9<double> Hty = Vector9<double>::Zero();
     for (Eigen::Index k = 0; k < M; ++k) {
       const Eigen::Vector3d zk = z(k);
-      H.row(k) = regressor(zk);
-      y(k) = target(zk);
+      const RowVector9<double> h = regressor(zk);
+      HtH.selfadjointView<Eigen::Lower>().rankUpdate(h.transpose());
+      Hty += target(zk) * h.transpose();
     }
-    const Vector9<double> x = H.colPivHouseholderQr().solve(y);
-    if (const auto e = ellipsoid_from_parameters(x, 1.0)) {
+    const Eigen::LDLT<Matrix9<double>> ldlt(HtH.selfadjointView<Eigen::Lower>());
+    const Vector9<double> x = ldlt.solve(Hty);
+    if (const auto e = ldlt.info() == Eigen::Success ? ellipsoid_from_parameters(x, 1.0)
+                                                     : std::optional<Ellipsoid<double>>()) {
       // (z − b_z)ᵀ R_z (z − b_z) = 1 with z = (m̃ − c)/ρ  ⇔  (m̃ − b)ᵀ R (m̃ − b) = F².
       const Eigen::Matrix3d R = (field_norm * field_norm / (rho * rho)) * e->R;
       const Eigen::Vector3d b = c + rho * e->b;
@@ -204,14 +239,15 @@ inline std::optional<Calibration<double>> ml_start(const std::vector<Eigen::Vect
   }
   if (how == MLStart::sphere_fit) {
     // |z|² = 2 zᵀ c_z + d, r_z² = d + |c_z|².
-    Eigen::MatrixXd A(M, 4);
-    Eigen::VectorXd y(M);
+    Eigen::Matrix4d AtA = Eigen::Matrix4d::Zero();
+    Eigen::Vector4d Aty = Eigen::Vector4d::Zero();
     for (Eigen::Index k = 0; k < M; ++k) {
       const Eigen::Vector3d zk = z(k);
-      A.row(k) << 2.0 * zk.transpose(), 1.0;
-      y(k) = zk.squaredNorm();
+      const Eigen::Vector4d a(2.0 * zk(0), 2.0 * zk(1), 2.0 * zk(2), 1.0);
+      AtA += a * a.transpose();
+      Aty += zk.squaredNorm() * a;
     }
-    const Eigen::Vector4d s = A.colPivHouseholderQr().solve(y);
+    const Eigen::Vector4d s = AtA.ldlt().solve(Aty);
     const double r2 = s(3) + s.head<3>().squaredNorm();
     if (std::isfinite(r2) && r2 > 0.0) {
       const double r = rho * std::sqrt(r2);
@@ -291,9 +327,8 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
   for (int k = 0; k < M; ++k) {
     double* uk = &u[3 * static_cast<std::size_t>(k)];
     problem.AddResidualBlock(
-        new ceres::AutoDiffCostFunction<detail::SymmetricSensorResidual, 3, 9, 3>(
-            new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, &weight)),
-        nullptr, theta, uk);
+        new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, &weight), nullptr,
+        theta, uk);
     problem.SetManifold(uk, &sphere);
     ordering->AddElementToGroup(uk, 0);  // eliminated first (Schur)
   }

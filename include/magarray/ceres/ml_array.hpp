@@ -7,7 +7,11 @@
 #include <magarray/factorization.hpp>
 #include <magarray/status.hpp>
 
-#include <ceres/ceres.h>
+#include <ceres/ordered_groups.h>
+#include <ceres/problem.h>
+#include <ceres/sized_cost_function.h>
+#include <ceres/solver.h>
+#include <ceres/sphere_manifold.h>
 
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
@@ -67,14 +71,32 @@ struct MLArrayResult {
 
 namespace detail {
 
-/// w (m̃_ik − F (C_i u_k + β_i)) for θ_i = [vec C_i (9, column-major), β_i (3)].
-struct FullSensorResidual {
+/// Residual w (m̃_ik − F (C_i u_k + β_i)) for θ_i = [vec C_i (9, column-major), β_i (3)],
+/// with analytic Jacobians: ∂r/∂vec C = −w F (uᵀ ⊗ I₃), ∂r/∂β = −w F I, ∂r/∂u = −w F C_i.
+class FullSensorResidual final : public ceres::SizedCostFunction<3, 12, 3> {
+ public:
   FullSensorResidual(const Eigen::Vector3d& m, double F, const double* w) : m_(m), F_(F), w_(w) {}
-  template <class T>
-  bool operator()(const T* theta, const T* u, T* r) const {
+  bool Evaluate(double const* const* p, double* r, double** J) const override {
+    const double* t = p[0];
+    const double* u = p[1];
+    const double wF = *w_ * F_;
     for (int a = 0; a < 3; ++a)
-      r[a] = *w_ * (m_(a) - F_ * (theta[a] * u[0] + theta[3 + a] * u[1] + theta[6 + a] * u[2] +
-                                  theta[9 + a]));
+      r[a] = *w_ * m_(a) - wF * (t[a] * u[0] + t[3 + a] * u[1] + t[6 + a] * u[2] + t[9 + a]);
+    if (J == nullptr) return true;
+    if (J[0] != nullptr) {
+      Eigen::Map<Eigen::Matrix<double, 3, 12, Eigen::RowMajor>> Jt(J[0]);
+      Jt.setZero();
+      for (int a = 0; a < 3; ++a) {
+        Jt(a, a) = -wF * u[0];
+        Jt(a, 3 + a) = -wF * u[1];
+        Jt(a, 6 + a) = -wF * u[2];
+        Jt(a, 9 + a) = -wF;
+      }
+    }
+    if (J[1] != nullptr) {
+      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> Ju(J[1]);
+      Ju = -wF * Eigen::Map<const Eigen::Matrix3d>(t);  // column-major vec C
+    }
     return true;
   }
 
@@ -208,15 +230,11 @@ MLArrayResult ml_calibrate_array(const std::vector<Eigen::Matrix<S, 3, N>>& read
     for (int i = 0; i < n; ++i) {
       const std::size_t si = static_cast<std::size_t>(i);
       if (i == 0)
-        problem.AddResidualBlock(
-            new ceres::AutoDiffCostFunction<detail::SymmetricSensorResidual, 3, 9, 3>(
-                new detail::SymmetricSensorResidual(reading(k, i), F, &w[si])),
-            nullptr, theta[si].data(), uk);
+        problem.AddResidualBlock(new detail::SymmetricSensorResidual(reading(k, i), F, &w[si]),
+                                 nullptr, theta[si].data(), uk);
       else
-        problem.AddResidualBlock(
-            new ceres::AutoDiffCostFunction<detail::FullSensorResidual, 3, 12, 3>(
-                new detail::FullSensorResidual(reading(k, i), F, &w[si])),
-            nullptr, theta[si].data(), uk);
+        problem.AddResidualBlock(new detail::FullSensorResidual(reading(k, i), F, &w[si]),
+                                 nullptr, theta[si].data(), uk);
     }
     problem.SetManifold(uk, &sphere);
     ordering->AddElementToGroup(uk, 0);  // eliminated first (Schur)
