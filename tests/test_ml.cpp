@@ -7,7 +7,7 @@
 
 #include "test_util.hpp"
 
-#include <ceres/gradient_checker.h>
+#include <algorithm>
 
 #include <cmath>
 #include <limits>
@@ -36,14 +36,38 @@ MLOptions options() {
   return o;
 }
 
-// The analytic Jacobians of both residuals against Ceres' numeric differentiation,
-// in the sphere's tangent space for the direction.
-TEST(ML, ResidualJacobiansMatchNumericDifferentiation) {
+// Analytic Jacobians of a residual against central differences, in the ambient coordinates
+// Ceres asks the cost function for (it applies the sphere's tangent map itself).
+// ceres::GradientChecker is not used: its results hold Eigen matrices allocated inside
+// libceres, which an ASan build of this test would free with Eigen's other allocator.
+template <int P>
+void check_jacobians(const ceres::SizedCostFunction<3, P, 3>& f, std::vector<double> theta,
+                     Eigen::Vector3d u) {
+  double* params[2] = {theta.data(), u.data()};
+  Eigen::Matrix<double, 3, P, Eigen::RowMajor> Jt;
+  Eigen::Matrix<double, 3, 3, Eigen::RowMajor> Ju;
+  double* jac[2] = {Jt.data(), Ju.data()};
+  Eigen::Vector3d r0;
+  ASSERT_TRUE(f.Evaluate(params, r0.data(), jac));
+  const auto numeric = [&](double* x) {
+    const double h = 1e-6 * std::max(1.0, std::abs(*x));
+    const double x0 = *x;
+    Eigen::Vector3d rp, rm;
+    *x = x0 + h;
+    EXPECT_TRUE(f.Evaluate(params, rp.data(), nullptr));
+    *x = x0 - h;
+    EXPECT_TRUE(f.Evaluate(params, rm.data(), nullptr));
+    *x = x0;
+    return Eigen::Vector3d((rp - rm) / (2 * h));
+  };
+  const double scale = Jt.cwiseAbs().maxCoeff();
+  for (int j = 0; j < P; ++j) EXPECT_LT((numeric(&theta[static_cast<std::size_t>(j)]) - Jt.col(j)).norm(), 1e-7 * scale) << "θ " << j;
+  for (int j = 0; j < 3; ++j) EXPECT_LT((numeric(&u(j)) - Ju.col(j)).norm(), 1e-7 * scale) << "u " << j;
+}
+
+TEST(ML, ResidualJacobiansMatchFiniteDifferences) {
   sim::NormalSampler rng(13);
   const double w = 0.7;
-  ceres::SphereManifold<3> sphere;
-  const std::vector<const ceres::Manifold*> manifolds = {nullptr, &sphere};
-  ceres::NumericDiffOptions nd;
   for (int trial = 0; trial < 20; ++trial) {
     const Eigen::Vector3d m(300 * rng(), 300 * rng(), 300 * rng());
     const Eigen::Vector3d u = test::random_unit(rng);
@@ -52,16 +76,15 @@ TEST(ML, ResidualJacobiansMatchNumericDifferentiation) {
     for (double& t : full) t = rng();
     const detail::SymmetricSensorResidual rs(m, kF, &w);
     const detail::FullSensorResidual rf(m, kF, &w);
-    ceres::GradientChecker::ProbeResults res;
-    const double* ps[2] = {sym.data(), u.data()};
-    EXPECT_TRUE(ceres::GradientChecker(&rs, &manifolds, nd).Probe(ps, 1e-7, &res)) << res.error_log;
-    const double* pf[2] = {full.data(), u.data()};
-    EXPECT_TRUE(ceres::GradientChecker(&rf, &manifolds, nd).Probe(pf, 1e-7, &res)) << res.error_log;
+    check_jacobians<9>(rs, sym, u);
+    check_jacobians<12>(rf, full, u);
     // Residual values: w (m̃ − F (C u + β)).
     double r[3];
+    const double* ps[2] = {sym.data(), u.data()};
     ASSERT_TRUE(rs.Evaluate(ps, r, nullptr));
     const Eigen::Vector3d beta_s(sym[6], sym[7], sym[8]);
     EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) - w * (m - kF * (detail::symmetric_from_theta(sym.data()) * u + beta_s))).norm(), 1e-9);
+    const double* pf[2] = {full.data(), u.data()};
     ASSERT_TRUE(rf.Evaluate(pf, r, nullptr));
     const Eigen::Vector3d beta_f(full[9], full[10], full[11]);
     EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) - w * (m - kF * (Eigen::Map<const Eigen::Matrix3d>(full.data()) * u + beta_f))).norm(), 1e-9);

@@ -94,7 +94,8 @@ namespace detail {
 /// Residual w (m̃_k − F (G u_k + β)) for θ = [g (6, symmetric G as in symmetric_basis),
 /// β (3)], β = b/F, with analytic Jacobians (row-major, as Ceres wants):
 ///   ∂r/∂g_j = −w F E_j u,  ∂r/∂β = −w F I,  ∂r/∂u = −w F G.
-/// The model is bilinear, so these are exact; tests compare them with finite differences.
+/// The model is bilinear, so these are exact (tests compare them with finite differences).
+/// Ceres applies the sphere's tangent map to ∂r/∂u itself.
 class SymmetricSensorResidual final : public ceres::SizedCostFunction<3, 9, 3> {
  public:
   SymmetricSensorResidual(const Eigen::Vector3d& m, double F, const double* w)
