@@ -55,8 +55,9 @@ set_tests_properties(package_consumer_add_subdirectory PROPERTIES LABELS "packag
 # --- Cramér-Rao bounds (Eigen only) and the Ceres maximum-likelihood solver ---
 magarray_add_test(NAME test_crlb SOURCES test_crlb.cpp)
 if(TARGET magarray::ceres)
+  # Single-sensor and joint array solvers in one file: each Ceres/Eigen translation unit
+  # costs minutes in the sanitizer build.
   magarray_add_test(NAME test_ml SOURCES test_ml.cpp LIBS magarray::ceres)
-  magarray_add_test(NAME test_ml_array SOURCES test_ml_array.cpp LIBS magarray::ceres)
   # Monte Carlo acceptance studies (release: about 30 s, 30 s and 10 s). The sanitizer
   # pass never runs `long` tests, so it does not build them either (each costs minutes
   # of compilation with ASan + UBSan).
