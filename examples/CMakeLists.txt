@@ -2,6 +2,11 @@ add_executable(scenario_truth scenario_truth.cpp)
 target_link_libraries(scenario_truth PRIVATE magarray::magarray magarray_dev_options)
 add_executable(paper_table1 paper_table1.cpp)
 target_link_libraries(paper_table1 PRIVATE magarray::magarray magarray_dev_options)
+# The maximum-likelihood row needs Ceres; without it the table has the other rows.
+if(TARGET magarray::ceres)
+  target_link_libraries(paper_table1 PRIVATE magarray::ceres)
+  target_compile_definitions(paper_table1 PRIVATE MAGARRAY_EXAMPLE_HAVE_CERES=1)
+endif()
 
 if(MAGARRAY_BUILD_TESTS)
   add_test(NAME example_scenario_truth COMMAND scenario_truth)

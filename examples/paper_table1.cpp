@@ -5,8 +5,12 @@
 // magarray::Calibration from a stream of samples) is one more line there.
 #include <magarray/magarray.hpp>
 #include <magarray/sim/dataset.hpp>
+#if MAGARRAY_EXAMPLE_HAVE_CERES
+#include <magarray/ceres/ml.hpp>
+#endif
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <optional>
@@ -53,11 +57,25 @@ std::optional<Calibration<double>> consistent(const Samples& samples, double fie
   return est.calibration();
 }
 
+#if MAGARRAY_EXAMPLE_HAVE_CERES
+/// The maximum-likelihood reference (Ceres), σ estimated from the residuals.
+std::optional<Calibration<double>> ml(const Samples& samples, double field_norm) {
+  magarray::MLOptions o;
+  o.field_norm = field_norm;
+  auto result = magarray::ml_calibrate(samples, o);
+  if (!result.ok()) return std::nullopt;
+  return result.calibration;
+}
+#endif
+
 const Estimator estimators[] = {
     {"AKF", akf},
     {"AKF, eq. (21)", akf_paper_eq21},
     {"LS, eq. (16)", consistent<true>},
     {"consistent", consistent<false>},
+#if MAGARRAY_EXAMPLE_HAVE_CERES
+    {"ML (Ceres)", ml},
+#endif
 };
 
 /// The paper's Table I and Sec. IV.A text (its own random draw, M = 300 by its subscripts).
@@ -113,6 +131,7 @@ struct Source {
   Samples samples;
   Eigen::Matrix3d R;
   Eigen::Vector3d b;
+  std::optional<magarray::CalibrationCovariance<double>> bound;  ///< CRLB of (R, b) on this run
 };
 
 std::vector<Source> sources(std::uint64_t seed, std::uint64_t M) {
@@ -120,8 +139,11 @@ std::vector<Source> sources(std::uint64_t seed, std::uint64_t M) {
   p.seed = seed;
   p.samples = M;
   const auto d = magarray::sim::generate<double, 32>(p);
-  return {{"Sensor #1", d.sensor(0), d.truth.R_sensor(0), d.truth.b_sensor(0)},
-          {"Magnetometer array (32)", d.average(), d.truth.R_bar, d.truth.b_bar}};
+  // The bound for this run's own trajectory of body-frame field directions.
+  const auto bound_sensor = magarray::crlb(d.truth.C_sensor(0), p.field_norm, p.noise_std, d.field_body);
+  const auto bound_array = magarray::crlb_unified(d.truth.C_bar, p.field_norm, p.noise_std, 32, d.field_body);
+  return {{"Sensor #1", d.sensor(0), d.truth.R_sensor(0), d.truth.b_sensor(0), bound_sensor},
+          {"Magnetometer array (32)", d.average(), d.truth.R_bar, d.truth.b_bar, bound_array}};
 }
 
 double median(std::vector<double> v) {
@@ -153,6 +175,11 @@ int main(int argc, char** argv) {
     const auto truth = Calibration<double>::from_ellipsoid(x.R, x.b, F);
     print_row("truth", x.R, x.b / F, -1, -1, magnitude_std(*truth, x.samples));
     for (const auto& p : s == 0 ? paper_sensor : paper_array) print_paper_row(p);
+    if (x.bound)  // an RMS over noise draws, not one draw's error
+      std::printf("  %-18s %-28s  %-28s%10.4f%10.5f%10s\n", "CRLB (RMS)", "", "", x.bound->rms_R(),
+                  x.bound->rms_b(), "-");
+    else
+      ++failures;
     for (const auto& est : estimators) {
       const auto cal = est.calibrate(x.samples, F);
       if (!cal) {
@@ -171,11 +198,18 @@ int main(int argc, char** argv) {
   for (std::uint64_t m : {std::uint64_t{300}, std::uint64_t{3000}}) {
     const std::size_t n_est = sizeof estimators / sizeof estimators[0];
     std::vector<std::vector<double>> eR(2 * n_est), eb(2 * n_est), sd(2 * n_est), sd_truth(2);
+    double bound_R2[2] = {0, 0}, bound_b2[2] = {0, 0};
     for (std::uint64_t k = 1; k <= seeds; ++k) {
       const auto src_k = sources(k, m);
       for (std::size_t s = 0; s < 2; ++s) {
         const auto truth = Calibration<double>::from_ellipsoid(src_k[s].R, src_k[s].b, F);
         sd_truth[s].push_back(magnitude_std(*truth, src_k[s].samples));
+        if (src_k[s].bound) {
+          bound_R2[s] += src_k[s].bound->rms_R() * src_k[s].bound->rms_R();
+          bound_b2[s] += src_k[s].bound->rms_b() * src_k[s].bound->rms_b();
+        } else {
+          ++failures;
+        }
         for (std::size_t e = 0; e < n_est; ++e) {
           const auto cal = estimators[e].calibrate(src_k[s].samples, F);
           if (!cal) {
@@ -194,6 +228,11 @@ int main(int argc, char** argv) {
                   src[s].title, "truth", "-", "-", median(sd_truth[s]));
       std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10.5f\n", static_cast<unsigned long long>(m),
                   src[s].title, "paper (its run)", paper.e_R, paper.e_b, paper.std);
+      // The bound is on the RMS error; for these near-Gaussian errors the median of e_R
+      // lies a little below the RMS.
+      std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10s\n", static_cast<unsigned long long>(m),
+                  src[s].title, "CRLB (RMS)", std::sqrt(bound_R2[s] / static_cast<double>(seeds)),
+                  std::sqrt(bound_b2[s] / static_cast<double>(seeds)), "-");
       for (std::size_t e = 0; e < n_est; ++e)
         std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10.5f\n", static_cast<unsigned long long>(m),
                     src[s].title, estimators[e].name, median(eR[s * n_est + e]),
