@@ -309,8 +309,15 @@ TYPED_TEST(AkfTest, ForgettingTracksChangingHardIron) {
   auto o = test::akf_options<S>(run.F);
   o.forgetting = S(0.995);  // memory ≈ 200 samples
   Filter<S> with(o), without(test::akf_options<S>(run.F));
-  ASSERT_EQ(test::feed(with, run.samples), Status::ok);
-  ASSERT_EQ(test::feed(without, run.samples), Status::ok);
+  // The jump (~40σ in the innovation) trips the outlier gate; after outlier_patience
+  // consecutive refusals the gate opens until the filter fits the data again.
+  for (auto* f : {&with, &without}) {
+    for (const auto& m : run.samples) {
+      const Status st = f->update(m);
+      ASSERT_TRUE(st == Status::ok || st == Status::outlier) << to_string(st);
+    }
+    EXPECT_EQ(f->rejections().outlier, o.outlier_patience) << (f == &with ? "with" : "without");
+  }
   const auto cw = with.calibration(), co = without.calibration();
   ASSERT_TRUE(cw && co);
   const double F = run.F;
@@ -418,13 +425,16 @@ TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
     ASSERT_EQ(other.save(ob.data(), ob.size()), Status::ok);
     EXPECT_EQ(dst.restore(ob.data(), ob.size()), Status::version_mismatch);
   }
-  // A valid checksum over an impossible state: a non-positive diagonal of U, a NaN.
+  // A valid checksum over an impossible state: a negative entry of D (P indefinite), a NaN.
   {
-    const std::size_t state_start = F::state_header_bytes + 19 * sizeof(S) + 7 + 8;
-    const std::size_t u00 = state_start + 7 * sizeof(S);  // after centre, scale, Λ, ν, prior
+    // Options: 23 scalars, 3 flag bytes, min_samples and outlier_patience (4 bytes
+    // each); then the sample count (8) and the gate's outlier count (4).
+    const std::size_t state_start = F::state_header_bytes + 23 * sizeof(S) + 3 + 4 + 4 + 8 + 4;
+    // after centre, scale, Λ, ν, prior, weight, mean, cov (6) and the 36 entries of U
+    const std::size_t d0 = state_start + (3 + 5 + 3 + 6 + 36) * sizeof(S);
     auto bad = good;
     const S neg = S(-1);
-    std::memcpy(bad.data() + u00, &neg, sizeof(S));
+    std::memcpy(bad.data() + d0, &neg, sizeof(S));
     EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
     const S nan = std::numeric_limits<S>::quiet_NaN();
     bad = good;

@@ -157,7 +157,10 @@ TYPED_TEST(AkfHeapTest, HotPathsDoNotAllocate) {
     EXPECT_EQ(w.allocations(), 0);
     EXPECT_EQ(w.eigen_mallocs(), 0) << heap_test::last_eigen_assert;
     EXPECT_EQ(failures, 0);
-    EXPECT_GT(calibrations, 2500);  // both paths of calibration() ran (empty early on)
+    // Both paths of calibration() ran: empty while the yaw has turned too little to
+    // determine the ellipsoid (weak_excitation, about the first quarter of the run).
+    EXPECT_GT(calibrations, 2000);
+    EXPECT_LT(calibrations, 3000);
     EXPECT_TRUE(Cb && CR);
     EXPECT_TRUE(std::isfinite(sink));
     ASSERT_TRUE(g.calibration().has_value());

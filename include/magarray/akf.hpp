@@ -3,6 +3,7 @@
 
 #include <magarray/config.hpp>
 #include <magarray/ellipsoid.hpp>
+#include <magarray/excitation.hpp>
 #include <magarray/factorization.hpp>
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
@@ -108,16 +109,18 @@ class ByteReader {
 ///   raw⁰..raw². The ellipsoid family is closed under this change: x = T x' + t exactly
 ///   (T, t depend on c and s only), so the raw x̂ and P are T x̂' + t and T P' Tᵀ, while
 ///   R, b come from x' directly (R is unchanged, b = c + s b').
-/// - Square-root information form. With a scalar measurement, eqs. (22-24) are the same
-///   as P_k⁻¹ = P_{k−1}⁻¹ + h_kᵀh_k/Λ_k and P_k⁻¹x̂_k = P_{k−1}⁻¹x̂_{k−1} + h_kᵀy_k/Λ_k. The
-///   filter keeps an upper-triangular U with UᵀU ∝ P⁻¹ and z = U x̂, and appends the row
-///   [h | y]/√Λ_k (eq. 21; [h | y] by default, where P = Λ P̃) by Givens rotations:
-///   orthogonal, backward stable, and free of the subtraction of nearly equal numbers in
-///   (24). P ∝ U⁻¹U⁻ᵀ is symmetric positive definite by construction in float as in
-///   double, whatever P₀. h P hᵀ ∝ ‖U⁻ᵀhᵀ‖² and x̂ = U⁻¹z are triangular solves: O(9²)
-///   per sample.
+/// - U-D factorized covariance (Bierman 1977). P = U diag(D) Uᵀ with U unit upper
+///   triangular and D ≥ 0 (P = Λ P̃ by default, the factor then holds P̃). Eqs. (22-24)
+///   for the scalar measurement are applied to U and D directly: the update only adds
+///   positive terms to hPhᵀ + Λ and scales D by ratios in (0, 1], so P is symmetric
+///   positive semi-definite by construction in float as in double, whatever P₀, with no
+///   difference of nearly equal numbers as in (24). About 2·36 + 9 multiply-adds and 17
+///   divisions per sample, no square root: the cost of the plain covariance form.
+/// - An update writes into a spare factor and switches to it only when every number it
+///   wrote is finite: a refused sample leaves the filter bit-for-bit as it was, without
+///   copying the state.
 /// - The forgetting factor λ_f (default 1: off, as in the paper) divides P by λ_f before
-///   each update (U and z scaled by √λ_f): an exponential memory of about 1/(1 − λ_f)
+///   each update (D scaled by 1/λ_f): an exponential memory of about 1/(1 − λ_f)
 ///   samples, for a slowly varying hard iron.
 /// No heap, exceptions or I/O. Not internally synchronized.
 template <class S>
@@ -157,6 +160,27 @@ class AdaptiveKalmanFilter {
     /// calibration() stays empty before this many samples (≥ 1). Default 9, the
     /// number of unknowns.
     std::uint32_t min_samples = 9;
+    /// Full scale of the sensor, raw units (≥ 0): a sample with any |component| ≥
+    /// sensor_range is saturated and refused (out_of_range). 0 (default): no check.
+    S sensor_range = S(0);
+    /// Innovation gate, in standard deviations (≥ 0): a sample whose innovation e of
+    /// eq. (20) has e² > gate² · Var(e), Var(e) = h P hᵀ + Λ (eq. 22, Λ before this
+    /// sample), is refused as an outlier. Default 10: the algebraic residual is not
+    /// homoscedastic (its spread varies over the ellipsoid with the axis ratios), so
+    /// 10 keeps false refusals of Gaussian inliers below ~1e-8, while a spike of twice
+    /// the field is already hundreds of σ out. 0: off.
+    S outlier_gate = S(10);
+    /// The gate applies only once Λ rests on this many residual degrees of freedom
+    /// (ν of LambdaRecursion; samples − 9 for eq. 21), so that the start-up Λ cannot
+    /// lock good samples out. Default 30.
+    S outlier_gate_dof = S(30);
+    /// After this many consecutive outliers the data no longer fit the model (e.g. the
+    /// hard iron jumped): the gate stays open, accepting samples, until one passes it
+    /// again; with forgetting the filter then tracks the change. Default 20.
+    std::uint32_t outlier_patience = 20;
+    /// calibration() refuses (weak_excitation) samples whose smallest principal spread
+    /// is below this fraction of F (excitation.hpp). Default 0.05.
+    ExcitationThreshold<S> excitation;
   };
 
   /// Status::ok, or the first invalid option (invalid_field_norm, invalid_argument).
@@ -176,6 +200,11 @@ class AdaptiveKalmanFilter {
     if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0))) return Status::invalid_argument;
     if (!(o.forgetting > S(0) && o.forgetting <= S(1))) return Status::invalid_argument;
     if (o.min_samples < 1) return Status::invalid_argument;
+    if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0))) return Status::invalid_argument;
+    if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0))) return Status::invalid_argument;
+    if (!(std::isfinite(o.outlier_gate_dof) && o.outlier_gate_dof >= S(0))) return Status::invalid_argument;
+    if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
+      return Status::invalid_argument;
     return Status::ok;
   }
 
@@ -189,65 +218,60 @@ class AdaptiveKalmanFilter {
   void reset() {
     st_ = State{};
     st_.lambda = opt_.initial_lambda;
+    fac_[0] = fac_[1] = Factor{};
+    cur_ = 0;
+    rejections_ = Rejections{};
   }
 
   /// One raw sample m̃ (eqs. 20-24). A refusal leaves the state bit-for-bit unchanged:
   /// the options' status when they are invalid, non_finite_sample for NaN/Inf,
   /// out_of_range when the sample is so far out that the update would overflow S.
+  /// Gates (Options): out_of_range for a saturated sample, outlier for one that fails
+  /// the innovation gate. Refusals are counted by reason (rejections()).
   [[nodiscard]] Status update(const Vector3<S>& sample) {
     if (opt_status_ != Status::ok) return opt_status_;
-    if (!detail::all_finite(sample)) return Status::non_finite_sample;
-    State s = st_;  // work on a copy, commit only a finite result
-    if (s.count == 0) start(s, sample);
-    const Vector3<S> m = (sample - s.centre) / s.scale;
-    const RowVector9<S> h = regressor(m);
-    const S y = target(m);
-    if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
-    if (opt_.forgetting < S(1) && s.count > 0) discount(s);
-
-    ++s.count;
-    const S e = y - h.dot(s.x.transpose());  // (20)
-    const Vector9<S> u =
-        s.U.transpose().template triangularView<Eigen::Lower>().solve(h.transpose());
-    const S hPh = u.squaredNorm();  // h P hᵀ (paper) or h P̃ hᵀ (default), exact ≥ 0
-    S row_weight = S(1);
-    if (opt_.lambda_recursion == LambdaRecursion::paper_eq21) {
-      s.lambda += (e * e - s.lambda) / static_cast<S>(s.count);  // (21)
-      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
-      row_weight = S(1) / std::sqrt(s.lambda);
-    } else {
-      // Λ = (residual sum of squares)/ν kept as a running mean, so that neither sum
-      // stops growing in float on long runs: Λ += (e²q − Λ dν)/ν.
-      const S q = S(1) / (S(1) + hPh);
-      const Vector9<S> Ph = s.U.template triangularView<Eigen::Upper>().solve(u);  // P̃ hᵀ
-      const S dnu = S(1) - s.prior_info * Ph.squaredNorm() * q;
-      s.dof += dnu;
-      s.lambda += (e * e * q - s.lambda * dnu) / s.dof;
-      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
-    }
-    append_row(s, Vector9<S>(h.transpose() * row_weight), y * row_weight);  // (22-24)
-    s.x = s.U.template triangularView<Eigen::Upper>().solve(s.z);
-    if (!detail::all_finite(s.x) || !detail::all_finite(s.U.diagonal()) ||
-        !std::isfinite(s.lambda))
-      return Status::out_of_range;
-    st_ = s;
-    return Status::ok;
+    const Status st = gated_update(sample);
+    rejections_.record(st);
+    return st;
   }
 
-  /// The calibration of x̂ (eqs. 25-29): empty before min_samples samples and while x̂
-  /// is not a real ellipsoid (A not positive definite, r11 ≤ 0). No allocation.
-  std::optional<Calibration<S>> calibration() const {
-    if (opt_status_ != Status::ok || st_.count < opt_.min_samples) return std::nullopt;
+  /// Refused samples by reason since construction or reset() (not saved in a state blob).
+  const Rejections& rejections() const { return rejections_; }
+
+  /// The motion seen so far: principal spreads of the accepted samples (excitation.hpp).
+  Excitation<S> excitation() const {
+    Matrix3<S> cov = S(0.5) * (st_.cov + st_.cov.transpose());
+    cov *= st_.scale * st_.scale;
+    return detail::excitation_from_covariance(cov, opt_.field_norm, st_.count);
+  }
+
+  /// The calibration of x̂ (eqs. 25-29), or why there is none: the options' status,
+  /// too_few_samples (fewer than min_samples), weak_excitation (Options::excitation),
+  /// not_positive_definite (x̂ is not a real ellipsoid: A not positive definite, r11 ≤ 0).
+  /// `out` is written only on Status::ok. No allocation.
+  Status calibrate(Calibration<S>& out) const {
+    if (opt_status_ != Status::ok) return opt_status_;
+    if (st_.count < opt_.min_samples) return Status::too_few_samples;
+    if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
     Ellipsoid<S> e;
-    if (ellipsoid_from_parameters(st_.x, opt_.field_norm / st_.scale, e) != Status::ok)
-      return std::nullopt;
-    return Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
-                                          opt_.field_norm);
+    const Status st = ellipsoid_from_parameters(fac().x, opt_.field_norm / st_.scale, e);
+    if (st != Status::ok) return st;
+    auto cal = Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
+                                              opt_.field_norm);
+    if (!cal) return Status::not_positive_definite;
+    out = *cal;
+    return Status::ok;
+  }
+  /// calibrate() as an optional: empty whenever calibrate() refuses.
+  std::optional<Calibration<S>> calibration() const {
+    Calibration<S> c;
+    if (calibrate(c) != Status::ok) return std::nullopt;
+    return c;
   }
 
   /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F). Before the first
   /// sample (which fixes the coordinates) x̂ and P hold no prior yet.
-  Vector9<S> x() const { return to_raw(st_.x, st_.centre, st_.scale); }
+  Vector9<S> x() const { return to_raw(fac().x, st_.centre, st_.scale); }
   /// P in raw coordinates, T P' Tᵀ (symmetric).
   Matrix9<S> P() const {
     const Matrix9<S> T = raw_jacobian(st_.centre, st_.scale);
@@ -262,14 +286,13 @@ class AdaptiveKalmanFilter {
   std::uint64_t samples() const { return st_.count; }
 
   /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
-  const Vector9<S>& normalized_x() const { return st_.x; }
+  const Vector9<S>& normalized_x() const { return fac().x; }
   Matrix9<S> normalized_P() const {
-    // U⁻¹ column by column: Eigen's triangular solve with a matrix right-hand side pulls
-    // in blocked kernels that reference malloc (heap-free firmware could not link).
-    Matrix9<S> Ui;
-    for (int j = 0; j < 9; ++j)
-      Ui.col(j) = st_.U.template triangularView<Eigen::Upper>().solve(Vector9<S>(Vector9<S>::Unit(j)));
-    return symmetrized(p_scale() * Matrix9<S>(Ui.lazyProduct(Ui.transpose())));
+    // U D Uᵀ by a lazy product: Eigen's GEMM kernel at this size references malloc
+    // (heap-free firmware could not link).
+    Matrix9<S> UD;
+    for (int j = 0; j < 9; ++j) UD.col(j) = fac().U.col(j) * fac().D(j);
+    return symmetrized(p_scale() * Matrix9<S>(UD.lazyProduct(fac().U.transpose())));
   }
   S normalized_lambda() const { return st_.lambda; }
   /// Preconditioning centre c and scale s (set by the first sample).
@@ -296,7 +319,7 @@ class AdaptiveKalmanFilter {
   /// method; false when calibration() is empty.
   bool jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
     if (!calibration()) return false;
-    const Vector9<S>& xn = st_.x;
+    const Vector9<S>& xn = fac().x;
     const Matrix3<S> A = shape_from_parameters(xn);
     const Eigen::LLT<Matrix3<S>> llt(A);
     const Vector3<S> g = xn.template segment<3>(2);
@@ -322,15 +345,15 @@ class AdaptiveKalmanFilter {
 
   // --- Save / restore ---------------------------------------------------------------
   /// Format version of a saved state; a blob of another version is refused.
-  static constexpr std::uint16_t state_version = 1;
+  static constexpr std::uint16_t state_version = 2;
   static constexpr std::uint32_t state_magic = 0x464B414Du;  // "MAKF" in little-endian bytes
   /// Size in bytes of a header: magic, version, scalar size, reserved byte, payload length.
   static constexpr std::size_t state_header_bytes = 4 + 2 + 1 + 1 + 4;
   /// Exact size of a saved state: header, payload (options, state), CRC-32 of the rest.
   static constexpr std::size_t state_bytes =
       state_header_bytes +
-      (7 + 3 + 9) * sizeof(S) + 1 + 1 + 1 + 4 +                  // options
-      8 + (3 + 1 + 1 + 1 + 1 + 45 + 9 + 9) * sizeof(S) +          // state
+      (7 + 3 + 9 + 4) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +          // options
+      8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9) * sizeof(S) +  // state: moments, U, D, x
       4;                                                         // CRC-32
 
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
@@ -354,13 +377,21 @@ class AdaptiveKalmanFilter {
     w.put(static_cast<std::uint8_t>(opt_.initial_x.has_value()));
     w.put(static_cast<std::uint8_t>(opt_.lambda_recursion));
     w.put(opt_.min_samples);
+    for (S v : {opt_.sensor_range, opt_.outlier_gate, opt_.outlier_gate_dof,
+                opt_.excitation.min_least_spread})
+      w.put(v);
+    w.put(opt_.outlier_patience);
     w.put(st_.count);
+    w.put(st_.consecutive_outliers);
     for (int i = 0; i < 3; ++i) w.put(st_.centre(i));
-    for (S v : {st_.scale, st_.lambda, st_.dof, st_.prior_info}) w.put(v);
+    for (S v : {st_.scale, st_.lambda, st_.dof, st_.prior_info, st_.weight}) w.put(v);
+    for (int i = 0; i < 3; ++i) w.put(st_.mean(i));
+    for (int r = 0; r < 3; ++r)
+      for (int c = r; c < 3; ++c) w.put(st_.cov(r, c));
     for (int r = 0; r < 9; ++r)
-      for (int c = r; c < 9; ++c) w.put(st_.U(r, c));
-    for (int i = 0; i < 9; ++i) w.put(st_.z(i));
-    for (int i = 0; i < 9; ++i) w.put(st_.x(i));
+      for (int c = r + 1; c < 9; ++c) w.put(fac().U(r, c));
+    for (int i = 0; i < 9; ++i) w.put(fac().D(i));
+    for (int i = 0; i < 9; ++i) w.put(fac().x(i));
     w.put(detail::crc32(out, w.size()));
     MAGARRAY_ASSERT(w.size() == state_bytes);
     return Status::ok;
@@ -401,6 +432,11 @@ class AdaptiveKalmanFilter {
     const auto has_x0 = r.get<std::uint8_t>();
     const auto mode = r.get<std::uint8_t>();
     o.min_samples = r.get<std::uint32_t>();
+    o.sensor_range = r.get<S>();
+    o.outlier_gate = r.get<S>();
+    o.outlier_gate_dof = r.get<S>();
+    o.excitation.min_least_spread = r.get<S>();
+    o.outlier_patience = r.get<std::uint32_t>();
     if (has_c0 > 1 || has_x0 > 1 || mode > 1) return Status::corrupt_state;
     if (has_c0) o.centre = c0;
     if (has_x0) o.initial_x = x0;
@@ -409,26 +445,37 @@ class AdaptiveKalmanFilter {
 
     State s;
     s.count = r.get<std::uint64_t>();
+    s.consecutive_outliers = r.get<std::uint32_t>();
     for (int i = 0; i < 3; ++i) s.centre(i) = r.get<S>();
     s.scale = r.get<S>();
     s.lambda = r.get<S>();
     s.dof = r.get<S>();
     s.prior_info = r.get<S>();
-    s.U.setZero();
+    s.weight = r.get<S>();
+    for (int i = 0; i < 3; ++i) s.mean(i) = r.get<S>();
+    for (int row = 0; row < 3; ++row)
+      for (int c = row; c < 3; ++c) s.cov(row, c) = s.cov(c, row) = r.get<S>();
+    Factor f;
     for (int row = 0; row < 9; ++row)
-      for (int c = row; c < 9; ++c) s.U(row, c) = r.get<S>();
-    for (int i = 0; i < 9; ++i) s.z(i) = r.get<S>();
-    for (int i = 0; i < 9; ++i) s.x(i) = r.get<S>();
+      for (int c = row + 1; c < 9; ++c) f.U(row, c) = r.get<S>();
+    for (int i = 0; i < 9; ++i) f.D(i) = r.get<S>();
+    for (int i = 0; i < 9; ++i) f.x(i) = r.get<S>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
     const bool finite = detail::all_finite(s.centre) && std::isfinite(s.scale) &&
-                        std::isfinite(s.lambda) && std::isfinite(s.dof) && std::isfinite(s.prior_info) &&
-                        detail::all_finite(s.U) && detail::all_finite(s.z) &&
-                        detail::all_finite(s.x);
-    if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) || !(s.prior_info > S(0)) || !(s.U.diagonal().minCoeff() > S(0)))
+                        std::isfinite(s.lambda) && std::isfinite(s.dof) &&
+                        std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
+                        detail::all_finite(s.mean) && detail::all_finite(s.cov) &&
+                        detail::all_finite(f.U) &&
+                        detail::all_finite(f.D) && detail::all_finite(f.x);
+    if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
+        !(s.prior_info > S(0)) || !(s.weight >= S(0)) || !(f.D.minCoeff() >= S(0)))
       return Status::corrupt_state;
     opt_ = o;
     opt_status_ = Status::ok;
     st_ = s;
+    fac_[0] = f;
+    cur_ = 0;
+    rejections_ = Rejections{};
     return Status::ok;
   }
 
@@ -467,70 +514,163 @@ class AdaptiveKalmanFilter {
   }
 
  private:
+  /// Scalars of the filter (small: copied freely).
   struct State {
     std::uint64_t count = 0;
+    std::uint32_t consecutive_outliers = 0;  ///< the gate's memory (Options::outlier_patience)
     Vector3<S> centre = Vector3<S>::Zero();
     S scale = S(1);
     S lambda = S(1);
     S dof = S(1);         ///< k₀ + ν_k (noise_variance)
     S prior_info = S(1);  ///< 1/p̃₀, discounted by the forgetting factor
-    Matrix9<S> U = Matrix9<S>::Identity();  ///< upper triangular, UᵀU = (P / p_scale())⁻¹
-    Vector9<S> z = Vector9<S>::Zero();      ///< U x̂
-    Vector9<S> x = Vector9<S>::Zero();      ///< x̂ in normalized coordinates
+    // Running mean and covariance of the accepted samples u = (m̃ − c)/s (weights
+    // discounted by λ_f like P), for excitation(). Kept as running means, not sums,
+    // so that they do not stop changing in float on long runs.
+    S weight = S(0);
+    Vector3<S> mean = Vector3<S>::Zero();
+    Matrix3<S> cov = Matrix3<S>::Zero();
+  };
+  /// P = p_scale() · U diag(D) Uᵀ, U unit upper triangular (stored with its unit
+  /// diagonal and zero lower part), D ≥ 0; and x̂ (normalized coordinates).
+  struct Factor {
+    Matrix9<S> U = Matrix9<S>::Identity();
+    Vector9<S> D = Vector9<S>::Ones();
+    Vector9<S> x = Vector9<S>::Zero();
   };
 
-  /// P = p_scale · (UᵀU)⁻¹: Λ for the default recursion (P = Λ P̃), 1 for eq. (21).
+  const Factor& fac() const { return fac_[cur_]; }
+
+  /// P = p_scale · U D Uᵀ: Λ for the default recursion (P = Λ P̃), 1 for eq. (21).
   S p_scale() const {
     return opt_.lambda_recursion == LambdaRecursion::paper_eq21 ? S(1) : st_.lambda;
   }
 
   /// Fixes the preconditioning at the first sample and sets x̂₀, P₀, Λ₀.
-  void start(State& s, const Vector3<S>& first) const {
+  void start(State& s, Factor& f, const Vector3<S>& first) const {
     s.centre = opt_.centre.value_or(first);
     s.scale = opt_.scale > S(0) ? opt_.scale : opt_.field_norm;
     const S Fn = opt_.field_norm / s.scale;
     if (opt_.initial_x) {
-      s.x = to_normalized(*opt_.initial_x, s.centre, s.scale);
+      f.x = to_normalized(*opt_.initial_x, s.centre, s.scale);
     } else {
-      s.x << S(1), S(1), S(0), S(0), S(0), S(0), S(0), S(0), -Fn * Fn;
+      f.x << S(1), S(1), S(0), S(0), S(0), S(0), S(0), S(0), -Fn * Fn;
     }
     s.lambda = opt_.initial_lambda;
     // Default recursion: P̃₀ = P₀/Λ₀. Eq. (21): P₀ itself.
     const S p0 = opt_.lambda_recursion == LambdaRecursion::paper_eq21
                      ? opt_.initial_variance
                      : opt_.initial_variance / opt_.initial_lambda;
-    s.U = Matrix9<S>::Identity() / std::sqrt(p0);
-    s.z = s.U * s.x;
+    f.U.setIdentity();
+    f.D.setConstant(p0);
     s.prior_info = S(1) / p0;
     s.dof = opt_.lambda_prior_weight;
   }
 
-  /// Forgetting: P_{k−1} ← P_{k−1}/λ_f, and the same discount on Λ's sums.
-  void discount(State& s) const {
-    const S r = std::sqrt(opt_.forgetting);
-    s.U.template triangularView<Eigen::Upper>() *= r;
-    s.z *= r;
-    s.dof *= opt_.forgetting;  // Λ, a ratio of discounted sums, is unchanged
-    s.prior_info *= opt_.forgetting;
+  Status gated_update(const Vector3<S>& sample) {
+    if (!detail::all_finite(sample)) return Status::non_finite_sample;
+    if (opt_.sensor_range > S(0) && !(sample.cwiseAbs().maxCoeff() < opt_.sensor_range))
+      return Status::out_of_range;
+    if (st_.count > 0) return step(st_, fac_[cur_], sample);
+    // The first sample fixes the preconditioning and the prior: built aside, so that a
+    // refused first sample leaves the filter as it was.
+    State s = st_;
+    Factor prior;
+    start(s, prior, sample);
+    return step(s, prior, sample);
   }
 
-  /// [U | z] ← the triangular factor of [[U, z], [aᵀ, β]], by Givens rotations.
-  static void append_row(State& s, Vector9<S> a, S beta) {
-    for (int j = 0; j < 9; ++j) {
-      if (a(j) == S(0)) continue;
-      const S r = std::hypot(s.U(j, j), a(j));
-      const S c = s.U(j, j) / r;
-      const S sn = a(j) / r;
-      s.U(j, j) = r;
-      for (int l = j + 1; l < 9; ++l) {
-        const S t = s.U(j, l);
-        s.U(j, l) = c * t + sn * a(l);
-        a(l) = c * a(l) - sn * t;
-      }
-      const S t = s.z(j);
-      s.z(j) = c * t + sn * beta;
-      beta = c * beta - sn * t;
+  /// Eqs. (20-24) from (s, in) into the spare factor, by Bierman's U-D measurement
+  /// update; commits s and the new factor only when everything written is finite.
+  Status step(State s, const Factor& in, const Vector3<S>& sample) {
+    const Vector3<S> m = (sample - s.centre) / s.scale;
+    const RowVector9<S> h = regressor(m);
+    const S y = target(m);
+    if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
+    // Forgetting: P_{k−1} ← P_{k−1}/λ_f, and the same discount on Λ's sums (Λ, their
+    // ratio, is unchanged).
+    S discount = S(1), keep = S(1);
+    if (opt_.forgetting < S(1) && s.count > 0) {
+      keep = opt_.forgetting;
+      discount = S(1) / opt_.forgetting;
+      s.dof *= opt_.forgetting;
+      s.prior_info *= opt_.forgetting;
     }
+    const S e = y - h.dot(in.x.transpose());  // (20)
+    // f = Uᵀhᵀ, v = D f (so h P hᵀ = fᵀv). U's stored unit diagonal and zero lower part
+    // let every column operation below run over all 9 rows: fixed-size, branch-free,
+    // vectorized.
+    Vector9<S> f, v;
+    for (int j = 0; j < 9; ++j) f(j) = in.U.col(j).dot(h.transpose());
+    v = (discount * in.D).cwiseProduct(f);
+    const bool paper = opt_.lambda_recursion == LambdaRecursion::paper_eq21;
+    if (opt_.outlier_gate > S(0)) {
+      // Var(e) = h P hᵀ + Λ with the Λ before this sample: P = Λ P̃ by default.
+      const S hPh = v.dot(f);
+      const S var = paper ? hPh + s.lambda : s.lambda * (S(1) + hPh);
+      const S dof = paper ? static_cast<S>(s.count) - S(9) : s.dof;
+      const bool fails =
+          dof >= opt_.outlier_gate_dof && e * e > opt_.outlier_gate * opt_.outlier_gate * var;
+      if (fails && s.consecutive_outliers < opt_.outlier_patience) {
+        ++st_.consecutive_outliers;  // the estimate itself is untouched
+        return Status::outlier;
+      }
+      s.consecutive_outliers = fails ? s.consecutive_outliers : 0;  // open until one passes
+    }
+    ++s.count;
+    S r = S(1);  // variance of v in P's units: 1 for P̃ (default), Λ_k for eq. (21)
+    if (paper) {
+      s.lambda += (e * e - s.lambda) / static_cast<S>(s.count);  // (21)
+      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
+      r = s.lambda;
+    }
+    // Bierman: α_j = r + Σ_{i≤j} v_i f_i grows monotonically, so D_j α_{j−1}/α_j ≥ 0 and
+    // P stays positive semi-definite by construction; no difference of nearly equal
+    // numbers as in eq. (24). b accumulates U D f (rows ≥ j still 0 when column j is
+    // updated, so the diagonal and lower part stay exact): at the end b = P hᵀ and
+    // α = h P hᵀ + r (eq. 22).
+    Factor& out = fac_[cur_ ^ 1];
+    // α_j and α_{j−1} for all j first (a prefix sum), so that the 9 divisions are
+    // independent of one another and of the column updates.
+    Vector9<S> alpha, alpha_prev;
+    S acc = r;
+    for (int j = 0; j < 9; ++j) {
+      alpha_prev(j) = acc;
+      acc += v(j) * f(j);
+      alpha(j) = acc;
+    }
+    const Vector9<S> inv = alpha.cwiseInverse();
+    out.D = (discount * in.D).cwiseProduct(alpha_prev).cwiseProduct(inv);
+    Vector9<S> b = in.U.col(0) * v(0);
+    Vector9<S> nan_if_not_finite = Vector9<S>::Zero();  // x·0 is 0 for finite x, else NaN
+    for (int j = 1; j < 9; ++j) {
+      const S p = -f(j) * inv(j - 1);
+      out.U.col(j) = in.U.col(j) + b * p;
+      b += in.U.col(j) * v(j);
+      nan_if_not_finite += out.U.col(j) * S(0);
+    }
+    const S inv_prev = inv(8);
+    out.x = in.x + b * (e * inv_prev);  // (23)
+    if (opt_.lambda_recursion == LambdaRecursion::noise_variance) {
+      // Λ = (residual sum of squares)/ν kept as a running mean, so that neither sum
+      // stops growing in float on long runs: Λ += (e²q − Λ dν)/ν, q = 1/(1 + h P̃ hᵀ).
+      const S q = inv_prev;
+      const S dnu = S(1) - s.prior_info * b.squaredNorm() * q;
+      s.dof += dnu;
+      s.lambda += (e * e * q - s.lambda * dnu) / s.dof;
+      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
+    }
+    // Moments for excitation(): running mean and covariance of u, weights as P's.
+    s.weight = s.weight * keep + S(1);
+    const S w = S(1) / s.weight;
+    const Vector3<S> d = m - s.mean;
+    s.mean += w * d;
+    s.cov += w * (d * (m - s.mean).transpose() - s.cov);
+    nan_if_not_finite += (out.D + out.x) * S(0);
+    nan_if_not_finite.template head<3>() += s.mean * S(0);
+    if (!(nan_if_not_finite.sum() + (alpha(8) + s.lambda) * S(0) == S(0))) return Status::out_of_range;
+    st_ = s;
+    cur_ ^= 1;
+    return Status::ok;
   }
 
   /// J P Jᵀ with coefficient-wise products: at these sizes Eigen's operator* dispatches to
@@ -551,6 +691,9 @@ class AdaptiveKalmanFilter {
   Options opt_;
   Status opt_status_;
   State st_;
+  Factor fac_[2];             ///< the current factor and the spare an update writes into
+  unsigned char cur_ = 0;     ///< index of the current factor
+  Rejections rejections_;     ///< diagnostics, not state
 };
 
 }  // namespace magarray

@@ -4,6 +4,7 @@
 #include <magarray/config.hpp>
 #include <magarray/detail/symmetric_eigen.hpp>
 #include <magarray/ellipsoid.hpp>
+#include <magarray/excitation.hpp>
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
 
@@ -90,6 +91,12 @@ struct ConsistentOptions {
   std::optional<S> noise_variance;
   /// Fewest samples for a fit (never fewer than 10: 9 unknowns, plus one for σ²).
   std::uint64_t min_samples = 10;
+  /// Full scale of the sensor, raw units (≥ 0): a sample with any |component| ≥
+  /// sensor_range is saturated and refused (out_of_range). 0 (default): no check.
+  S sensor_range = S(0);
+  /// solve() refuses (weak_excitation) samples whose smallest principal spread is below
+  /// this fraction of F (excitation.hpp). Default 0.05.
+  ExcitationThreshold<S> excitation;
 
   /// Options of the plain least-squares baseline of eq. (16): σ² forced to 0.
   static ConsistentOptions least_squares(S field_norm) {
@@ -200,8 +207,9 @@ class ConsistentEstimator {
   const Vector3<S>& centre() const { return centre_; }
   S scale() const { return scale_; }
 
-  /// Forget every sample (options are kept).
+  /// Forget every sample (options are kept) and the rejection counts.
   void reset() {
+    rejections_ = Rejections{};
     block_.setZero();
     hi_.setZero();
     lo_.setZero();
@@ -213,9 +221,39 @@ class ConsistentEstimator {
   }
 
   /// Accumulate one sample: 35 monomials added to the block sums. Refused, state
-  /// unchanged: non_finite_sample (NaN/Inf), out_of_range (a finite sample whose
-  /// offset from the frame centre overflows S).
+  /// unchanged, and counted by reason (rejections()): non_finite_sample (NaN/Inf),
+  /// out_of_range (saturated: Options::sensor_range; or a finite sample whose offset
+  /// from the frame centre overflows S).
   Status add(const Vector3<S>& m) {
+    Status st;
+    if (options_.sensor_range > S(0) && !(m.cwiseAbs().maxCoeff() < options_.sensor_range))
+      st = detail::all_finite(m) ? Status::out_of_range : Status::non_finite_sample;
+    else
+      st = add_sample(m);
+    rejections_.record(st);
+    return st;
+  }
+
+  /// Refused samples by reason since construction or reset().
+  const Rejections& rejections() const { return rejections_; }
+
+  /// The motion seen so far: principal spreads of the samples (excitation.hpp), from
+  /// the first and second moments among the sums.
+  Excitation<S> excitation() const {
+    if (n_ == 0) return Excitation<S>{};
+    Sums hi, lo;
+    folded(hi, lo);
+    const Sums t = hi + lo;
+    const S n = static_cast<S>(n_);
+    const Vector3<S> mean = first_moments(t) / n;
+    Matrix3<S> cov;
+    cov << t(4), t(5), t(6), t(5), t(7), t(8), t(6), t(8), t(9);
+    cov = (cov / n - mean * mean.transpose()) * (scale_ * scale_);
+    return detail::excitation_from_covariance(cov, options_.field_norm, n_);
+  }
+
+ private:
+  Status add_sample(const Vector3<S>& m) {
     if (n_ == 0) return add_first(m);
     const Vector3<S> u = (m - centre_) * inv_scale_;
     // One test catches NaN, Inf and far samples alike; they take the slow path.
@@ -227,6 +265,8 @@ class ConsistentEstimator {
     return Status::ok;
   }
 
+
+ public:
   /// Add the samples of another estimator (its options are ignored). The sums of both
   /// are transformed exactly into a common frame (the pooled mean and spread) and added,
   /// so a merge equals one pass over both streams up to rounding. Status::out_of_range
@@ -291,6 +331,7 @@ class ConsistentEstimator {
 
   /// The fit, or why there is none: invalid_field_norm (F not positive finite),
   /// invalid_argument (σ² given negative or not finite), too_few_samples,
+  /// weak_excitation (Options::excitation: too little motion; see excitation()),
   /// singular (the normal matrix is numerically singular: too little excitation),
   /// not_positive_definite (the corrected matrix, or the ellipsoid found, is not
   /// positive definite), not_converged (the σ² root search failed).
@@ -298,6 +339,8 @@ class ConsistentEstimator {
   Status solve(Solution& out) const {
     Problem p;
     Status st = prepare(p);
+    if (st != Status::ok) return st;
+    st = options_.excitation.check(excitation());
     if (st != Status::ok) return st;
     T t = T(0);
     st = noise_variance_frame(p, t);
@@ -509,6 +552,11 @@ class ConsistentEstimator {
     if (options_.noise_variance &&
         !(std::isfinite(*options_.noise_variance) && *options_.noise_variance >= S(0)))
       return Status::invalid_argument;
+    if (!(std::isfinite(options_.sensor_range) && options_.sensor_range >= S(0)))
+      return Status::invalid_argument;
+    if (!(std::isfinite(options_.excitation.min_least_spread) &&
+          options_.excitation.min_least_spread >= S(0)))
+      return Status::invalid_argument;
     return Status::ok;
   }
 
@@ -703,6 +751,7 @@ class ConsistentEstimator {
   }
 
   Options options_;
+  Rejections rejections_;  ///< diagnostics, not state
   Sums block_;          // plain sums of the current block
   Sums hi_, lo_;        // compensated total: hi_ + lo_
   Vector3<S> centre_;   // frame: u = (m̃ − centre_) / scale_

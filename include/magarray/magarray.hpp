@@ -7,6 +7,7 @@
 #include <magarray/array_model.hpp>
 #include <magarray/consistent.hpp>
 #include <magarray/ellipsoid.hpp>
+#include <magarray/excitation.hpp>
 #include <magarray/factorization.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/akf.hpp>

@@ -50,6 +50,32 @@ constexpr const char* to_string(Status s) noexcept {
   return "unknown status";
 }
 
+/// Samples an estimator refused, by reason. Diagnostics only: they are not part of
+/// the estimator's state (not saved, never change an estimate); reset() clears them.
+struct Rejections {
+  std::uint64_t non_finite = 0;    ///< Status::non_finite_sample
+  std::uint64_t out_of_range = 0;  ///< Status::out_of_range: saturated, or would overflow
+  std::uint64_t outlier = 0;       ///< Status::outlier: failed the innovation gate
+  /// Outliers since the last accepted sample: a long run of them means the data no
+  /// longer fit the model (e.g. the hard iron changed): reset or recalibrate.
+  std::uint64_t consecutive_outliers = 0;
+
+  std::uint64_t total() const noexcept { return non_finite + out_of_range + outlier; }
+  /// Counts one update's outcome (other statuses are not sample refusals).
+  void record(Status s) noexcept {
+    switch (s) {
+      case Status::ok: consecutive_outliers = 0; break;
+      case Status::non_finite_sample: ++non_finite; break;
+      case Status::out_of_range: ++out_of_range; break;
+      case Status::outlier:
+        ++outlier;
+        ++consecutive_outliers;
+        break;
+      default: break;
+    }
+  }
+};
+
 /// True only for Status::ok.
 constexpr bool is_ok(Status s) noexcept { return s == Status::ok; }
 
