@@ -30,6 +30,7 @@ magarray_add_test(NAME test_akf SOURCES test_akf.cpp)
 magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
 magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
 magarray_add_test(NAME test_consistent SOURCES test_consistent.cpp)
+magarray_add_test(NAME test_gating SOURCES test_gating.cpp)
 magarray_add_test(NAME test_consistent_mc SOURCES test_consistent_mc.cpp LABELS long)
 magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LABELS long)
 

@@ -427,9 +427,9 @@ TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
   }
   // A valid checksum over an impossible state: a negative entry of D (P indefinite), a NaN.
   {
-    // Options: 23 scalars, 3 flag bytes, min_samples and outlier_patience (4 bytes
+    // Options: 24 scalars, 3 flag bytes, min_samples and outlier_patience (4 bytes
     // each); then the sample count (8) and the gate's outlier count (4).
-    const std::size_t state_start = F::state_header_bytes + 23 * sizeof(S) + 3 + 4 + 4 + 8 + 4;
+    const std::size_t state_start = F::state_header_bytes + 24 * sizeof(S) + 3 + 4 + 4 + 8 + 4;
     // after centre, scale, Λ, ν, prior, weight, mean, cov (6) and the 36 entries of U
     const std::size_t d0 = state_start + (3 + 5 + 3 + 6 + 36) * sizeof(S);
     auto bad = good;

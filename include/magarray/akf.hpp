@@ -174,6 +174,15 @@ class AdaptiveKalmanFilter {
     /// (ν of LambdaRecursion; samples − 9 for eq. 21), so that the start-up Λ cannot
     /// lock good samples out. Default 30.
     S outlier_gate_dof = S(30);
+    /// Excursion gate, in units of F (≥ 0): a sample farther than max_excursion · F from
+    /// the preconditioning centre c is refused as an outlier, whatever the filter's state.
+    /// c is on the ellipsoid (the first sample) or near its centre (Options::centre), so
+    /// valid samples lie within about 2F times the largest soft-iron gain of it. Why a
+    /// second gate: a sample far out has huge leverage in the linear model, and while
+    /// some directions of x̂ are still uncertain (the paper's slow yaw) its innovation
+    /// variance h P hᵀ is huge too, so the χ² gate alone cannot refuse it. Default 8
+    /// (a spike of 10x the field is refused). 0: off.
+    S max_excursion = S(8);
     /// After this many consecutive outliers the data no longer fit the model (e.g. the
     /// hard iron jumped): the gate stays open, accepting samples, until one passes it
     /// again; with forgetting the filter then tracks the change. Default 20.
@@ -203,6 +212,7 @@ class AdaptiveKalmanFilter {
     if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0))) return Status::invalid_argument;
     if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0))) return Status::invalid_argument;
     if (!(std::isfinite(o.outlier_gate_dof) && o.outlier_gate_dof >= S(0))) return Status::invalid_argument;
+    if (!(std::isfinite(o.max_excursion) && o.max_excursion >= S(0))) return Status::invalid_argument;
     if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
       return Status::invalid_argument;
     return Status::ok;
@@ -352,7 +362,7 @@ class AdaptiveKalmanFilter {
   /// Exact size of a saved state: header, payload (options, state), CRC-32 of the rest.
   static constexpr std::size_t state_bytes =
       state_header_bytes +
-      (7 + 3 + 9 + 4) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +          // options
+      (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +          // options
       8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9) * sizeof(S) +  // state: moments, U, D, x
       4;                                                         // CRC-32
 
@@ -377,7 +387,7 @@ class AdaptiveKalmanFilter {
     w.put(static_cast<std::uint8_t>(opt_.initial_x.has_value()));
     w.put(static_cast<std::uint8_t>(opt_.lambda_recursion));
     w.put(opt_.min_samples);
-    for (S v : {opt_.sensor_range, opt_.outlier_gate, opt_.outlier_gate_dof,
+    for (S v : {opt_.sensor_range, opt_.outlier_gate, opt_.outlier_gate_dof, opt_.max_excursion,
                 opt_.excitation.min_least_spread})
       w.put(v);
     w.put(opt_.outlier_patience);
@@ -435,6 +445,7 @@ class AdaptiveKalmanFilter {
     o.sensor_range = r.get<S>();
     o.outlier_gate = r.get<S>();
     o.outlier_gate_dof = r.get<S>();
+    o.max_excursion = r.get<S>();
     o.excitation.min_least_spread = r.get<S>();
     o.outlier_patience = r.get<std::uint32_t>();
     if (has_c0 > 1 || has_x0 > 1 || mode > 1) return Status::corrupt_state;
@@ -566,6 +577,12 @@ class AdaptiveKalmanFilter {
     s.dof = opt_.lambda_prior_weight;
   }
 
+  /// An outlier: counted towards outlier_patience; the estimate itself is untouched.
+  Status gate_refusal(const State& s) {
+    st_.consecutive_outliers = s.consecutive_outliers + 1;
+    return Status::outlier;
+  }
+
   Status gated_update(const Vector3<S>& sample) {
     if (!detail::all_finite(sample)) return Status::non_finite_sample;
     if (opt_.sensor_range > S(0) && !(sample.cwiseAbs().maxCoeff() < opt_.sensor_range))
@@ -586,6 +603,10 @@ class AdaptiveKalmanFilter {
     const RowVector9<S> h = regressor(m);
     const S y = target(m);
     if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
+    if (opt_.max_excursion > S(0) && s.count > 0) {
+      const S reach = opt_.max_excursion * opt_.field_norm / s.scale;  // in units of m
+      if (m.squaredNorm() > reach * reach) return gate_refusal(s);
+    }
     // Forgetting: P_{k−1} ← P_{k−1}/λ_f, and the same discount on Λ's sums (Λ, their
     // ratio, is unchanged).
     S discount = S(1), keep = S(1);
@@ -610,10 +631,7 @@ class AdaptiveKalmanFilter {
       const S dof = paper ? static_cast<S>(s.count) - S(9) : s.dof;
       const bool fails =
           dof >= opt_.outlier_gate_dof && e * e > opt_.outlier_gate * opt_.outlier_gate * var;
-      if (fails && s.consecutive_outliers < opt_.outlier_patience) {
-        ++st_.consecutive_outliers;  // the estimate itself is untouched
-        return Status::outlier;
-      }
+      if (fails && s.consecutive_outliers < opt_.outlier_patience) return gate_refusal(s);
       s.consecutive_outliers = fails ? s.consecutive_outliers : 0;  // open until one passes
     }
     ++s.count;

@@ -1,0 +1,322 @@
+// Sample gates (saturation, innovation outliers), refusal counts and the weak-excitation refusal.
+#include <magarray/akf.hpp>
+#include <magarray/consistent.hpp>
+#include <magarray/excitation.hpp>
+
+#include "akf_test_util.hpp"
+#include "test_util.hpp"
+
+#include <cstdio>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+using test::Source;
+
+template <class S>
+class GatingTest : public ::testing::Test {};
+TYPED_TEST_SUITE(GatingTest, test::Scalars);
+
+template <class S>
+using Filter = AdaptiveKalmanFilter<S>;
+
+/// x̂ and P bit for bit: what "the estimate did not move" means.
+template <class S>
+bool same_estimate(const Filter<S>& a, const Filter<S>& b) {
+  const Matrix9<S> Pa = a.normalized_P(), Pb = b.normalized_P();
+  return std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)) == 0 &&
+         std::memcmp(Pa.data(), Pb.data(), 81 * sizeof(S)) == 0 &&
+         a.normalized_lambda() == b.normalized_lambda() && a.samples() == b.samples();
+}
+
+template <class S>
+ConsistentOptions<S> consistent_options(double F) {
+  ConsistentOptions<S> o;
+  o.field_norm = static_cast<S>(F);
+  return o;
+}
+
+template <class S>
+bool same_moments(const ConsistentEstimator<S>& a, const ConsistentEstimator<S>& b) {
+  const auto ma = a.moments(), mb = b.moments();
+  return ma.count == mb.count && (ma.sums == mb.sums).all() && ma.centre == mb.centre &&
+         ma.inv_scale == mb.inv_scale;
+}
+
+// A saturated sample (a component at the rail) is refused and counted; nothing moves.
+TYPED_TEST(GatingTest, SaturatedSamplesAreRefusedAndCounted) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(3, 1000, Source::sensor1);
+  const S range = S(1200);  // mG; the run stays within about ±1000 mG
+  auto o = test::akf_options<S>(run.F);
+  o.sensor_range = range;
+  Filter<S> f(o), clean(o);
+  auto co = consistent_options<S>(run.F);
+  co.sensor_range = range;
+  ConsistentEstimator<S> c(co), c_clean(co);
+  int refused = 0;
+  for (std::size_t k = 0; k < run.samples.size(); ++k) {
+    ASSERT_EQ(clean.update(run.samples[k]), Status::ok);
+    ASSERT_EQ(c_clean.add(run.samples[k]), Status::ok);
+    ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+    ASSERT_EQ(c.add(run.samples[k]), Status::ok);
+    if (k % 97 == 50) {
+      Vector3<S> sat = run.samples[k];
+      sat(static_cast<Eigen::Index>(k % 3)) = (k % 2 ? S(-1) : S(1)) * range;  // at the rail
+      const auto blob = test::state_blob(f);
+      EXPECT_EQ(f.update(sat), Status::out_of_range);
+      EXPECT_EQ(test::state_blob(f), blob);
+      EXPECT_EQ(c.add(sat), Status::out_of_range);
+      ++refused;
+    }
+  }
+  EXPECT_EQ(f.rejections().out_of_range, static_cast<std::uint64_t>(refused));
+  EXPECT_EQ(c.rejections().out_of_range, static_cast<std::uint64_t>(refused));
+  EXPECT_EQ(f.rejections().total(), static_cast<std::uint64_t>(refused));
+  EXPECT_EQ(test::state_blob(f), test::state_blob(clean));
+  EXPECT_TRUE(same_moments(c, c_clean));
+  // A NaN is counted under its own reason, also with the range gate on.
+  Vector3<S> nan = run.samples[0];
+  nan(1) = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_EQ(f.update(nan), Status::non_finite_sample);
+  EXPECT_EQ(c.add(nan), Status::non_finite_sample);
+  EXPECT_EQ(f.rejections().non_finite, 1u);
+  EXPECT_EQ(c.rejections().non_finite, 1u);
+  f.reset();
+  EXPECT_EQ(f.rejections().total(), 0u);
+}
+
+// One spike of 100x the field does not move the AKF estimate at all (both recursions),
+// and the filter ends bit-identical to one that never saw the spikes. The excursion gate
+// refuses it: on the paper's slow yaw, some directions of x̂ are still uncertain and a far
+// sample's predicted innovation variance h P hᵀ is too large for the χ² gate.
+TYPED_TEST(GatingTest, SpikesFailTheInnovationGate) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(4, 3000, Source::array);
+  for (LambdaRecursion mode : {LambdaRecursion::noise_variance, LambdaRecursion::paper_eq21}) {
+    auto o = test::akf_options<S>(run.F);
+    o.lambda_recursion = mode;
+    Filter<S> f(o), clean(o);
+    int spikes = 0;
+    for (std::size_t k = 0; k < run.samples.size(); ++k) {
+      ASSERT_EQ(clean.update(run.samples[k]), Status::ok) << k;
+      ASSERT_EQ(f.update(run.samples[k]), Status::ok) << k;
+      if (k >= 200 && k % 250 == 0) {
+        const Vector3<S> spike = S(100) * run.samples[k];  // 100x the field, same direction
+        EXPECT_EQ(f.update(spike), Status::outlier) << k;
+        EXPECT_TRUE(same_estimate(f, clean)) << k;
+        ++spikes;
+      }
+    }
+    EXPECT_EQ(f.rejections().outlier, static_cast<std::uint64_t>(spikes));
+    EXPECT_EQ(f.rejections().consecutive_outliers, 0u);
+    EXPECT_EQ(test::state_blob(f), test::state_blob(clean));
+    // Without the gates the same spikes wreck the estimate (the gates are what protect it).
+    o.outlier_gate = S(0);
+    o.max_excursion = S(0);
+    Filter<S> open(o);
+    for (std::size_t k = 0; k < run.samples.size(); ++k) {
+      ASSERT_EQ(open.update(run.samples[k]), Status::ok);
+      if (k >= 200 && k % 250 == 0) (void)open.update(S(100) * run.samples[k]);
+    }
+    const auto gated = f.calibration();
+    ASSERT_TRUE(gated.has_value());
+    EXPECT_LT(error_R(Eigen::Matrix3d(gated->R.template cast<double>()), run.R), 0.01);
+    const auto ungated = open.calibration();
+    if (ungated) {
+      EXPECT_GT(error_R(Eigen::Matrix3d(ungated->R.template cast<double>()), run.R), 0.1);
+    }
+  }
+}
+
+// Once x̂ is well determined (full-sphere motion) the χ² gate refuses a reading 10% off
+// the field magnitude (about 50σ of the innovation), which the excursion gate lets by.
+TYPED_TEST(GatingTest, ChiSquareGateRefusesModerateOutliers) {
+  using S = TypeParam;
+  const auto run = test::scenario_run<S>(sim::full_sphere_params(3000, 3), Source::sensor1);
+  Filter<S> f(test::akf_options<S>(run.F)), clean(test::akf_options<S>(run.F));
+  int bad = 0;
+  for (std::size_t k = 0; k < run.samples.size(); ++k) {
+    ASSERT_EQ(clean.update(run.samples[k]), Status::ok) << k;
+    ASSERT_EQ(f.update(run.samples[k]), Status::ok) << k;
+    if (k >= 1000 && k % 100 == 0) {
+      const auto cal = f.calibration();
+      ASSERT_TRUE(cal.has_value());
+      // 10% more field along the calibrated direction of this sample, mapped back to raw.
+      const Vector3<S> z = cal->apply(run.samples[k]);
+      const Matrix3<S> C = cal->Cinv.inverse();
+      const Vector3<S> off = C * (S(1.1) * z) + cal->b;
+      EXPECT_EQ(f.update(off), Status::outlier) << k;
+      EXPECT_TRUE(same_estimate(f, clean)) << k;
+      ++bad;
+    }
+  }
+  EXPECT_EQ(f.rejections().outlier, static_cast<std::uint64_t>(bad));
+  EXPECT_EQ(test::state_blob(f), test::state_blob(clean));
+}
+
+// A spike before the gate has its degrees of freedom is not judged (Λ is not known yet).
+TYPED_TEST(GatingTest, GateWaitsForLambdaDegreesOfFreedom) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(5, 100, Source::array);
+  auto o = test::akf_options<S>(run.F);
+  o.outlier_gate_dof = S(1e9);  // never reached
+  o.max_excursion = S(0);       // off
+  Filter<S> f(o);
+  for (std::size_t k = 0; k < 60; ++k) ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+  EXPECT_EQ(f.update(S(100) * run.samples[60]), Status::ok);
+  EXPECT_EQ(f.rejections().outlier, 0u);
+}
+
+TYPED_TEST(GatingTest, InvalidGateOptionsAreRefused) {
+  using S = TypeParam;
+  auto o = test::akf_options<S>(491.682);
+  o.sensor_range = S(-1);
+  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  o = test::akf_options<S>(491.682);
+  o.outlier_gate = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  o = test::akf_options<S>(491.682);
+  o.excitation.min_least_spread = S(-0.1);
+  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  auto co = consistent_options<S>(491.682);
+  co.sensor_range = std::numeric_limits<S>::infinity();
+  ConsistentEstimator<S> c(co);
+  const auto run = test::paper_run<S>(1, 100, Source::array);
+  for (const auto& m : run.samples) (void)c.add(m);
+  typename ConsistentEstimator<S>::Solution sol;
+  EXPECT_EQ(c.solve(sol), Status::invalid_argument);
+}
+
+/// Samples of the paper's motion with a given tilt amplitude and yaw sweep.
+template <class S>
+test::Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 1) {
+  sim::ScenarioParams p;
+  p.seed = seed;
+  p.samples = 3000;
+  p.tilt_amplitude_deg = tilt_deg;
+  p.yaw_turns = yaw_turns;
+  return test::scenario_run<S>(p, Source::array);
+}
+
+template <class S>
+Status akf_status(const test::Run<S>& run, Excitation<S>* ex = nullptr) {
+  Filter<S> f(test::akf_options<S>(run.F));
+  EXPECT_EQ(test::feed(f, run.samples), Status::ok);
+  if (ex) *ex = f.excitation();
+  Calibration<S> cal;
+  return f.calibrate(cal);
+}
+
+template <class S>
+Status consistent_status(const test::Run<S>& run, Excitation<S>* ex = nullptr) {
+  ConsistentEstimator<S> c(consistent_options<S>(run.F));
+  for (const auto& m : run.samples) EXPECT_EQ(c.add(m), Status::ok);
+  if (ex) *ex = c.excitation();
+  typename ConsistentEstimator<S>::Solution sol;
+  return c.solve(sol);
+}
+
+// The paper's ±20° tilt passes; a flat rotation and a small cap are refused with the
+// reason, by both estimators, and the figure says how far from enough the motion is.
+TYPED_TEST(GatingTest, WeakMotionIsRefusedThePaperScenarioIsNot) {
+  using S = TypeParam;
+  const double tol = std::is_same_v<S, float> ? 1e-3 : 1e-9;
+  for (std::uint64_t seed : {1u, 2u, 3u}) {
+    const auto paper = motion_run<S>(20, 1, seed);
+    Excitation<S> ea, ec;
+    EXPECT_EQ(akf_status(paper, &ea), Status::ok);
+    EXPECT_EQ(consistent_status(paper, &ec), Status::ok);
+    // s₃/F of the paper's motion, measured on this scenario: 0.132.
+    EXPECT_NEAR(static_cast<double>(ea.least_spread()), 0.132, 0.01);
+    EXPECT_NEAR(static_cast<double>(ec.least_spread()), static_cast<double>(ea.least_spread()), tol);
+    EXPECT_EQ(ea.samples, 3000u);
+  }
+  struct Case {
+    const char* name;
+    double tilt, yaw;
+  };
+  for (const Case& c : {Case{"flat on a table", 0, 1}, Case{"+-2 deg tilt", 2, 1},
+                        Case{"small cap: +-20 deg tilt, 18 deg of yaw", 20, 0.05}}) {
+    const auto run = motion_run<S>(c.tilt, c.yaw);
+    Excitation<S> ea, ec;
+    EXPECT_EQ(akf_status(run, &ea), Status::weak_excitation) << c.name;
+    EXPECT_EQ(consistent_status(run, &ec), Status::weak_excitation) << c.name;
+    EXPECT_LT(static_cast<double>(ea.least_spread()), 0.05) << c.name;
+    EXPECT_LT(static_cast<double>(ea.completeness()), 0.1) << c.name;
+    // The least-spread axis says which rotation is missing: for the flat rotation the
+    // samples lie in the plane C̄ (board xy) + b̄, whose normal is C̄⁻ᵀ z in the raw frame.
+    if (c.tilt == 0) {
+      sim::ScenarioParams p;
+      p.seed = 1;
+      p.samples = 3000;
+      p.tilt_amplitude_deg = 0;
+      const Eigen::Matrix3d C = sim::Scenario<double, 32>(p).truth().C_bar;
+      const Eigen::Vector3d n = (C.inverse().transpose() * Eigen::Vector3d::UnitZ()).normalized();
+      EXPECT_GT(std::abs(n.dot(ea.least_axis.template cast<double>())), 0.999) << c.name;
+    }
+  }
+  // The check can be switched off: the flat rotation then calibrates (badly).
+  const auto flat = motion_run<S>(0, 1);
+  auto o = test::akf_options<S>(flat.F);
+  o.excitation.min_least_spread = S(0);
+  Filter<S> f(o);
+  ASSERT_EQ(test::feed(f, flat.samples), Status::ok);
+  Calibration<S> cal;
+  const Status st = f.calibrate(cal);
+  EXPECT_NE(st, Status::weak_excitation);
+}
+
+// A full-sphere rotation is close to a uniformly covered sphere.
+TYPED_TEST(GatingTest, FullSphereExcitationAndCoverage) {
+  using S = TypeParam;
+  const auto run = test::scenario_run<S>(sim::full_sphere_params(3000, 2), Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  const Excitation<S> e = f.excitation();
+  EXPECT_GT(static_cast<double>(e.least_spread()), 0.4);
+  EXPECT_GT(static_cast<double>(e.completeness()), 0.7);
+  const auto cal = f.calibration();
+  ASSERT_TRUE(cal.has_value());
+  DirectionCoverage full, paper;
+  for (const auto& m : run.samples) EXPECT_TRUE(full.add(Vector3<S>(cal->apply(m))));
+  const auto p = test::paper_run<S>(1, 3000, Source::array);
+  for (const auto& m : p.samples) paper.add(Vector3<S>(cal->apply(m)));
+  std::printf("coverage of 288 bins: full sphere (3000 samples) %.3f, paper (3000) %.3f\n",
+              full.share(), paper.share());
+  EXPECT_GT(full.share(), 0.8);
+  EXPECT_LT(paper.share(), 0.6 * full.share());
+  EXPECT_GT(paper.visited_bins(), 0);
+}
+
+TEST(DirectionCoverage, BinsAreEqualAreaAndInvalidVectorsAreIgnored) {
+  DirectionCoverage c;
+  EXPECT_FALSE(c.add(Eigen::Vector3d(Eigen::Vector3d::Zero())));
+  EXPECT_FALSE(c.add(Eigen::Vector3d(std::numeric_limits<double>::quiet_NaN(), 0, 1)));
+  EXPECT_EQ(c.visited_bins(), 0);
+  // Poles and the −180° seam land in the first and last band/sector, never outside.
+  EXPECT_EQ(DirectionCoverage::bin(Eigen::Vector3d(0, 0, -1)) / DirectionCoverage::sectors, 0);
+  EXPECT_EQ(DirectionCoverage::bin(Eigen::Vector3d(0, 0, 1)) / DirectionCoverage::sectors,
+            DirectionCoverage::bands - 1);
+  EXPECT_EQ(DirectionCoverage::bin(Eigen::Vector3d(-1, 0, 0)) % DirectionCoverage::sectors,
+            DirectionCoverage::sectors - 1);
+  // Uniform directions fill every bin about equally (equal areas).
+  sim::NormalSampler rng(7);
+  std::vector<int> hits(DirectionCoverage::bins, 0);
+  const int n = 288000;
+  for (int k = 0; k < n; ++k) {
+    const Eigen::Vector3d d(rng(), rng(), rng());
+    const int b = DirectionCoverage::bin(d);
+    ASSERT_GE(b, 0);
+    ++hits[static_cast<std::size_t>(b)];
+    c.add(d);
+  }
+  EXPECT_DOUBLE_EQ(c.share(), 1.0);
+  for (int h : hits) EXPECT_NEAR(h, n / DirectionCoverage::bins, 5 * std::sqrt(1000.0));
+}
+
+}  // namespace
+}  // namespace magarray
