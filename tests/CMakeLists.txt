@@ -28,10 +28,14 @@ magarray_add_test(NAME test_symmetric_eigen SOURCES test_symmetric_eigen.cpp)
 magarray_add_test(NAME test_akf SOURCES test_akf.cpp)
 # Replaces the global operator new (to count allocations): an executable of its own.
 magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
+magarray_add_test(NAME test_akf_state SOURCES test_akf_state.cpp)
 magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
 magarray_add_test(NAME test_consistent SOURCES test_consistent.cpp)
 magarray_add_test(NAME test_consistent_mc SOURCES test_consistent_mc.cpp LABELS long)
 magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LABELS long)
+# 10^8 full-sphere samples each for the float AKF and the float consistent estimator,
+# against double runs on the same samples.
+magarray_add_test(NAME test_long_run SOURCES test_long_run.cpp LABELS long TIMEOUT 1800)
 
 # --- Static size checks: each case must fail to compile, the control must build.
 foreach(case 0 1 2 3 4 5)
