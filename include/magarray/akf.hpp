@@ -11,6 +11,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
 
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -164,8 +165,8 @@ class AdaptiveKalmanFilter {
     /// sensor_range is saturated and refused (out_of_range). 0 (default): no check.
     S sensor_range = S(0);
     /// Innovation gate, in standard deviations (≥ 0): a sample whose innovation e of
-    /// eq. (20) has e² > gate² · Var(e), Var(e) = h P hᵀ + Λ (eq. 22, Λ before this
-    /// sample), is refused as an outlier. Default 10: the algebraic residual is not
+    /// eq. (20) has e² > gate² · Var(e), Var(e) = h P hᵀ + max(Λ, Λ₀) (eq. 22, Λ before
+    /// this sample; Λ₀ = initial_lambda, the prior noise level), is refused as an outlier. Default 10: the algebraic residual is not
     /// homoscedastic (its spread varies over the ellipsoid with the axis ratios), so
     /// 10 keeps false refusals of Gaussian inliers below ~1e-8, while a spike of twice
     /// the field is already hundreds of σ out. 0: off.
@@ -264,7 +265,7 @@ class AdaptiveKalmanFilter {
     if (st_.count < opt_.min_samples) return Status::too_few_samples;
     if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
     Ellipsoid<S> e;
-    const Status st = ellipsoid_from_parameters(fac().x, opt_.field_norm / st_.scale, e);
+    const Status st = ellipsoid_from_parameters(normalized_x(), opt_.field_norm / st_.scale, e);
     if (st != Status::ok) return st;
     auto cal = Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
                                               opt_.field_norm);
@@ -281,7 +282,7 @@ class AdaptiveKalmanFilter {
 
   /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F). Before the first
   /// sample (which fixes the coordinates) x̂ and P hold no prior yet.
-  Vector9<S> x() const { return to_raw(fac().x, st_.centre, st_.scale); }
+  Vector9<S> x() const { return to_raw(normalized_x(), st_.centre, st_.scale); }
   /// P in raw coordinates, T P' Tᵀ (symmetric).
   Matrix9<S> P() const {
     const Matrix9<S> T = raw_jacobian(st_.centre, st_.scale);
@@ -296,7 +297,7 @@ class AdaptiveKalmanFilter {
   std::uint64_t samples() const { return st_.count; }
 
   /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
-  const Vector9<S>& normalized_x() const { return fac().x; }
+  Vector9<S> normalized_x() const { return fac().x + fac().x_lo; }
   Matrix9<S> normalized_P() const {
     // U D Uᵀ by a lazy product: Eigen's GEMM kernel at this size references malloc
     // (heap-free firmware could not link).
@@ -329,7 +330,7 @@ class AdaptiveKalmanFilter {
   /// method; false when calibration() is empty.
   bool jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
     if (!calibration()) return false;
-    const Vector9<S>& xn = fac().x;
+    const Vector9<S> xn = normalized_x();
     const Matrix3<S> A = shape_from_parameters(xn);
     const Eigen::LLT<Matrix3<S>> llt(A);
     const Vector3<S> g = xn.template segment<3>(2);
@@ -363,7 +364,7 @@ class AdaptiveKalmanFilter {
   static constexpr std::size_t state_bytes =
       state_header_bytes +
       (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +          // options
-      8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9) * sizeof(S) +  // state: moments, U, D, x
+      8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9 + 9) * sizeof(S) +  // state: moments, U, D, x
       4;                                                         // CRC-32
 
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
@@ -402,6 +403,7 @@ class AdaptiveKalmanFilter {
       for (int c = r + 1; c < 9; ++c) w.put(fac().U(r, c));
     for (int i = 0; i < 9; ++i) w.put(fac().D(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x(i));
+    for (int i = 0; i < 9; ++i) w.put(fac().x_lo(i));
     w.put(detail::crc32(out, w.size()));
     MAGARRAY_ASSERT(w.size() == state_bytes);
     return Status::ok;
@@ -471,13 +473,15 @@ class AdaptiveKalmanFilter {
       for (int c = row + 1; c < 9; ++c) f.U(row, c) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.D(i) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.x(i) = r.get<S>();
+    for (int i = 0; i < 9; ++i) f.x_lo(i) = r.get<S>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
     const bool finite = detail::all_finite(s.centre) && std::isfinite(s.scale) &&
                         std::isfinite(s.lambda) && std::isfinite(s.dof) &&
                         std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
                         detail::all_finite(s.mean) && detail::all_finite(s.cov) &&
                         detail::all_finite(f.U) &&
-                        detail::all_finite(f.D) && detail::all_finite(f.x);
+                        detail::all_finite(f.D) && detail::all_finite(f.x) &&
+                        detail::all_finite(f.x_lo);
     if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
         !(s.prior_info > S(0)) || !(s.weight >= S(0)) || !(f.D.minCoeff() >= S(0)))
       return Status::corrupt_state;
@@ -547,6 +551,10 @@ class AdaptiveKalmanFilter {
     Matrix9<S> U = Matrix9<S>::Identity();
     Vector9<S> D = Vector9<S>::Ones();
     Vector9<S> x = Vector9<S>::Zero();
+    /// x̂ = x + x_lo: the rounding error of every step of eq. (23) is carried (TwoSum), so
+    /// that x̂ keeps following the data when its steps fall below S's resolution (about
+    /// 1/k of x̂ after k samples; in float, from ~10⁶ samples on).
+    Vector9<S> x_lo = Vector9<S>::Zero();
   };
 
   const Factor& fac() const { return fac_[cur_]; }
@@ -616,7 +624,7 @@ class AdaptiveKalmanFilter {
       s.dof *= opt_.forgetting;
       s.prior_info *= opt_.forgetting;
     }
-    const S e = y - h.dot(in.x.transpose());  // (20)
+    const S e = (y - h.dot(in.x.transpose())) - h.dot(in.x_lo.transpose());  // (20)
     // f = Uᵀhᵀ, v = D f (so h P hᵀ = fᵀv). U's stored unit diagonal and zero lower part
     // let every column operation below run over all 9 rows: fixed-size, branch-free,
     // vectorized.
@@ -625,9 +633,12 @@ class AdaptiveKalmanFilter {
     v = (discount * in.D).cwiseProduct(f);
     const bool paper = opt_.lambda_recursion == LambdaRecursion::paper_eq21;
     if (opt_.outlier_gate > S(0)) {
-      // Var(e) = h P hᵀ + Λ with the Λ before this sample: P = Λ P̃ by default.
+      // Var(e) = h P hᵀ + Λ with the Λ before this sample (P = Λ P̃ by default), Λ no
+      // lower than Λ₀: while the motion has covered little of the sphere the fit follows
+      // the data closely and Λ reads low (1000x on a slow full-sphere start).
       const S hPh = v.dot(f);
-      const S var = paper ? hPh + s.lambda : s.lambda * (S(1) + hPh);
+      const S lambda = std::max(s.lambda, opt_.initial_lambda);
+      const S var = paper ? hPh + lambda : lambda * (S(1) + hPh);
       const S dof = paper ? static_cast<S>(s.count) - S(9) : s.dof;
       const bool fails =
           dof >= opt_.outlier_gate_dof && e * e > opt_.outlier_gate * opt_.outlier_gate * var;
@@ -667,7 +678,13 @@ class AdaptiveKalmanFilter {
       nan_if_not_finite += out.U.col(j) * S(0);
     }
     const S inv_prev = inv(8);
-    out.x = in.x + b * (e * inv_prev);  // (23)
+    {  // (23), x̂ += K e exactly as x + x_lo (Knuth's TwoSum, elementwise)
+      const Vector9<S> step = b * (e * inv_prev);
+      const Vector9<S> sum = in.x + step;
+      const Vector9<S> bb = sum - in.x;
+      out.x_lo = in.x_lo + ((in.x - (sum - bb)) + (step - bb));
+      out.x = sum;
+    }
     if (opt_.lambda_recursion == LambdaRecursion::noise_variance) {
       // Λ = (residual sum of squares)/ν kept as a running mean, so that neither sum
       // stops growing in float on long runs: Λ += (e²q − Λ dν)/ν, q = 1/(1 + h P̃ hᵀ).
@@ -683,7 +700,7 @@ class AdaptiveKalmanFilter {
     const Vector3<S> d = m - s.mean;
     s.mean += w * d;
     s.cov += w * (d * (m - s.mean).transpose() - s.cov);
-    nan_if_not_finite += (out.D + out.x) * S(0);
+    nan_if_not_finite += (out.D + out.x + out.x_lo) * S(0);
     nan_if_not_finite.template head<3>() += s.mean * S(0);
     if (!(nan_if_not_finite.sum() + (alpha(8) + s.lambda) * S(0) == S(0))) return Status::out_of_range;
     st_ = s;
