@@ -266,8 +266,16 @@ void check_merge(double tol, double sigma2_tol) {
   typename Est::Solution a, b;
   ASSERT_EQ(one.solve(a), Status::ok);
   ASSERT_EQ(merged.solve(b), Status::ok);
-  EXPECT_LE(test::rel_err(b.calibration.R, a.calibration.R), tol);
-  EXPECT_LE(test::rel_err(b.calibration.b, a.calibration.b), tol);
+  // Each against the one pass solved in double: the rounding of a float solve (~3e-4 of R
+  // here) is then not counted twice, as it is when two float solves are compared.
+  ConsistentEstimator<S, double> ref(options<S>());
+  for (const auto& m : data) ASSERT_EQ(ref.add(m.template cast<S>()), Status::ok);
+  typename ConsistentEstimator<S, double>::Solution r;
+  ASSERT_EQ(ref.solve(r), Status::ok);
+  for (const auto* x : {&a, &b}) {
+    EXPECT_LE(test::rel_err(x->calibration.R, r.calibration.R), tol) << (x == &a ? "one pass" : "merged");
+    EXPECT_LE(test::rel_err(x->calibration.b, r.calibration.b), tol) << (x == &a ? "one pass" : "merged");
+  }
   EXPECT_NEAR(static_cast<double>(b.noise_variance), static_cast<double>(a.noise_variance),
               sigma2_tol * static_cast<double>(a.noise_variance));
   // Merging in the other order, and into an empty estimator, gives the same.
@@ -275,7 +283,7 @@ void check_merge(double tol, double sigma2_tol) {
   ASSERT_EQ(reversed.merge(first), Status::ok);
   const auto cr = reversed.calibration();
   ASSERT_TRUE(cr.has_value());
-  EXPECT_LE(test::rel_err(cr->R, a.calibration.R), tol);
+  EXPECT_LE(test::rel_err(cr->R, r.calibration.R), tol);
   Est empty(options<S>());
   ASSERT_EQ(empty.merge(one), Status::ok);
   ASSERT_EQ(empty.merge(Est(options<S>())), Status::ok);  // merging nothing is a no-op
@@ -285,8 +293,9 @@ void check_merge(double tol, double sigma2_tol) {
 }
 
 TEST(ConsistentMerge, HalvesEqualOnePassDouble) { check_merge<double, double>(1e-9, 1e-9); }
-// float: the merged and one-pass sums differ by rounding (~ε), which the paper's weak
-// excitation (condition ~6e3) amplifies in R; measured 6e-5 (R) and 2e-3 (σ²).
+// float: the merged and one-pass sums differ by rounding (~ε), and the float solve adds
+// its own, which the paper's weak excitation (condition ~6e3) amplifies in R: measured
+// 3.2e-4 and 3.0e-4 (R) against the double solve.
 TEST(ConsistentMerge, HalvesEqualOnePassFloat) { check_merge<float, float>(5e-4, 2e-2); }
 TEST(ConsistentMerge, HalvesEqualOnePassFloatSamplesDoubleSolve) {
   check_merge<float, double>(2e-4, 1e-3);

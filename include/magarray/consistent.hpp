@@ -444,12 +444,17 @@ class ConsistentEstimator {
     block_ += p;
   }
 
-  /// hi += b exactly as hi + lo (TwoSum, branch-free, elementwise).
+  /// hi += b exactly as hi + lo (TwoSum, branch-free, elementwise), then renormalized
+  /// (Fast2Sum, exact as |hi| ≥ |lo|) so that |lo| ≤ ulp(hi)/2: otherwise lo, a plain sum
+  /// of every fold's rounding error, grows until its own rounding matters (in float from
+  /// about 2²⁴ samples on: 30 ulps of the total at 3·10⁷ samples).
   static void two_sum_into(Sums& hi, Sums& lo, const Sums& b) {
     const Sums s = hi + b;
     const Sums bb = s - hi;
-    lo += (hi - (s - bb)) + (b - bb);
-    hi = s;
+    const Sums l = lo + ((hi - (s - bb)) + (b - bb));
+    const Sums t = s + l;
+    lo = l - (t - s);
+    hi = t;
   }
 
   void flush() {
