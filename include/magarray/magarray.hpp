@@ -5,6 +5,7 @@
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>
 #include <magarray/array_model.hpp>
+#include <magarray/array_health.hpp>
 #include <magarray/consistent.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/excitation.hpp>
