@@ -1,5 +1,26 @@
 // Tests of the array health bank: per-sensor fits, the fault named for each injected fault,
 // refusals, and the unified calibration over the sensors kept (the paper's scenario).
+//
+// Heap use is checked as in test_akf_heap: Eigen's runtime no-malloc check routed to a counter
+// (before Eigen is included) and a global operator new that counts while asked to.
+#define EIGEN_RUNTIME_NO_MALLOC
+
+#include <atomic>
+#include <cstddef>
+#include <cstdlib>
+#include <new>
+
+namespace heap_test {
+std::atomic<long> eigen_assert_failures{0};
+std::atomic<long> allocations{0};
+std::atomic<bool> counting{false};
+}  // namespace heap_test
+
+#define eigen_assert(x)                                                  \
+  do {                                                                   \
+    if (!static_cast<bool>(x)) ++heap_test::eigen_assert_failures;       \
+  } while (false)
+
 #include <magarray/magarray.hpp>  // umbrella only: it must provide array_health.hpp
 #include <magarray/sim/dataset.hpp>
 
@@ -13,6 +34,47 @@
 #include <cstdlib>
 #include <string>
 #include <vector>
+
+// --- Global allocation functions that count while heap_test::counting is set ---------
+namespace {
+void* counted_alloc(std::size_t n, std::size_t align) {
+  if (heap_test::counting.load()) ++heap_test::allocations;
+  if (n == 0) n = 1;
+  if (align <= alignof(std::max_align_t)) return std::malloc(n);
+  return std::aligned_alloc(align, (n + align - 1) / align * align);
+}
+}  // namespace
+
+// The replacements pair malloc with free by construction; GCC cannot see that.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+#endif
+void* operator new(std::size_t n) {
+  if (void* p = counted_alloc(n, 0)) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n) {
+  if (void* p = counted_alloc(n, 0)) return p;
+  throw std::bad_alloc();
+}
+void* operator new(std::size_t n, std::align_val_t a) {
+  if (void* p = counted_alloc(n, static_cast<std::size_t>(a))) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n, std::align_val_t a) {
+  if (void* p = counted_alloc(n, static_cast<std::size_t>(a))) return p;
+  throw std::bad_alloc();
+}
+void* operator new(std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n, 0); }
+void* operator new[](std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n, 0); }
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 
 namespace magarray {
 namespace {
@@ -127,8 +189,9 @@ HealthReport<S, N> judge(SensorBank<S, N>& bank, const std::vector<Eigen::Matrix
 /// Truth of the unified calibration over `kept` (identity nominal mounting, as the scenario):
 /// C̄ = mean_{i∈kept} C_i C_b^{b_i}, R̄ = (C̄ C̄ᵀ)⁻¹, b̄ = mean_{i∈kept} b_i.
 template <int N>
-void kept_truth(const sim::ScenarioTruth<double, N>& t, const std::bitset<static_cast<std::size_t>(N)>& kept,
-                Eigen::Matrix3d& R, Eigen::Vector3d& b) {
+void kept_truth(const sim::ScenarioTruth<double, N>& t,
+                const std::bitset<static_cast<std::size_t>(N)>& kept, Eigen::Matrix3d& R,
+                Eigen::Vector3d& b) {
   Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
   b.setZero();
   for (int i = 0; i < N; ++i)
@@ -280,6 +343,8 @@ TYPED_TEST(ArrayHealthTest, SmallDisturbanceIsStillNamed) {
   EXPECT_EQ(rep.sensors[kFaulty].fault, Fault::disturbed);
   EXPECT_EQ(rep.flagged(), only<kN>(kFaulty));
   EXPECT_GT(rep.sensors[kFaulty].disturbance, S(10));
+  std::printf("2 mG local field, 8 sensors, seed 4: T = %.1f (threshold 4)\n",
+              static_cast<double>(rep.sensors[kFaulty].disturbance));
 }
 
 TYPED_TEST(ArrayHealthTest, DifferentSensorsAndMountingsAreNotFaults) {
@@ -315,6 +380,66 @@ TYPED_TEST(ArrayHealthTest, DifferentSensorsAndMountingsAreNotFaults) {
   EXPECT_EQ(rep.sensors[5].fault, Fault::stuck);
   EXPECT_EQ(rep.sensors[5].axis_std(2), S(0));
   EXPECT_EQ(rep.flagged(), only<kN>(5));
+}
+
+/// Counts heap use between construction and stop(): operator new calls and Eigen mallocs.
+class NoHeapWindow {
+ public:
+  NoHeapWindow() {
+    heap_test::allocations = 0;
+    heap_test::eigen_assert_failures = 0;
+    Eigen::internal::set_is_malloc_allowed(false);
+    heap_test::counting = true;
+  }
+  ~NoHeapWindow() { stop(); }
+  void stop() {
+    heap_test::counting = false;
+    Eigen::internal::set_is_malloc_allowed(true);
+  }
+  long allocations() const { return heap_test::allocations.load(); }
+  long eigen_mallocs() const { return heap_test::eigen_assert_failures.load(); }
+};
+
+TEST(ArrayHealthHeap, CountersCatchAllocations) {
+  NoHeapWindow w;
+  Eigen::MatrixXd m(12, 12);  // Eigen's aligned_malloc
+  m.setZero();
+  auto* v = new std::vector<int>(100);
+  w.stop();
+  delete v;
+  EXPECT_GE(w.eigen_mallocs(), 1);
+  EXPECT_GE(w.allocations(), 2);
+}
+
+TYPED_TEST(ArrayHealthTest, NoHeapInAddSolveCheckEvaluate) {
+  using S = TypeParam;
+  auto d = dataset<kN>(7);
+  inject(d, kFaulty, Inject::disturbed, 7);
+  const auto r = readings_as<S>(d);
+  typename SensorBank<S, kN>::Readings nan = r[0];
+  nan(0, 0) = std::numeric_limits<S>::quiet_NaN();
+  SensorBank<S, kN> bank(health_options<S>());
+  ConsistentSolution<S> sol;
+  Fault named = Fault::ok;
+  Status unified = Status::ok;
+  {
+    NoHeapWindow w;
+    int failures = 0;
+    for (const auto& e : r) failures += bank.add(e) != Status::ok;
+    failures += bank.add(nan) == Status::ok;
+    failures += bank.solve() != Status::ok;
+    for (const auto& e : r) failures += bank.check(e) != Status::ok;
+    failures += bank.check(nan) == Status::ok;
+    const auto rep = bank.evaluate();
+    named = rep.sensors[kFaulty].fault;
+    unified = bank.unified_calibration(r, rep.kept(), sol);
+    w.stop();
+    EXPECT_EQ(failures, 0);
+    EXPECT_EQ(w.allocations(), 0);
+    EXPECT_EQ(w.eigen_mallocs(), 0);
+  }
+  EXPECT_EQ(named, Fault::disturbed);  // the work really ran
+  EXPECT_EQ(unified, Status::ok);
 }
 
 template <class S, int N>
@@ -505,7 +630,8 @@ TYPED_TEST(ArrayHealthTest, UnifiedCalibrationBelongsToTheSensorsKept) {
   all.set();
   kept_truth(d.truth, all, R_all, b_all);
   const auto e = unified_errors(bank, r, kept, d.truth);
-  const double e_b_all = error_b(Eigen::Vector3d(sol.calibration.b.template cast<double>()), b_all, kF);
+  const double e_b_all =
+      error_b(Eigen::Vector3d(sol.calibration.b.template cast<double>()), b_all, kF);
   EXPECT_LT(e.e_R, 0.02);
   EXPECT_LT(e.e_b, 0.005);
   EXPECT_GT(e_b_all, 20 * e.e_b);
@@ -539,6 +665,28 @@ TEST(ArrayHealthPaper, FaultFreeArrayFlagsNobody) {
   std::printf("fault-free, seeds 1..%llu: nobody flagged; largest T_i %.3f (threshold 4), "
               "largest sigma_i/sigma_ref %.3f (threshold 3)\n",
               static_cast<unsigned long long>(K), worst_T, worst_ratio);
+}
+
+TEST(ArrayHealthPaper, SeveralFaultsAtOnceAreEachNamed) {
+  constexpr int N = 32;
+  auto d = dataset<N>(1);
+  inject(d, 3, Inject::dead_zero, 1);
+  inject(d, 7, Inject::disturbed, 1);
+  inject(d, 20, Inject::noisy, 1);
+  inject(d, 29, Inject::stuck, 1);
+  SensorBank<double, N> bank(health_options<double>());
+  const auto rep = judge(bank, d.readings);
+  EXPECT_EQ(rep.sensors[3].fault, Fault::dead);
+  EXPECT_EQ(rep.sensors[7].fault, Fault::disturbed);
+  EXPECT_EQ(rep.sensors[20].fault, Fault::noisy);
+  EXPECT_EQ(rep.sensors[29].fault, Fault::stuck);
+  std::bitset<N> flagged;
+  for (const int i : {3, 7, 20, 29}) flagged.set(static_cast<std::size_t>(i));
+  EXPECT_EQ(rep.flagged(), flagged);
+  EXPECT_EQ(rep.kept(), ~flagged);
+  const auto e = unified_errors(bank, d.readings, rep.kept(), d.truth);
+  EXPECT_LT(e.e_R, 0.01);
+  EXPECT_LT(e.e_b, 0.002);
 }
 
 TEST(ArrayHealthPaper, EachFaultIsNamedAndExcluded) {

@@ -154,10 +154,10 @@ struct HealthReport {
 /// inflates σ̂_i). Pass-1 faults (not_enough_data, dead, stuck, no_calibration) come first;
 /// a sensor the check has not judged (fewer than min_windows windows) is not_enough_data.
 ///
-/// No heap, no exceptions, no I/O; the whole state is in the object (about 2 KB per sensor
-/// in double). Each estimator's add() is 36 lanes of straight-line arithmetic and the
-/// Welford updates run on 3xN blocks, which the compiler vectorizes. Not internally
-/// synchronized.
+/// No heap, no exceptions, no I/O; the whole state is in the object (about 1.6 KB per sensor
+/// in double, 0.8 KB in float: 51 KB for 32 sensors in double). Each estimator's add() is 36
+/// lanes of straight-line arithmetic and the Welford updates run on 3xN blocks, which the
+/// compiler vectorizes. Not internally synchronized.
 template <class S, int N>
 class SensorBank {
   static_assert(std::is_same_v<S, float> || std::is_same_v<S, double>,
@@ -252,7 +252,8 @@ class SensorBank {
     p_m2_.noalias() += dp * qp.transpose();
     const Readings dm = m - mean_;
     mean_ += dm * inv_n;
-    for (int i = 0; i < N; ++i) cross_.template middleCols<3>(3 * i).noalias() += dm.col(i) * qp.transpose();
+    for (int i = 0; i < N; ++i)
+      cross_.template middleCols<3>(3 * i).noalias() += dm.col(i) * qp.transpose();
     return Status::ok;
   }
 
@@ -281,12 +282,14 @@ class SensorBank {
     sigma_ref_ = fitted > 0 ? median(buf, fitted) : S(0);
     const Readings axis_std = raw_std();
     const S constant_level = options_.constant_ratio * sigma_ref_;
+    const bool enough =
+        n_ >= std::max<std::uint64_t>(options_.min_samples, Estimator::minimum_samples);
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
       const int col = static_cast<int>(i);
       int constant = 0;
       for (int a = 0; a < 3; ++a) constant += axis_std(a, col) <= constant_level ? 1 : 0;
       Fault f = Fault::ok;
-      if (n_ < std::max<std::uint64_t>(options_.min_samples, Estimator::minimum_samples))
+      if (!enough)
         f = Fault::not_enough_data;
       else if (constant == 3)
         f = Fault::dead;
@@ -301,7 +304,7 @@ class SensorBank {
       checked_[i] = f == Fault::ok || f == Fault::noisy;
     }
     pass1_done_ = true;
-    if (n_ < options_.min_samples || static_cast<int>(consensus_.count()) < min_consensus)
+    if (!enough || static_cast<int>(consensus_.count()) < min_consensus)
       return Status::too_few_samples;
     // Gauge: Q̂_i = polar(L_i)ᵀ, L_i = C̄_i⁻¹ Cov(m'_i, p) Cov(p)⁻¹ (the 1/n cancels).
     const Eigen::LLT<Matrix3<S>> llt(S(0.5) * (p_m2_ + p_m2_.transpose()));
@@ -332,8 +335,10 @@ class SensorBank {
     }
     const Readings m = board_frame(raw);
     Readings v = Readings::Zero();
-    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
-      if (checked_[i]) v.col(static_cast<int>(i)).noalias() = map_[i] * (m.col(static_cast<int>(i)) - cal_[i].b);
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
+      const int col = static_cast<int>(i);
+      if (checked_[i]) v.col(col).noalias() = map_[i] * (m.col(col) - cal_[i].b);
+    }
     // Consensus: per-axis median over the consensus sensors.
     Vector3<S> r;
     std::array<S, static_cast<std::size_t>(N)> buf{};
@@ -421,7 +426,8 @@ class SensorBank {
   /// Epochs with a non-finite kept reading are skipped. Status: empty_epoch (`kept` empty),
   /// else as ConsistentEstimator::solve(); `out` is written only on Status::ok.
   template <class Range>
-  Status unified_calibration(const Range& epochs, const Mask& kept, ConsistentSolution<S>& out) const {
+  Status unified_calibration(const Range& epochs, const Mask& kept,
+                             ConsistentSolution<S>& out) const {
     if (kept.none()) return Status::empty_epoch;
     SensorArray<S, N> array(mounting_, kept);
     typename Estimator::Options eo;
@@ -463,8 +469,10 @@ class SensorBank {
 
   Readings board_frame(const Readings& raw) const {
     Readings m;
-    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
-      m.col(static_cast<int>(i)).noalias() = mounting_[i].transpose() * raw.col(static_cast<int>(i));
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
+      const int col = static_cast<int>(i);
+      m.col(col).noalias() = mounting_[i].transpose() * raw.col(col);
+    }
     return m;
   }
 
@@ -526,7 +534,8 @@ class SensorBank {
     a_mean_ += da * inv_n;
     const Readings qa = a - a_mean_;
     a_ss_ += da.cwiseProduct(qa).colwise().sum();
-    for (int i = 0; i < N; ++i) ca_m2_.template middleCols<3>(3 * i).noalias() += dc * qa.col(i).transpose();
+    for (int i = 0; i < N; ++i)
+      ca_m2_.template middleCols<3>(3 * i).noalias() += dc * qa.col(i).transpose();
     win_n_ = 0;
     win_d_.setZero();
     win_r_.setZero();
