@@ -693,56 +693,63 @@ TEST(ArrayHealthPaper, EachFaultIsNamedAndExcluded) {
   // Paper tilt motion (eq. 31), M = 3000: each sensor's own fit is good enough.
   constexpr int N = 32;
   constexpr int faulty = 7;
+  constexpr int F = 5;
   const std::uint64_t K = seeds();
-  const Inject faults[] = {Inject::dead_zero, Inject::dead_constant, Inject::stuck, Inject::noisy,
-                           Inject::disturbed};
+  const Inject faults[F] = {Inject::dead_zero, Inject::dead_constant, Inject::stuck, Inject::noisy,
+                            Inject::disturbed};
   const auto kept = all_but<N>(faulty);
   std::bitset<N> all;
   all.set();
-  std::printf("%-18s %-5s %-10s %9s %9s %9s %12s %12s\n", "fault", "seed", "named", "T_7",
+  double worst_R[F] = {}, worst_b[F] = {}, worst_R_all[F] = {}, worst_b_all[F] = {};
+  std::printf("%-18s %-5s %-10s %9s %9s %9s %9s %12s\n", "fault", "seed", "named", "T_7",
               "sig7/ref", "eR ratio", "eb ratio", "eR ratio all");
-  for (const Inject f : faults) {
-    double worst_R = 0, worst_b = 0, worst_R_all = 0, worst_b_all = 0;
-    for (std::uint64_t seed = 1; seed <= K; ++seed) {
+  for (std::uint64_t seed = 1; seed <= K; ++seed) {
+    const auto clean = dataset<N>(seed);
+    SensorBank<double, N> bank(health_options<double>());
+    // The fault-free runs: over the kept sensors (sensor 7 left out), and over all 32.
+    const auto e0 = unified_errors(bank, clean.readings, kept, clean.truth);
+    const auto ea0 = unified_errors(bank, clean.readings, all, clean.truth);
+    for (int fi = 0; fi < F; ++fi) {
+      const Inject f = faults[fi];
       SCOPED_TRACE(std::string(name(f)) + ", seed " + std::to_string(seed));
-      const auto clean = dataset<N>(seed);
       auto d = clean;
       inject(d, faulty, f, seed);
-      SensorBank<double, N> bank(health_options<double>());
+      bank.reset();
       const auto rep = judge(bank, d.readings);
       const auto& h = rep.sensors[faulty];
       // (1) exactly sensor 7 is named, with the right reason.
       EXPECT_EQ(h.fault, expected_fault(f)) << describe(h.fault);
       EXPECT_EQ(rep.flagged(), only<N>(faulty));
       EXPECT_EQ(rep.kept(), kept);
-      // (2) the unified calibration over the kept sensors against a fault-free run over the
-      // same sensors (same seed, sensor 7 left out), both judged against the kept truth.
+      // (2) the unified calibration over the kept sensors against the fault-free run over the
+      // same sensors (same seed), both judged against the kept sensors' truth.
       const auto e = unified_errors(bank, d.readings, rep.kept(), d.truth);
-      const auto e0 = unified_errors(bank, clean.readings, kept, clean.truth);
       const double rR = e.e_R / e0.e_R, rb = e.e_b / e0.e_b;
       EXPECT_LE(rR, 1.5);
       EXPECT_LE(rb, 1.5);
-      worst_R = std::max(worst_R, rR);
-      worst_b = std::max(worst_b, rb);
+      worst_R[fi] = std::max(worst_R[fi], rR);
+      worst_b[fi] = std::max(worst_b[fi], rb);
       // What exclusion buys: all 32 averaged, faulty data vs fault-free data (all-32 truth).
       const auto ea = unified_errors(bank, d.readings, all, d.truth);
-      const auto ea0 = unified_errors(bank, clean.readings, all, clean.truth);
-      worst_R_all = std::max(worst_R_all, ea.e_R / ea0.e_R);
-      worst_b_all = std::max(worst_b_all, ea.e_b / ea0.e_b);
-      std::printf("%-18s %-5llu %-10s %9.3g %9.3f %9.3f %12.3f %12.3g\n", name(f),
+      worst_R_all[fi] = std::max(worst_R_all[fi], ea.e_R / ea0.e_R);
+      worst_b_all[fi] = std::max(worst_b_all[fi], ea.e_b / ea0.e_b);
+      std::printf("%-18s %-5llu %-10s %9.3g %9.3f %9.3f %9.3f %12.3g\n", name(f),
                   static_cast<unsigned long long>(seed), to_string(h.fault),
                   static_cast<double>(h.disturbance), static_cast<double>(h.noise_ratio), rR, rb,
                   ea.e_R / ea0.e_R);
     }
+  }
+  for (int fi = 0; fi < F; ++fi) {
+    const Inject f = faults[fi];
     std::printf("%-18s worst over seeds 1..%llu: e_R ratio %.3f, e_b ratio %.3f (kept sensors); "
                 "without exclusion %.3g, %.3g\n",
-                name(f), static_cast<unsigned long long>(K), worst_R, worst_b, worst_R_all,
-                worst_b_all);
+                name(f), static_cast<unsigned long long>(K), worst_R[fi], worst_b[fi],
+                worst_R_all[fi], worst_b_all[fi]);
     // A dead or stuck sensor kept in the average breaks the unified model outright. Extra
     // white noise, or a zero-mean local field uncorrelated with the motion, mostly averages
     // out over 32 sensors (printed above, not asserted): the health check names them anyway.
     if (f != Inject::noisy && f != Inject::disturbed) {
-      EXPECT_GT(worst_R_all, 10.0) << "keeping a dead or stuck sensor should break the calibration";
+      EXPECT_GT(worst_R_all[fi], 10.0) << name(f) << ": keeping it should break the calibration";
     }
   }
 }

@@ -137,9 +137,10 @@ struct HealthReport {
 ///   v_ik = Q̂_i C̄_i⁻¹ (m'_ik − b_i) / F is compared with the consensus r_k, the per-axis median
 ///   of v_jk over the sensors j that passed pass 1. Q̂_i removes the gauge of each symmetric
 ///   root (eq. 29): it is the transposed polar factor of L_i = C̄_i⁻¹ Cov(m'_i, p) Cov(p)⁻¹, the
-///   regression of the calibrated reading on the raw array mean p_k (pass-1 co-moments);
-///   L_i = Q_i C_p⁻¹/F with Q_i the sensor's rotation, so every polar factor carries the same
-///   right factor and Q̂_i v lands in one common frame. Over windows w of W epochs,
+///   regression of the calibrated reading on the raw array mean p_k = C_p m^b + b_p (pass-1
+///   co-moments); L_i = Q_i C_p⁻¹/F with Q_i the sensor's rotation, so every polar factor
+///   carries the same right factor and Q̂_i v lands in one common frame. Over the K epochs
+///   checked, in windows w of W epochs,
 ///   d̄_iw = mean_w (v_ik − r_k), r̄_w = mean_w r_k, and
 ///     RSS_i = min_{E,e} Σ_w ‖d̄_iw − E r̄_w − e‖²,   ν = 3 (n_w − 4),
 ///     s_i²  = Σ_k ‖d_ik − d_i,k−1‖² / (6 (K − 1))   (white-noise level of d, from differences),
