@@ -37,6 +37,7 @@ magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LAB
 # 10^8 full-sphere samples each for the float AKF and the float consistent estimator,
 # against double runs on the same samples.
 magarray_add_test(NAME test_long_run SOURCES test_long_run.cpp LABELS long TIMEOUT 1800)
+# Array health on the paper's scenario (release about 1 s, sanitizers about 10 s).
 magarray_add_test(NAME test_array_health SOURCES test_array_health.cpp)
 
 # --- Static size checks: each case must fail to compile, the control must build.
