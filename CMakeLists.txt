@@ -20,6 +20,7 @@ option(MAGARRAY_BUILD_TOOLS "Build the magarray command-line program" ${MAGARRAY
 option(MAGARRAY_INSTALL "Generate magarray's install target" ${MAGARRAY_IS_TOP_LEVEL})
 option(MAGARRAY_WERROR "Treat warnings as errors in magarray's own tests, examples and tools" OFF)
 option(MAGARRAY_SANITIZE "Build magarray's own executables with ASan and UBSan" OFF)
+option(MAGARRAY_BUILD_FUZZERS "Build magarray's libFuzzer targets (clang only; see fuzz/run)" OFF)
 
 include(GNUInstallDirs)
 
@@ -75,6 +76,9 @@ if(MAGARRAY_BUILD_BENCHMARKS AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeL
 endif()
 if(MAGARRAY_BUILD_TOOLS AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/tools/CMakeLists.txt)
   add_subdirectory(tools)
+endif()
+if(MAGARRAY_BUILD_FUZZERS)
+  add_subdirectory(fuzz)
 endif()
 
 # --- Install and export -------------------------------------------------------
