@@ -36,15 +36,17 @@ std::bitset<N> read_mask(Bytes& in) {
 
 /// `out` against the exact value `ref` (long double) of a sum whose terms have absolute
 /// sum `bound`, divided by n: within a few rounding errors per term, and finite
-/// whenever no partial sum can overflow S. When one can, no claim is made.
+/// whenever no partial sum can overflow S. When one can, no claim is made. Underflow
+/// adds an absolute error of about S's smallest normal per term, times `amplify` when
+/// an underflowed intermediate is multiplied again.
 template <class S>
-void check_close(S out, L ref, L bound, std::size_t terms, L n) {
+void check_close(S out, L ref, L bound, std::size_t terms, L n, L amplify = 1) {
   const L big = static_cast<L>(std::numeric_limits<S>::max()) / 2;
   if (!(bound <= big)) return;
   MAGARRAY_FUZZ_CHECK(std::isfinite(out));
   const L eps = static_cast<L>(std::numeric_limits<S>::epsilon());
   const L tiny = static_cast<L>(std::numeric_limits<S>::min());
-  const L tol = L(2 * terms + 8) * eps * bound / n + L(4 * terms + 4) * tiny;
+  const L tol = L(2 * terms + 8) * eps * bound / n + L(4 * terms + 4) * tiny * (1 + amplify);
   MAGARRAY_FUZZ_CHECK(std::fabs(static_cast<L>(out) - ref / n) <= tol);
 }
 
@@ -171,7 +173,7 @@ struct Run {
       }
       check_close<S>(b(r), sb, bb, 3 * set.count(), n);
       for (int c = 0; c < 3; ++c) {
-        L sc = 0, bc = 0, partial = 0;
+        L sc = 0, bc = 0, partial = 0, amplify = 0;
         for (std::size_t i = 0; i < Nu; ++i) {
           if (!set[i]) continue;
           const Matrix3<L> P = mount[i].template cast<L>().transpose() * models[i].C.template cast<L>() *
@@ -183,9 +185,10 @@ struct Run {
           sc += P(r, c);
           bc += A(r, c);
           partial = std::max(partial, A1.maxCoeff());
+          amplify = std::max(amplify, models[i].mounting.template cast<L>().cwiseAbs().col(c).sum());
         }
         if (partial > static_cast<L>(std::numeric_limits<S>::max()) / 2) continue;  // no claim
-        check_close<S>(C(r, c), sc, bc, 9 * set.count(), n);
+        check_close<S>(C(r, c), sc, bc, 9 * set.count(), n, amplify);
       }
     }
   }
