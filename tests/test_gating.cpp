@@ -191,6 +191,39 @@ TYPED_TEST(GatingTest, InvalidGateOptionsAreRefused) {
   EXPECT_EQ(c.solve(sol), Status::invalid_argument);
 }
 
+// Inputs found by fuzzing: each used to leave an accepted state that restore() refused.
+TYPED_TEST(GatingTest, ExtremeInputsNeverLeaveAnUnrestorableState) {
+  using S = TypeParam;
+  // Options whose P̃₀ = P₀/Λ₀ overflows are refused up front.
+  auto o = test::akf_options<S>(1.0);
+  o.initial_lambda = std::numeric_limits<S>::min();
+  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  // A sample so far out that ‖P̃hᵀ‖² overflows: refused, the filter still restorable.
+  const S far = std::is_same_v<S, float> ? S(2e8) : S(1e78);
+  for (S excursion : {S(8), S(0)}) {
+    o = test::akf_options<S>(1000.0);
+    o.max_excursion = excursion;
+    Filter<S> f(o), g(o);
+    ASSERT_EQ(f.update(Vector3<S>(0, 0, 0)), Status::ok);
+    const Status st = f.update(Vector3<S>(0, far, 0));
+    EXPECT_TRUE(st == Status::outlier || st == Status::out_of_range) << to_string(st);
+    EXPECT_EQ(g.restore(test::state_blob(f).data(), Filter<S>::state_bytes), Status::ok);
+  }
+  // Strong forgetting drives 1/p̃₀ to 0: still a state restore() accepts.
+  o = test::akf_options<S>(491.682);
+  o.forgetting = S(0.3);
+  Filter<S> f(o), g(o);
+  const auto run = test::paper_run<S>(2, 2000, Source::array);
+  for (const auto& m : run.samples) (void)f.update(m);
+  EXPECT_EQ(g.restore(test::state_blob(f).data(), Filter<S>::state_bytes), Status::ok);
+  // Consistent estimator: a frame refit that would overflow the sums keeps the old frame.
+  const S big = std::is_same_v<S, float> ? S(1e12) : S(1e145);
+  ConsistentEstimator<S> c(consistent_options<S>(1.0));
+  for (int k = 0; k < 40; ++k)
+    (void)c.add(Vector3<S>(S(k % 7 - 3), S(k % 5 - 2), big));
+  EXPECT_TRUE(c.moments().sums.allFinite());
+}
+
 /// Samples of the paper's motion with a given tilt amplitude and yaw sweep.
 template <class S>
 test::Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 1) {

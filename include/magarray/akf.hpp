@@ -209,6 +209,12 @@ class AdaptiveKalmanFilter {
       return Status::invalid_argument;
     if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0))) return Status::invalid_argument;
     if (!(o.forgetting > S(0) && o.forgetting <= S(1))) return Status::invalid_argument;
+    // P̃₀ = P₀/Λ₀ (P₀ for eq. 21) and its inverse must both be normal numbers.
+    const S p0 = o.lambda_recursion == LambdaRecursion::paper_eq21 ? o.initial_variance
+                                                                   : o.initial_variance / o.initial_lambda;
+    if (!(std::isfinite(p0) && p0 >= std::numeric_limits<S>::min() &&
+          S(1) / p0 >= std::numeric_limits<S>::min()))
+      return Status::invalid_argument;
     if (o.min_samples < 1) return Status::invalid_argument;
     if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0))) return Status::invalid_argument;
     if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0))) return Status::invalid_argument;
@@ -483,7 +489,7 @@ class AdaptiveKalmanFilter {
                         detail::all_finite(f.D) && detail::all_finite(f.x) &&
                         detail::all_finite(f.x_lo);
     if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
-        !(s.prior_info > S(0)) || !(s.weight >= S(0)) || !(f.D.minCoeff() >= S(0)))
+        !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.D.minCoeff() >= S(0)))
       return Status::corrupt_state;
     opt_ = o;
     opt_status_ = Status::ok;
@@ -689,7 +695,8 @@ class AdaptiveKalmanFilter {
       // Λ = (residual sum of squares)/ν kept as a running mean, so that neither sum
       // stops growing in float on long runs: Λ += (e²q − Λ dν)/ν, q = 1/(1 + h P̃ hᵀ).
       const S q = inv_prev;
-      const S dnu = S(1) - s.prior_info * b.squaredNorm() * q;
+      // 1 − leverage, in [0, 1] in exact arithmetic; clamped against rounding.
+      const S dnu = std::min(S(1), std::max(S(0), S(1) - s.prior_info * b.squaredNorm() * q));
       s.dof += dnu;
       s.lambda += (e * e * q - s.lambda * dnu) / s.dof;
       if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
@@ -702,7 +709,10 @@ class AdaptiveKalmanFilter {
     s.cov += w * (d * (m - s.mean).transpose() - s.cov);
     nan_if_not_finite += (out.D + out.x + out.x_lo) * S(0);
     nan_if_not_finite.template head<3>() += s.mean * S(0);
-    if (!(nan_if_not_finite.sum() + (alpha(8) + s.lambda) * S(0) == S(0))) return Status::out_of_range;
+    if (!(nan_if_not_finite.sum() + (alpha(8) + s.lambda + s.dof + s.prior_info) * S(0) == S(0)))
+      return Status::out_of_range;
+    // What restore() requires of a state (a filter's own blob always restores).
+    if (!(s.lambda > S(0) && s.dof > S(0) && s.prior_info >= S(0))) return Status::out_of_range;
     st_ = s;
     cur_ ^= 1;
     return Status::ok;

@@ -419,7 +419,7 @@ class ConsistentEstimator {
     if (!detail::all_finite(u)) return Status::out_of_range;
     // Far outside the frame: widen the scale first so that u⁴ cannot overflow.
     flush();
-    reframe(centre_, scale_ * u.cwiseAbs().maxCoeff());
+    if (!reframe(centre_, scale_ * u.cwiseAbs().maxCoeff())) return Status::out_of_range;
     accumulate((m - centre_) * inv_scale_);
     ++n_;
     if (++block_n_ == block_size) end_block();
@@ -530,13 +530,19 @@ class ConsistentEstimator {
     }
   }
 
-  /// Move the frame to (c, s), transforming the (flushed) sums exactly.
-  void reframe(const Vector3<S>& c, S s) {
+  /// Move the frame to (c, s), transforming the (flushed) sums exactly; false, and
+  /// nothing changed, when the transformed sums would overflow (frames far apart).
+  [[nodiscard]] bool reframe(const Vector3<S>& c, S s) {
     const S inv = S(1) / s;
-    transform_total(hi_, lo_, centre_, inv_scale_, c, inv);
+    Sums hi = hi_, lo = lo_;
+    transform_total(hi, lo, centre_, inv_scale_, c, inv);
+    if (!(std::isfinite(inv) && hi.allFinite() && lo.allFinite())) return false;
+    hi_ = hi;
+    lo_ = lo;
     centre_ = c;
     scale_ = s;
     inv_scale_ = inv;
+    return true;
   }
 
   /// At powers of two: move the frame to the samples' mean and RMS spread when it is off
@@ -550,7 +556,7 @@ class ConsistentEstimator {
     const S k = std::sqrt(v);
     if (!(k >= std::numeric_limits<S>::min())) return;
     if (mean.cwiseAbs().maxCoeff() <= S(0.125) * k && k >= S(0.8) && k <= S(1.25)) return;
-    reframe(centre_ + scale_ * mean, scale_ * k);
+    (void)reframe(centre_ + scale_ * mean, scale_ * k);  // else the old frame stays: still exact
   }
 
   Status check_options() const {

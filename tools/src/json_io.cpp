@@ -4,7 +4,9 @@
 #include "errors.hpp"
 
 #include <cmath>
+#include <cstdint>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 namespace magarray::tool {
@@ -28,6 +30,29 @@ double number_at(const Json& j, const std::string& path, const std::string& poin
   const double v = j.get<double>();
   if (!std::isfinite(v)) bad(path, pointer, "expected a finite number");
   return v;
+}
+
+/// An integer in [lo, hi]: not a float, not out of range (nlohmann's get<> would
+/// truncate or convert with undefined behaviour).
+std::int64_t integer_at(const Json& j, const std::string& path, const std::string& pointer,
+                        std::int64_t lo, std::int64_t hi) {
+  if (j.is_number_unsigned()) {
+    const auto v = j.get<std::uint64_t>();
+    if (v <= static_cast<std::uint64_t>(hi) && static_cast<std::int64_t>(v) >= lo)
+      return static_cast<std::int64_t>(v);
+  } else if (j.is_number_integer()) {
+    const auto v = j.get<std::int64_t>();
+    if (v >= lo && v <= hi) return v;
+  } else {
+    bad(path, pointer, "expected an integer, found " + quote(j.dump()));
+  }
+  bad(path, pointer,
+      "integer " + j.dump() + " out of range [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+}
+
+std::uint64_t count_at(const Json& j, const std::string& path, const std::string& pointer) {
+  return static_cast<std::uint64_t>(
+      integer_at(j, path, pointer, 0, std::numeric_limits<std::int64_t>::max()));
 }
 
 const Json& member(const Json& j, const char* key, const std::string& path) {
@@ -139,6 +164,11 @@ Json parse_json_file(const std::string& path) {
     throw InputError(path + ": empty file (expected JSON)");
   try {
     return Json::parse(text);
+  } catch (const nlohmann::json::out_of_range& e) {
+    // e.g. a number beyond double's range (406): nlohmann gives no position for it.
+    std::string what = e.what();
+    if (const auto p = what.find("] "); p != std::string::npos) what = what.substr(p + 2);
+    throw InputError(path + ": JSON value out of range (" + what + ")");
   } catch (const nlohmann::json::parse_error& e) {
     // e.byte is 1-based: the position where parsing stopped.
     std::size_t line = 1, col = 1;
@@ -219,9 +249,8 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
   if (!fmt.is_string() || fmt.get<std::string>() != calibration_format_name)
     bad(path, "/format", std::string("expected \"") + calibration_format_name + "\"");
   const Json& ver = member(j, "version", path);
-  if (!ver.is_number_integer()) bad(path, "/version", "expected an integer");
   CalibrationFile c;
-  c.version = ver.get<int>();
+  c.version = static_cast<int>(integer_at(ver, path, "/version", 0, std::numeric_limits<int>::max()));
   if (c.version != calibration_format_version)
     bad(path, "/version", "format version " + std::to_string(c.version) +
                               " is not supported (this program reads version " +
@@ -237,30 +266,32 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     c.noise_sigma = number_at(j["noise_sigma"], path, "/noise_sigma");
   if (j.contains("noise_sigma_source") && j["noise_sigma_source"].is_string())
     c.noise_sigma_source = j["noise_sigma_source"].get<std::string>();
-  if (j.contains("sensors")) {
-    if (!j["sensors"].is_number_integer() || j["sensors"].get<int>() < 1)
-      bad(path, "/sensors", "expected a positive integer");
-    c.sensors = j["sensors"].get<int>();
-  }
+  if (j.contains("sensors"))
+    c.sensors = static_cast<int>(integer_at(j["sensors"], path, "/sensors", 1, 1 << 20));
   if (j.contains("samples") && j["samples"].is_object()) {
     const Json& s = j["samples"];
-    if (s.contains("rows")) c.rows = s["rows"].get<std::uint64_t>();
-    if (s.contains("used")) c.used = s["used"].get<std::uint64_t>();
-    if (s.contains("rejected")) c.rejected = s["rejected"].get<std::uint64_t>();
+    if (s.contains("rows")) c.rows = count_at(s["rows"], path, "/samples/rows");
+    if (s.contains("used")) c.used = count_at(s["used"], path, "/samples/used");
+    if (s.contains("rejected")) c.rejected = count_at(s["rejected"], path, "/samples/rejected");
     if (s.contains("rejected_by_reason") && s["rejected_by_reason"].is_object())
-      for (auto& [k, v] : s["rejected_by_reason"].items()) c.rejected_by_reason[k] = v.get<std::uint64_t>();
+      for (auto& [k, v] : s["rejected_by_reason"].items())
+        c.rejected_by_reason[k] = count_at(v, path, "/samples/rejected_by_reason/" + k);
   }
   if (j.contains("quality") && j["quality"].is_object()) {
     const Json& q = j["quality"];
     Quality Q;
     if (q.contains("magnitude_rel_std")) Q.magnitude_rel_std = number_at(q["magnitude_rel_std"], path, "/quality/magnitude_rel_std");
     if (q.contains("direction_coverage")) Q.direction_coverage = number_at(q["direction_coverage"], path, "/quality/direction_coverage");
-    if (q.contains("direction_bins")) Q.direction_bins = q["direction_bins"].get<int>();
+    if (q.contains("direction_bins"))
+      Q.direction_bins = static_cast<int>(integer_at(q["direction_bins"], path, "/quality/direction_bins", 0, 1 << 20));
     if (q.contains("fit_condition")) Q.fit_condition = number_at(q["fit_condition"], path, "/quality/fit_condition");
     if (q.contains("field_gravity_cos_std")) {
       Q.field_gravity_cos_std = number_at(q["field_gravity_cos_std"], path, "/quality/field_gravity_cos_std");
+      if (!q.contains("field_gravity_cos_mean"))
+        bad(path, "/quality", "missing member \"field_gravity_cos_mean\" (given with field_gravity_cos_std)");
       Q.field_gravity_cos_mean = number_at(q["field_gravity_cos_mean"], path, "/quality/field_gravity_cos_mean");
-      if (q.contains("field_gravity_samples")) Q.field_gravity_samples = q["field_gravity_samples"].get<std::uint64_t>();
+      if (q.contains("field_gravity_samples"))
+        Q.field_gravity_samples = count_at(q["field_gravity_samples"], path, "/quality/field_gravity_samples");
     }
     c.quality = Q;
   }
@@ -271,7 +302,8 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
       const Json& e = j["per_sensor"][i];
       if (!e.is_object()) bad(path, at, "expected an object");
       SensorCalibration s;
-      s.index = e.contains("index") && e["index"].is_number_integer() ? e["index"].get<int>() : static_cast<int>(i);
+      s.index = e.contains("index") ? static_cast<int>(integer_at(e["index"], path, at + "/index", 0, 1 << 20))
+                                    : static_cast<int>(i);
       s.cal = calibration_at(e, path, at);
       c.per_sensor.push_back(s);
     }

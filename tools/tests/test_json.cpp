@@ -114,6 +114,18 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
             "c.json: /Cinv: does not match R (R must equal Cinvᵀ Cinv)");
   EXPECT_EQ(err([](Json& j) { j["field_norm"] = -1; }), "c.json: /field_norm: must be positive");
   EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }), "c.json: /per_sensor/1/b: expected 3 numbers");
+  // Integers are range-checked, never truncated or converted from huge floats.
+  EXPECT_EQ(err([](Json& j) { j["version"] = 4294967297LL; }),
+            "c.json: /version: integer 4294967297 out of range [0, 2147483647]");
+  EXPECT_EQ(err([](Json& j) { j["sensors"] = 4294967297LL; }),
+            "c.json: /sensors: integer 4294967297 out of range [1, 1048576]");
+  EXPECT_EQ(err([](Json& j) { j["samples"]["rows"] = 1e300; }),
+            "c.json: /samples/rows: expected an integer, found '1e+300'");
+  EXPECT_EQ(err([](Json& j) {
+              j["quality"]["field_gravity_cos_std"] = 0.1;
+              j["quality"].erase("field_gravity_cos_mean");
+            }),
+            "c.json: /quality: missing member \"field_gravity_cos_mean\" (given with field_gravity_cos_std)");
 }
 
 TEST(CalibrationJson, SyntaxErrorsGiveLineAndColumn) {
@@ -121,6 +133,10 @@ TEST(CalibrationJson, SyntaxErrorsGiveLineAndColumn) {
   write_text(dir / "s.json", "{\n  \"a\": 1,\n  \"b\": [1, 2,, 3]\n}\n");
   const std::string e = error_of([&] { (void)parse_json_file((dir / "s.json").string()); });
   EXPECT_TRUE(contains(e, (dir / "s.json").string() + ":3:14: JSON syntax error near")) << e;
+  // A number beyond double's range is an input error too (nlohmann: out_of_range 406).
+  write_text(dir / "o.json", "{\"noise_sigma\": 1e400}");
+  const std::string o = error_of([&] { (void)parse_json_file((dir / "o.json").string()); });
+  EXPECT_TRUE(contains(o, (dir / "o.json").string() + ": JSON value out of range")) << o;
   write_text(dir / "e.json", "  \n");
   EXPECT_EQ(error_of([&] { (void)parse_json_file((dir / "e.json").string()); }),
             (dir / "e.json").string() + ": empty file (expected JSON)");
