@@ -115,7 +115,16 @@ void update(Akf<S>& f, const Vector3<S>& m) {
   else if (!m.allFinite())
     MAGARRAY_FUZZ_CHECK(st == Status::non_finite_sample);
   else
-    MAGARRAY_FUZZ_CHECK(st == Status::ok || st == Status::out_of_range);
+    MAGARRAY_FUZZ_CHECK(st == Status::ok || st == Status::out_of_range || st == Status::outlier);
+  if (st == Status::outlier) {
+    // The gate counts the outlier (saved, for outlier_patience); the estimate is untouched.
+    const Matrix9<S> Pa = f.normalized_P(), Pb = before.normalized_P();
+    const Vector9<S> xa = f.normalized_x(), xb = before.normalized_x();
+    MAGARRAY_FUZZ_CHECK(std::memcmp(xa.data(), xb.data(), sizeof xa) == 0);
+    MAGARRAY_FUZZ_CHECK(std::memcmp(Pa.data(), Pb.data(), sizeof Pa) == 0);
+    MAGARRAY_FUZZ_CHECK(f.samples() == before.samples());
+    return;
+  }
   if (st != Status::ok) {
     MAGARRAY_FUZZ_CHECK(saved(f) == saved(before));
     return;
