@@ -115,8 +115,8 @@ class ByteReader {
 ///   for the scalar measurement are applied to U and D directly: the update only adds
 ///   positive terms to hPhᵀ + Λ and scales D by ratios in (0, 1], so P is symmetric
 ///   positive semi-definite by construction in float as in double, whatever P₀, with no
-///   difference of nearly equal numbers as in (24). About 2·36 + 9 multiply-adds and 17
-///   divisions per sample, no square root: the cost of the plain covariance form.
+///   difference of nearly equal numbers as in (24). About 9·9 + 2·8·9 multiply-adds and
+///   9 divisions per sample, no square root: the order of the plain covariance form.
 /// - An update writes into a spare factor and switches to it only when every number it
 ///   wrote is finite: a refused sample leaves the filter bit-for-bit as it was, without
 ///   copying the state.
