@@ -3,23 +3,7 @@
 //
 // Heap use is checked as in test_akf_heap: Eigen's runtime no-malloc check routed to a counter
 // (before Eigen is included) and a global operator new that counts while asked to.
-#define EIGEN_RUNTIME_NO_MALLOC
-
-#include <atomic>
-#include <cstddef>
-#include <cstdlib>
-#include <new>
-
-namespace heap_test {
-std::atomic<long> eigen_assert_failures{0};
-std::atomic<long> allocations{0};
-std::atomic<bool> counting{false};
-}  // namespace heap_test
-
-#define eigen_assert(x)                                                  \
-  do {                                                                   \
-    if (!static_cast<bool>(x)) ++heap_test::eigen_assert_failures;       \
-  } while (false)
+#include "heap_counter.hpp"  // first: before Eigen
 
 #include <magarray/magarray.hpp>  // umbrella only: it must provide array_health.hpp
 #include <magarray/sim/dataset.hpp>
@@ -34,47 +18,6 @@ std::atomic<bool> counting{false};
 #include <cstdlib>
 #include <string>
 #include <vector>
-
-// --- Global allocation functions that count while heap_test::counting is set ---------
-namespace {
-void* counted_alloc(std::size_t n, std::size_t align) {
-  if (heap_test::counting.load()) ++heap_test::allocations;
-  if (n == 0) n = 1;
-  if (align <= alignof(std::max_align_t)) return std::malloc(n);
-  return std::aligned_alloc(align, (n + align - 1) / align * align);
-}
-}  // namespace
-
-// The replacements pair malloc with free by construction; GCC cannot see that.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-#endif
-void* operator new(std::size_t n) {
-  if (void* p = counted_alloc(n, 0)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n) {
-  if (void* p = counted_alloc(n, 0)) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t n, std::align_val_t a) {
-  if (void* p = counted_alloc(n, static_cast<std::size_t>(a))) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n, std::align_val_t a) {
-  if (void* p = counted_alloc(n, static_cast<std::size_t>(a))) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n, 0); }
-void* operator new[](std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n, 0); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 
 namespace magarray {
 namespace {
