@@ -15,15 +15,19 @@ template <class S> using RowVector9 = Eigen::Matrix<S, 1, 9>;
 
 namespace detail {
 
-template <class S>
-inline constexpr bool is_supported_scalar_v =
-    std::is_same_v<S, float> || std::is_same_v<S, double> ||
-    std::is_same_v<S, long double>;
-
 template <class Derived>
 bool all_finite(const Eigen::MatrixBase<Derived>& m) {
   // allFinite() is (x - x == 0) per entry: no allocation, NaN/Inf both caught.
   return m.allFinite();
+}
+
+/// (M + Mᵀ)/2 of a square fixed-size matrix, evaluated: the one home of the
+/// symmetrization that every covariance and shape matrix gets after rounding.
+template <class Derived>
+Eigen::Matrix<typename Derived::Scalar, Derived::RowsAtCompileTime, Derived::ColsAtCompileTime>
+symmetrized(const Eigen::MatrixBase<Derived>& m) {
+  using Scalar = typename Derived::Scalar;
+  return Scalar(0.5) * (m + m.transpose());
 }
 
 }  // namespace detail
