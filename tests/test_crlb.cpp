@@ -9,6 +9,7 @@
 
 #include <cmath>
 #include <functional>
+#include <limits>
 #include <vector>
 
 namespace magarray {
@@ -325,6 +326,36 @@ TYPED_TEST(CrlbTest, JointArrayReducesToSingleAndUnified) {
   ASSERT_TRUE(jn && un);
   EXPECT_LE(static_cast<double>((jn->unified.covariance - un->covariance).norm()),
             CrlbTol<S>::joint * static_cast<double>(un->covariance.norm()));
+}
+
+// C = G Q: the gauge fix of the bounds and of the joint ML solve.
+TYPED_TEST(CrlbTest, GaugeFixSplitsCIntoSymmetricAndOrthogonal) {
+  using S = TypeParam;
+  sim::NormalSampler rng(21);
+  const double tol = test::Tol<S>::rel;
+  for (int trial = 0; trial < 20; ++trial) {
+    const Matrix3<S> C = (test::random_rotation(rng) * test::random_spd(rng, 10.0)).cast<S>();
+    const auto fix = detail::symmetric_gauge_fix(C);
+    ASSERT_TRUE(fix.has_value());
+    EXPECT_EQ(fix->G, fix->G.transpose());
+    EXPECT_LE(test::rel_err(Matrix3<S>(fix->G * fix->G), Matrix3<S>(C * C.transpose())), tol);
+    EXPECT_LE(test::rel_err(Matrix3<S>(fix->G_inv * fix->G), Matrix3<S>::Identity()), tol);
+    EXPECT_LE(test::rel_err(Matrix3<S>(fix->Q * fix->Q.transpose()), Matrix3<S>::Identity()), tol);
+    EXPECT_LE(test::rel_err(Matrix3<S>(fix->G * fix->Q), C), tol);
+    // Moving to the gauge: C Qᵀ = G.
+    EXPECT_LE(test::rel_err(Matrix3<S>(C * fix->Q.transpose()), fix->G), tol);
+  }
+  // A symmetric positive definite C is its own gauge.
+  const Matrix3<S> G = test::random_spd(rng, 5.0).cast<S>();
+  const auto same = detail::symmetric_gauge_fix(G);
+  ASSERT_TRUE(same.has_value());
+  EXPECT_LE(test::rel_err(same->Q, Matrix3<S>::Identity()), tol);
+  Matrix3<S> singular = G;
+  singular.col(2) = singular.col(0) + singular.col(1);
+  EXPECT_FALSE(detail::symmetric_gauge_fix(singular));
+  Matrix3<S> nan = G;
+  nan(1, 2) = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_FALSE(detail::symmetric_gauge_fix(nan));
 }
 
 TYPED_TEST(CrlbTest, JointArrayRefusesBadInput) {

@@ -1,4 +1,4 @@
-// R -> C̄⁻¹: the symmetric square root of the ellipsoid matrix (paper eqs. 28-29).
+// R -> C̄⁻¹: the symmetric square root of the ellipsoid matrix (paper eqs. 28-29); gauge C = G Q.
 #pragma once
 
 #include <magarray/types.hpp>
@@ -31,7 +31,7 @@ std::optional<Eigen::SelfAdjointEigenSolver<Matrix3<S>>> spd_eigen(const Matrix3
       S(1000) * std::numeric_limits<S>::epsilon() * scale)
     return std::nullopt;
   // The iterative solver (not computeDirect) keeps full accuracy in float.
-  Eigen::SelfAdjointEigenSolver<Matrix3<S>> es(S(0.5) * (R + R.transpose()));
+  Eigen::SelfAdjointEigenSolver<Matrix3<S>> es(detail::symmetrized(R));
   if (es.info() != Eigen::Success) return std::nullopt;
   const Vector3<S> q = es.eigenvalues();  // ascending
   if (!(q(0) > min_eigenvalue_ratio<S>() * q(2))) return std::nullopt;
@@ -46,8 +46,8 @@ std::optional<Matrix3<S>> symmetric_root(const Matrix3<S>& R) {
   const auto es = spd_eigen(R);
   if (!es) return std::nullopt;
   const Matrix3<S>& U = es->eigenvectors();
-  Matrix3<S> root = U * es->eigenvalues().cwiseSqrt().asDiagonal() * U.transpose();
-  return Matrix3<S>(S(0.5) * (root + root.transpose()));
+  const Matrix3<S> root = U * es->eigenvalues().cwiseSqrt().asDiagonal() * U.transpose();
+  return detail::symmetrized(root);
 }
 
 /// Inverse of the symmetric root, C̄ = U Q^{-1/2} Uᵀ, so that (C̄ C̄ᵀ)⁻¹ = R.
@@ -56,8 +56,9 @@ std::optional<Matrix3<S>> symmetric_root_inverse(const Matrix3<S>& R) {
   const auto es = spd_eigen(R);
   if (!es) return std::nullopt;
   const Matrix3<S>& U = es->eigenvectors();
-  Matrix3<S> c = U * es->eigenvalues().cwiseSqrt().cwiseInverse().asDiagonal() * U.transpose();
-  return Matrix3<S>(S(0.5) * (c + c.transpose()));
+  const Matrix3<S> c =
+      U * es->eigenvalues().cwiseSqrt().cwiseInverse().asDiagonal() * U.transpose();
+  return detail::symmetrized(c);
 }
 
 /// Closest rotation to M (the orthogonal polar factor), via SVD: M = U Σ Vᵀ,
@@ -69,5 +70,38 @@ Matrix3<S> polar_rotation(const Matrix3<S>& M) {
   D(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < S(0) ? S(-1) : S(1);
   return svd.matrixU() * D * svd.matrixV().transpose();
 }
+
+namespace detail {
+
+/// Symmetric gauge of a full C: G = (C Cᵀ)^½ (C = G Q, Q orthogonal). Empty if C is singular.
+template <class S>
+std::optional<Matrix3<S>> symmetric_gauge(const Matrix3<S>& C) {
+  if (!all_finite(C)) return std::nullopt;
+  return symmetric_root(Matrix3<S>(C * C.transpose()));
+}
+
+/// A full C split as C = G Q: its symmetric gauge G = (C Cᵀ)^½ and the orthogonal
+/// Q = G⁻¹ C. Moving to the gauge, C → C Qᵀ = G and u → Q u, fixes the rotation that
+/// the data cannot see (DESIGN.md §4.4), as crlb, joint_crlb and the ML solvers do.
+template <class S>
+struct GaugeFix {
+  Matrix3<S> G;      ///< (C Cᵀ)^½, symmetric positive definite
+  Matrix3<S> G_inv;  ///< G⁻¹
+  Matrix3<S> Q;      ///< G⁻¹ C, orthogonal
+};
+
+/// The gauge fix C = G Q of a full C. Empty if C is singular or not finite.
+template <class S>
+std::optional<GaugeFix<S>> symmetric_gauge_fix(const Matrix3<S>& C) {
+  const auto G = symmetric_gauge(C);
+  if (!G) return std::nullopt;
+  GaugeFix<S> f;
+  f.G = *G;
+  f.G_inv = G->inverse();  // 3x3 SPD with a checked eigenvalue ratio
+  f.Q = f.G_inv * C;
+  return f;
+}
+
+}  // namespace detail
 
 }  // namespace magarray
