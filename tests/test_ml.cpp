@@ -2,6 +2,7 @@
 // and joint array (common frame, gauge, reweighting, refusals).
 #include <magarray/ceres/ml.hpp>
 #include <magarray/ceres/ml_array.hpp>
+#include <magarray/consistent.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/sim/dataset.hpp>
@@ -293,6 +294,27 @@ TEST(ML, StartFitsAreCloseOnWellExcitedData) {
   EXPECT_FALSE(ml_start(m, -1.0, MLStart::sphere_fit));
 }
 
+TEST(ML, EllipsoidStartIsTheLibraryLeastSquaresFit) {
+  const auto d = sphere_data(500, 14);
+  const auto m = d.sensor(0);
+  const auto start = ml_start(m, kF, MLStart::ellipsoid_fit);
+  ConsistentEstimator<double> ls(ConsistentEstimator<double>::Options::least_squares(kF));
+  for (const auto& v : m) ASSERT_EQ(ls.add(v), Status::ok);
+  const auto fit = ls.calibration();
+  ASSERT_TRUE(start && fit);
+  EXPECT_EQ(start->R, fit->R);
+  EXPECT_EQ(start->b, fit->b);
+  // Samples on a flat ring determine no ellipsoid: the start falls back to the sphere fit.
+  std::vector<Eigen::Vector3d> ring;
+  for (int k = 0; k < 60; ++k)
+    ring.emplace_back(300 + kF * std::cos(0.1 * k), -200 + kF * std::sin(0.1 * k), 150);
+  const auto flat = ml_start(ring, kF, MLStart::ellipsoid_fit);
+  const auto sphere = ml_start(ring, kF, MLStart::sphere_fit);
+  ASSERT_TRUE(flat && sphere);
+  EXPECT_EQ(flat->R, sphere->R);
+  EXPECT_EQ(flat->b, sphere->b);
+}
+
 // --- Joint array solver --------------------------------------------------------
 
 constexpr int kN = 4;
@@ -434,6 +456,27 @@ TEST(MLArray, OneSensorIsTheSingleSensorSolve) {
   EXPECT_LT((r.sensors[0].b - s.calibration->b).norm(), 1e-7);
   EXPECT_NEAR(r.noise_std[0], s.noise_std, 1e-9);
   EXPECT_LT((r.covariance->unified.covariance - s.covariance->covariance).norm(), 1e-6 * s.covariance->covariance.norm());
+}
+
+// Ceres orders the parameter blocks of a group by address; the solve keeps them in sensor
+// order whatever the heap looks like, so a repeated solve gives the same bits.
+TEST(MLArray, RepeatedSolveIsBitIdentical) {
+  const ArrayData d = make_data(200, 5, {1.0, 1.5, 0.7, 1.2});
+  const MLArrayResult a = ml_calibrate_array(d.readings, array_options(d));
+  ASSERT_TRUE(a.ok());
+  std::vector<std::vector<double>> clutter;  // blocks of θ's sizes, freed in varying orders
+  for (int pass = 0; pass < 8; ++pass) {
+    for (int k = 0; k < 16; ++k) clutter.emplace_back(k % 4 ? 12 : 9, 1.0);
+    for (std::size_t k = 0; k < clutter.size(); ++k)
+      if ((k * 7 + static_cast<std::size_t>(pass)) % 3 == 0) clutter[k] = {};
+    const MLArrayResult b = ml_calibrate_array(d.readings, array_options(d));
+    ASSERT_TRUE(b.ok());
+    for (std::size_t i = 0; i < static_cast<std::size_t>(kN); ++i) {
+      EXPECT_EQ(a.sensors[i].R, b.sensors[i].R) << "pass " << pass << ", sensor " << i;
+      EXPECT_EQ(a.sensors[i].b, b.sensors[i].b) << "pass " << pass << ", sensor " << i;
+    }
+    EXPECT_EQ(a.report.final_cost, b.report.final_cost) << "pass " << pass;
+  }
 }
 
 TEST(MLArray, RefusesBadInputBeforeSolving) {

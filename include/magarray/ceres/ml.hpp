@@ -1,6 +1,7 @@
 // Maximum-likelihood calibration of one magnetometer with Ceres (Wu & Shi 2015; DESIGN.md §4.3).
 #pragma once
 
+#include <magarray/consistent.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/factorization.hpp>
@@ -31,7 +32,8 @@ namespace magarray {
 /// How the ML solve starts when no starting Calibration is given.
 enum class MLStart : std::uint8_t {
   /// Plain least-squares fit of the linear ellipsoid model y = h x (eq. 16) on centred,
-  /// scaled data; falls back to sphere_fit when the fit is no ellipsoid. The default.
+  /// scaled data (ConsistentEstimator with σ² = 0); falls back to sphere_fit when the fit
+  /// is no ellipsoid. The default.
   ellipsoid_fit,
   /// Least-squares sphere |m̃ − b|² = r²: b its centre, C = (r/F) I.
   sphere_fit,
@@ -195,6 +197,62 @@ inline Eigen::Vector3d start_direction(const Eigen::Matrix3d& Cinv, const Eigen:
   return n > 0.0 && std::isfinite(n) ? Eigen::Vector3d(v / n) : Eigen::Vector3d::UnitX();
 }
 
+/// A Ceres problem over parameter blocks θ and one unit direction per sample, kept on the
+/// sphere by ceres::SphereManifold<3> and eliminated first by the Schur solver, like the
+/// points of bundle adjustment. Shared by the single-sensor and the joint array solvers.
+/// Not copyable: Ceres keeps pointers to the blocks, which the caller owns.
+class DirectionProblem {
+ public:
+  DirectionProblem()
+      : problem_(problem_options()), ordering_(std::make_shared<ceres::ParameterBlockOrdering>()) {}
+  DirectionProblem(const DirectionProblem&) = delete;
+  DirectionProblem& operator=(const DirectionProblem&) = delete;
+
+  /// One sample's residual `cost` (the problem takes ownership) over θ and direction u.
+  void add_residual(ceres::CostFunction* cost, double* theta, double* u) {
+    problem_.AddResidualBlock(cost, nullptr, theta, u);
+  }
+  /// Puts direction u (3 doubles, already in a residual) on the sphere.
+  void add_direction(double* u) {
+    problem_.SetManifold(u, &sphere_);
+    ordering_->AddElementToGroup(u, 0);  // eliminated first (Schur)
+  }
+  /// Keeps θ (already in a residual) in the reduced system.
+  void add_parameters(double* theta) { ordering_->AddElementToGroup(theta, 1); }
+  /// Levenberg-Marquardt from the current values of the blocks, which it overwrites.
+  ceres::Solver::Summary solve(const MLSolverOptions& o) {
+    ceres::Solver::Options so = ceres_options(o);
+    so.linear_solver_ordering = ordering_;
+    ceres::Solver::Summary summary;
+    ceres::Solve(so, &problem_, &summary);
+    return summary;
+  }
+
+ private:
+  static ceres::Problem::Options problem_options() {
+    ceres::Problem::Options po;
+    po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+    return po;
+  }
+
+  ceres::SphereManifold<3> sphere_;  // declared first: outlives problem_, which does not own it
+  ceres::Problem problem_;
+  std::shared_ptr<ceres::ParameterBlockOrdering> ordering_;
+};
+
+/// The ellipsoid_fit start: plain least squares of eq. (16), i.e. the ConsistentEstimator
+/// with σ² = 0, which fits in its own centred, scaled frame. No excitation threshold: the
+/// start is tried on any data (the caller falls back to the sphere fit).
+inline std::optional<Calibration<double>> least_squares_start(
+    const std::vector<Eigen::Vector3d>& samples, double field_norm) {
+  auto options = ConsistentEstimator<double>::Options::least_squares(field_norm);
+  options.excitation.min_least_spread = 0.0;
+  ConsistentEstimator<double> fit(options);
+  for (const auto& m : samples)
+    if (fit.add(m) != Status::ok) return std::nullopt;
+  return fit.calibration();
+}
+
 }  // namespace detail
 
 /// A built-in starting calibration for field norm F (see MLStart). Empty when the data
@@ -213,31 +271,14 @@ inline std::optional<Calibration<double>> ml_start(const std::vector<Eigen::Vect
   for (const auto& m : samples) rho2 += (m - c).squaredNorm();
   const double rho = std::sqrt(rho2 / static_cast<double>(M));
   if (!(rho > 0.0)) return std::nullopt;
-  // Centred, scaled data z = (m̃ − c)/ρ keep the fits well conditioned (ellipsoid.hpp).
+  if (how == MLStart::ellipsoid_fit) {
+    if (auto cal = detail::least_squares_start(samples, field_norm)) return cal;
+    how = MLStart::sphere_fit;
+  }
+  // Centred, scaled data z = (m̃ − c)/ρ keep the fit well conditioned (ellipsoid.hpp).
   const auto z = [&](Eigen::Index k) -> Eigen::Vector3d {
     return (samples[static_cast<std::size_t>(k)] - c) / rho;
   };
-  if (how == MLStart::ellipsoid_fit) {
-    // Normal equations: fixed size, and well conditioned on the centred, scaled data.
-    Matrix9<double> HtH = Matrix9<double>::Zero();
-    Vector9<double> Hty = Vector9<double>::Zero();
-    for (Eigen::Index k = 0; k < M; ++k) {
-      const Eigen::Vector3d zk = z(k);
-      const RowVector9<double> h = regressor(zk);
-      HtH.selfadjointView<Eigen::Lower>().rankUpdate(h.transpose());
-      Hty += target(zk) * h.transpose();
-    }
-    const Eigen::LDLT<Matrix9<double>> ldlt(HtH.selfadjointView<Eigen::Lower>());
-    const Vector9<double> x = ldlt.solve(Hty);
-    if (const auto e = ldlt.info() == Eigen::Success ? ellipsoid_from_parameters(x, 1.0)
-                                                     : std::optional<Ellipsoid<double>>()) {
-      // (z − b_z)ᵀ R_z (z − b_z) = 1 with z = (m̃ − c)/ρ  ⇔  (m̃ − b)ᵀ R (m̃ − b) = F².
-      const Eigen::Matrix3d R = (field_norm * field_norm / (rho * rho)) * e->R;
-      const Eigen::Vector3d b = c + rho * e->b;
-      if (auto cal = Calibration<double>::from_ellipsoid(R, b, field_norm)) return cal;
-    }
-    how = MLStart::sphere_fit;
-  }
   if (how == MLStart::sphere_fit) {
     // |z|² = 2 zᵀ c_z + d, r_z² = d + |c_z|².
     Eigen::Matrix4d AtA = Eigen::Matrix4d::Zero();
@@ -320,37 +361,29 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
   }
 
   const double weight = 1.0;
-  ceres::SphereManifold<3> sphere;  // outlives the problem, which does not own it
-  ceres::Problem::Options po;
-  po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  ceres::Problem problem(po);
-  auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
+  detail::DirectionProblem problem;
   for (int k = 0; k < M; ++k) {
     double* uk = &u[3 * static_cast<std::size_t>(k)];
-    problem.AddResidualBlock(
-        new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, &weight), nullptr,
-        theta, uk);
-    problem.SetManifold(uk, &sphere);
-    ordering->AddElementToGroup(uk, 0);  // eliminated first (Schur)
+    problem.add_residual(
+        new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, &weight), theta, uk);
+    problem.add_direction(uk);
   }
-  ordering->AddElementToGroup(theta, 1);
-  ceres::Solver::Options so = detail::ceres_options(options.solver);
-  so.linear_solver_ordering = ordering;
-  ceres::Solver::Summary summary;
-  ceres::Solve(so, &problem, &summary);
+  problem.add_parameters(theta);
+  const ceres::Solver::Summary summary = problem.solve(options.solver);
   res.report = detail::report_from(summary);
   if (summary.termination_type != ceres::CONVERGENCE) return fail(Status::not_converged);
 
   const Eigen::Matrix3d G = detail::symmetric_from_theta(theta);
   const Eigen::Vector3d b = F * Eigen::Vector3d(theta[6], theta[7], theta[8]);
   if (!detail::all_finite(G) || !detail::all_finite(b)) return fail(Status::not_converged);
-  const auto gauge = detail::symmetric_gauge(G);  // (G Gᵀ)^½: equals G unless G is indefinite
+  // G = G₊ Q with G₊ = (G Gᵀ)^½: G₊ equals G unless G is indefinite.
+  const auto gauge = detail::symmetric_gauge_fix(G);
   if (!gauge) return fail(Status::not_positive_definite);
   const Eigen::Matrix3d R = (G * G.transpose()).llt().solve(Eigen::Matrix3d::Identity());
   auto cal = Calibration<double>::from_ellipsoid(R, b, F);
   if (!cal) return fail(Status::not_positive_definite);
-  // Directions in the frame of the calibrated output: Cinv (C u) = (G₊⁻¹ G) u.
-  const Eigen::Matrix3d to_output = gauge->inverse() * G;
+  // Directions in the frame of the calibrated output: Cinv (C u) = (G₊⁻¹ G) u = Q u.
+  const Eigen::Matrix3d& to_output = gauge->Q;
   res.directions.resize(static_cast<std::size_t>(M));
   for (int k = 0; k < M; ++k)
     res.directions[static_cast<std::size_t>(k)] =
@@ -360,12 +393,12 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
                                     : std::sqrt(2.0 * summary.final_cost / static_cast<double>(M - 9));
   if (options.compute_covariance) {
     // crlb() needs σ > 0: compute for σ = 1, scale by σ² (zero for noise-free data).
-    auto cov = crlb(*gauge, F, 1.0, res.directions);
+    auto cov = crlb(gauge->G, F, 1.0, res.directions);
     if (!cov) return fail(Status::weak_excitation);
     cov->covariance *= res.noise_std * res.noise_std;
     res.covariance = cov;
   }
-  res.C = *gauge;
+  res.C = gauge->G;
   res.calibration = cal;
   res.status = Status::ok;
   return res;
