@@ -66,7 +66,11 @@ endif()
 if(MAGARRAY_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
-  add_subdirectory(firmware)  # host side of the Cortex-M4F firmware test
+  # Host side of the Cortex-M4F firmware test; the sanitizer pass never runs that test
+  # (label firmware), so it does not build its host tools either.
+  if(NOT MAGARRAY_SANITIZE)
+    add_subdirectory(firmware)
+  endif()
 endif()
 if(MAGARRAY_BUILD_EXAMPLES)
   add_subdirectory(examples)

@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # Builds the Cortex-M4F firmware, checks it links heap-free, runs it under QEMU
 # (netduinoplus2, an STM32F405) and compares its calibration with the host's.
-# Exit 77 (ctest: skipped) only when the cross tools are absent.
+# Exit 77 (ctest: skipped) only when the cross tools are absent, and never under CI=true:
+# there a missing tool fails the test.
 set -euo pipefail
 src="$1" work="$2" host_ref="$3" compare="$4" samples_dir="$5" magarray_inc="$6" eigen_inc="$7"
 
 for tool in arm-none-eabi-g++ arm-none-eabi-nm arm-none-eabi-size qemu-system-arm; do
   if ! command -v "$tool" >/dev/null 2>&1; then
-    echo "SKIPPED: $tool not found (install gcc-arm-none-eabi, libnewlib-arm-none-eabi, qemu-system-arm; scripts/deps does)"
+    echo "$tool not found (install gcc-arm-none-eabi, libnewlib-arm-none-eabi, libstdc++-arm-none-eabi-newlib, qemu-system-arm; scripts/deps does)"
+    if [ "${CI:-}" = "true" ]; then echo "FAILED: CI=true, and a test is never skipped there"; exit 1; fi
+    echo "SKIPPED"
     exit 77
   fi
 done

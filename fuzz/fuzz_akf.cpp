@@ -101,7 +101,7 @@ void check_filter(const Akf<S>& f) {
     return;
   }
   if (!cal) return;
-  MAGARRAY_FUZZ_CHECK(f.samples() >= f.options().min_samples);
+  MAGARRAY_FUZZ_CHECK(f.count() >= f.options().min_samples);
   fuzz::check_calibration(*cal, f.options().field_norm);
 }
 
@@ -122,19 +122,19 @@ void update(Akf<S>& f, const Vector3<S>& m) {
     const Vector9<S> xa = f.normalized_x(), xb = before.normalized_x();
     MAGARRAY_FUZZ_CHECK(std::memcmp(xa.data(), xb.data(), sizeof xa) == 0);
     MAGARRAY_FUZZ_CHECK(std::memcmp(Pa.data(), Pb.data(), sizeof Pa) == 0);
-    MAGARRAY_FUZZ_CHECK(f.samples() == before.samples());
+    MAGARRAY_FUZZ_CHECK(f.count() == before.count());
     return;
   }
   if (st != Status::ok) {
     MAGARRAY_FUZZ_CHECK(saved(f) == saved(before));
     return;
   }
-  MAGARRAY_FUZZ_CHECK(f.samples() == before.samples() + 1);
+  MAGARRAY_FUZZ_CHECK(f.count() == before.count() + 1);
   MAGARRAY_FUZZ_CHECK(f.normalized_x().allFinite());
   MAGARRAY_FUZZ_CHECK(std::isfinite(f.normalized_lambda()) && f.normalized_lambda() > S(0));
   // The calibration (a few 3x3 eigen-decompositions) at counts 1, 2, 4, 8, ... and at
   // every control op and the end: checking after every sample would slow fuzzing tenfold.
-  const std::uint64_t k = f.samples();
+  const std::uint64_t k = f.count();
   if ((k & (k - 1)) == 0) check_filter(f);
 }
 
@@ -171,7 +171,7 @@ void run(const std::uint8_t* data, std::size_t size) {
   const typename Akf<S>::Options opt = decode_options<S>(in);
   fuzz::SampleDecoder<S> samples(in.u8());
   Akf<S> f(opt);
-  MAGARRAY_FUZZ_CHECK(f.options_status() == Akf<S>::validate(opt));
+  MAGARRAY_FUZZ_CHECK(f.options_status() == opt.validate());
   // A copy restored at the last checkpoint, fed the same samples: it must stay identical.
   std::optional<Akf<S>> shadow;
   constexpr std::size_t N = Akf<S>::state_bytes;
@@ -183,7 +183,7 @@ void run(const std::uint8_t* data, std::size_t size) {
       update(f, m);
       if (shadow) {
         (void)shadow->update(m);
-        MAGARRAY_FUZZ_CHECK(shadow->samples() == f.samples());
+        MAGARRAY_FUZZ_CHECK(shadow->samples() == f.count());
       }
       continue;
     }
@@ -255,7 +255,7 @@ void run(const std::uint8_t* data, std::size_t size) {
         const std::uint8_t what = in.u8();
         if (what % 4u == 0) {
           f.reset();
-          MAGARRAY_FUZZ_CHECK(f.samples() == 0 && !f.calibration());
+          MAGARRAY_FUZZ_CHECK(f.count() == 0 && !f.calibration());
           if (shadow) shadow->reset();
         } else {
           const bool have = f.calibration().has_value();
@@ -273,7 +273,7 @@ void run(const std::uint8_t* data, std::size_t size) {
   if (shadow) MAGARRAY_FUZZ_CHECK(saved(*shadow) == saved(f));
   if (fuzz::verbose())
     std::fprintf(stderr, "akf<%s>: options %s, %llu samples, calibration %s\n", sizeof(S) == 4 ? "float" : "double",
-                 to_string(f.options_status()), static_cast<unsigned long long>(f.samples()),
+                 to_string(f.options_status()), static_cast<unsigned long long>(f.count()),
                  f.calibration() ? "yes" : "no");
   // save() into too small a buffer is refused and writes nothing.
   std::array<std::uint8_t, N> small;

@@ -38,7 +38,7 @@ template <class S, class T>
 void check_solve(const ConsistentEstimator<S, T>& e) {
   using E = ConsistentEstimator<S, T>;
   const auto& o = e.options();
-  typename E::Solution sol;
+  typename E::Summary sol;
   const Status st = e.solve(sol);
   const bool sigma_valid = !o.noise_variance || (std::isfinite(*o.noise_variance) && *o.noise_variance >= S(0));
   const std::uint64_t need = std::max<std::uint64_t>(o.min_samples, E::minimum_samples);
@@ -135,7 +135,7 @@ void run(const std::uint8_t* data, std::size_t size) {
   }
   check_solve(a);
   if (fuzz::verbose()) {
-    typename E::Solution sol;
+    typename E::Summary sol;
     const Status st = a.solve(sol);
     std::fprintf(stderr, "consistent<%s, %s>: %llu samples, solve: %s, sigma^2 %g\n",
                  sizeof(S) == 4 ? "float" : "double", sizeof(T) == 4 ? "float" : "double",

@@ -63,10 +63,10 @@ typename AdaptiveKalmanFilter<S>::Options akf_options(double F) {
 }
 
 /// Feeds every sample; the first refusal, or ok.
-template <class S>
-Status feed(AdaptiveKalmanFilter<S>& f, const std::vector<Vector3<S>>& samples) {
+template <class Estimator, class S>
+Status feed(Estimator& f, const std::vector<Vector3<S>>& samples) {
   for (const auto& m : samples) {
-    const Status s = f.update(m);
+    const Status s = f.add(m);
     if (s != Status::ok) return s;
   }
   return Status::ok;
@@ -97,10 +97,10 @@ inline double median(std::vector<double> v) {
   return n == 0 ? 0.0 : 0.5 * (v[(n - 1) / 2] + v[n / 2]);
 }
 
-/// The filter's whole state as bytes, to compare states bit for bit.
-template <class S>
-std::vector<std::uint8_t> state_blob(const AdaptiveKalmanFilter<S>& f) {
-  std::vector<std::uint8_t> blob(AdaptiveKalmanFilter<S>::state_bytes);
+/// An estimator's whole state as bytes (its save()), to compare states bit for bit.
+template <class Estimator>
+std::vector<std::uint8_t> state_blob(const Estimator& f) {
+  std::vector<std::uint8_t> blob(Estimator::state_bytes);
   EXPECT_EQ(f.save(blob.data(), blob.size()), Status::ok);
   return blob;
 }

@@ -75,3 +75,26 @@ void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
 void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
 void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+
+// --- The window the tests watch: Eigen is included only now, after its check is routed ---
+#include <Eigen/Core>
+
+namespace heap_test {
+/// Counts heap use between construction and stop(): operator new calls and Eigen mallocs.
+class NoHeapWindow {
+ public:
+  NoHeapWindow() {
+    heap_test::allocations = 0;
+    heap_test::eigen_assert_failures = 0;
+    Eigen::internal::set_is_malloc_allowed(false);
+    heap_test::counting = true;
+  }
+  ~NoHeapWindow() { stop(); }
+  void stop() {
+    heap_test::counting = false;
+    Eigen::internal::set_is_malloc_allowed(true);
+  }
+  long allocations() const { return heap_test::allocations.load(); }
+  long eigen_mallocs() const { return heap_test::eigen_assert_failures.load(); }
+};
+}  // namespace heap_test

@@ -31,7 +31,7 @@ TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
     Filter<S> f(o);
     EXPECT_EQ(f.options_status(), Status::invalid_field_norm);
     EXPECT_EQ(f.update(m), Status::invalid_field_norm);
-    EXPECT_EQ(f.samples(), 0u);
+    EXPECT_EQ(f.count(), 0u);
     EXPECT_FALSE(f.calibration().has_value());
   }
   auto bad = [&](auto change) {
@@ -39,7 +39,7 @@ TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
     change(o);
     Filter<S> f(o);
     EXPECT_EQ(f.update(m), Status::invalid_argument);
-    EXPECT_EQ(f.samples(), 0u);
+    EXPECT_EQ(f.count(), 0u);
   };
   bad([](auto& o) { o.scale = S(-1); });
   bad([](auto& o) { o.initial_variance = S(0); });
@@ -51,7 +51,7 @@ TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
   bad([](auto& o) { o.min_samples = 0; });
   bad([](auto& o) { o.centre = Vector3<S>(S(0), std::numeric_limits<S>::infinity(), S(0)); });
   bad([](auto& o) { o.lambda_recursion = static_cast<LambdaRecursion>(7); });
-  EXPECT_EQ(Filter<S>::validate(test::akf_options<S>(491.682)), Status::ok);
+  EXPECT_EQ(test::akf_options<S>(491.682).validate(), Status::ok);
 }
 
 TYPED_TEST(AkfTest, RejectedSampleLeavesStateBitIdentical) {
@@ -73,7 +73,7 @@ TYPED_TEST(AkfTest, RejectedSampleLeavesStateBitIdentical) {
     EXPECT_EQ(test::state_blob(f), before);
     for (std::size_t k = 0; k < 150; ++k) ASSERT_EQ(f.update(run.samples[k]), Status::ok);
   }
-  EXPECT_EQ(f.samples(), 300u);
+  EXPECT_EQ(f.count(), 300u);
 }
 
 TYPED_TEST(AkfTest, CalibrationEmptyUntilMinSamples) {
@@ -338,7 +338,7 @@ TYPED_TEST(AkfTest, ResetReturnsToTheInitialState) {
   EXPECT_NE(test::state_blob(f), fresh);
   f.reset();
   EXPECT_EQ(test::state_blob(f), fresh);
-  EXPECT_EQ(f.samples(), 0u);
+  EXPECT_EQ(f.count(), 0u);
   EXPECT_FALSE(f.calibration().has_value());
   // And it runs the same again.
   Filter<S> g(test::akf_options<S>(run.F));
@@ -372,7 +372,7 @@ TYPED_TEST(AkfTest, SaveRestoreResumesBitIdentically) {
   }
   EXPECT_EQ(std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)), 0);
   EXPECT_EQ(test::state_blob(b), test::state_blob(a));
-  EXPECT_EQ(b.samples(), 3000u);
+  EXPECT_EQ(b.count(), 3000u);
 }
 
 TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {

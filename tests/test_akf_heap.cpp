@@ -20,27 +20,9 @@ namespace {
 using test::Scalars;
 using test::Source;
 
-/// Counts heap use between construction and stop(): operator new calls and Eigen mallocs.
-class NoHeapWindow {
- public:
-  NoHeapWindow() {
-    heap_test::allocations = 0;
-    heap_test::eigen_assert_failures = 0;
-    Eigen::internal::set_is_malloc_allowed(false);
-    heap_test::counting = true;
-  }
-  ~NoHeapWindow() { stop(); }
-  void stop() {
-    heap_test::counting = false;
-    Eigen::internal::set_is_malloc_allowed(true);
-  }
-  long allocations() const { return heap_test::allocations.load(); }
-  long eigen_mallocs() const { return heap_test::eigen_assert_failures.load(); }
-};
-
 // The harness itself: both counters see a deliberate allocation.
 TEST(AkfHeap, CountersCatchAllocations) {
-  NoHeapWindow w;
+  heap_test::NoHeapWindow w;
   Eigen::MatrixXd m(12, 12);  // Eigen's aligned_malloc, then operator new below
   m.setZero();
   auto* v = new std::vector<int>(100);
@@ -68,7 +50,7 @@ TYPED_TEST(AkfHeapTest, HotPathsDoNotAllocate) {
     std::uint8_t blob[F::state_bytes];
     int failures = 0, calibrations = 0;
     double sink = 0;  // keeps the work observable
-    NoHeapWindow w;
+    heap_test::NoHeapWindow w;
     for (const auto& m : run.samples) {
       if (f.update(m) != Status::ok) ++failures;
       if (f.update(bad) != Status::non_finite_sample) ++failures;

@@ -246,7 +246,7 @@ void expect_same_future(AdaptiveKalmanFilter<S>& a, AdaptiveKalmanFilter<S>& b,
   EXPECT_EQ(std::memcmp(Pa.data(), Pb.data(), sizeof(S) * 81), 0);
   const Vector9<S> xa = a.x(), xb = b.x();
   EXPECT_EQ(std::memcmp(xa.data(), xb.data(), sizeof(S) * 9), 0);
-  EXPECT_EQ(a.samples(), b.samples());
+  EXPECT_EQ(a.count(), b.count());
 }
 
 TYPED_TEST(AkfState, CorrectBlobResumesBitIdentically) {
@@ -258,7 +258,7 @@ TYPED_TEST(AkfState, CorrectBlobResumesBitIdentically) {
   EXPECT_EQ(this->dst_.options_status(), Status::ok);
   EXPECT_EQ(this->dst_.options().lambda_recursion, LambdaRecursion::noise_variance);
   EXPECT_FALSE(this->dst_.options().centre.has_value());
-  EXPECT_EQ(this->dst_.samples(), 400u);
+  EXPECT_EQ(this->dst_.count(), 400u);
   const std::vector<Vector3<S>> rest(this->run_.samples.begin() + 400, this->run_.samples.end());
   F a = this->src_;
   expect_same_future(a, this->dst_, rest);
@@ -277,7 +277,7 @@ TYPED_TEST(AkfState, FreshFilterRoundTrips) {
   F fresh(test::akf_options<S>(this->run_.F));
   const Blob blob = test::state_blob(fresh);
   ASSERT_EQ(this->restore_copy(blob.data(), blob.size()), Status::ok);
-  EXPECT_EQ(this->dst_.samples(), 0u);
+  EXPECT_EQ(this->dst_.count(), 0u);
   EXPECT_FALSE(this->dst_.calibration().has_value());
   const std::vector<Vector3<S>> first(this->run_.samples.begin(), this->run_.samples.begin() + 300);
   expect_same_future(fresh, this->dst_, first);

@@ -157,7 +157,7 @@ template <class S, int N>
 Errors unified_errors(const SensorBank<S, N>& bank, const std::vector<Eigen::Matrix<S, 3, N>>& r,
                       const std::bitset<static_cast<std::size_t>(N)>& kept,
                       const sim::ScenarioTruth<double, N>& truth) {
-  ConsistentSolution<S> sol;
+  typename ConsistentEstimator<S>::Summary sol;
   EXPECT_EQ(bank.unified_calibration(r, kept, sol), Status::ok);
   Eigen::Matrix3d R;
   Eigen::Vector3d b;
@@ -325,26 +325,8 @@ TYPED_TEST(ArrayHealthTest, DifferentSensorsAndMountingsAreNotFaults) {
   EXPECT_EQ(rep.flagged(), only<kN>(5));
 }
 
-/// Counts heap use between construction and stop(): operator new calls and Eigen mallocs.
-class NoHeapWindow {
- public:
-  NoHeapWindow() {
-    heap_test::allocations = 0;
-    heap_test::eigen_assert_failures = 0;
-    Eigen::internal::set_is_malloc_allowed(false);
-    heap_test::counting = true;
-  }
-  ~NoHeapWindow() { stop(); }
-  void stop() {
-    heap_test::counting = false;
-    Eigen::internal::set_is_malloc_allowed(true);
-  }
-  long allocations() const { return heap_test::allocations.load(); }
-  long eigen_mallocs() const { return heap_test::eigen_assert_failures.load(); }
-};
-
 TEST(ArrayHealthHeap, CountersCatchAllocations) {
-  NoHeapWindow w;
+  heap_test::NoHeapWindow w;
   Eigen::MatrixXd m(12, 12);  // Eigen's aligned_malloc
   m.setZero();
   auto* v = new std::vector<int>(100);
@@ -362,11 +344,11 @@ TYPED_TEST(ArrayHealthTest, NoHeapInAddSolveCheckEvaluate) {
   typename SensorBank<S, kN>::Readings nan = r[0];
   nan(0, 0) = std::numeric_limits<S>::quiet_NaN();
   SensorBank<S, kN> bank(health_options<S>());
-  ConsistentSolution<S> sol;
+  typename ConsistentEstimator<S>::Summary sol;
   Fault named = Fault::ok;
   Status unified = Status::ok;
   {
-    NoHeapWindow w;
+    heap_test::NoHeapWindow w;
     int failures = 0;
     for (const auto& e : r) failures += bank.add(e) != Status::ok;
     failures += bank.add(nan) == Status::ok;
@@ -548,7 +530,7 @@ TYPED_TEST(ArrayHealthTest, UnifiedCalibrationBelongsToTheSensorsKept) {
   const auto r = readings_as<S>(d);
   SensorBank<S, kN> bank(health_options<S>());
   const auto kept = all_but<kN>(kFaulty);
-  ConsistentSolution<S> sol;
+  typename ConsistentEstimator<S>::Summary sol;
   EXPECT_EQ(bank.unified_calibration(r, std::bitset<kN>(), sol), Status::empty_epoch);
   EXPECT_FALSE(bank.kept_array(std::bitset<kN>()).has_value());
   ASSERT_EQ(bank.unified_calibration(r, kept, sol), Status::ok);
@@ -561,7 +543,7 @@ TYPED_TEST(ArrayHealthTest, UnifiedCalibrationBelongsToTheSensorsKept) {
   eo.min_samples = bank.options().min_samples;
   ConsistentEstimator<S> est(eo);
   for (const auto& e : r) ASSERT_EQ(est.add(*array->average(e)), Status::ok);
-  ConsistentSolution<S> ref;
+  typename ConsistentEstimator<S>::Summary ref;
   ASSERT_EQ(est.solve(ref), Status::ok);
   EXPECT_EQ(sol.calibration.R, ref.calibration.R);
   EXPECT_EQ(sol.calibration.b, ref.calibration.b);

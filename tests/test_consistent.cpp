@@ -105,7 +105,7 @@ TYPED_TEST(ConsistentTest, NoiseFreeDataGiveTheTruthAndZeroNoise) {
     const auto d = sim::generate<double, 32>(p);
     ConsistentEstimator<S> est(options<S>());
     feed(est, d.sensor(0));
-    typename ConsistentEstimator<S>::Solution sol;
+    typename ConsistentEstimator<S>::Summary sol;
     ASSERT_EQ(est.solve(sol), Status::ok);
     const Matrix3<S> R = d.truth.R_sensor(0).template cast<S>();
     const Vector3<S> b = d.truth.b_sensor(0).template cast<S>();
@@ -115,7 +115,7 @@ TYPED_TEST(ConsistentTest, NoiseFreeDataGiveTheTruthAndZeroNoise) {
     EXPECT_LE(static_cast<double>(error_R(sol.calibration.R, R)), tol);
     EXPECT_LE(static_cast<double>(error_b(sol.calibration.b, b, S(kF))), tol);
     EXPECT_LE(static_cast<double>(sol.noise_variance), is_float<S> ? 1e-2 : 1e-12);
-    EXPECT_EQ(sol.samples, 3000u * (p.motion == sim::Motion::paper_tilt) +
+    EXPECT_EQ(sol.count, 3000u * (p.motion == sim::Motion::paper_tilt) +
                                500u * (p.motion == sim::Motion::full_sphere));
   }
 }
@@ -141,7 +141,7 @@ TEST(ConsistentLeastSquares, ZeroNoiseVarianceIsPlainLeastSquaresOfEq16) {
 
   ConsistentEstimator<double> est(ConsistentEstimator<double>::Options::least_squares(kF));
   feed(est, data);
-  ConsistentEstimator<double>::Solution sol;
+  ConsistentEstimator<double>::Summary sol;
   ASSERT_EQ(est.solve(sol), Status::ok);
   EXPECT_EQ(sol.noise_variance, 0.0);
   EXPECT_LE(test::rel_err(sol.calibration.R, e->R), 1e-9);
@@ -198,7 +198,7 @@ TYPED_TEST(ConsistentTest, KnownNoiseVarianceIsUsedAsGiven) {
   ConsistentEstimator<S> estimated(options<S>());
   feed(given, d.sensor(0));
   feed(estimated, d.sensor(0));
-  typename ConsistentEstimator<S>::Solution a, b;
+  typename ConsistentEstimator<S>::Summary a, b;
   ASSERT_EQ(given.solve(a), Status::ok);
   ASSERT_EQ(estimated.solve(b), Status::ok);
   EXPECT_NEAR(static_cast<double>(a.noise_variance), 4.0, 4.0 * Tol<S>::rel);
@@ -230,7 +230,7 @@ TYPED_TEST(ConsistentTest, RawUnitsAndOffsetsMapConsistently) {
     ASSERT_EQ(bk.add((k * m).template cast<S>()), Status::ok);
     ASSERT_EQ(c.add((m + off).template cast<S>()), Status::ok);
   }
-  typename ConsistentEstimator<S>::Solution sa, sb, sc;
+  typename ConsistentEstimator<S>::Summary sa, sb, sc;
   ASSERT_EQ(a.solve(sa), Status::ok);
   ASSERT_EQ(bk.solve(sb), Status::ok);
   ASSERT_EQ(c.solve(sc), Status::ok);
@@ -263,14 +263,14 @@ void check_merge(double tol, double sigma2_tol) {
   Est merged = first;
   ASSERT_EQ(merged.merge(second), Status::ok);
   EXPECT_EQ(merged.count(), one.count());
-  typename Est::Solution a, b;
+  typename Est::Summary a, b;
   ASSERT_EQ(one.solve(a), Status::ok);
   ASSERT_EQ(merged.solve(b), Status::ok);
   // Each against the one pass solved in double: the rounding of a float solve (~3e-4 of R
   // here) is then not counted twice, as it is when two float solves are compared.
   ConsistentEstimator<S, double> ref(options<S>());
   for (const auto& m : data) ASSERT_EQ(ref.add(m.template cast<S>()), Status::ok);
-  typename ConsistentEstimator<S, double>::Solution r;
+  typename ConsistentEstimator<S, double>::Summary r;
   ASSERT_EQ(ref.solve(r), Status::ok);
   for (const auto* x : {&a, &b}) {
     EXPECT_LE(test::rel_err(x->calibration.R, r.calibration.R), tol) << (x == &a ? "one pass" : "merged");
@@ -319,7 +319,7 @@ TEST(ConsistentMerge, FarApartFramesEqualOnePass) {
   ConsistentEstimator<double> merged(options<double>());
   for (const auto& p : parts) ASSERT_EQ(merged.merge(p), Status::ok);
   EXPECT_EQ(merged.count(), 4000u);
-  ConsistentEstimator<double>::Solution a, c;
+  ConsistentEstimator<double>::Summary a, c;
   ASSERT_EQ(one.solve(a), Status::ok);
   ASSERT_EQ(merged.solve(c), Status::ok);
   EXPECT_LE(test::rel_err(c.calibration.R, a.calibration.R), 1e-9);
@@ -330,15 +330,28 @@ TEST(ConsistentMerge, FarApartFramesEqualOnePass) {
 TYPED_TEST(ConsistentTest, RefusalsSayWhy) {
   using S = TypeParam;
   using Est = ConsistentEstimator<S>;
-  typename Est::Solution sol;
+  typename Est::Summary sol;
   const auto d = sim::generate<double, 1>(sphere(600, 1));
   const auto data = d.sensor(0);
 
-  Est no_f;  // F not set
-  feed(no_f, data);
+  Est no_f;  // F not set: the options are refused, and with them every sample
+  EXPECT_EQ(no_f.options_status(), Status::invalid_field_norm);
+  EXPECT_EQ(no_f.add(data[0].template cast<S>()), Status::invalid_field_norm);
+  EXPECT_EQ(no_f.count(), 0u);
   EXPECT_EQ(no_f.solve(sol), Status::invalid_field_norm);
   EXPECT_FALSE(no_f.calibration().has_value());
-  EXPECT_TRUE(no_f.noise_variance().has_value());  // σ² needs no F
+  EXPECT_FALSE(no_f.noise_variance().has_value());
+  // σ² does not depend on F: any F gives the same estimate.
+  Est f1(options<S>()), f2(options<S>());
+  {
+    auto o2 = options<S>();
+    o2.field_norm *= S(7);
+    f2 = Est(o2);
+  }
+  feed(f1, data);
+  feed(f2, data);
+  ASSERT_TRUE(f1.noise_variance().has_value());
+  EXPECT_EQ(*f1.noise_variance(), *f2.noise_variance());
 
   Est few(options<S>());
   for (std::size_t k = 0; k < 9; ++k) ASSERT_EQ(few.add(data[k].template cast<S>()), Status::ok);
@@ -367,17 +380,19 @@ TYPED_TEST(ConsistentTest, RefusalsSayWhy) {
   EXPECT_EQ(huge.solve(sol), Status::not_positive_definite);
 
   Est neg(options<S>(S(-1)));
-  feed(neg, data);
+  EXPECT_EQ(neg.add(data[0].template cast<S>()), Status::invalid_argument);
   EXPECT_EQ(neg.solve(sol), Status::invalid_argument);
   EXPECT_FALSE(neg.noise_variance().has_value());
   Est nan(options<S>(std::numeric_limits<S>::quiet_NaN()));
-  feed(nan, data);
+  EXPECT_EQ(nan.add(data[0].template cast<S>()), Status::invalid_argument);
   EXPECT_EQ(nan.solve(sol), Status::invalid_argument);
 
-  // A refused solve leaves `out` untouched.
-  sol.samples = 12345;
+  // A refused solve says why in the summary and leaves its calibration untouched.
+  sol.calibration.b = Vector3<S>(S(1), S(2), S(3));
   EXPECT_EQ(same.solve(sol), Status::singular);
-  EXPECT_EQ(sol.samples, 12345u);
+  EXPECT_EQ(sol.status, Status::singular);
+  EXPECT_EQ(sol.calibration.b, Vector3<S>(S(1), S(2), S(3)));
+  EXPECT_EQ(sol.count, same.count());
 }
 
 TYPED_TEST(ConsistentTest, RejectedSamplesLeaveStateUnchanged) {
@@ -437,7 +452,7 @@ TYPED_TEST(ConsistentTest, ResetForgetsEverything) {
   ASSERT_TRUE(first.has_value());
   est.reset();
   EXPECT_EQ(est.count(), 0u);
-  typename ConsistentEstimator<S>::Solution sol;
+  typename ConsistentEstimator<S>::Summary sol;
   EXPECT_EQ(est.solve(sol), Status::too_few_samples);
   feed(est, d.sensor(0));
   const auto again = est.calibration();
@@ -452,7 +467,7 @@ TYPED_TEST(ConsistentTest, ResidualsMatchTheirDefinitionAndNoiseModel) {
   const auto data = d.sensor(0);
   ConsistentEstimator<S> est(options<S>());
   feed(est, data);
-  typename ConsistentEstimator<S>::Solution sol;
+  typename ConsistentEstimator<S>::Summary sol;
   ASSERT_EQ(est.solve(sol), Status::ok);
   RunningStats<double> e2, z;
   for (const auto& m : data) {

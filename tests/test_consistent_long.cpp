@@ -115,8 +115,8 @@ class ConsistentLongStream : public ::testing::Test {
   static inline Sums ref_, abs_;
   static inline std::array<float, detail::kMonomials> naive_;
   static inline ConsistentMoments<float> moments_;
-  static inline ConsistentSolution<float> float_sol_;
-  static inline ConsistentSolution<double> double_sol_;
+  static inline typename ConsistentEstimator<float>::Summary float_sol_;
+  static inline typename ConsistentEstimator<double>::Summary double_sol_;
   static inline Status float_ok_ = Status::not_converged, double_ok_ = Status::not_converged;
 };
 

@@ -40,7 +40,7 @@ Fit fit(const std::vector<Eigen::Vector3d>& data, const Eigen::Matrix3d& R, cons
   if (noise_variance) o.noise_variance = static_cast<S>(*noise_variance);
   ConsistentEstimator<S, T> est(o);
   for (const auto& m : data) EXPECT_EQ(est.add(m.cast<S>()), Status::ok);
-  typename ConsistentEstimator<S, T>::Solution sol;
+  typename ConsistentEstimator<S, T>::Summary sol;
   Fit f;
   f.status = est.solve(sol);
   if (f.status != Status::ok) return f;

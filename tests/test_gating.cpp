@@ -29,65 +29,18 @@ bool same_estimate(const Filter<S>& a, const Filter<S>& b) {
   const Matrix9<S> Pa = a.normalized_P(), Pb = b.normalized_P();
   return std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)) == 0 &&
          std::memcmp(Pa.data(), Pb.data(), 81 * sizeof(S)) == 0 &&
-         a.normalized_lambda() == b.normalized_lambda() && a.samples() == b.samples();
+         a.normalized_lambda() == b.normalized_lambda() && a.count() == b.count();
 }
 
 template <class S>
-ConsistentOptions<S> consistent_options(double F) {
-  ConsistentOptions<S> o;
+typename ConsistentEstimator<S>::Options consistent_options(double F) {
+  typename ConsistentEstimator<S>::Options o;
   o.field_norm = static_cast<S>(F);
   return o;
 }
 
-template <class S>
-bool same_moments(const ConsistentEstimator<S>& a, const ConsistentEstimator<S>& b) {
-  const auto ma = a.moments(), mb = b.moments();
-  return ma.count == mb.count && (ma.sums == mb.sums).all() && ma.centre == mb.centre &&
-         ma.inv_scale == mb.inv_scale;
-}
-
-// A saturated sample (a component at the rail) is refused and counted; nothing moves.
-TYPED_TEST(GatingTest, SaturatedSamplesAreRefusedAndCounted) {
-  using S = TypeParam;
-  const auto run = test::paper_run<S>(3, 1000, Source::sensor1);
-  const S range = S(1200);  // mG; the run stays within about ±1000 mG
-  auto o = test::akf_options<S>(run.F);
-  o.sensor_range = range;
-  Filter<S> f(o), clean(o);
-  auto co = consistent_options<S>(run.F);
-  co.sensor_range = range;
-  ConsistentEstimator<S> c(co), c_clean(co);
-  int refused = 0;
-  for (std::size_t k = 0; k < run.samples.size(); ++k) {
-    ASSERT_EQ(clean.update(run.samples[k]), Status::ok);
-    ASSERT_EQ(c_clean.add(run.samples[k]), Status::ok);
-    ASSERT_EQ(f.update(run.samples[k]), Status::ok);
-    ASSERT_EQ(c.add(run.samples[k]), Status::ok);
-    if (k % 97 == 50) {
-      Vector3<S> sat = run.samples[k];
-      sat(static_cast<Eigen::Index>(k % 3)) = (k % 2 ? S(-1) : S(1)) * range;  // at the rail
-      const auto blob = test::state_blob(f);
-      EXPECT_EQ(f.update(sat), Status::out_of_range);
-      EXPECT_EQ(test::state_blob(f), blob);
-      EXPECT_EQ(c.add(sat), Status::out_of_range);
-      ++refused;
-    }
-  }
-  EXPECT_EQ(f.rejections().out_of_range, static_cast<std::uint64_t>(refused));
-  EXPECT_EQ(c.rejections().out_of_range, static_cast<std::uint64_t>(refused));
-  EXPECT_EQ(f.rejections().total(), static_cast<std::uint64_t>(refused));
-  EXPECT_EQ(test::state_blob(f), test::state_blob(clean));
-  EXPECT_TRUE(same_moments(c, c_clean));
-  // A NaN is counted under its own reason, also with the range gate on.
-  Vector3<S> nan = run.samples[0];
-  nan(1) = std::numeric_limits<S>::quiet_NaN();
-  EXPECT_EQ(f.update(nan), Status::non_finite_sample);
-  EXPECT_EQ(c.add(nan), Status::non_finite_sample);
-  EXPECT_EQ(f.rejections().non_finite, 1u);
-  EXPECT_EQ(c.rejections().non_finite, 1u);
-  f.reset();
-  EXPECT_EQ(f.rejections().total(), 0u);
-}
+// The promises both estimators share (saturation refused and counted, state untouched by
+// a refusal, weak motion refused) are checked in test_conformance.cpp.
 
 // One spike of 100x the field does not move the AKF estimate at all (both recursions),
 // and the filter ends bit-identical to one that never saw the spikes. The excursion gate
@@ -175,19 +128,19 @@ TYPED_TEST(GatingTest, InvalidGateOptionsAreRefused) {
   using S = TypeParam;
   auto o = test::akf_options<S>(491.682);
   o.sensor_range = S(-1);
-  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
   o = test::akf_options<S>(491.682);
   o.outlier_gate = std::numeric_limits<S>::quiet_NaN();
-  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
   o = test::akf_options<S>(491.682);
   o.excitation.min_least_spread = S(-0.1);
-  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
   auto co = consistent_options<S>(491.682);
   co.sensor_range = std::numeric_limits<S>::infinity();
   ConsistentEstimator<S> c(co);
   const auto run = test::paper_run<S>(1, 100, Source::array);
   for (const auto& m : run.samples) (void)c.add(m);
-  typename ConsistentEstimator<S>::Solution sol;
+  typename ConsistentEstimator<S>::Summary sol;
   EXPECT_EQ(c.solve(sol), Status::invalid_argument);
 }
 
@@ -197,7 +150,7 @@ TYPED_TEST(GatingTest, ExtremeInputsNeverLeaveAnUnrestorableState) {
   // Options whose P̃₀ = P₀/Λ₀ overflows are refused up front.
   auto o = test::akf_options<S>(1.0);
   o.initial_lambda = std::numeric_limits<S>::min();
-  EXPECT_EQ(Filter<S>::validate(o), Status::invalid_argument);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
   // A sample so far out that ‖P̃hᵀ‖² overflows: refused, the filter still restorable.
   const S far = std::is_same_v<S, float> ? S(2e8) : S(1e78);
   for (S excursion : {S(8), S(0)}) {
@@ -235,72 +188,27 @@ test::Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 
   return test::scenario_run<S>(p, Source::array);
 }
 
-template <class S>
-Status akf_status(const test::Run<S>& run, Excitation<S>* ex = nullptr) {
-  Filter<S> f(test::akf_options<S>(run.F));
-  EXPECT_EQ(test::feed(f, run.samples), Status::ok);
-  if (ex) *ex = f.excitation();
-  Calibration<S> cal;
-  return f.calibrate(cal);
-}
-
-template <class S>
-Status consistent_status(const test::Run<S>& run, Excitation<S>* ex = nullptr) {
-  ConsistentEstimator<S> c(consistent_options<S>(run.F));
-  for (const auto& m : run.samples) EXPECT_EQ(c.add(m), Status::ok);
-  if (ex) *ex = c.excitation();
-  typename ConsistentEstimator<S>::Solution sol;
-  return c.solve(sol);
-}
-
-// The paper's ±20° tilt passes; a flat rotation and a small cap are refused with the
-// reason, by both estimators, and the figure says how far from enough the motion is.
-TYPED_TEST(GatingTest, WeakMotionIsRefusedThePaperScenarioIsNot) {
+// The least-spread axis says which rotation is missing: for a flat rotation the samples
+// lie in the plane C̄ (board xy) + b̄, whose normal is C̄⁻ᵀ z in the raw frame. The AKF
+// and the consistent estimator agree on the figure.
+TYPED_TEST(GatingTest, LeastSpreadAxisNamesTheMissingRotation) {
   using S = TypeParam;
   const double tol = std::is_same_v<S, float> ? 1e-3 : 1e-9;
-  for (std::uint64_t seed : {1u, 2u, 3u}) {
-    const auto paper = motion_run<S>(20, 1, seed);
-    Excitation<S> ea, ec;
-    EXPECT_EQ(akf_status(paper, &ea), Status::ok);
-    EXPECT_EQ(consistent_status(paper, &ec), Status::ok);
-    // s₃/F of the paper's motion, measured on this scenario: 0.132.
-    EXPECT_NEAR(static_cast<double>(ea.least_spread()), 0.132, 0.01);
-    EXPECT_NEAR(static_cast<double>(ec.least_spread()), static_cast<double>(ea.least_spread()), tol);
-    EXPECT_EQ(ea.samples, 3000u);
-  }
-  struct Case {
-    const char* name;
-    double tilt, yaw;
-  };
-  for (const Case& c : {Case{"flat on a table", 0, 1}, Case{"+-2 deg tilt", 2, 1},
-                        Case{"small cap: +-20 deg tilt, 18 deg of yaw", 20, 0.05}}) {
-    const auto run = motion_run<S>(c.tilt, c.yaw);
-    Excitation<S> ea, ec;
-    EXPECT_EQ(akf_status(run, &ea), Status::weak_excitation) << c.name;
-    EXPECT_EQ(consistent_status(run, &ec), Status::weak_excitation) << c.name;
-    EXPECT_LT(static_cast<double>(ea.least_spread()), 0.05) << c.name;
-    EXPECT_LT(static_cast<double>(ea.completeness()), 0.1) << c.name;
-    // The least-spread axis says which rotation is missing: for the flat rotation the
-    // samples lie in the plane C̄ (board xy) + b̄, whose normal is C̄⁻ᵀ z in the raw frame.
-    if (c.tilt == 0) {
-      sim::ScenarioParams p;
-      p.seed = 1;
-      p.samples = 3000;
-      p.tilt_amplitude_deg = 0;
-      const Eigen::Matrix3d C = sim::Scenario<double, 32>(p).truth().C_bar;
-      const Eigen::Vector3d n = (C.inverse().transpose() * Eigen::Vector3d::UnitZ()).normalized();
-      EXPECT_GT(std::abs(n.dot(ea.least_axis.template cast<double>())), 0.999) << c.name;
-    }
-  }
-  // The check can be switched off: the flat rotation then calibrates (badly).
-  const auto flat = motion_run<S>(0, 1);
-  auto o = test::akf_options<S>(flat.F);
-  o.excitation.min_least_spread = S(0);
-  Filter<S> f(o);
-  ASSERT_EQ(test::feed(f, flat.samples), Status::ok);
-  Calibration<S> cal;
-  const Status st = f.calibrate(cal);
-  EXPECT_NE(st, Status::weak_excitation);
+  const auto run = motion_run<S>(0, 1);
+  Filter<S> f(test::akf_options<S>(run.F));
+  ConsistentEstimator<S> c(consistent_options<S>(run.F));
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  ASSERT_EQ(test::feed(c, run.samples), Status::ok);
+  const Excitation<S> ea = f.excitation(), ec = c.excitation();
+  EXPECT_NEAR(static_cast<double>(ec.least_spread()), static_cast<double>(ea.least_spread()), tol);
+  sim::ScenarioParams p;
+  p.seed = 1;
+  p.samples = 3000;
+  p.tilt_amplitude_deg = 0;
+  const Eigen::Matrix3d C = sim::Scenario<double, 32>(p).truth().C_bar;
+  const Eigen::Vector3d n = (C.inverse().transpose() * Eigen::Vector3d::UnitZ()).normalized();
+  EXPECT_GT(std::abs(n.dot(ea.least_axis.template cast<double>())), 0.999);
+  EXPECT_GT(std::abs(n.dot(ec.least_axis.template cast<double>())), 0.999);
 }
 
 // A full-sphere rotation is close to a uniformly covered sphere.

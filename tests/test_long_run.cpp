@@ -193,7 +193,7 @@ TEST(LongRun, AkfFloatStaysPositiveSemiDefiniteAndWithinTwiceDouble) {
       std::fflush(stdout);
     }
   }
-  EXPECT_EQ(ff.samples(), kSamples);
+  EXPECT_EQ(ff.count(), kSamples);
   const Errors ef = errors(*ff.calibration(), R, b, p.field_norm);
   const Errors ed = errors(*fd.calibration(), R, b, p.field_norm);
   std::printf("AKF 10^8: %llu checks; worst lambda_min(D P D) float %.3g (%.2f eps, k = %llu), "
@@ -236,8 +236,8 @@ TEST(LongRun, ConsistentFloatWithinTwiceDouble) {
     ASSERT_EQ(m.count, k);
     ASSERT_TRUE(m.sums.allFinite() && detail::all_finite(m.centre) && std::isfinite(m.scale))
         << "k = " << k;
-    ConsistentSolution<float> sf;
-    ConsistentSolution<double> sd;
+    typename ConsistentEstimator<float>::Summary sf;
+    typename ConsistentEstimator<double>::Summary sd;
     ASSERT_EQ(ef.solve(sf), Status::ok) << "k = " << k;
     ASSERT_EQ(ed.solve(sd), Status::ok) << "k = " << k;
     ASSERT_TRUE(calibration_finite(sf.calibration)) << "k = " << k;

@@ -2,6 +2,8 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/detail/state_blob.hpp>
+#include <magarray/detail/ud_factor.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/excitation.hpp>
 #include <magarray/factorization.hpp>
@@ -15,7 +17,6 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
-#include <cstring>
 #include <limits>
 #include <optional>
 #include <type_traits>
@@ -43,55 +44,6 @@ enum class LambdaRecursion : std::uint8_t {
   /// P is inflated by the same factor and the data get weights ∝ 1/Λ_k. For comparison.
   paper_eq21 = 1,
 };
-
-namespace detail {
-
-/// CRC-32 (IEEE 802.3, reflected polynomial 0xEDB88320), bitwise: no table, no heap.
-inline std::uint32_t crc32(const std::uint8_t* data, std::size_t n) noexcept {
-  std::uint32_t c = 0xFFFFFFFFu;
-  for (std::size_t i = 0; i < n; ++i) {
-    c ^= data[i];
-    for (int b = 0; b < 8; ++b) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-  }
-  return ~c;
-}
-
-/// Sequential writer/reader of trivially copyable values into a caller's byte buffer.
-class ByteWriter {
- public:
-  explicit ByteWriter(std::uint8_t* p) : p_(p) {}
-  template <class T>
-  void put(const T& v) {
-    static_assert(std::is_trivially_copyable_v<T>);
-    std::memcpy(p_ + n_, &v, sizeof(T));
-    n_ += sizeof(T);
-  }
-  std::size_t size() const { return n_; }
-
- private:
-  std::uint8_t* p_;
-  std::size_t n_ = 0;
-};
-
-class ByteReader {
- public:
-  explicit ByteReader(const std::uint8_t* p) : p_(p) {}
-  template <class T>
-  T get() {
-    static_assert(std::is_trivially_copyable_v<T>);
-    T v;
-    std::memcpy(&v, p_ + n_, sizeof(T));
-    n_ += sizeof(T);
-    return v;
-  }
-  std::size_t size() const { return n_; }
-
- private:
-  const std::uint8_t* p_;
-  std::size_t n_ = 0;
-};
-
-}  // namespace detail
 
 /// The adaptive Kalman filter of the paper (eqs. 19-24) on the ellipsoid model of eq. (16):
 ///   x_k = x_{k−1},   y_k = h_k x_k + v_k,   y = −m̃x², h = h(m̃), x of eq. (18);
@@ -130,6 +82,8 @@ class AdaptiveKalmanFilter {
                 "AdaptiveKalmanFilter is for float and double");
 
  public:
+  using Scalar = S;
+
   /// Options. Λ₀ and P₀ are in the filter's normalized coordinates (data m' = (m̃ − c)/s,
   /// with s = F by default), where they are dimensionless and |x'| is O(1).
   struct Options {
@@ -191,43 +145,60 @@ class AdaptiveKalmanFilter {
     /// calibration() refuses (weak_excitation) samples whose smallest principal spread
     /// is below this fraction of F (excitation.hpp). Default 0.05.
     ExcitationThreshold<S> excitation;
+
+    /// Status::ok, or the first invalid option (invalid_field_norm, invalid_argument).
+    Status validate() const {
+      const Options& o = *this;
+      if (!(std::isfinite(o.field_norm) && o.field_norm > S(0))) return Status::invalid_field_norm;
+      if (!(std::isfinite(o.scale) && o.scale >= S(0))) return Status::invalid_argument;
+      if (o.centre && !detail::all_finite(*o.centre)) return Status::invalid_argument;
+      if (o.initial_x && !detail::all_finite(*o.initial_x)) return Status::invalid_argument;
+      if (!(std::isfinite(o.initial_variance) && o.initial_variance > S(0)))
+        return Status::invalid_argument;
+      if (!(std::isfinite(o.initial_lambda) && o.initial_lambda > S(0))) return Status::invalid_argument;
+      if (o.lambda_recursion != LambdaRecursion::noise_variance &&
+          o.lambda_recursion != LambdaRecursion::paper_eq21)
+        return Status::invalid_argument;
+      if (!(std::isfinite(o.lambda_prior_weight) && o.lambda_prior_weight > S(0)))
+        return Status::invalid_argument;
+      if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0))) return Status::invalid_argument;
+      if (!(o.forgetting > S(0) && o.forgetting <= S(1))) return Status::invalid_argument;
+      // P̃₀ = P₀/Λ₀ (P₀ for eq. 21) and its inverse must both be normal numbers.
+      const S p0 = o.lambda_recursion == LambdaRecursion::paper_eq21 ? o.initial_variance
+                                                                     : o.initial_variance / o.initial_lambda;
+      if (!(std::isfinite(p0) && p0 >= std::numeric_limits<S>::min() &&
+            S(1) / p0 >= std::numeric_limits<S>::min()))
+        return Status::invalid_argument;
+      if (o.min_samples < 1) return Status::invalid_argument;
+      if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.outlier_gate_dof) && o.outlier_gate_dof >= S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.max_excursion) && o.max_excursion >= S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
+        return Status::invalid_argument;
+      return Status::ok;
+    }
   };
 
-  /// Status::ok, or the first invalid option (invalid_field_norm, invalid_argument).
-  static Status validate(const Options& o) {
-    if (!(std::isfinite(o.field_norm) && o.field_norm > S(0))) return Status::invalid_field_norm;
-    if (!(std::isfinite(o.scale) && o.scale >= S(0))) return Status::invalid_argument;
-    if (o.centre && !detail::all_finite(*o.centre)) return Status::invalid_argument;
-    if (o.initial_x && !detail::all_finite(*o.initial_x)) return Status::invalid_argument;
-    if (!(std::isfinite(o.initial_variance) && o.initial_variance > S(0)))
-      return Status::invalid_argument;
-    if (!(std::isfinite(o.initial_lambda) && o.initial_lambda > S(0))) return Status::invalid_argument;
-    if (o.lambda_recursion != LambdaRecursion::noise_variance &&
-        o.lambda_recursion != LambdaRecursion::paper_eq21)
-      return Status::invalid_argument;
-    if (!(std::isfinite(o.lambda_prior_weight) && o.lambda_prior_weight > S(0)))
-      return Status::invalid_argument;
-    if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0))) return Status::invalid_argument;
-    if (!(o.forgetting > S(0) && o.forgetting <= S(1))) return Status::invalid_argument;
-    // P̃₀ = P₀/Λ₀ (P₀ for eq. 21) and its inverse must both be normal numbers.
-    const S p0 = o.lambda_recursion == LambdaRecursion::paper_eq21 ? o.initial_variance
-                                                                   : o.initial_variance / o.initial_lambda;
-    if (!(std::isfinite(p0) && p0 >= std::numeric_limits<S>::min() &&
-          S(1) / p0 >= std::numeric_limits<S>::min()))
-      return Status::invalid_argument;
-    if (o.min_samples < 1) return Status::invalid_argument;
-    if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0))) return Status::invalid_argument;
-    if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0))) return Status::invalid_argument;
-    if (!(std::isfinite(o.outlier_gate_dof) && o.outlier_gate_dof >= S(0))) return Status::invalid_argument;
-    if (!(std::isfinite(o.max_excursion) && o.max_excursion >= S(0))) return Status::invalid_argument;
-    if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
-      return Status::invalid_argument;
-    return Status::ok;
-  }
+  /// Everything solve() reports: the calibration with its covariances under the filter's
+  /// own model (constant Λ, v independent; delta method through eqs. 25-27), the motion
+  /// and the refusals. `status` says why there is no calibration; the other fields are
+  /// filled whenever the filter has samples.
+  struct Summary {
+    Status status = Status::too_few_samples;
+    Calibration<S> calibration{};  ///< R, b, C̄⁻¹, F: valid only when status is ok
+    Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units² (ok only)
+    Matrix9<S> covariance_R = Matrix9<S>::Zero();  ///< Cov(vec R̂), column-major (ok only)
+    S lambda = S(0);                ///< Λ in raw units (those of y², raw⁴)
+    std::uint64_t count = 0;        ///< accepted samples
+    Rejections rejections;          ///< refused samples by reason
+    Excitation<S> excitation;       ///< principal spreads of the accepted samples
+  };
 
-  explicit AdaptiveKalmanFilter(const Options& o) : opt_(o), opt_status_(validate(o)) { reset(); }
 
-  /// Status::ok when the options are valid; otherwise what every update() returns.
+  explicit AdaptiveKalmanFilter(const Options& o) : opt_(o), opt_status_(o.validate()) { reset(); }
+
+  /// Status::ok when the options are valid; otherwise what every add() and solve() returns.
   Status options_status() const { return opt_status_; }
   const Options& options() const { return opt_; }
 
@@ -245,46 +216,52 @@ class AdaptiveKalmanFilter {
   /// out_of_range when the sample is so far out that the update would overflow S.
   /// Gates (Options): out_of_range for a saturated sample, outlier for one that fails
   /// the innovation gate. Refusals are counted by reason (rejections()).
-  [[nodiscard]] Status update(const Vector3<S>& sample) {
+  [[nodiscard]] Status add(const Vector3<S>& sample) {
     if (opt_status_ != Status::ok) return opt_status_;
     const Status st = gated_update(sample);
     rejections_.record(st);
     return st;
   }
+  /// add() under the Kalman filter's own name, for navigation code.
+  [[nodiscard]] Status update(const Vector3<S>& sample) { return add(sample); }
 
   /// Refused samples by reason since construction or reset() (not saved in a state blob).
   const Rejections& rejections() const { return rejections_; }
 
   /// The motion seen so far: principal spreads of the accepted samples (excitation.hpp).
   Excitation<S> excitation() const {
-    Matrix3<S> cov = S(0.5) * (st_.cov + st_.cov.transpose());
-    cov *= st_.scale * st_.scale;
+    const Matrix3<S> cov = detail::symmetrized(st_.cov) * (st_.scale * st_.scale);
     return detail::excitation_from_covariance(cov, opt_.field_norm, st_.count);
   }
 
-  /// The calibration of x̂ (eqs. 25-29), or why there is none: the options' status,
-  /// too_few_samples (fewer than min_samples), weak_excitation (Options::excitation),
-  /// not_positive_definite (x̂ is not a real ellipsoid: A not positive definite, r11 ≤ 0).
-  /// `out` is written only on Status::ok. No allocation.
-  Status calibrate(Calibration<S>& out) const {
-    if (opt_status_ != Status::ok) return opt_status_;
-    if (st_.count < opt_.min_samples) return Status::too_few_samples;
-    if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
-    Ellipsoid<S> e;
-    const Status st = ellipsoid_from_parameters(normalized_x(), opt_.field_norm / st_.scale, e);
-    if (st != Status::ok) return st;
-    auto cal = Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
-                                              opt_.field_norm);
-    if (!cal) return Status::not_positive_definite;
-    out = *cal;
-    return Status::ok;
+  /// The calibration of x̂ (eqs. 25-29) and its quality figures, or why there is none
+  /// (also in summary.status): the options' status, too_few_samples (fewer than
+  /// min_samples), weak_excitation (Options::excitation), not_positive_definite (x̂ is not
+  /// a real ellipsoid: A not positive definite, r11 ≤ 0). No allocation.
+  Status solve(Summary& summary) const {
+    summary.count = st_.count;
+    summary.rejections = rejections_;
+    summary.excitation = excitation();
+    summary.lambda = lambda();
+    summary.status = calibrate(summary.calibration);
+    if (summary.status == Status::ok) {
+      Eigen::Matrix<S, 3, 9> Jb;
+      Matrix9<S> JR;
+      jacobians(Jb, JR);
+      const Matrix9<S> P = normalized_P();
+      summary.covariance_b = detail::symmetrized(sandwich(Jb, P));
+      summary.covariance_R = detail::symmetrized(sandwich(JR, P));
+    }
+    return summary.status;
   }
-  /// calibrate() as an optional: empty whenever calibrate() refuses.
+  /// The calibration alone, as an optional: empty whenever solve() refuses.
   std::optional<Calibration<S>> calibration() const {
     Calibration<S> c;
     if (calibrate(c) != Status::ok) return std::nullopt;
     return c;
   }
+  /// Number k of accepted samples.
+  std::uint64_t count() const { return st_.count; }
 
   /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F). Before the first
   /// sample (which fixes the coordinates) x̂ and P hold no prior yet.
@@ -292,24 +269,17 @@ class AdaptiveKalmanFilter {
   /// P in raw coordinates, T P' Tᵀ (symmetric).
   Matrix9<S> P() const {
     const Matrix9<S> T = raw_jacobian(st_.centre, st_.scale);
-    return symmetrized(sandwich(T, normalized_P()));
+    return detail::symmetrized(sandwich(T, normalized_P()));
   }
   /// Λ in raw units (those of y², raw⁴): s⁴ Λ'.
   S lambda() const {
     const S s2 = st_.scale * st_.scale;
     return st_.lambda * s2 * s2;
   }
-  /// Number k of accepted samples.
-  std::uint64_t samples() const { return st_.count; }
-
   /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
   Vector9<S> normalized_x() const { return fac().x + fac().x_lo; }
   Matrix9<S> normalized_P() const {
-    // U D Uᵀ by a lazy product: Eigen's GEMM kernel at this size references malloc
-    // (heap-free firmware could not link).
-    Matrix9<S> UD;
-    for (int j = 0; j < 9; ++j) UD.col(j) = fac().U.col(j) * fac().D(j);
-    return symmetrized(p_scale() * Matrix9<S>(UD.lazyProduct(fac().U.transpose())));
+    return detail::symmetrized(Matrix9<S>(p_scale() * fac().P.covariance()));
   }
   S normalized_lambda() const { return st_.lambda; }
   /// Preconditioning centre c and scale s (set by the first sample).
@@ -322,41 +292,23 @@ class AdaptiveKalmanFilter {
     Eigen::Matrix<S, 3, 9> Jb;
     Matrix9<S> JR;
     if (!jacobians(Jb, JR)) return std::nullopt;
-    const Matrix3<S> C = sandwich(Jb, normalized_P());
-    return Matrix3<S>(S(0.5) * (C + C.transpose()));
+    return detail::symmetrized(sandwich(Jb, normalized_P()));
   }
   /// Cov(vec R̂) (column-major vec; 9x9 of rank 6 since R is symmetric), delta method.
   std::optional<Matrix9<S>> R_covariance() const {
     Eigen::Matrix<S, 3, 9> Jb;
     Matrix9<S> JR;
     if (!jacobians(Jb, JR)) return std::nullopt;
-    return symmetrized(sandwich(JR, normalized_P()));
+    return detail::symmetrized(sandwich(JR, normalized_P()));
   }
   /// ∂b/∂x' (raw units) and ∂vec R/∂x' at x̂' (normalized coordinates), for the delta
   /// method; false when calibration() is empty.
   bool jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
     if (!calibration()) return false;
-    const Vector9<S> xn = normalized_x();
-    const Matrix3<S> A = shape_from_parameters(xn);
-    const Eigen::LLT<Matrix3<S>> llt(A);
-    const Vector3<S> g = xn.template segment<3>(2);
-    const Vector3<S> b = llt.solve(g);
-    // b' = A⁻¹g, d = gᵀA⁻¹g − x9, r11 = F'²/d, R = r11 A (eqs. 25-27), differentiated:
-    // db' = A⁻¹(dg − dA b'), dd = 2 dgᵀb' − b'ᵀ dA b' − dx9, dr11 = −(r11/d) dd.
-    const S d = g.dot(b) - xn(8);
-    const S Fn = opt_.field_norm / st_.scale;
-    const S r11 = Fn * Fn / d;
-    const Matrix3<S> A0 = shape_from_parameters(Vector9<S>(Vector9<S>::Zero()));
-    for (int i = 0; i < 9; ++i) {
-      const Vector9<S> ei = Vector9<S>::Unit(i);  // A, g and x9 are affine in x'
-      const Matrix3<S> dA = shape_from_parameters(ei) - A0;
-      const Vector3<S> dg = ei.template segment<3>(2);
-      const S dx9 = ei(8);
-      Jb.col(i) = st_.scale * llt.solve(Vector3<S>(dg - dA * b));  // b = c + s b'
-      const S dd = S(2) * dg.dot(b) - b.dot(dA * b) - dx9;
-      const Matrix3<S> dR = (-(r11 / d) * dd) * A + r11 * dA;
-      JR.col(i) = Eigen::Map<const Vector9<S>>(dR.data());
-    }
+    // b = c + s b': ∂b/∂x' is s times the Jacobian in the frame.
+    if (ellipsoid_jacobians(normalized_x(), opt_.field_norm / st_.scale, Jb, JR) != Status::ok)
+      return false;
+    Jb *= st_.scale;
     return true;
   }
 
@@ -365,24 +317,18 @@ class AdaptiveKalmanFilter {
   static constexpr std::uint16_t state_version = 2;
   static constexpr std::uint32_t state_magic = 0x464B414Du;  // "MAKF" in little-endian bytes
   /// Size in bytes of a header: magic, version, scalar size, reserved byte, payload length.
-  static constexpr std::size_t state_header_bytes = 4 + 2 + 1 + 1 + 4;
+  static constexpr std::size_t state_header_bytes = detail::BlobFormat::header_bytes;
   /// Exact size of a saved state: header, payload (options, state), CRC-32 of the rest.
   static constexpr std::size_t state_bytes =
-      state_header_bytes +
-      (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +          // options
-      8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9 + 9) * sizeof(S) +  // state: moments, U, D, x
-      4;                                                         // CRC-32
+      state_header_bytes + (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +  // options
+      8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9 + 9) * sizeof(S) +  // state
+      4;                                                                      // CRC-32
 
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
   /// is touched. Status::size_mismatch when capacity < state_bytes. Native byte order.
   Status save(std::uint8_t* out, std::size_t capacity) const {
     if (out == nullptr || capacity < state_bytes) return Status::size_mismatch;
-    detail::ByteWriter w(out);
-    w.put(state_magic);
-    w.put(state_version);
-    w.put(static_cast<std::uint8_t>(sizeof(S)));
-    w.put(static_cast<std::uint8_t>(0));
-    w.put(static_cast<std::uint32_t>(state_bytes - state_header_bytes));
+    detail::ByteWriter w = blob_format().begin(out);
     const Vector3<S> c0 = opt_.centre.value_or(Vector3<S>::Zero());
     const Vector9<S> x0 = opt_.initial_x.value_or(Vector9<S>::Zero());
     for (S v : {opt_.field_norm, opt_.scale, opt_.initial_variance, opt_.initial_lambda,
@@ -406,11 +352,11 @@ class AdaptiveKalmanFilter {
     for (int r = 0; r < 3; ++r)
       for (int c = r; c < 3; ++c) w.put(st_.cov(r, c));
     for (int r = 0; r < 9; ++r)
-      for (int c = r + 1; c < 9; ++c) w.put(fac().U(r, c));
-    for (int i = 0; i < 9; ++i) w.put(fac().D(i));
+      for (int c = r + 1; c < 9; ++c) w.put(fac().P.U(r, c));
+    for (int i = 0; i < 9; ++i) w.put(fac().P.D(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x_lo(i));
-    w.put(detail::crc32(out, w.size()));
+    detail::BlobFormat::end(out, w);
     MAGARRAY_ASSERT(w.size() == state_bytes);
     return Status::ok;
   }
@@ -419,20 +365,8 @@ class AdaptiveKalmanFilter {
   /// filter untouched: corrupt_state (truncated, damaged, or an impossible state) or
   /// version_mismatch (another format version, or saved with the other scalar type).
   Status restore(const std::uint8_t* in, std::size_t size) {
-    if (in == nullptr || size < state_header_bytes) return Status::corrupt_state;
     detail::ByteReader r(in);
-    if (r.get<std::uint32_t>() != state_magic) return Status::corrupt_state;
-    const auto version = r.get<std::uint16_t>();
-    const auto scalar = r.get<std::uint8_t>();
-    (void)r.get<std::uint8_t>();
-    const auto length = r.get<std::uint32_t>();
-    const bool other_format = version != state_version || scalar != sizeof(S);
-    if (size < state_bytes || length != state_bytes - state_header_bytes)
-      return other_format ? Status::version_mismatch : Status::corrupt_state;
-    std::uint32_t crc;
-    std::memcpy(&crc, in + state_bytes - 4, 4);
-    if (crc != detail::crc32(in, state_bytes - 4)) return Status::corrupt_state;
-    if (other_format) return Status::version_mismatch;
+    if (const Status st = blob_format().open(in, size, r); st != Status::ok) return st;
 
     Options o;
     o.field_norm = r.get<S>();
@@ -460,7 +394,7 @@ class AdaptiveKalmanFilter {
     if (has_c0) o.centre = c0;
     if (has_x0) o.initial_x = x0;
     o.lambda_recursion = static_cast<LambdaRecursion>(mode);
-    if (validate(o) != Status::ok) return Status::corrupt_state;
+    if (o.validate() != Status::ok) return Status::corrupt_state;
 
     State s;
     s.count = r.get<std::uint64_t>();
@@ -476,8 +410,8 @@ class AdaptiveKalmanFilter {
       for (int c = row; c < 3; ++c) s.cov(row, c) = s.cov(c, row) = r.get<S>();
     Factor f;
     for (int row = 0; row < 9; ++row)
-      for (int c = row + 1; c < 9; ++c) f.U(row, c) = r.get<S>();
-    for (int i = 0; i < 9; ++i) f.D(i) = r.get<S>();
+      for (int c = row + 1; c < 9; ++c) f.P.U(row, c) = r.get<S>();
+    for (int i = 0; i < 9; ++i) f.P.D(i) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.x(i) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.x_lo(i) = r.get<S>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
@@ -485,11 +419,11 @@ class AdaptiveKalmanFilter {
                         std::isfinite(s.lambda) && std::isfinite(s.dof) &&
                         std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
                         detail::all_finite(s.mean) && detail::all_finite(s.cov) &&
-                        detail::all_finite(f.U) &&
-                        detail::all_finite(f.D) && detail::all_finite(f.x) &&
+                        detail::all_finite(f.P.U) && detail::all_finite(f.P.D) &&
+                        detail::all_finite(f.x) &&
                         detail::all_finite(f.x_lo);
     if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
-        !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.D.minCoeff() >= S(0)))
+        !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.P.D.minCoeff() >= S(0)))
       return Status::corrupt_state;
     opt_ = o;
     opt_status_ = Status::ok;
@@ -551,11 +485,10 @@ class AdaptiveKalmanFilter {
     Vector3<S> mean = Vector3<S>::Zero();
     Matrix3<S> cov = Matrix3<S>::Zero();
   };
-  /// P = p_scale() · U diag(D) Uᵀ, U unit upper triangular (stored with its unit
-  /// diagonal and zero lower part), D ≥ 0; and x̂ (normalized coordinates).
+  /// P = p_scale() · U diag(D) Uᵀ (the storage, detail::UdFactor), and x̂ (normalized
+  /// coordinates).
   struct Factor {
-    Matrix9<S> U = Matrix9<S>::Identity();
-    Vector9<S> D = Vector9<S>::Ones();
+    detail::UdFactor<S, 9> P;
     Vector9<S> x = Vector9<S>::Zero();
     /// x̂ = x + x_lo: the rounding error of every step of eq. (23) is carried (TwoSum), so
     /// that x̂ keeps following the data when its steps fall below S's resolution (about
@@ -564,6 +497,25 @@ class AdaptiveKalmanFilter {
   };
 
   const Factor& fac() const { return fac_[cur_]; }
+
+  static constexpr detail::BlobFormat blob_format() {
+    return detail::BlobFormat{state_magic, state_version, sizeof(S), state_bytes};
+  }
+
+  /// The calibration of x̂, or why there is none (see solve()). `out` is written only on ok.
+  Status calibrate(Calibration<S>& out) const {
+    if (opt_status_ != Status::ok) return opt_status_;
+    if (st_.count < opt_.min_samples) return Status::too_few_samples;
+    if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
+    Ellipsoid<S> e;
+    const Status st = ellipsoid_from_parameters(normalized_x(), opt_.field_norm / st_.scale, e);
+    if (st != Status::ok) return st;
+    auto cal = Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
+                                              opt_.field_norm);
+    if (!cal) return Status::not_positive_definite;
+    out = *cal;
+    return Status::ok;
+  }
 
   /// P = p_scale · U D Uᵀ: Λ for the default recursion (P = Λ P̃), 1 for eq. (21).
   S p_scale() const {
@@ -585,8 +537,7 @@ class AdaptiveKalmanFilter {
     const S p0 = opt_.lambda_recursion == LambdaRecursion::paper_eq21
                      ? opt_.initial_variance
                      : opt_.initial_variance / opt_.initial_lambda;
-    f.U.setIdentity();
-    f.D.setConstant(p0);
+    f.P.set_isotropic(p0);
     s.prior_info = S(1) / p0;
     s.dof = opt_.lambda_prior_weight;
   }
@@ -610,108 +561,113 @@ class AdaptiveKalmanFilter {
     return step(s, prior, sample);
   }
 
-  /// Eqs. (20-24) from (s, in) into the spare factor, by Bierman's U-D measurement
-  /// update; commits s and the new factor only when everything written is finite.
+  /// Eqs. (20-24) from (s, in) into the spare factor, as a sequence of named steps;
+  /// commits s and the new factor only when everything written is finite.
   Status step(State s, const Factor& in, const Vector3<S>& sample) {
     const Vector3<S> m = (sample - s.centre) / s.scale;
     const RowVector9<S> h = regressor(m);
     const S y = target(m);
     if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
-    if (opt_.max_excursion > S(0) && s.count > 0) {
-      const S reach = opt_.max_excursion * opt_.field_norm / s.scale;  // in units of m
-      if (m.squaredNorm() > reach * reach) return gate_refusal(s);
-    }
-    // Forgetting: P_{k−1} ← P_{k−1}/λ_f, and the same discount on Λ's sums (Λ, their
-    // ratio, is unchanged).
-    S discount = S(1), keep = S(1);
-    if (opt_.forgetting < S(1) && s.count > 0) {
-      keep = opt_.forgetting;
-      discount = S(1) / opt_.forgetting;
-      s.dof *= opt_.forgetting;
-      s.prior_info *= opt_.forgetting;
-    }
-    const S e = (y - h.dot(in.x.transpose())) - h.dot(in.x_lo.transpose());  // (20)
-    // f = Uᵀhᵀ, v = D f (so h P hᵀ = fᵀv). U's stored unit diagonal and zero lower part
-    // let every column operation below run over all 9 rows: fixed-size, branch-free,
-    // vectorized.
+    if (beyond_excursion(s, m)) return gate_refusal(s);
+    const Memory mem = discount(s);                                              // λ_f
+    const S e = (y - h.dot(in.x.transpose())) - h.dot(in.x_lo.transpose());      // (20)
     Vector9<S> f, v;
-    for (int j = 0; j < 9; ++j) f(j) = in.U.col(j).dot(h.transpose());
-    v = (discount * in.D).cwiseProduct(f);
-    const bool paper = opt_.lambda_recursion == LambdaRecursion::paper_eq21;
-    if (opt_.outlier_gate > S(0)) {
-      // Var(e) = h P hᵀ + Λ with the Λ before this sample (P = Λ P̃ by default), Λ no
-      // lower than Λ₀: while the motion has covered little of the sphere the fit follows
-      // the data closely and Λ reads low (1000x on a slow full-sphere start).
-      const S hPh = v.dot(f);
-      const S lambda = std::max(s.lambda, opt_.initial_lambda);
-      const S var = paper ? hPh + lambda : lambda * (S(1) + hPh);
-      const S dof = paper ? static_cast<S>(s.count) - S(9) : s.dof;
-      const bool fails =
-          dof >= opt_.outlier_gate_dof && e * e > opt_.outlier_gate * opt_.outlier_gate * var;
-      if (fails && s.consecutive_outliers < opt_.outlier_patience) return gate_refusal(s);
-      s.consecutive_outliers = fails ? s.consecutive_outliers : 0;  // open until one passes
-    }
+    in.P.project(h, mem.discount, f, v);
+    if (!passes_gate(s, e, v.dot(f))) return gate_refusal(s);
     ++s.count;
-    S r = S(1);  // variance of v in P's units: 1 for P̃ (default), Λ_k for eq. (21)
-    if (paper) {
-      s.lambda += (e * e - s.lambda) / static_cast<S>(s.count);  // (21)
-      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
-      r = s.lambda;
-    }
-    // Bierman: α_j = r + Σ_{i≤j} v_i f_i grows monotonically, so D_j α_{j−1}/α_j ≥ 0 and
-    // P stays positive semi-definite by construction; no difference of nearly equal
-    // numbers as in eq. (24). b accumulates U D f (rows ≥ j still 0 when column j is
-    // updated, so the diagonal and lower part stay exact): at the end b = P hᵀ and
-    // α = h P hᵀ + r (eq. 22).
+    const S r = paper_lambda(s, e);                                              // (21)
     Factor& out = fac_[cur_ ^ 1];
-    // α_j and α_{j−1} for all j first (a prefix sum), so that the 9 divisions are
-    // independent of one another and of the column updates.
-    Vector9<S> alpha, alpha_prev;
-    S acc = r;
-    for (int j = 0; j < 9; ++j) {
-      alpha_prev(j) = acc;
-      acc += v(j) * f(j);
-      alpha(j) = acc;
-    }
-    const Vector9<S> inv = alpha.cwiseInverse();
-    out.D = (discount * in.D).cwiseProduct(alpha_prev).cwiseProduct(inv);
-    Vector9<S> b = in.U.col(0) * v(0);
-    Vector9<S> nan_if_not_finite = Vector9<S>::Zero();  // x·0 is 0 for finite x, else NaN
-    for (int j = 1; j < 9; ++j) {
-      const S p = -f(j) * inv(j - 1);
-      out.U.col(j) = in.U.col(j) + b * p;
-      b += in.U.col(j) * v(j);
-      nan_if_not_finite += out.U.col(j) * S(0);
-    }
-    const S inv_prev = inv(8);
-    {  // (23), x̂ += K e exactly as x + x_lo (Knuth's TwoSum, elementwise)
-      const Vector9<S> step = b * (e * inv_prev);
-      const Vector9<S> sum = in.x + step;
-      const Vector9<S> bb = sum - in.x;
-      out.x_lo = in.x_lo + ((in.x - (sum - bb)) + (step - bb));
-      out.x = sum;
-    }
-    if (opt_.lambda_recursion == LambdaRecursion::noise_variance) {
-      // Λ = (residual sum of squares)/ν kept as a running mean, so that neither sum
-      // stops growing in float on long runs: Λ += (e²q − Λ dν)/ν, q = 1/(1 + h P̃ hᵀ).
-      const S q = inv_prev;
-      // 1 − leverage, in [0, 1] in exact arithmetic; clamped against rounding.
-      const S dnu = std::min(S(1), std::max(S(0), S(1) - s.prior_info * b.squaredNorm() * q));
-      s.dof += dnu;
-      s.lambda += (e * e * q - s.lambda * dnu) / s.dof;
-      if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
-    }
-    // Moments for excitation(): running mean and covariance of u, weights as P's.
+    Vector9<S> k, probe = Vector9<S>::Zero();  // k = P hᵀ; probe: x·0 is 0 unless x is not finite
+    const S q = in.P.update(f, v, r, mem.discount, out.P, k, probe);            // (22), (24)
+    update_x(in, k * (e * q), out);                                              // (23)
+    noise_variance_lambda(s, e, q, k);                                           // Λ
+    accumulate_moments(s, m, mem.keep);
+    probe += (out.P.D + out.x + out.x_lo) * S(0);
+    probe.template head<3>() += s.mean * S(0);
+    return commit(s, probe.sum() + (s.lambda + s.dof + s.prior_info) * S(0));
+  }
+
+  /// The excursion gate (Options::max_excursion): m far from the centre c.
+  bool beyond_excursion(const State& s, const Vector3<S>& m) const {
+    if (!(opt_.max_excursion > S(0) && s.count > 0)) return false;
+    const S reach = opt_.max_excursion * opt_.field_norm / s.scale;  // in units of m
+    return m.squaredNorm() > reach * reach;
+  }
+
+  /// λ_f (keep) and 1/λ_f (discount) of one step.
+  struct Memory {
+    S keep = S(1);
+    S discount = S(1);
+  };
+  /// Forgetting: P_{k−1} ← P_{k−1}/λ_f, and the same discount on Λ's sums (Λ, their
+  /// ratio, is unchanged). No forgetting (λ_f = 1) and at the first sample: 1 and 1.
+  Memory discount(State& s) const {
+    if (!(opt_.forgetting < S(1) && s.count > 0)) return Memory{};
+    s.dof *= opt_.forgetting;
+    s.prior_info *= opt_.forgetting;
+    return Memory{opt_.forgetting, S(1) / opt_.forgetting};
+  }
+
+  /// The innovation gate: e² ≤ gate² Var(e), Var(e) = h P hᵀ + Λ with the Λ before this
+  /// sample (P = Λ P̃ by default), Λ no lower than Λ₀: while the motion has covered little
+  /// of the sphere the fit follows the data closely and Λ reads low (1000x on a slow
+  /// full-sphere start). After outlier_patience failures in a row it stays open until a
+  /// sample passes again.
+  bool passes_gate(State& s, S e, S hPh) const {
+    if (!(opt_.outlier_gate > S(0))) return true;
+    const bool paper = opt_.lambda_recursion == LambdaRecursion::paper_eq21;
+    const S lambda = std::max(s.lambda, opt_.initial_lambda);
+    const S var = paper ? hPh + lambda : lambda * (S(1) + hPh);
+    const S dof = paper ? static_cast<S>(s.count) - S(9) : s.dof;
+    const bool fails =
+        dof >= opt_.outlier_gate_dof && e * e > opt_.outlier_gate * opt_.outlier_gate * var;
+    if (fails && s.consecutive_outliers < opt_.outlier_patience) return false;
+    s.consecutive_outliers = fails ? s.consecutive_outliers : 0;
+    return true;
+  }
+
+  /// Eq. (21) for LambdaRecursion::paper_eq21, and the variance of v in P's units: 1 for
+  /// P̃ (default), Λ_k for eq. (21).
+  S paper_lambda(State& s, S e) const {
+    if (opt_.lambda_recursion != LambdaRecursion::paper_eq21) return S(1);
+    s.lambda += (e * e - s.lambda) / static_cast<S>(s.count);
+    if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
+    return s.lambda;
+  }
+
+  /// (23), x̂ += K e exactly as x + x_lo (Knuth's TwoSum, elementwise).
+  static void update_x(const Factor& in, const Vector9<S>& step, Factor& out) {
+    const Vector9<S> sum = in.x + step;
+    const Vector9<S> bb = sum - in.x;
+    out.x_lo = in.x_lo + ((in.x - (sum - bb)) + (step - bb));
+    out.x = sum;
+  }
+
+  /// Λ of LambdaRecursion::noise_variance: the residual sum of squares over ν kept as a
+  /// running mean, so that neither sum stops growing in float on long runs:
+  /// Λ += (e²q − Λ dν)/ν, q = 1/(1 + h P̃ hᵀ), dν = 1 − leverage.
+  void noise_variance_lambda(State& s, S e, S q, const Vector9<S>& k) const {
+    if (opt_.lambda_recursion != LambdaRecursion::noise_variance) return;
+    // 1 − leverage, in [0, 1] in exact arithmetic; clamped against rounding.
+    const S dnu = std::min(S(1), std::max(S(0), S(1) - s.prior_info * k.squaredNorm() * q));
+    s.dof += dnu;
+    s.lambda += (e * e * q - s.lambda * dnu) / s.dof;
+    if (!(s.lambda > opt_.lambda_floor)) s.lambda = opt_.lambda_floor;
+  }
+
+  /// Running mean and covariance of m for excitation(), weights discounted as P's.
+  static void accumulate_moments(State& s, const Vector3<S>& m, S keep) {
     s.weight = s.weight * keep + S(1);
     const S w = S(1) / s.weight;
     const Vector3<S> d = m - s.mean;
     s.mean += w * d;
     s.cov += w * (d * (m - s.mean).transpose() - s.cov);
-    nan_if_not_finite += (out.D + out.x + out.x_lo) * S(0);
-    nan_if_not_finite.template head<3>() += s.mean * S(0);
-    if (!(nan_if_not_finite.sum() + (alpha(8) + s.lambda + s.dof + s.prior_info) * S(0) == S(0)))
-      return Status::out_of_range;
-    // What restore() requires of a state (a filter's own blob always restores).
+  }
+
+  /// Switches to the spare factor and s when `probe` (a sum of everything written,
+  /// times 0) is 0, i.e. all of it is finite, and s is a state restore() accepts.
+  Status commit(const State& s, S probe) {
+    if (!(probe == S(0))) return Status::out_of_range;
     if (!(s.lambda > S(0) && s.dof > S(0) && s.prior_info >= S(0))) return Status::out_of_range;
     st_ = s;
     cur_ ^= 1;
@@ -724,13 +680,6 @@ class AdaptiveKalmanFilter {
   static Eigen::Matrix<S, Rows, Rows> sandwich(const Eigen::Matrix<S, Rows, 9>& J, const Matrix9<S>& P) {
     const Eigen::Matrix<S, Rows, 9> JP = J.lazyProduct(P);
     return JP.lazyProduct(J.transpose());
-  }
-
-  static Matrix9<S> symmetrized(const Matrix9<S>& M) {
-    Matrix9<S> out = M;
-    for (int r = 0; r < 9; ++r)
-      for (int c = r + 1; c < 9; ++c) out(r, c) = out(c, r) = S(0.5) * (M(r, c) + M(c, r));
-    return out;
   }
 
   Options opt_;

@@ -273,7 +273,7 @@ class SensorBank {
     std::array<S, static_cast<std::size_t>(N)> buf{};
     int fitted = 0;
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
-      ConsistentSolution<S> sol;
+      typename ConsistentEstimator<S>::Summary sol;
       fit_[i] = est_[i].solve(sol);
       if (fit_[i] != Status::ok) continue;
       cal_[i] = sol.calibration;
@@ -308,7 +308,7 @@ class SensorBank {
     if (!enough || static_cast<int>(consensus_.count()) < min_consensus)
       return Status::too_few_samples;
     // Gauge: Q̂_i = polar(L_i)ᵀ, L_i = C̄_i⁻¹ Cov(m'_i, p) Cov(p)⁻¹ (the 1/n cancels).
-    const Eigen::LLT<Matrix3<S>> llt(S(0.5) * (p_m2_ + p_m2_.transpose()));
+    const Eigen::LLT<Matrix3<S>> llt(detail::symmetrized(p_m2_));
     if (llt.info() != Eigen::Success) return Status::singular;
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
       if (!checked_[i]) continue;
@@ -374,7 +374,7 @@ class SensorBank {
     Matrix3<S> cc_inv = Matrix3<S>::Zero();
     bool cc_ok = false;
     if (test) {
-      const Eigen::LLT<Matrix3<S>> llt(S(0.5) * (c_m2_ + c_m2_.transpose()));
+      const Eigen::LLT<Matrix3<S>> llt(detail::symmetrized(c_m2_));
       cc_ok = llt.info() == Eigen::Success;
       if (cc_ok) cc_inv = llt.solve(Matrix3<S>::Identity());
     }
@@ -428,7 +428,7 @@ class SensorBank {
   /// else as ConsistentEstimator::solve(); `out` is written only on Status::ok.
   template <class Range>
   Status unified_calibration(const Range& epochs, const Mask& kept,
-                             ConsistentSolution<S>& out) const {
+                             typename ConsistentEstimator<S>::Summary& out) const {
     if (kept.none()) return Status::empty_epoch;
     SensorArray<S, N> array(mounting_, kept);
     typename Estimator::Options eo;

@@ -2,6 +2,8 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/detail/monomials.hpp>
+#include <magarray/detail/state_blob.hpp>
 #include <magarray/detail/symmetric_eigen.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/excitation.hpp>
@@ -22,65 +24,10 @@
 
 namespace magarray {
 
+
 namespace detail {
 
-/// The 35 monomials u_x^a u_y^b u_z^c of degree a+b+c ≤ 4, in graded lexicographic
-/// order (1; x, y, z; xx, xy, xz, yy, yz, zz; xxx, ...; ...; zzzz).
-inline constexpr int kMonomials = 35;
-
-/// Position of u_x^a u_y^b u_z^c in that order.
-constexpr int monomial_index(int a, int b, int c) {
-  const int d = a + b + c;
-  return d * (d + 1) * (d + 2) / 6 + (d - a) * (d - a + 1) / 2 + (d - a - b);
-}
-
-struct MonomialExponents {
-  std::array<std::array<int, 3>, kMonomials> e{};
-};
-
-constexpr MonomialExponents make_monomial_exponents() {
-  MonomialExponents t{};
-  for (int d = 0; d <= 4; ++d)
-    for (int a = d; a >= 0; --a)
-      for (int b = d - a; b >= 0; --b) {
-        const int c = d - a - b;
-        const int i = monomial_index(a, b, c);
-        t.e[static_cast<std::size_t>(i)][0] = a;
-        t.e[static_cast<std::size_t>(i)][1] = b;
-        t.e[static_cast<std::size_t>(i)][2] = c;
-      }
-  return t;
-}
-inline constexpr MonomialExponents kMonomialExponents = make_monomial_exponents();
-
-constexpr int binomial(int n, int k) {
-  int r = 1;
-  for (int i = 1; i <= k; ++i) r = r * (n - k + i) / i;
-  return r;
-}
-
-/// Coefficient of u^k in the probabilists' Hermite polynomial He_n for noise
-/// variance t, with the power of t factored out: He_n(u) = Σ_k coef(n,k) t^((n−k)/2) u^k.
-/// E[He_n(μ + e)] = μ^n for e ~ N(0, t): x² → x² − t, x³ → x³ − 3tx, x⁴ → x⁴ − 6tx² + 3t².
-constexpr int hermite_coefficient(int n, int k) {
-  if (k > n || (n - k) % 2 != 0) return 0;
-  constexpr int table[5][5] = {{1, 0, 0, 0, 0},
-                               {0, 1, 0, 0, 0},
-                               {-1, 0, 1, 0, 0},
-                               {0, -3, 0, 1, 0},
-                               {3, 0, -6, 0, 1}};
-  return table[n][k];
-}
-
-/// The 10 components of z = [x², h] with h the regressor of eq. (16):
-/// z = [x², y², z², −2x, −2y, −2z, 2xy, 2xz, 2yz, 1]; z·[1; x] = x² + h x = h x − y.
-inline constexpr int kZExponent[10][3] = {{2, 0, 0}, {0, 2, 0}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0},
-                                          {0, 0, 1}, {1, 1, 0}, {1, 0, 1}, {0, 1, 1}, {0, 0, 0}};
-inline constexpr int kZCoefficient[10] = {1, 1, 1, -2, -2, -2, 2, 2, 2, 1};
-
-}  // namespace detail
-
-/// Options of ConsistentEstimator<S, T> (independent of the solve scalar T).
+/// Options of ConsistentEstimator<S, T> (docs/design.md §8).
 template <class S>
 struct ConsistentOptions {
   /// F, the field magnitude in raw units. Required (> 0): R and F² trade freely, so
@@ -99,26 +46,45 @@ struct ConsistentOptions {
   ExcitationThreshold<S> excitation;
 
   /// Options of the plain least-squares baseline of eq. (16): σ² forced to 0.
-  static ConsistentOptions least_squares(S field_norm) {
+  static ConsistentOptions least_squares(S f) {
     ConsistentOptions o;
-    o.field_norm = field_norm;
+    o.field_norm = f;
     o.noise_variance = S(0);
     return o;
   }
+
+  /// Status::ok, or the first invalid option: invalid_field_norm (F not positive
+  /// finite), invalid_argument (σ² negative or not finite, a negative or non-finite
+  /// sensor_range or excitation threshold).
+  Status validate() const {
+    if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
+    if (noise_variance && !(std::isfinite(*noise_variance) && *noise_variance >= S(0)))
+      return Status::invalid_argument;
+    if (!(std::isfinite(sensor_range) && sensor_range >= S(0))) return Status::invalid_argument;
+    if (!(std::isfinite(excitation.min_least_spread) && excitation.min_least_spread >= S(0)))
+      return Status::invalid_argument;
+    return Status::ok;
+  }
 };
 
-/// Everything one ConsistentEstimator fit produces. Covariances are first order in σ (homoscedastic
-/// algebraic residual, σ² taken as exact): Cov(x̂) ≈ (ē²/n) Ψ̄_hh(σ²)⁻¹ with ē² the
-/// mean squared algebraic residual, mapped to b and R by the Jacobian of eqs. (25-27).
+/// What ConsistentEstimator<S, T>::solve() reports: everything one fit produces, and why there is none (`status`). Covariances are first
+/// order in σ (homoscedastic algebraic residual, σ² taken as exact): Cov(x̂) ≈ (ē²/n)
+/// Ψ̄_hh(σ²)⁻¹ with ē² the mean squared algebraic residual, mapped to b and R by the
+/// Jacobian of eqs. (25-27). count, rejections and excitation are always filled; the
+/// fit's fields only on Status::ok.
 template <class S>
-struct ConsistentSolution {
-  Calibration<S> calibration;  ///< R, b, C̄⁻¹, F
-  S noise_variance = S(0);     ///< σ² used (given, 0 for LS, or estimated), raw units²
-  Matrix3<S> covariance_b;     ///< Cov(b̂), raw units²
-  Matrix9<S> covariance_R;     ///< Cov(vec R̂), vec column-major (R dimensionless for F in raw units)
-  S residual_rms = S(0);       ///< RMS over the samples of residual(m̃) (dimensionless)
-  S condition = S(0);          ///< largest/smallest LDLᵀ pivot of the equilibrated 9x9 normal matrix
-  std::uint64_t samples = 0;
+struct ConsistentSummary {
+  Status status = Status::too_few_samples;
+  Calibration<S> calibration{};  ///< R, b, C̄⁻¹, F
+  S noise_variance = S(0);       ///< σ² used (given, 0 for LS, or estimated), raw units²
+  Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units²
+  /// Cov(vec R̂), vec column-major (R dimensionless for F in raw units)
+  Matrix9<S> covariance_R = Matrix9<S>::Zero();
+  S residual_rms = S(0);  ///< RMS over the samples of residual(m̃) (dimensionless)
+  S condition = S(0);     ///< largest/smallest eigenvalue of the equilibrated 9x9 normal matrix
+  std::uint64_t count = 0;    ///< accepted samples
+  Rejections rejections;      ///< refused samples by reason
+  Excitation<S> excitation;   ///< principal spreads of the samples
 
   /// Normalized algebraic residual of one sample under this estimate:
   /// e = ((m̃ − b)ᵀ R (m̃ − b) − F²) / F² ≈ 2 (‖C̄⁻¹(m̃ − b)‖ − F) / F. It is the residual
@@ -129,13 +95,16 @@ struct ConsistentSolution {
     return (d.dot(calibration.R * d) - F2) / F2;
   }
   /// First-order standard deviation of residual(m̃) due to the noise alone,
-  /// 2 σ ‖R (m̃ − b)‖ / F²; residual / residual_std is ~N(0, 1) for inliers (0 for the LS
-  /// baseline, whose σ² is 0).
+  /// 2 σ ‖R (m̃ − b)‖ / F²; residual / residual_std is ~N(0, 1) for inliers (0 for the
+  /// LS baseline, whose σ² is 0).
   S residual_std(const Vector3<S>& m) const {
     const S F2 = calibration.field_norm * calibration.field_norm;
-    return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() / F2;
+    return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() /
+           F2;
   }
 };
+
+}  // namespace detail
 
 /// The accumulated state of a ConsistentEstimator: sums Σ u^α of u = (m̃ − centre)·inv_scale,
 /// α in the graded lexicographic order of detail::monomial_index (index 0 is the count).
@@ -185,9 +154,12 @@ class ConsistentEstimator {
   using Scalar = S;       ///< samples, sums and results
   using SolveScalar = T;  ///< the O(1) solve in solve()/calibration()/noise_variance()
   using Sums = Eigen::Array<S, 36, 1>;  ///< 35 monomial sums, padded to 36 for SIMD
-  using Options = ConsistentOptions<S>;
-  using Solution = ConsistentSolution<S>;
   using Moments = ConsistentMoments<S>;
+
+  /// Options (validate() says whether they are usable; the constructor records it) and
+  /// results: independent of the solve scalar T.
+  using Options = detail::ConsistentOptions<S>;
+  using Summary = detail::ConsistentSummary<S>;
 
   /// Samples summed plainly before being folded into the compensated total.
   static constexpr std::uint32_t block_size = 8;
@@ -197,9 +169,14 @@ class ConsistentEstimator {
   static constexpr std::uint64_t minimum_samples = 10;
 
   ConsistentEstimator() : ConsistentEstimator(Options{}) {}
-  explicit ConsistentEstimator(const Options& options) : options_(options) { reset(); }
+  explicit ConsistentEstimator(const Options& options)
+      : options_(options), options_status_(options.validate()) {
+    reset();
+  }
 
   const Options& options() const { return options_; }
+  /// Status::ok when the options are valid; otherwise what every add() and solve() returns.
+  Status options_status() const { return options_status_; }
   /// Number of samples accepted since construction or reset().
   std::uint64_t count() const { return n_; }
   /// Current internal frame (diagnostics): samples enter as u = (m̃ − centre)/scale.
@@ -225,6 +202,7 @@ class ConsistentEstimator {
   /// out_of_range (saturated: Options::sensor_range; or a finite sample whose offset
   /// from the frame centre overflows S).
   Status add(const Vector3<S>& m) {
+    if (options_status_ != Status::ok) return options_status_;
     Status st;
     if (options_.sensor_range > S(0) && !(m.cwiseAbs().maxCoeff() < options_.sensor_range))
       st = detail::all_finite(m) ? Status::out_of_range : Status::non_finite_sample;
@@ -252,21 +230,6 @@ class ConsistentEstimator {
     return detail::excitation_from_covariance(cov, options_.field_norm, n_);
   }
 
- private:
-  Status add_sample(const Vector3<S>& m) {
-    if (n_ == 0) return add_first(m);
-    const Vector3<S> u = (m - centre_) * inv_scale_;
-    // One test catches NaN, Inf and far samples alike; they take the slow path.
-    const S L = max_coordinate();
-    if (!(std::abs(u(0)) <= L && std::abs(u(1)) <= L && std::abs(u(2)) <= L)) return add_far(m, u);
-    accumulate(u);
-    ++n_;
-    if (++block_n_ == block_size) end_block();
-    return Status::ok;
-  }
-
-
- public:
   /// Add the samples of another estimator (its options are ignored). The sums of both
   /// are transformed exactly into a common frame (the pooled mean and spread) and added,
   /// so a merge equals one pass over both streams up to rounding. Status::out_of_range
@@ -316,6 +279,83 @@ class ConsistentEstimator {
     return Status::ok;
   }
 
+  // --- Save / restore ---------------------------------------------------------------
+  /// Format version of a saved state; a blob of another version is refused.
+  static constexpr std::uint16_t state_version = 1;
+  static constexpr std::uint32_t state_magic = 0x5343414Du;  // "MACS" in little-endian bytes
+  /// Exact size of a saved state: header, options, sums and frame, CRC-32 of the rest.
+  static constexpr std::size_t state_bytes = detail::BlobFormat::header_bytes +
+                                             (4 + 3 + 1 + 1 + 3 * 36) * sizeof(S) + 1 + 8 +  //
+                                             8 + 4 +                                          //
+                                             4;
+
+  /// Writes the whole estimator (options included; not the rejection counts) into
+  /// out[0, state_bytes); nothing else is touched. Status::size_mismatch when capacity <
+  /// state_bytes. Native byte order.
+  Status save(std::uint8_t* out, std::size_t capacity) const {
+    if (out == nullptr || capacity < state_bytes) return Status::size_mismatch;
+    detail::ByteWriter w = blob_format().begin(out);
+    for (S v : {options_.field_norm, options_.noise_variance.value_or(S(0)), options_.sensor_range,
+                options_.excitation.min_least_spread})
+      w.put(v);
+    w.put(static_cast<std::uint8_t>(options_.noise_variance.has_value()));
+    w.put(options_.min_samples);
+    for (int i = 0; i < 3; ++i) w.put(centre_(i));
+    w.put(scale_);
+    w.put(inv_scale_);
+    for (const Sums* a : {&block_, &hi_, &lo_})
+      for (int i = 0; i < 36; ++i) w.put((*a)(i));
+    w.put(n_);
+    w.put(block_n_);
+    detail::BlobFormat::end(out, w);
+    MAGARRAY_ASSERT(w.size() == state_bytes);
+    return Status::ok;
+  }
+
+  /// Replaces the whole estimator (options included) by a saved one. Refused, leaving
+  /// it untouched: corrupt_state (truncated, damaged, or an impossible state) or
+  /// version_mismatch (another format version, or saved with another scalar type).
+  Status restore(const std::uint8_t* in, std::size_t size) {
+    detail::ByteReader r(in);
+    if (const Status st = blob_format().open(in, size, r); st != Status::ok) return st;
+    Options o;
+    o.field_norm = r.get<S>();
+    const S sigma2 = r.get<S>();
+    o.sensor_range = r.get<S>();
+    o.excitation.min_least_spread = r.get<S>();
+    const auto has_sigma2 = r.get<std::uint8_t>();
+    o.min_samples = r.get<std::uint64_t>();
+    if (has_sigma2 > 1) return Status::corrupt_state;
+    if (has_sigma2) o.noise_variance = sigma2;
+    if (o.validate() != Status::ok) return Status::corrupt_state;
+    Vector3<S> c;
+    for (int i = 0; i < 3; ++i) c(i) = r.get<S>();
+    const S sc = r.get<S>(), inv = r.get<S>();
+    Sums a[3];
+    for (Sums& x : a)
+      for (int i = 0; i < 36; ++i) x(i) = r.get<S>();
+    const auto n = r.get<std::uint64_t>();
+    const auto bn = r.get<std::uint32_t>();
+    MAGARRAY_ASSERT(r.size() == state_bytes - 4);
+    const bool finite = detail::all_finite(c) && std::isfinite(sc) && std::isfinite(inv) &&
+                        a[0].allFinite() && a[1].allFinite() && a[2].allFinite();
+    if (!finite || !(sc > S(0)) || !(inv > S(0)) || bn >= block_size || bn > n ||
+        a[0](35) != S(0) || a[1](35) != S(0) || a[2](35) != S(0))
+      return Status::corrupt_state;
+    options_ = o;
+    options_status_ = Status::ok;
+    centre_ = c;
+    scale_ = sc;
+    inv_scale_ = inv;
+    block_ = a[0];
+    hi_ = a[1];
+    lo_ = a[2];
+    n_ = n;
+    block_n_ = bn;
+    rejections_ = Rejections{};
+    return Status::ok;
+  }
+
   /// The accumulated sums in the current frame (partial block included).
   Moments moments() const {
     Sums hi, lo;
@@ -329,36 +369,31 @@ class ConsistentEstimator {
     return m;
   }
 
-  /// The fit, or why there is none: invalid_field_norm (F not positive finite),
-  /// invalid_argument (σ² given negative or not finite), too_few_samples,
-  /// weak_excitation (Options::excitation: too little motion; see excitation()),
-  /// singular (the normal matrix is numerically singular: too little excitation),
-  /// not_positive_definite (the corrected matrix, or the ellipsoid found, is not
-  /// positive definite), not_converged (the σ² root search failed).
-  /// `out` is written only on Status::ok.
-  Status solve(Solution& out) const {
-    Problem p;
-    Status st = prepare(p);
-    if (st != Status::ok) return st;
-    st = options_.excitation.check(excitation());
-    if (st != Status::ok) return st;
-    T t = T(0);
-    st = noise_variance_frame(p, t);
-    if (st != Status::ok) return st;
-    return fit(p, t, out);
+  /// The fit and its quality figures, or why there is none (also in summary.status):
+  /// the options' status, too_few_samples, weak_excitation (Options::excitation: too
+  /// little motion; see excitation()), singular (the normal matrix is numerically
+  /// singular: too little excitation), not_positive_definite (the corrected matrix, or
+  /// the ellipsoid found, is not positive definite), not_converged (the σ² root search
+  /// failed).
+  Status solve(Summary& summary) const {
+    summary.count = n_;
+    summary.rejections = rejections_;
+    summary.excitation = excitation();
+    summary.status = solve_fit(summary);
+    return summary.status;
   }
 
   /// The calibration, empty until the data determine it (see solve() for the reasons).
   std::optional<Calibration<S>> calibration() const {
-    Solution s;
-    if (solve(s) != Status::ok) return std::nullopt;
+    Summary s;
+    if (solve_fit(s) != Status::ok) return std::nullopt;
     return s.calibration;
   }
 
   /// σ² (raw units²): the given value, or the estimate from the data (which needs no F).
   /// Status as for solve(): invalid_argument, too_few_samples, singular, not_converged.
   Status noise_variance(S& out) const {
-    Status st = check_options();
+    Status st = options_status_;
     if (st != Status::ok) return st;
     if (options_.noise_variance) {
       out = *options_.noise_variance;
@@ -380,6 +415,10 @@ class ConsistentEstimator {
   }
 
  private:
+  static constexpr detail::BlobFormat blob_format() {
+    return detail::BlobFormat{state_magic, state_version, sizeof(S), state_bytes};
+  }
+
   /// Largest |u| accepted into the sums before the scale is widened: u⁴ ≤ 2^64 leaves
   /// float 2^64 samples of headroom below its overflow.
   static constexpr S max_coordinate() { return S(65536); }
@@ -398,6 +437,18 @@ class ConsistentEstimator {
     Matrix10T raw0;        // Ψ̄(0) unequilibrated (mean moments), for the residual
     T t_max = T(0);        // λ_min(Ψ(t_max)) ≤ 0: a zero on the diagonal
   };
+
+  Status add_sample(const Vector3<S>& m) {
+    if (n_ == 0) return add_first(m);
+    const Vector3<S> u = (m - centre_) * inv_scale_;
+    // One test catches NaN, Inf and far samples alike; they take the slow path.
+    const S L = max_coordinate();
+    if (!(std::abs(u(0)) <= L && std::abs(u(1)) <= L && std::abs(u(2)) <= L)) return add_far(m, u);
+    accumulate(u);
+    ++n_;
+    if (++block_n_ == block_size) end_block();
+    return Status::ok;
+  }
 
   /// The first sample opens the frame: centre at the sample, scale its magnitude (refitted
   /// to the data's mean and spread from the 16th sample on).
@@ -559,27 +610,21 @@ class ConsistentEstimator {
     (void)reframe(centre_ + scale_ * mean, scale_ * k);  // else the old frame stays: still exact
   }
 
-  Status check_options() const {
-    if (options_.noise_variance &&
-        !(std::isfinite(*options_.noise_variance) && *options_.noise_variance >= S(0)))
-      return Status::invalid_argument;
-    if (!(std::isfinite(options_.sensor_range) && options_.sensor_range >= S(0)))
-      return Status::invalid_argument;
-    if (!(std::isfinite(options_.excitation.min_least_spread) &&
-          options_.excitation.min_least_spread >= S(0)))
-      return Status::invalid_argument;
-    return Status::ok;
-  }
-
-  Status prepare(Problem& p) const {
-    if (!(std::isfinite(options_.field_norm) && options_.field_norm > S(0)))
-      return Status::invalid_field_norm;
-    return prepare_moments(p);
+  /// The fit alone (solve() without the diagnostics).
+  Status solve_fit(Summary& out) const {
+    Problem p;
+    Status st = prepare_moments(p);
+    if (st != Status::ok) return st;
+    st = options_.excitation.check(excitation());
+    if (st != Status::ok) return st;
+    T t = T(0);
+    st = noise_variance_frame(p, t);
+    if (st != Status::ok) return st;
+    return fit(p, t, out);
   }
 
   Status prepare_moments(Problem& p) const {
-    const Status st = check_options();
-    if (st != Status::ok) return st;
+    if (options_status_ != Status::ok) return options_status_;
     if (n_ < std::max(options_.min_samples, minimum_samples)) return Status::too_few_samples;
     Sums hi, lo;
     folded(hi, lo);
@@ -679,7 +724,7 @@ class ConsistentEstimator {
     return Status::not_converged;
   }
 
-  Status fit(const Problem& p, T t, Solution& out) const {
+  Status fit(const Problem& p, T t, Summary& out) const {
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
     const Matrix9T H = P.template bottomRightCorner<9, 9>();
     const Vector9T g = -P.template block<9, 1>(1, 0);
@@ -719,49 +764,27 @@ class ConsistentEstimator {
     const Matrix9T Hinv = (V * lam.cwiseInverse().asDiagonal()).lazyProduct(V.transpose());
     // Ψ̄_hh⁻¹ = D_h H⁻¹ D_h.
     Matrix9T cov_x = (e2 / static_cast<T>(n_)) * (Dh.asDiagonal() * Hinv * Dh.asDiagonal());
-    cov_x = T(0.5) * (cov_x + cov_x.transpose());
-    const Matrix3<T> A = shape_from_parameters(x);
-    const Eigen::LLT<Matrix3<T>> llt_A(A);
-    const Vector3<T>& bu = e.b;
-    const T d0 = bu.dot(A * bu) - x(8);  // F_u² / r11
-    const T r11 = Fu * Fu / d0;
+    cov_x = detail::symmetrized(cov_x);
     Eigen::Matrix<T, 3, 9> Jb;
     Matrix9T JR;
-    for (int i = 0; i < 9; ++i) {
-      Matrix3<T> dA = Matrix3<T>::Zero();
-      Vector3<T> dg = Vector3<T>::Zero();
-      T dx9 = T(0);
-      switch (i) {
-        case 0: dA(1, 1) = T(1); break;
-        case 1: dA(2, 2) = T(1); break;
-        case 2: case 3: case 4: dg(i - 2) = T(1); break;
-        case 5: dA(0, 1) = dA(1, 0) = T(1); break;
-        case 6: dA(0, 2) = dA(2, 0) = T(1); break;
-        case 7: dA(1, 2) = dA(2, 1) = T(1); break;
-        default: dx9 = T(1); break;
-      }
-      // b = A⁻¹g, d = gᵀb − x9, r11 = F²/d, R = r11 A (eqs. 25-27), differentiated.
-      const Vector3<T> db = llt_A.solve(dg - dA * bu);
-      const T dd = T(2) * dg.dot(bu) - bu.dot(dA * bu) - dx9;
-      const Matrix3<T> dR = (-r11 / d0 * dd) * A + r11 * dA;
-      Jb.col(i) = s * db;
-      JR.col(i) = Eigen::Map<const Vector9T>(dR.data());
-    }
+    if (ellipsoid_jacobians(x, Fu, Jb, JR) != Status::ok) return Status::not_positive_definite;
+    Jb *= s;  // b = c + s b'
+    const T r11 = e.R(0, 0);
     // lazyProduct: coefficient-wise products, cheaper to compile than GEMM at these sizes.
     const Matrix3<T> cov_b = Jb.lazyProduct(cov_x).lazyProduct(Jb.transpose());
     const Matrix9T cov_R = JR.lazyProduct(cov_x).lazyProduct(JR.transpose());
 
     out.calibration = *cal;
     out.noise_variance = options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
-    out.covariance_b = (T(0.5) * (cov_b + cov_b.transpose())).template cast<S>();
-    out.covariance_R = (T(0.5) * (cov_R + cov_R.transpose())).template cast<S>();
+    out.covariance_b = detail::symmetrized(cov_b).template cast<S>();
+    out.covariance_R = detail::symmetrized(cov_R).template cast<S>();
     out.residual_rms = static_cast<S>(std::sqrt(e2) * r11 / (Fu * Fu));
     out.condition = static_cast<S>(dmax / dmin);
-    out.samples = n_;
     return Status::ok;
   }
 
   Options options_;
+  Status options_status_ = Status::invalid_field_norm;
   Rejections rejections_;  ///< diagnostics, not state
   Sums block_;          // plain sums of the current block
   Sums hi_, lo_;        // compensated total: hi_ + lo_

@@ -82,6 +82,35 @@ Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>
   return Status::ok;
 }
 
+/// Jacobians of eqs. (25-27) at x, for the delta method: Jb = ∂b/∂x (3x9) and
+/// JR = ∂vec R/∂x (9x9, vec column-major). With b = A⁻¹g, d = gᵀb − x9, r11 = F²/d,
+/// R = r11 A, and A, g, x9 affine in x:
+///   db = A⁻¹(dg − dA b),   dd = 2 dgᵀb − bᵀ dA b − dx9,   dR = −(r11/d) dd A + r11 dA.
+/// Status as ellipsoid_from_parameters; Jb and JR are written only on Status::ok.
+template <class S>
+Status ellipsoid_jacobians(const Vector9<S>& x, S field_norm, Eigen::Matrix<S, 3, 9>& Jb,
+                           Matrix9<S>& JR) {
+  Ellipsoid<S> e;
+  const Status st = ellipsoid_from_parameters(x, field_norm, e);
+  if (st != Status::ok) return st;
+  const Matrix3<S> A = shape_from_parameters(x);
+  const Eigen::LLT<Matrix3<S>> llt(A);
+  const Vector3<S>& b = e.b;
+  const S d = b.dot(A * b) - x(8);
+  const S r11 = field_norm * field_norm / d;
+  const Matrix3<S> A0 = shape_from_parameters(Vector9<S>(Vector9<S>::Zero()));
+  for (int i = 0; i < 9; ++i) {
+    const Vector9<S> ei = Vector9<S>::Unit(i);
+    const Matrix3<S> dA = shape_from_parameters(ei) - A0;
+    const Vector3<S> dg = ei.template segment<3>(2);
+    Jb.col(i) = llt.solve(Vector3<S>(dg - dA * b));
+    const S dd = S(2) * dg.dot(b) - b.dot(dA * b) - ei(8);
+    const Matrix3<S> dR = (-(r11 / d) * dd) * A + r11 * dA;
+    JR.col(i) = Eigen::Map<const Vector9<S>>(dR.data());
+  }
+  return Status::ok;
+}
+
 /// Optional-returning form of ellipsoid_from_parameters.
 template <class S>
 std::optional<Ellipsoid<S>> ellipsoid_from_parameters(const Vector9<S>& x, S field_norm) {
@@ -112,7 +141,7 @@ struct Calibration {
     if (!detail::all_finite(b)) return std::nullopt;
     const auto root = symmetric_root(R);
     if (!root) return std::nullopt;
-    return Calibration{Matrix3<S>(S(0.5) * (R + R.transpose())), b, *root, field_norm};
+    return Calibration{detail::symmetrized(R), b, *root, field_norm};
   }
 
   /// The calibration held in the 9-parameter vector x for field norm F.

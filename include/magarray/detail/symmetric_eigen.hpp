@@ -1,6 +1,8 @@
 // Heap-free eigen-decomposition of small fixed-size symmetric matrices (cyclic Jacobi).
 #pragma once
 
+#include <magarray/types.hpp>
+
 #include <Eigen/Core>
 
 #include <cmath>
@@ -25,7 +27,7 @@ struct SymmetricEigen {
 template <class S, int n>
 SymmetricEigen<S, n> symmetric_eigen(const Eigen::Matrix<S, n, n>& A, int max_sweeps = 30) {
   static_assert(n >= 1, "fixed size only");
-  Eigen::Matrix<S, n, n> a = S(0.5) * (A + A.transpose());
+  Eigen::Matrix<S, n, n> a = symmetrized(A);
   SymmetricEigen<S, n> out;
   out.vectors.setIdentity();
   const S total = a.squaredNorm();
