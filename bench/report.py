@@ -381,7 +381,7 @@ def accuracy_section(acc, lines, headline, img):
     Ms = cfg["M"]
     ests = acc["estimators"]
     lines.append("## Accuracy (Monte Carlo)\n")
-    lines.append(f"The paper's scenario (DESIGN.md §6: F = 491.682 mG, σ = 1 mG per axis, ±20° "
+    lines.append(f"The paper's scenario (docs/design.md §6: F = 491.682 mG, σ = 1 mG per axis, ±20° "
                  f"tilt, b_i of std 490 mG, mounting std 0.1°), seeds 1..{cfg['seeds']} "
                  f"(1..{cfg['ml_seeds']} for ML), double. Sensor #1 is column 0 of the 32-sensor "
                  "board (truth C₁ includes its mounting rotation); the array is the unified "

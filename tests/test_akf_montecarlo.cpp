@@ -176,7 +176,7 @@ TEST_F(AkfPaperScenario, FloatMatchesDouble) {
 }
 
 // The delta-method covariance describes the array's scatter. Measured ≈ 1.8: the rest is the
-// σ²-bias of the algebraic fit (DESIGN.md §4.2), which no covariance of x̂ contains.
+// σ²-bias of the algebraic fit (docs/design.md §4.2), which no covariance of x̂ contains.
 TEST_F(AkfPaperScenario, DeltaMethodCovarianceMatchesScatter) {
   const auto& rs = results();
   double eb2 = 0, cb = 0, eR2 = 0, cR = 0;

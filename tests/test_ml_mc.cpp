@@ -53,7 +53,7 @@ TEST(MLMonteCarlo, PaperScenarioSensorAndArrayAtTheBound) {
     MLOptions o;
     o.field_norm = p.field_norm;
     o.compute_covariance = false;
-    // Sensor #1 (column 0); its truth includes its mounting rotation (DESIGN.md §5).
+    // Sensor #1 (column 0); its truth includes its mounting rotation (docs/design.md §5).
     const auto b1 = crlb(d.truth.C_sensor(0), p.field_norm, p.noise_std, u);
     ASSERT_TRUE(b1.has_value());
     sensor.add(ml_calibrate(d.sensor(0), o), d.truth.R_sensor(0), d.truth.b_sensor(0), *b1);

@@ -29,7 +29,7 @@ TEST(Scenario, TruthROfEq30MatchesDesign) {
 }
 
 TEST(Scenario, NoiseFloorOfEq30) {
-  // DESIGN.md §5: about 1.083 σ/F for C of eq. (30) along the paper's trajectory.
+  // docs/design.md §5: about 1.083 σ/F for C of eq. (30) along the paper's trajectory.
   sim::ScenarioParams p;
   p.mounting_std_deg = 0.0;
   const auto d = sim::generate<double, 1>(p);

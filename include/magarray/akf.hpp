@@ -327,8 +327,8 @@ class AdaptiveKalmanFilter {
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
   /// is touched. Status::size_mismatch when capacity < state_bytes. Native byte order.
   Status save(std::uint8_t* out, std::size_t capacity) const {
-    if (out == nullptr || capacity < state_bytes) return Status::size_mismatch;
-    detail::ByteWriter w = blob_format().begin(out);
+    detail::ByteWriter w;
+    if (const Status st = blob_format().begin(out, capacity, w); st != Status::ok) return st;
     const Vector3<S> c0 = opt_.centre.value_or(Vector3<S>::Zero());
     const Vector9<S> x0 = opt_.initial_x.value_or(Vector9<S>::Zero());
     for (S v : {opt_.field_norm, opt_.scale, opt_.initial_variance, opt_.initial_lambda,
@@ -356,16 +356,14 @@ class AdaptiveKalmanFilter {
     for (int i = 0; i < 9; ++i) w.put(fac().P.D(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x_lo(i));
-    detail::BlobFormat::end(out, w);
-    MAGARRAY_ASSERT(w.size() == state_bytes);
-    return Status::ok;
+    return blob_format().end(out, w);
   }
 
   /// Replaces the whole filter (options included) by a saved one. Refused, leaving the
   /// filter untouched: corrupt_state (truncated, damaged, or an impossible state) or
   /// version_mismatch (another format version, or saved with the other scalar type).
   Status restore(const std::uint8_t* in, std::size_t size) {
-    detail::ByteReader r(in);
+    detail::ByteReader r;
     if (const Status st = blob_format().open(in, size, r); st != Status::ok) return st;
 
     Options o;

@@ -119,7 +119,7 @@ struct HealthReport {
 };
 
 /// A bank of one ConsistentEstimator per sensor of an N-sensor array, and the health
-/// checks it makes possible (DESIGN.md §2, §4.2).
+/// checks it makes possible (docs/design.md §2, §4.2).
 ///
 /// Model: sensor i reads m̃_i = C_i C_b^{b_i} m^b + b_i + η_i (eqs. 5, 8); each reading is
 /// rotated to the board frame with the nominal mounting, m'_i = (C_b^{b_i})ᵀ m̃_i, and fitted
@@ -420,7 +420,7 @@ class SensorBank {
     return SensorArray<S, N>(mounting_, kept);
   }
 
-  /// A new unified calibration (eqs. 6-10, DESIGN.md §2) over the sensors in `kept` from a
+  /// A new unified calibration (eqs. 6-10, docs/design.md §2) over the sensors in `kept` from a
   /// range of epochs (each a Readings, raw): the kept sensors' board-frame average is fed to
   /// a fresh ConsistentEstimator (σ² estimated: σ²/|kept| for equal sensors). Its truth is
   /// that of the sensors kept: C̄ = mean_{i∈kept} C_i C_b^{b_i}, b̄ = mean_{i∈kept} b_i.

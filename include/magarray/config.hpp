@@ -18,3 +18,11 @@
 #include <cassert>
 #define MAGARRAY_ASSERT(cond) assert(cond)
 #endif
+
+/// Inlining of a hot-path helper that the compiler's size heuristics would otherwise call
+/// out of line (measured: the U-D update out of line costs the AKF's add() about 7%).
+#if defined(__GNUC__) || defined(__clang__)
+#define MAGARRAY_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define MAGARRAY_ALWAYS_INLINE inline
+#endif

@@ -1,4 +1,4 @@
-// The consistent streaming ellipsoid fit: adjusted least squares of the 9-parameter model (DESIGN.md §4.2).
+// The consistent streaming ellipsoid fit: adjusted least squares of the 9-parameter model (docs/design.md §4.2).
 #pragma once
 
 #include <magarray/config.hpp>
@@ -118,7 +118,7 @@ struct ConsistentMoments {
 };
 
 /// Consistent (bias-free) streaming fit of the ellipsoid model y = h x + v of eq. (16)
-/// by adjusted least squares (Markovsky, Kukush & Van Huffel 2004), DESIGN.md §4.2.
+/// by adjusted least squares (Markovsky, Kukush & Van Huffel 2004), docs/design.md §4.2.
 ///
 /// Model: m̃ = m + η, η ~ N(0, σ² I), (m − b)ᵀ R (m − b) = F². Plain LS solves
 /// Σ hᵀh x = Σ hᵀy; both sides hold monomials of the noisy m̃ of degree ≤ 4, so their
@@ -293,8 +293,8 @@ class ConsistentEstimator {
   /// out[0, state_bytes); nothing else is touched. Status::size_mismatch when capacity <
   /// state_bytes. Native byte order.
   Status save(std::uint8_t* out, std::size_t capacity) const {
-    if (out == nullptr || capacity < state_bytes) return Status::size_mismatch;
-    detail::ByteWriter w = blob_format().begin(out);
+    detail::ByteWriter w;
+    if (const Status st = blob_format().begin(out, capacity, w); st != Status::ok) return st;
     for (S v : {options_.field_norm, options_.noise_variance.value_or(S(0)), options_.sensor_range,
                 options_.excitation.min_least_spread})
       w.put(v);
@@ -307,27 +307,17 @@ class ConsistentEstimator {
       for (int i = 0; i < 36; ++i) w.put((*a)(i));
     w.put(n_);
     w.put(block_n_);
-    detail::BlobFormat::end(out, w);
-    MAGARRAY_ASSERT(w.size() == state_bytes);
-    return Status::ok;
+    return blob_format().end(out, w);
   }
 
   /// Replaces the whole estimator (options included) by a saved one. Refused, leaving
   /// it untouched: corrupt_state (truncated, damaged, or an impossible state) or
   /// version_mismatch (another format version, or saved with another scalar type).
   Status restore(const std::uint8_t* in, std::size_t size) {
-    detail::ByteReader r(in);
+    detail::ByteReader r;
     if (const Status st = blob_format().open(in, size, r); st != Status::ok) return st;
     Options o;
-    o.field_norm = r.get<S>();
-    const S sigma2 = r.get<S>();
-    o.sensor_range = r.get<S>();
-    o.excitation.min_least_spread = r.get<S>();
-    const auto has_sigma2 = r.get<std::uint8_t>();
-    o.min_samples = r.get<std::uint64_t>();
-    if (has_sigma2 > 1) return Status::corrupt_state;
-    if (has_sigma2) o.noise_variance = sigma2;
-    if (o.validate() != Status::ok) return Status::corrupt_state;
+    if (!read_options(r, o)) return Status::corrupt_state;
     Vector3<S> c;
     for (int i = 0; i < 3; ++i) c(i) = r.get<S>();
     const S sc = r.get<S>(), inv = r.get<S>();
@@ -415,6 +405,19 @@ class ConsistentEstimator {
   }
 
  private:
+  /// The options as save() wrote them; false for options no estimator could have.
+  static bool read_options(detail::ByteReader& r, Options& o) {
+    o.field_norm = r.get<S>();
+    const S sigma2 = r.get<S>();
+    o.sensor_range = r.get<S>();
+    o.excitation.min_least_spread = r.get<S>();
+    const auto has_sigma2 = r.get<std::uint8_t>();
+    o.min_samples = r.get<std::uint64_t>();
+    if (has_sigma2 > 1) return false;
+    if (has_sigma2) o.noise_variance = sigma2;
+    return o.validate() == Status::ok;
+  }
+
   static constexpr detail::BlobFormat blob_format() {
     return detail::BlobFormat{state_magic, state_version, sizeof(S), state_bytes};
   }

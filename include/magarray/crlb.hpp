@@ -1,4 +1,4 @@
-// Cramér-Rao bounds on (R, b) for the latent-direction magnetometer model (DESIGN.md §4.4).
+// Cramér-Rao bounds on (R, b) for the latent-direction magnetometer model (docs/design.md §4.4).
 #pragma once
 
 #include <magarray/factorization.hpp>
@@ -108,7 +108,7 @@ Matrix9<S> symmetric_gauge_information(const Matrix3<S>& G_inv, const Range& dir
   return info.template selfadjointView<Eigen::Lower>();
 }
 
-/// Cramér-Rao covariance of (R, b) for one sensor (DESIGN.md §4.4):
+/// Cramér-Rao covariance of (R, b) for one sensor (docs/design.md §4.4):
 ///   m̃_k = C m^b_k + b + η_k = C F u_k + b + η_k,   η_k ~ N(0, σ² I)   (eq. 3),
 /// with the body-frame field directions u_k = m^b_k / |m^b_k| given (`directions`, any
 /// length: they are normalized) and C full (any gauge). The gauge is fixed by the
@@ -168,7 +168,7 @@ std::optional<CalibrationCovariance<S>> crlb_unified(const Matrix3<S>& C_bar, S 
   return crlb(C_bar, field_norm, sigma / std::sqrt(static_cast<S>(n_sensors)), directions);
 }
 
-/// Cramér-Rao bounds of the joint array model (DESIGN.md §4.3-4.4). Unlike the rest of
+/// Cramér-Rao bounds of the joint array model (docs/design.md §4.3-4.4). Unlike the rest of
 /// magarray this allocates (dynamic matrices of size 12N − 3): it is for offline studies.
 template <class S>
 struct JointCovariance {

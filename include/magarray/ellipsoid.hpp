@@ -1,4 +1,4 @@
-// The 9-parameter ellipsoid model (eqs. 13-18, 25-27 as corrected in DESIGN.md) and Calibration.
+// The 9-parameter ellipsoid model (eqs. 13-18, 25-27 as corrected in docs/design.md §3) and Calibration.
 #pragma once
 
 #include <magarray/config.hpp>
@@ -155,7 +155,7 @@ struct Calibration {
   Vector9<S> parameters() const { return ellipsoid_parameters(R, b, field_norm); }
 
   /// The same calibration with another field norm F': R' = R F'²/F², C̄⁻¹' = C̄⁻¹ F'/F.
-  /// R and F² trade freely: the data alone cannot tell them apart (DESIGN.md §1).
+  /// R and F² trade freely: the data alone cannot tell them apart (docs/design.md §1).
   Calibration with_field_norm(S new_field_norm) const {
     MAGARRAY_ASSERT(new_field_norm > S(0));
     const S k = new_field_norm / field_norm;
@@ -163,7 +163,7 @@ struct Calibration {
   }
 
   /// The same calibration scaled so that det(C̄⁻¹) = 1: it keeps the raw data's
-  /// scale and is the choice when no field norm is known (DESIGN.md §1).
+  /// scale and is the choice when no field norm is known (docs/design.md §1).
   Calibration with_unit_determinant() const {
     const S d = Cinv.determinant();
     MAGARRAY_ASSERT(d > S(0));

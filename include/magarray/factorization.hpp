@@ -82,7 +82,7 @@ std::optional<Matrix3<S>> symmetric_gauge(const Matrix3<S>& C) {
 
 /// A full C split as C = G Q: its symmetric gauge G = (C Cᵀ)^½ and the orthogonal
 /// Q = G⁻¹ C. Moving to the gauge, C → C Qᵀ = G and u → Q u, fixes the rotation that
-/// the data cannot see (DESIGN.md §4.4), as crlb, joint_crlb and the ML solvers do.
+/// the data cannot see (docs/design.md §4.4), as crlb, joint_crlb and the ML solvers do.
 template <class S>
 struct GaugeFix {
   Matrix3<S> G;      ///< (C Cᵀ)^½, symmetric positive definite

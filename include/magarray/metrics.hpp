@@ -1,4 +1,4 @@
-// Calibration error metrics (eqs. 32-33) and normalized-magnitude statistics (DESIGN.md §5).
+// Calibration error metrics (eqs. 32-33) and normalized-magnitude statistics (docs/design.md §5).
 #pragma once
 
 #include <magarray/ellipsoid.hpp>
@@ -71,7 +71,7 @@ RunningStats<S> magnitude_statistics(const Calibration<S>& cal, const Range& sam
   return st;
 }
 
-/// Noise floor of the normalized magnitude std for per-axis noise σ (DESIGN.md §5):
+/// Noise floor of the normalized magnitude std for per-axis noise σ (docs/design.md §5):
 ///   (σ/F) √(mean_k u_kᵀ C̄⁻¹ C̄⁻ᵀ u_k),   u_k the unit body-frame field direction.
 /// For an array of N equal sensors pass σ/√N. `directions` holds m^b (any length).
 template <class S, class Range>

@@ -1,4 +1,4 @@
-// Maximum-likelihood calibration of one magnetometer with Ceres (Wu & Shi 2015; DESIGN.md §4.3).
+// Maximum-likelihood calibration of one magnetometer with Ceres (Wu & Shi 2015; docs/design.md §4.3).
 #pragma once
 
 #include <magarray/consistent.hpp>
@@ -301,7 +301,7 @@ inline std::optional<Calibration<double>> ml_start(const std::vector<Eigen::Vect
   return Calibration<double>::from_ellipsoid(R, c, field_norm);
 }
 
-/// Maximum-likelihood calibration of one sensor (Wu & Shi 2015; DESIGN.md §4.3):
+/// Maximum-likelihood calibration of one sensor (Wu & Shi 2015; docs/design.md §4.3):
 ///   m̃_k = C F u_k + b + η_k,   |u_k| = 1,   η_k ~ N(0, σ² I)   (eq. 3, m^b = F u),
 /// minimizing Σ_k ‖m̃_k − (C F u_k + b)‖² over C, b and one direction u_k per sample,
 /// kept on the sphere by ceres::SphereManifold<3>. The gauge (C → C Qᵀ, u → Q u) is fixed

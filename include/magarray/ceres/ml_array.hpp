@@ -1,4 +1,4 @@
-// Joint maximum-likelihood calibration of a magnetometer array with Ceres (DESIGN.md §4.3).
+// Joint maximum-likelihood calibration of a magnetometer array with Ceres (docs/design.md §4.3).
 #pragma once
 
 #include <magarray/ceres/ml.hpp>

@@ -1,6 +1,7 @@
 // Versioned, CRC-32 protected byte blobs that the estimators save their state into.
 #pragma once
 
+#include <magarray/config.hpp>
 #include <magarray/status.hpp>
 
 #include <cstddef>
@@ -24,7 +25,7 @@ inline std::uint32_t crc32(const std::uint8_t* data, std::size_t n) noexcept {
 /// Sequential writer of trivially copyable values into a caller's byte buffer.
 class ByteWriter {
  public:
-  explicit ByteWriter(std::uint8_t* p) : p_(p) {}
+  explicit ByteWriter(std::uint8_t* p = nullptr) : p_(p) {}
   template <class T>
   void put(const T& v) {
     static_assert(std::is_trivially_copyable_v<T>);
@@ -41,7 +42,7 @@ class ByteWriter {
 /// Sequential reader of the values a ByteWriter wrote.
 class ByteReader {
  public:
-  explicit ByteReader(const std::uint8_t* p) : p_(p) {}
+  explicit ByteReader(const std::uint8_t* p = nullptr) : p_(p) {}
   template <class T>
   T get() {
     static_assert(std::is_trivially_copyable_v<T>);
@@ -69,18 +70,24 @@ struct BlobFormat {
   /// Size of the header: magic, version, scalar size, reserved byte, payload length.
   static constexpr std::size_t header_bytes = 4 + 2 + 1 + 1 + 4;
 
-  /// Writes the header; the payload follows through the returned writer.
-  ByteWriter begin(std::uint8_t* out) const {
-    ByteWriter w(out);
+  /// Writes the header into out[0, capacity); the payload follows through `w`.
+  /// Status::size_mismatch when the buffer is smaller than the blob.
+  Status begin(std::uint8_t* out, std::size_t capacity, ByteWriter& w) const {
+    if (out == nullptr || capacity < bytes) return Status::size_mismatch;
+    w = ByteWriter(out);
     w.put(magic);
     w.put(version);
     w.put(scalar_size);
     w.put(static_cast<std::uint8_t>(0));
     w.put(static_cast<std::uint32_t>(bytes - header_bytes));
-    return w;
+    return Status::ok;
   }
-  /// Appends the CRC-32 of everything written before it.
-  static void end(std::uint8_t* out, ByteWriter& w) { w.put(crc32(out, w.size())); }
+  /// Appends the CRC-32 of everything written before it; the blob is then complete.
+  Status end(std::uint8_t* out, ByteWriter& w) const {
+    w.put(crc32(out, w.size()));
+    MAGARRAY_ASSERT(w.size() == bytes);
+    return Status::ok;
+  }
 
   /// Checks the header and the CRC; on ok, `r` is positioned at the payload. Refusals:
   /// corrupt_state (truncated, damaged) or version_mismatch (another format version, or

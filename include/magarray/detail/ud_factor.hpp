@@ -1,6 +1,8 @@
 // U-D factorized covariance storage and Bierman's scalar measurement update (Bierman 1977).
 #pragma once
 
+#include <magarray/config.hpp>
+
 #include <Eigen/Core>
 
 namespace magarray {
@@ -34,7 +36,8 @@ struct UdFactor {
 
   /// f = Uᵀhᵀ and v = discount·D∘f, so that h (discount·P) hᵀ = fᵀv: the projections
   /// that both the innovation variance and the update need.
-  void project(const Eigen::Matrix<S, 1, N>& h, S discount, Vector& f, Vector& v) const {
+  MAGARRAY_ALWAYS_INLINE void project(const Eigen::Matrix<S, 1, N>& h, S discount, Vector& f,
+                                      Vector& v) const {
     for (int j = 0; j < N; ++j) f(j) = U.col(j).dot(h.transpose());
     v = (discount * D).cwiseProduct(f);
   }
@@ -46,8 +49,8 @@ struct UdFactor {
   /// On return k = P hᵀ (the gain's numerator), the result is 1/(h P hᵀ + r), and
   /// `probe` has had (every U column written, and h P hᵀ + r)·0 added: NaN when any of
   /// them is not finite.
-  S update(const Vector& f, const Vector& v, S r, S discount, UdFactor& out, Vector& k,
-           Vector& probe) const {
+  MAGARRAY_ALWAYS_INLINE S update(const Vector& f, const Vector& v, S r, S discount,
+                                  UdFactor& out, Vector& k, Vector& probe) const {
     // α_j and α_{j−1} for all j first (a prefix sum), so that the N divisions are
     // independent of one another and of the column updates.
     Vector alpha, alpha_prev;

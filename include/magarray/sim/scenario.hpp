@@ -1,4 +1,4 @@
-// The paper's simulation (Sec. IV.A, DESIGN.md §6) and a full-sphere variant, as a seeded stream.
+// The paper's simulation (Sec. IV.A, docs/design.md §6) and a full-sphere variant, as a seeded stream.
 #pragma once
 
 #include <magarray/array_model.hpp>
@@ -26,7 +26,7 @@ enum class Motion : std::uint8_t {
   full_sphere,
 };
 
-/// Every number of the scenario. Defaults are the paper's (DESIGN.md §6).
+/// Every number of the scenario. Defaults are the paper's (docs/design.md §6).
 /// Units: field, bias and noise in mG; angles in degrees; rate in Hz.
 struct ScenarioParams {
   double field_norm = 491.682;     ///< F = |m^n|
@@ -65,7 +65,7 @@ struct ScenarioTruth {
     const auto& s = sensors[static_cast<std::size_t>(i)];
     return s.C * s.mounting;
   }
-  /// Truth R of sensor i alone: ((C_i C_b^{b_i}) (C_i C_b^{b_i})ᵀ)⁻¹ (DESIGN.md §5).
+  /// Truth R of sensor i alone: ((C_i C_b^{b_i}) (C_i C_b^{b_i})ᵀ)⁻¹ (docs/design.md §5).
   Matrix3<S> R_sensor(int i) const {
     const Matrix3<S> C = C_sensor(i);
     return (C * C.transpose()).llt().solve(Matrix3<S>::Identity());
@@ -73,7 +73,7 @@ struct ScenarioTruth {
   Vector3<S> b_sensor(int i) const { return sensors[static_cast<std::size_t>(i)].b; }
 };
 
-/// Rotation matrices with the conventions of DESIGN.md §1 (active, right-handed).
+/// Rotation matrices with the conventions of docs/design.md §1 (active, right-handed).
 inline Eigen::Matrix3d rot_x(double a) {
   const double c = std::cos(a), s = std::sin(a);
   return (Eigen::Matrix3d() << 1, 0, 0, 0, c, -s, 0, s, c).finished();
