@@ -20,13 +20,15 @@ namespace magarray::detail {
 template <class Source, class = void>
 struct has_rewind : std::false_type {};
 template <class Source>
-struct has_rewind<Source, std::void_t<decltype(std::declval<Source&>().rewind())>> : std::true_type {};
+struct has_rewind<Source, std::void_t<decltype(std::declval<Source&>().rewind())>>
+    : std::true_type {};
 template <class Source>
 inline constexpr bool can_rewind = has_rewind<std::remove_reference_t<Source>>::value;
 
 template <class Iterator>
 inline constexpr bool is_multi_pass =
-    std::is_base_of_v<std::forward_iterator_tag, typename std::iterator_traits<Iterator>::iterator_category>;
+    std::is_base_of_v<std::forward_iterator_tag,
+                      typename std::iterator_traits<Iterator>::iterator_category>;
 
 /// [first, last) as a source: each call writes *it into m. Single pass for input iterators.
 template <class S, class Iterator, bool = is_multi_pass<Iterator>>
