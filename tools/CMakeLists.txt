@@ -22,17 +22,10 @@ target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(magarray_tool
   PUBLIC magarray::magarray nlohmann_json::nlohmann_json
   PRIVATE magarray_dev_options)
-# Each estimator is offered when its header is part of the tree (ML also needs Ceres);
-# a method that is missing is a clear error at run time, never a substitute.
-if(EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/consistent.hpp)
-  target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_CONSISTENT=1)
-endif()
-if(EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/akf.hpp)
-  target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_AKF=1)
-endif()
-if(TARGET magarray::ceres AND EXISTS ${PROJECT_SOURCE_DIR}/include/magarray/ceres/ml_array.hpp)
+# LS, AKF and consistent are the library's own (magarray/calibrate.hpp); ML needs Ceres.
+if(TARGET magarray::ceres)
   target_link_libraries(magarray_tool PUBLIC magarray::ceres)
-  target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_ML=1)
+  target_compile_definitions(magarray_tool PRIVATE MAGARRAY_TOOL_HAVE_CERES=1)
 endif()
 
 add_executable(magarray_cli src/main.cpp)

@@ -16,14 +16,14 @@ namespace magarray::tool {
 
 void run_apply(const ApplyOptions& o) {
   const CalibrationFile calib = read_calibration(o.calibration);
-  CsvReader csv(o.log);
-  const Layout layout = detect_layout(csv, o.columns);
+  OpenedLog in(o.input);
+  CsvReader& csv = in.csv;
+  const Layout& layout = in.layout;
   if (layout.sensors() != calib.sensors)
-    throw InputError(o.log + ": the log has " + std::to_string(layout.sensors()) +
+    throw InputError(o.input.log + ": the log has " + std::to_string(layout.sensors()) +
                      " sensor(s) but " + o.calibration + " calibrates the average of " +
                      std::to_string(calib.sensors) + " (the unified calibration belongs to its sensor set)");
-  std::vector<Eigen::Matrix3d> mounting;
-  if (o.mounting) mounting = read_mounting(*o.mounting, layout.sensors());
+  const std::vector<Eigen::Matrix3d>& mounting = in.read.mounting;
   const bool per_sensor = !calib.per_sensor.empty();
   if (per_sensor && static_cast<int>(calib.per_sensor.size()) != layout.sensors())
     throw InputError(o.calibration + ": /per_sensor has " + std::to_string(calib.per_sensor.size()) +
@@ -67,7 +67,7 @@ void run_apply(const ApplyOptions& o) {
         for (int a = 0; a < 3; ++a) {
           const std::size_t f = layout.mag[static_cast<std::size_t>(i)][static_cast<std::size_t>(a)];
           const Cell c = csv.number(f);
-          if (!c.finite() && o.strict)
+          if (!c.finite() && in.read.strict)
             throw InputError(csv.where(f) + (c.kind == Cell::empty ? "empty cell" : "non-finite value " +
                                                                         quote(std::string(csv.field(f)))) +
                              " in column " + quote(csv.header()[f]) + " (--strict)");

@@ -99,16 +99,13 @@ void run_report(const ReportOptions& o) {
   if (o.format != "png" && o.format != "svg")
     throw InputError("--format: " + quote(o.format) + " is not png or svg");
   const CalibrationFile calib = read_calibration(o.calibration);
-  CsvReader csv(o.log);
-  const Layout layout = detect_layout(csv, o.columns);
-  if (layout.sensors() != calib.sensors)
-    throw InputError(o.log + ": the log has " + std::to_string(layout.sensors()) + " sensor(s) but " +
-                     o.calibration + " calibrates the average of " + std::to_string(calib.sensors));
-  ReadOptions ro;
-  ro.strict = o.strict;
-  if (o.mounting) ro.mounting = read_mounting(*o.mounting, layout.sensors());
-  const LogData data = read_log(csv, layout, ro);
-  if (data.samples.empty()) throw InputError(o.log + ": no usable samples");
+  OpenedLog in(o.input);
+  if (in.layout.sensors() != calib.sensors)
+    throw InputError(o.input.log + ": the log has " + std::to_string(in.layout.sensors()) +
+                     " sensor(s) but " + o.calibration + " calibrates the average of " +
+                     std::to_string(calib.sensors));
+  const LogData data = read_log(in.csv, in.layout, in.read);
+  if (data.samples.empty()) throw InputError(o.input.log + ": no usable samples");
   const Calibration<double>& cal = calib.cal;
   const Quality q = compute_quality(cal, data.samples, data.acc);
 
@@ -150,11 +147,12 @@ void run_report(const ReportOptions& o) {
     write_file_atomic(pdir + "/circle.dat", c);
     const CoverageMap map = coverage_map(cal, data.samples);
     std::string m = "# azimuth_deg z log10(1+count)\n";
-    for (int b = 0; b < coverage_bands; ++b) {
-      for (int sct = 0; sct < coverage_sectors; ++sct) {
-        const double az = -180.0 + (sct + 0.5) * 360.0 / coverage_sectors;
-        const double z = -1.0 + (b + 0.5) * 2.0 / coverage_bands;
-        const auto cnt = map[static_cast<std::size_t>(b)][static_cast<std::size_t>(sct)];
+    constexpr int bands = DirectionCoverage::bands, sectors = DirectionCoverage::sectors;
+    for (int b = 0; b < bands; ++b) {
+      for (int sct = 0; sct < sectors; ++sct) {
+        const double az = -180.0 + (sct + 0.5) * 360.0 / sectors;
+        const double z = -1.0 + (b + 0.5) * 2.0 / bands;
+        const auto cnt = map[static_cast<std::size_t>(b * sectors + sct)];
         m += number_text(az) + " " + number_text(z) + " " + number_text(std::log10(1.0 + static_cast<double>(cnt))) + "\n";
       }
       m += "\n";
@@ -219,9 +217,9 @@ void run_report(const ReportOptions& o) {
   }
 
   std::string md = "# magarray calibration report\n\n";
-  md += "Log `" + o.log + "`: " + std::to_string(data.rows) + " rows, " + std::to_string(n) +
+  md += "Log `" + o.input.log + "`: " + std::to_string(data.rows) + " rows, " + std::to_string(n) +
         " samples used, " + std::to_string(data.rejected_total()) + " rejected; " +
-        layout.describe(csv.header()) + ".\n";
+        in.layout.describe(in.csv.header()) + ".\n";
   md += "Calibration `" + o.calibration + "`: method " + calib.method + ", unit " +
         (calib.unit.empty() ? "not given" : calib.unit) + ", field norm F = " + fmt("%.6g", cal.field_norm) +
         (calib.field_norm_source.empty() ? "" : " (" + calib.field_norm_source + ")") + ".\n\n";

@@ -7,19 +7,25 @@
 
 namespace magarray::tool {
 
+/// The log a command reads and how to read it: the same options for calibrate, apply and report.
+struct LogInput {
+  std::string log;
+  std::optional<std::string> columns, mounting;
+  bool strict = false;
+};
+
 struct CalibrateOptions {
-  std::string log, output;
+  LogInput input;
+  std::string output;
   std::string method = "consistent";
   std::optional<double> field_norm, noise_sigma;
   std::string unit;
-  std::optional<std::string> columns, mounting;
-  bool strict = false, quiet = false;
+  bool quiet = false;
 };
 
 struct ApplyOptions {
-  std::string log, calibration, output;
-  std::optional<std::string> columns, mounting;
-  bool strict = false;
+  LogInput input;
+  std::string calibration, output;
 };
 
 struct SimulateOptions {
@@ -34,11 +40,10 @@ struct SimulateOptions {
 };
 
 struct ReportOptions {
-  std::string log, calibration, output_dir;
-  std::optional<std::string> columns, mounting;
+  LogInput input;
+  std::string calibration, output_dir;
   std::string format = "png";
   std::size_t max_points = 4000;
-  bool strict = false;
 };
 
 struct ExportOptions {

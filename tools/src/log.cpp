@@ -45,7 +45,19 @@ bool read_triple(const CsvReader& csv, const std::array<std::size_t, 3>& f, bool
   return ok;
 }
 
+ReadOptions read_options(const LogInput& input, const Layout& layout) {
+  ReadOptions ro;
+  ro.strict = input.strict;
+  if (input.mounting) ro.mounting = read_mounting(*input.mounting, layout.sensors());
+  return ro;
+}
+
 }  // namespace
+
+OpenedLog::OpenedLog(const LogInput& input)
+    : csv(input.log),
+      layout(detect_layout(csv, input.columns)),
+      read(read_options(input, layout)) {}
 
 LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
   LogData d;

@@ -1,6 +1,7 @@
 // Reading a magnetometer log (one sensor or an array) into samples for the estimators.
 #pragma once
 
+#include "commands.hpp"
 #include "csv.hpp"
 #include "layout.hpp"
 #include "progress.hpp"
@@ -40,10 +41,20 @@ struct LogData {
   bool has_acc() const { return layout.acc.has_value(); }
 };
 
+/// A command's log opened for reading: the reader past its header, the layout of its
+/// columns (LogInput::columns) and the read options (strict; the mounting read and checked
+/// against the sensors of the layout).
+struct OpenedLog {
+  explicit OpenedLog(const LogInput& input);
+  CsvReader csv;
+  Layout layout;
+  ReadOptions read;
+};
+
 /// Reads every record of `csv` with `layout`. Malformed numbers (and, with
 /// strict, NaN/Inf/empty magnetometer cells) throw InputError naming the place.
 /// An array epoch lacking a sensor of the set (empty or NaN cell) is refused and
-/// counted, never averaged over fewer sensors (SensorArray, DESIGN.md §2).
+/// counted, never averaged over fewer sensors (SensorArray, docs/design.md §2).
 LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& options);
 
 /// Per-sensor nominal mounting rotations from a JSON file

@@ -11,6 +11,31 @@
 
 using namespace magarray::tool;
 
+namespace {
+
+/// The log positional argument and the options that say how to read it (LogInput),
+/// registered alike on calibrate, apply and report.
+void add_log_input(CLI::App* command, LogInput& in) {
+  command
+      ->add_option("log", in.log,
+                   "CSV log (header mx,my,mz or m<i>_x,m<i>_y,m<i>_z; optional t, ax,ay,az)")
+      ->required();
+  command->add_option("--columns", in.columns,
+                      "explicit columns, role=name,... (roles mx my mz t ax ay az m<i>_x ...)");
+  command->add_option("--mounting", in.mounting,
+                      "JSON with each array sensor's nominal mounting rotation");
+  command->add_flag("--strict", in.strict,
+                    "NaN/Inf/empty magnetometer cells are errors instead of skipped");
+}
+
+/// A log and the calibration to use on it (apply, report).
+void add_calibrated_log(CLI::App* command, LogInput& in, std::string& calibration) {
+  add_log_input(command, in);
+  command->add_option("-c,--calibration", calibration, "calibration JSON")->required();
+}
+
+}  // namespace
+
 int main(int argc, char** argv) {
   CLI::App app{"magarray " MAGARRAY_VERSION_STRING
                ": calibrate MEMS magnetometers and magnetometer arrays"};
@@ -19,25 +44,18 @@ int main(int argc, char** argv) {
 
   CalibrateOptions co;
   auto* cal = app.add_subcommand("calibrate", "Fit a calibration to a CSV log and write it as JSON");
-  cal->add_option("log", co.log, "CSV log (header mx,my,mz or m<i>_x,m<i>_y,m<i>_z; optional t, ax,ay,az)")->required();
+  add_log_input(cal, co.input);
   cal->add_option("-o,--output", co.output, "calibration JSON to write")->required();
   cal->add_option("--method", co.method, "estimator: consistent (default), akf, ml, or ls (plain least squares)");
   cal->add_option("--field-norm", co.field_norm, "field norm F in the data's units (default: keep the raw scale, det(Cinv) = 1)");
   cal->add_option("--noise-sigma", co.noise_sigma, "per-axis noise sigma of each sensor, data units (default: estimated)");
   cal->add_option("--unit", co.unit, "unit label carried into the output (e.g. G, mG, uT)");
-  cal->add_option("--columns", co.columns, "explicit columns, role=name,... (roles mx my mz t ax ay az m<i>_x ...)");
-  cal->add_option("--mounting", co.mounting, "JSON with each array sensor's nominal mounting rotation");
-  cal->add_flag("--strict", co.strict, "NaN/Inf/empty magnetometer cells are errors instead of skipped");
   cal->add_flag("-q,--quiet", co.quiet, "no summary on stderr");
 
   ApplyOptions ao;
   auto* apply = app.add_subcommand("apply", "Append calibrated columns cal_x,cal_y,cal_z to a log");
-  apply->add_option("log", ao.log, "CSV log")->required();
-  apply->add_option("-c,--calibration", ao.calibration, "calibration JSON")->required();
+  add_calibrated_log(apply, ao.input, ao.calibration);
   apply->add_option("-o,--output", ao.output, "CSV to write")->required();
-  apply->add_option("--columns", ao.columns, "explicit columns, as for calibrate");
-  apply->add_option("--mounting", ao.mounting, "mounting rotations, as for calibrate");
-  apply->add_flag("--strict", ao.strict, "NaN/Inf/empty magnetometer cells are errors");
 
   SimulateOptions so;
   auto* simc = app.add_subcommand("simulate", "Write the paper's scenario (or full-sphere motion) as a CSV log");
@@ -58,14 +76,10 @@ int main(int argc, char** argv) {
 
   ReportOptions ro;
   auto* rep = app.add_subcommand("report", "Plot raw vs calibrated samples, magnitude and coverage (gnuplot)");
-  rep->add_option("log", ro.log, "CSV log")->required();
-  rep->add_option("-c,--calibration", ro.calibration, "calibration JSON")->required();
+  add_calibrated_log(rep, ro.input, ro.calibration);
   rep->add_option("-o,--output", ro.output_dir, "directory to write (created)")->required();
   rep->add_option("--format", ro.format, "png (default) or svg");
   rep->add_option("--max-points", ro.max_points, "points per scatter plot");
-  rep->add_option("--columns", ro.columns, "explicit columns, as for calibrate");
-  rep->add_option("--mounting", ro.mounting, "mounting rotations, as for calibrate");
-  rep->add_flag("--strict", ro.strict, "NaN/Inf/empty magnetometer cells are errors");
 
   ExportOptions eo;
   auto* exp = app.add_subcommand("export", "Print a calibration as ArduPilot or PX4 parameters or a C header");

@@ -176,19 +176,14 @@ TEST_F(Cli, DefaultFieldNormKeepsTheRawScale) {
 TEST_F(Cli, DefaultMethodIsConsistent) {
   const fs::path out = dir / "c.json";
   const RunResult r = run_magarray({"calibrate", good().string(), "-o", out.string()});
-  if (method_available(Method::consistent)) {
-    ASSERT_EQ(r.code, 0) << r.err;
-    EXPECT_EQ(read_calibration(out.string()).method, "consistent");
-  } else {
-    // Not in this build: a clear error and no file, never another method's result.
-    EXPECT_EQ(r.code, 2);
-    EXPECT_TRUE(contains(r.err, "method 'consistent' is not available")) << r.err;
-    EXPECT_FALSE(fs::exists(out));
-  }
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(read_calibration(out.string()).method, "consistent");
 }
 
 TEST_F(Cli, UnavailableMethodsAreClearErrors) {
-  for (const char* m : {"akf", "ml", "consistent"}) {
+  // Every method runs where this build has it; ML without Ceres is a clear error and no
+  // file, never another method's result.
+  for (const char* m : {"akf", "ml", "consistent", "ls"}) {
     const fs::path out = dir / (std::string(m) + ".json");
     const RunResult r = run_magarray({"calibrate", good().string(), "-o", out.string(), "--method", m});
     if (method_available(*parse_method(m))) {
@@ -260,22 +255,28 @@ TEST_F(Cli, WeakMotionIsRefusedWithTheMissingRotation) {
   EXPECT_TRUE(contains(r.err, "rotate about the x axis and the y axis")) << r.err;
   EXPECT_EQ(read_text(out), sentinel);
 
-  // A board that does not move at all: noise only.
-  sim::NormalSampler rng(4);
-  std::string s = "mx,my,mz\n";
-  for (int k = 0; k < 300; ++k) s += num(100 + rng()) + "," + num(20 + rng()) + "," + num(30 + rng()) + "\n";
-  write_text(dir / "still.csv", s);
-  const RunResult still = run_magarray({"calibrate", (dir / "still.csv").string(), "-o", out.string(), "--method", "ls"});
-  EXPECT_EQ(still.code, 3);
-  EXPECT_TRUE(contains(still.err, "rotate the board about the x, y and z axes")) << still.err;
-  EXPECT_EQ(read_text(out), sentinel);
+  // A board that does not move at all: noise only. Seed 4 has no ellipsoid at all; the
+  // ellipsoid fitted to seed 7 (where rounding lets one be found) leaves the calibrated
+  // magnitude spread by half its mean. Both are refused.
+  for (const std::uint64_t seed : {std::uint64_t{4}, std::uint64_t{7}}) {
+    sim::NormalSampler rng(seed);
+    std::string s = "mx,my,mz\n";
+    for (int k = 0; k < 300; ++k) s += num(100 + rng()) + "," + num(20 + rng()) + "," + num(30 + rng()) + "\n";
+    write_text(dir / "still.csv", s);
+    const RunResult still = run_magarray({"calibrate", (dir / "still.csv").string(), "-o", out.string(), "--method", "ls"});
+    EXPECT_EQ(still.code, 3) << seed;
+    EXPECT_TRUE(contains(still.err, "ellipsoid")) << still.err;
+    EXPECT_TRUE(contains(still.err, "rotate the board about the x, y and z axes")) << still.err;
+    EXPECT_EQ(read_text(out), sentinel);
+  }
 
-  // ±5° of tilt of the 32-sensor array is too little for a trustworthy fit: refused on its condition.
+  // ±5° of tilt of the 32-sensor array is too little for a trustworthy fit: its smallest
+  // principal spread is below the library's threshold (5%).
   const fs::path small = dir / "small.csv";
   ASSERT_EQ(run_magarray({"simulate", "--sensors", "32", "--tilt-amplitude", "5", "-o", small.string()}).code, 0);
   const RunResult weak = run_magarray({"calibrate", small.string(), "-o", out.string(), "--method", "ls"});
   EXPECT_EQ(weak.code, 3);
-  EXPECT_TRUE(contains(weak.err, "ill-conditioned")) << weak.err;
+  EXPECT_TRUE(contains(weak.err, "too little motion")) << weak.err;
   EXPECT_TRUE(contains(weak.err, "rotate about the x axis and the y axis")) << weak.err;
   EXPECT_EQ(read_text(out), sentinel);
 }
@@ -654,7 +655,6 @@ TEST_F(Cli, MlSolvesAnArrayJointlyAndApplyUsesEverySensor) {
 }
 
 TEST_F(Cli, AkfCalibrates) {
-  if (!method_available(Method::akf)) GTEST_SKIP() << "akf not in this build";
   write_text(dir / "a.csv", sphere_log(2000, 6));
   const RunResult r = run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "akf",
                                     "--field-norm", "491.682"});

@@ -59,7 +59,6 @@ RoundTrip round_trip(Method method, const TempDir& dir) {
 }
 
 TEST(CliAccuracy, RoundTripConsistentMeetsItsThresholds) {
-  if (!method_available(Method::consistent)) GTEST_SKIP() << "the consistent estimator is not part of this build";
   TempDir dir;
   const RoundTrip rt = round_trip(Method::consistent, dir);
   ASSERT_EQ(rt.e_R_sensor1.size(), 20u);
@@ -100,8 +99,6 @@ TEST(CliAccuracy, RealDataConsistentVersusPlainLeastSquares) {
   const RealFigures ls = calibrate_real(Method::ls, dir);
   for (Method m : available_methods())
     if (m != Method::ls && m != Method::consistent) (void)calibrate_real(m, dir);
-  if (!method_available(Method::consistent))
-    GTEST_SKIP() << "the consistent estimator is not part of this build (LS: " << ls.magnitude_rel_std << ")";
   const RealFigures c = calibrate_real(Method::consistent, dir);
   EXPECT_LE(c.magnitude_rel_std, 0.013);
   EXPECT_LE(c.cos_std, 1.02 * ls.cos_std);
