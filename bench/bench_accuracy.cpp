@@ -1,4 +1,4 @@
-// Monte Carlo accuracy study on the paper's scenario (DESIGN.md §6): AKF, plain LS,
+// Monte Carlo accuracy study on the paper's scenario (docs/design.md §6): AKF, plain LS,
 // the consistent estimator and ML, on sensor #1 and on N-sensor averages, against the
 // Cramér-Rao bound and the magnitude noise floor. Writes one JSON file; with --check it
 // fails (exit 1) when an estimator is more than 2x worse than its accuracy threshold.
@@ -7,15 +7,11 @@
 //                       [--M 300,1000,...] [--sweep-M M] [--N 1,2,...] [--check] --out file.json
 // Seeds are 1..K (1..K_ml for ML, the costly one). Every run is in double; results do not
 // depend on the number of threads (each seed is computed alone, then aggregated in order).
-#include <magarray/akf.hpp>
+#include <magarray/calibrate.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/sim/dataset.hpp>
 
-#if __has_include(<magarray/consistent.hpp>)
-#include <magarray/consistent.hpp>
-#define MAGARRAY_BENCH_HAVE_CONSISTENT 1
-#endif
 #ifdef MAGARRAY_BENCH_HAVE_ML
 #include <magarray/ceres/ml.hpp>
 #endif
@@ -52,9 +48,6 @@ enum Estimator : int { kAkf = 0, kLs, kConsistent, kMl, kEstimators };
 constexpr std::array<const char*, kEstimators> kNames = {"AKF", "LS", "consistent", "ML"};
 
 bool available(int e) {
-#ifndef MAGARRAY_BENCH_HAVE_CONSISTENT
-  if (e == kLs || e == kConsistent) return false;
-#endif
 #ifndef MAGARRAY_BENCH_HAVE_ML
   if (e == kMl) return false;
 #endif
@@ -200,33 +193,25 @@ SeedResult run_seed(int seed, const Config& cfg) {
                         M == cfg.sweep_M && (N == 1 || N == kArray);
     if (figure) cs.series.resize(kEstimators + 1);
 
-    {  // AKF (library defaults)
-      AdaptiveKalmanFilter<double>::Options o;
+    // AKF (the filter's own defaults and frame), plain batch LS (σ² = 0) and the consistent
+    // fit, through the library's batch entry point with F given: the estimators alone, so no
+    // second pass (this study computes its own figures). A run with a refused sample counts
+    // as a failure.
+    for (const int e : {kAkf, kLs, kConsistent}) {
+      CalibrateOptions<double> o;
+      o.method = e == kAkf ? Method::akf : (e == kLs ? Method::least_squares : Method::consistent);
       o.field_norm = F;
-      AdaptiveKalmanFilter<double> akf(o);
-      bool refused = false;
-      for (const auto& m : samples) refused |= akf.update(m) != Status::ok;
-      const auto cal = refused ? std::nullopt : akf.calibration();
-      cs.runs[kAkf] = evaluate(cal, R, b, samples);
-      if (figure) cs.series[kAkf] = magnitude_series(cal, samples);
-    }
-#ifdef MAGARRAY_BENCH_HAVE_CONSISTENT
-    for (const int e : {kLs, kConsistent}) {  // plain batch LS (σ² = 0) and the consistent fit
-      ConsistentEstimator<double>::Options o;
-      o.field_norm = F;
-      if (e == kLs) o.noise_variance = 0.0;
-      ConsistentEstimator<double> est(o);
-      bool refused = false;
-      for (const auto& m : samples) refused |= est.add(m) != Status::ok;
-      const auto cal = refused ? std::nullopt : est.calibration();
+      o.akf_frame_from_data = false;
+      o.assess = false;
+      CalibrateSummary<double> s;
+      const bool ok = calibrate(o, samples.begin(), samples.end(), &s) == Status::ok &&
+                      s.rejections.total() == 0;
+      const auto cal = ok ? std::optional<Calibration<double>>(s.calibration) : std::nullopt;
       cs.runs[e] = evaluate(cal, R, b, samples);
-      if (e == kConsistent && cal) {
-        const auto var = est.noise_variance();
-        if (var) cs.runs[e].sigma_hat = std::sqrt(*var);
-      }
+      if (e == kConsistent && cal && s.noise_variance)
+        cs.runs[e].sigma_hat = std::sqrt(*s.noise_variance);
       if (figure) cs.series[e] = magnitude_series(cal, samples);
     }
-#endif
 #ifdef MAGARRAY_BENCH_HAVE_ML
     if (seed <= cfg.ml_seeds) {
       MLOptions o;

@@ -1,8 +1,9 @@
 // Google Benchmark speed suite of the Ceres ML reference solver: single sensor at
 // M = 300, 3000, 30000 and the joint 32-sensor solve at M = 3000, beside a full AKF run
-// (M updates + calibration()) on the same data, so the report can give ML / AKF ratios
-// measured side by side. The growth exponent of time vs M is fitted by the report.
-#include <magarray/akf.hpp>
+// (M updates and the solve, by magarray::calibrate) on the same data, so the report can
+// give ML / AKF ratios measured side by side. The growth exponent of time vs M is fitted
+// by the report.
+#include <magarray/calibrate.hpp>
 #include <magarray/ceres/ml.hpp>
 #include <magarray/ceres/ml_array.hpp>
 #include <magarray/sim/dataset.hpp>
@@ -78,20 +79,22 @@ void BM_MLArray32(benchmark::State& state) {
   state.counters["lm_iterations"] = iterations;
 }
 
-// The library AKF over the same sensor #1 run: M updates, then calibration().
+// The library AKF over the same sensor #1 run through the batch entry point: one pass of M
+// updates in the filter's own frame, then its solve (no second pass).
 void BM_AkfRun(benchmark::State& state) {
   const auto M = static_cast<std::uint64_t>(state.range(0));
   const auto& s = sensor1(M);
-  AdaptiveKalmanFilter<double>::Options o;
+  CalibrateOptions<double> o;
+  o.method = Method::akf;
   o.field_norm = sim::ScenarioParams{}.field_norm;
-  AdaptiveKalmanFilter<double> akf(o);
+  o.akf_frame_from_data = false;
+  o.assess = false;
   int failed = 0;
   for (auto _ : state) {
-    akf.reset();
-    for (const auto& m : s) failed += akf.update(m) != Status::ok;
-    auto cal = akf.calibration();
-    failed += !cal.has_value();
-    benchmark::DoNotOptimize(cal);
+    CalibrateSummary<double> summary;
+    failed +=
+        calibrate(o, s.begin(), s.end(), &summary) != Status::ok || summary.rejections.total() > 0;
+    benchmark::DoNotOptimize(summary.calibration);
   }
   state.counters["M"] = static_cast<double>(M);
   state.counters["failed"] = failed;

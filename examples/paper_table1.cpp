@@ -2,7 +2,8 @@
 //
 // Usage: paper_table1 [seed = 1] [seeds for the medians = 10] [M for the table = 300]
 // Each estimator is one row of `estimators` below: another estimator (one that returns a
-// magarray::Calibration from a stream of samples) is one more line there.
+// magarray::Calibration from samples, as magarray::calibrate does) is one more line there.
+#include <magarray/calibrate.hpp>
 #include <magarray/magarray.hpp>
 #include <magarray/sim/dataset.hpp>
 #if MAGARRAY_EXAMPLE_HAVE_CERES
@@ -27,34 +28,21 @@ struct Estimator {
   std::optional<Calibration<double>> (*calibrate)(const Samples& samples, double field_norm);
 };
 
-std::optional<Calibration<double>> akf(const Samples& samples, double field_norm) {
-  magarray::AdaptiveKalmanFilter<double>::Options o;
+/// One of the library's estimators through its batch entry point, F given. The AKF runs in
+/// its own frame (first sample and F), as the paper's; eq. (21) on request. A run with a
+/// refused sample counts as no calibration.
+template <magarray::Method method, bool paper_eq21 = false>
+std::optional<Calibration<double>> batch(const Samples& samples, double field_norm) {
+  magarray::CalibrateOptions<double> o;
+  o.method = method;
   o.field_norm = field_norm;
-  magarray::AdaptiveKalmanFilter<double> f(o);
-  for (const auto& m : samples)
-    if (f.update(m) != magarray::Status::ok) return std::nullopt;
-  return f.calibration();
-}
-
-std::optional<Calibration<double>> akf_paper_eq21(const Samples& samples, double field_norm) {
-  magarray::AdaptiveKalmanFilter<double>::Options o;
-  o.field_norm = field_norm;
-  o.lambda_recursion = magarray::LambdaRecursion::paper_eq21;
-  magarray::AdaptiveKalmanFilter<double> f(o);
-  for (const auto& m : samples)
-    if (f.update(m) != magarray::Status::ok) return std::nullopt;
-  return f.calibration();
-}
-
-template <bool least_squares>
-std::optional<Calibration<double>> consistent(const Samples& samples, double field_norm) {
-  magarray::ConsistentEstimator<double>::Options o;
-  o.field_norm = field_norm;
-  if (least_squares) o.noise_variance = 0.0;  // σ² = 0: the plain LS fit of eq. (16)
-  magarray::ConsistentEstimator<double> est(o);
-  for (const auto& m : samples)
-    if (est.add(m) != magarray::Status::ok) return std::nullopt;
-  return est.calibration();
+  o.akf_frame_from_data = false;
+  if (paper_eq21) o.akf.lambda_recursion = magarray::LambdaRecursion::paper_eq21;
+  magarray::CalibrateSummary<double> s;
+  if (magarray::calibrate(o, samples.begin(), samples.end(), &s) != magarray::Status::ok ||
+      s.rejections.total() > 0)
+    return std::nullopt;
+  return s.calibration;
 }
 
 #if MAGARRAY_EXAMPLE_HAVE_CERES
@@ -69,10 +57,10 @@ std::optional<Calibration<double>> ml(const Samples& samples, double field_norm)
 #endif
 
 const Estimator estimators[] = {
-    {"AKF", akf},
-    {"AKF, eq. (21)", akf_paper_eq21},
-    {"LS, eq. (16)", consistent<true>},
-    {"consistent", consistent<false>},
+    {"AKF", batch<magarray::Method::akf>},
+    {"AKF, eq. (21)", batch<magarray::Method::akf, true>},
+    {"LS, eq. (16)", batch<magarray::Method::least_squares>},  // σ² = 0: the plain LS fit
+    {"consistent", batch<magarray::Method::consistent>},
 #if MAGARRAY_EXAMPLE_HAVE_CERES
     {"ML (Ceres)", ml},
 #endif
