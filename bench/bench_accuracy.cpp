@@ -515,7 +515,7 @@ int main(int argc, char** argv) {
                  {"N", cfg.Ns},
                  {"quick", cfg.quick},
                  {"scalar", "double"},
-                 {"scenario", "paper (DESIGN.md 6): F = 491.682 mG, sigma = 1 mG, +-20 deg tilt"}};
+                 {"scenario", "paper (docs/design.md §6): F = 491.682 mG, sigma = 1 mG, +-20 deg tilt"}};
   json est = json::array();
   for (int e = 0; e < kEstimators; ++e)
     if (available(e)) est.push_back(kNames[static_cast<std::size_t>(e)]);

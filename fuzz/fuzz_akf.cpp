@@ -183,7 +183,7 @@ void run(const std::uint8_t* data, std::size_t size) {
       update(f, m);
       if (shadow) {
         (void)shadow->update(m);
-        MAGARRAY_FUZZ_CHECK(shadow->samples() == f.count());
+        MAGARRAY_FUZZ_CHECK(shadow->count() == f.count());
       }
       continue;
     }

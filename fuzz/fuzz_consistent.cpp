@@ -53,7 +53,7 @@ void check_solve(const ConsistentEstimator<S, T>& e) {
   if (st != Status::ok) return;
   fuzz::check_calibration(sol.calibration, o.field_norm);
   MAGARRAY_FUZZ_CHECK(cal->R == sol.calibration.R && cal->b == sol.calibration.b);
-  MAGARRAY_FUZZ_CHECK(sol.samples == e.count());
+  MAGARRAY_FUZZ_CHECK(sol.count == e.count() && sol.status == st);
   MAGARRAY_FUZZ_CHECK(std::isfinite(sol.noise_variance) && sol.noise_variance >= S(0));
   if (o.noise_variance) MAGARRAY_FUZZ_CHECK(sol.noise_variance == *o.noise_variance);
   MAGARRAY_FUZZ_CHECK(sol.condition >= S(1));
@@ -71,7 +71,9 @@ template <class S, class T>
 void add(ConsistentEstimator<S, T>& e, const Vector3<S>& m) {
   const auto before = e.moments();
   const Status st = e.add(m);
-  if (!m.allFinite())
+  if (e.options_status() != Status::ok)
+    MAGARRAY_FUZZ_CHECK(st == e.options_status());
+  else if (!m.allFinite())
     MAGARRAY_FUZZ_CHECK(st == Status::non_finite_sample);
   else
     MAGARRAY_FUZZ_CHECK(st == Status::ok || st == Status::out_of_range);
@@ -134,6 +136,17 @@ void run(const std::uint8_t* data, std::size_t size) {
     }
   }
   check_solve(a);
+  {  // save/restore: the restored estimator saves the same bytes
+    std::vector<std::uint8_t> blob(E::state_bytes), again(E::state_bytes);
+    MAGARRAY_FUZZ_CHECK(a.save(blob.data(), blob.size()) == Status::ok);
+    E r(o);
+    const Status st = r.restore(blob.data(), blob.size());
+    MAGARRAY_FUZZ_CHECK(st == (a.options_status() == Status::ok ? Status::ok : Status::corrupt_state));
+    if (st == Status::ok) {
+      MAGARRAY_FUZZ_CHECK(r.save(again.data(), again.size()) == Status::ok);
+      MAGARRAY_FUZZ_CHECK(blob == again);
+    }
+  }
   if (fuzz::verbose()) {
     typename E::Summary sol;
     const Status st = a.solve(sol);

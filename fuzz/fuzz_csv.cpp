@@ -237,14 +237,14 @@ void check_reading(const std::string& path, const CliOptions& o) {
 /// that file back.
 void check_calibrate(const std::string& path, const CliOptions& o, const fs::path& dir) {
   CalibrateOptions co;
-  co.log = path;
+  co.input.log = path;
   co.output = (dir / "cal.json").string();
   co.method = o.method;
   co.field_norm = o.field_norm;
   co.noise_sigma = o.noise_sigma;
   co.unit = o.unit;
-  co.columns = o.columns;
-  co.strict = o.strict;
+  co.input.columns = o.columns;
+  co.input.strict = o.strict;
   co.quiet = true;
   try {
     run_calibrate(co);

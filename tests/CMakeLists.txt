@@ -35,6 +35,8 @@ magarray_add_test(NAME test_gating SOURCES test_gating.cpp)
 # The promises every streaming estimator makes, over {AKF, consistent} x {float, double}.
 # Replaces the global operator new (to count allocations): an executable of its own.
 magarray_add_test(NAME test_conformance SOURCES test_conformance.cpp)
+# The batch entry point calibrate(options, samples, &summary); counts heap use too.
+magarray_add_test(NAME test_calibrate SOURCES test_calibrate.cpp)
 magarray_add_test(NAME test_consistent_mc SOURCES test_consistent_mc.cpp LABELS long)
 magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LABELS long)
 # 10^8 full-sphere samples each for the float AKF and the float consistent estimator,

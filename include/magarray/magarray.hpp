@@ -13,3 +13,4 @@
 #include <magarray/metrics.hpp>
 #include <magarray/akf.hpp>
 #include <magarray/crlb.hpp>
+#include <magarray/calibrate.hpp>

@@ -14,6 +14,15 @@
 #include <string>
 #include <vector>
 
+/// Skips the test for a missing tool, except under CI=true, where nothing may be skipped
+/// because a tool is missing: the test fails instead.
+#define SKIP_UNLESS_CI(why)                                                         \
+  do {                                                                              \
+    const char* ci = std::getenv("CI");                                             \
+    if (ci != nullptr && std::string(ci) == "true") FAIL() << "CI=true: " << (why); \
+    GTEST_SKIP() << (why);                                                          \
+  } while (false)
+
 namespace magarray::tool::test {
 
 namespace fs = std::filesystem;

@@ -343,7 +343,7 @@ TEST_F(Cli, MountingRotationsAreUndoneBeforeAveraging) {
 }
 
 TEST_F(Cli, ProgressBarOnlyOnATerminalForLongFiles) {
-  if (std::system("command -v script >/dev/null 2>&1") != 0) GTEST_SKIP() << "util-linux script(1) not installed";
+  if (std::system("command -v script >/dev/null 2>&1") != 0) SKIP_UNLESS_CI("util-linux script(1) not installed");
   write_text(dir / "big.csv", sphere_log(120000, 2));
   const fs::path out = dir / "c.json";
   const RunResult plain = run_magarray({"calibrate", (dir / "big.csv").string(), "-o", out.string(), "--method", "ls"});
@@ -583,7 +583,7 @@ TEST_F(Cli, ExportNeedsAKnownUnitOrAScale) {
 }
 
 TEST_F(Cli, ExportCHeaderCompilesAndReproducesApply) {
-  if (std::system("command -v cc >/dev/null 2>&1") != 0) GTEST_SKIP() << "no C compiler";
+  if (std::system("command -v cc >/dev/null 2>&1") != 0) SKIP_UNLESS_CI("no C compiler");
   write_text(dir / "a.csv", sphere_log(300, 9));
   ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "ls"}).code, 0);
   const RunResult h = run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "c-header", "--name",
