@@ -77,7 +77,7 @@ struct Run {
   Matrix3d dR = Matrix3d::Zero();  ///< R̂ − R
   Vector3d db = Vector3d::Zero();  ///< (b̂ − b)/F
   double e_R = kNaN, e_b = kNaN;
-  double mag_std = kNaN;  ///< std of the normalized calibrated magnitude over the run
+  double mag_std = kNaN;    ///< std of the normalized calibrated magnitude over the run
   double sigma_hat = kNaN;  ///< noise std estimated by the estimator, if it estimates one
 };
 
@@ -179,8 +179,8 @@ SeedResult run_seed(int seed, const Config& cfg) {
     Case cs;
     cs.M = M;
     cs.N = N;
-    const auto bound = N == 1 ? crlb(C, F, sigma, d.field_body)
-                              : crlb_unified(C, F, sigma, N, d.field_body);
+    const auto bound =
+        N == 1 ? crlb(C, F, sigma, d.field_body) : crlb_unified(C, F, sigma, N, d.field_body);
     if (bound) {
       cs.crlb_R = bound->rms_R();
       cs.crlb_b = bound->rms_b();
@@ -189,8 +189,8 @@ SeedResult run_seed(int seed, const Config& cfg) {
     const Calibration<double> truth{R, b, Cinv, F};
     cs.true_std = magnitude_statistics(truth, samples).std();
 
-    const bool figure = static_cast<std::uint64_t>(seed) == cfg.figure_seed &&
-                        M == cfg.sweep_M && (N == 1 || N == kArray);
+    const bool figure = static_cast<std::uint64_t>(seed) == cfg.figure_seed && M == cfg.sweep_M &&
+                        (N == 1 || N == kArray);
     if (figure) cs.series.resize(kEstimators + 1);
 
     // AKF (the filter's own defaults and frame), plain batch LS (σ² = 0) and the consistent
@@ -363,16 +363,26 @@ bool parse(int argc, char** argv, Config& c) {
       if (i + 1 >= argc) throw std::invalid_argument("missing value after " + a);
       return argv[++i];
     };
-    if (a == "--quick") c.quick = true;
-    else if (a == "--check") c.check = true;
-    else if (a == "--seeds") c.seeds = std::stoi(value()), seeds_given = true;
-    else if (a == "--ml-seeds") c.ml_seeds = std::stoi(value()), ml_given = true;
-    else if (a == "--threads") c.threads = std::stoi(value());
-    else if (a == "--M") c.Ms = parse_list<std::uint64_t>(value()), M_given = true;
-    else if (a == "--sweep-M") c.sweep_M = static_cast<std::uint64_t>(std::stoll(value()));
-    else if (a == "--N") c.Ns = parse_list<int>(value());
-    else if (a == "--figure-seed") c.figure_seed = static_cast<std::uint64_t>(std::stoll(value()));
-    else if (a == "--out") c.out = value();
+    if (a == "--quick")
+      c.quick = true;
+    else if (a == "--check")
+      c.check = true;
+    else if (a == "--seeds")
+      c.seeds = std::stoi(value()), seeds_given = true;
+    else if (a == "--ml-seeds")
+      c.ml_seeds = std::stoi(value()), ml_given = true;
+    else if (a == "--threads")
+      c.threads = std::stoi(value());
+    else if (a == "--M")
+      c.Ms = parse_list<std::uint64_t>(value()), M_given = true;
+    else if (a == "--sweep-M")
+      c.sweep_M = static_cast<std::uint64_t>(std::stoll(value()));
+    else if (a == "--N")
+      c.Ns = parse_list<int>(value());
+    else if (a == "--figure-seed")
+      c.figure_seed = static_cast<std::uint64_t>(std::stoll(value()));
+    else if (a == "--out")
+      c.out = value();
     else {
       std::fprintf(stderr, "bench_accuracy: unknown argument %s\n", a.c_str());
       return false;
@@ -436,8 +446,8 @@ std::vector<Check> regression_checks(const std::vector<Cell>& cells, const Confi
   }
   add("consistent sensor #1 median e_R (M=3000) <= 2 x 0.012", kConsistent, 1, &Cell::median_e_R,
       0.012);
-  add("consistent array median e_R (M=3000) <= 2 x 0.0015", kConsistent, kArray,
-      &Cell::median_e_R, 0.0015);
+  add("consistent array median e_R (M=3000) <= 2 x 0.0015", kConsistent, kArray, &Cell::median_e_R,
+      0.0015);
   add("ML sensor #1 RMS e_R / CRLB (M=3000) <= 2 x 1.15", kMl, 1, &Cell::ratio_R, 1.15);
   add("ML sensor #1 RMS e_b / CRLB (M=3000) <= 2 x 1.15", kMl, 1, &Cell::ratio_b, 1.15);
   add("ML array RMS e_R / CRLB (M=3000) <= 2 x 1.15", kMl, kArray, &Cell::ratio_R, 1.15);
@@ -490,7 +500,8 @@ int main(int argc, char** argv) {
     for (int i = next++; i < cfg.seeds; i = next++) {
       results[static_cast<std::size_t>(i)] = run_seed(i + 1, cfg);
       const int n = ++done;
-      if (n % 10 == 0 || n == cfg.seeds) std::fprintf(stderr, "bench_accuracy: %d/%d seeds\n", n, cfg.seeds);
+      if (n % 10 == 0 || n == cfg.seeds)
+        std::fprintf(stderr, "bench_accuracy: %d/%d seeds\n", n, cfg.seeds);
     }
   };
   std::vector<std::thread> pool;
@@ -507,15 +518,16 @@ int main(int argc, char** argv) {
       if (available(e)) cells.push_back(summarize(results, k, e));
 
   json j;
-  j["config"] = {{"seeds", cfg.seeds},
-                 {"ml_seeds", cfg.ml_seeds},
-                 {"threads", cfg.threads},
-                 {"M", cfg.Ms},
-                 {"sweep_M", cfg.sweep_M},
-                 {"N", cfg.Ns},
-                 {"quick", cfg.quick},
-                 {"scalar", "double"},
-                 {"scenario", "paper (docs/design.md §6): F = 491.682 mG, sigma = 1 mG, +-20 deg tilt"}};
+  j["config"] = {
+      {"seeds", cfg.seeds},
+      {"ml_seeds", cfg.ml_seeds},
+      {"threads", cfg.threads},
+      {"M", cfg.Ms},
+      {"sweep_M", cfg.sweep_M},
+      {"N", cfg.Ns},
+      {"quick", cfg.quick},
+      {"scalar", "double"},
+      {"scenario", "paper (docs/design.md §6): F = 491.682 mG, sigma = 1 mG, +-20 deg tilt"}};
   json est = json::array();
   for (int e = 0; e < kEstimators; ++e)
     if (available(e)) est.push_back(kNames[static_cast<std::size_t>(e)]);
@@ -551,7 +563,8 @@ int main(int argc, char** argv) {
     for (const int N : {1, kArray}) {
       std::vector<double> x, med, rm, bias, medb;
       for (const auto& c : cells)
-        if (c.estimator == e && c.N == N && std::find(cfg.Ms.begin(), cfg.Ms.end(), c.M) != cfg.Ms.end()) {
+        if (c.estimator == e && c.N == N &&
+            std::find(cfg.Ms.begin(), cfg.Ms.end(), c.M) != cfg.Ms.end()) {
           x.push_back(double(c.M));
           med.push_back(c.median_e_R);
           rm.push_back(c.rms_e_R);
@@ -589,7 +602,8 @@ int main(int argc, char** argv) {
     for (std::size_t k = 0; k < keys.size(); ++k)
       if (keys[k].first == cfg.sweep_M) {
         x.push_back(double(keys[k].second));
-        y.push_back(j["bounds"][k]["crlb_R"].is_number() ? j["bounds"][k]["crlb_R"].get<double>() : kNaN);
+        y.push_back(j["bounds"][k]["crlb_R"].is_number() ? j["bounds"][k]["crlb_R"].get<double>()
+                                                         : kNaN);
       }
     fits["crlb_R_vs_N"] = fit_exponent(x, y);
   }

@@ -1,4 +1,5 @@
-// The paper's Table I (sensor #1 against the 32-sensor array) computed by magarray, beside the paper's numbers.
+// The paper's Table I (sensor #1 against the 32-sensor array) computed by magarray, beside the
+// paper's numbers.
 //
 // Usage: paper_table1 [seed = 1] [seeds for the medians = 10] [M for the table = 300]
 // Each estimator is one row of `estimators` below: another estimator (one that returns a
@@ -74,16 +75,32 @@ struct PaperRow {
   double e_R, e_b, std;  // < 0: not given
 };
 const PaperRow paper_sensor[] = {
-    {"paper: reference", {1.0124, -0.3170, 0.3674, -0.3170, 0.8938, 0.0709, 0.3674, 0.0709, 1.2407},
-     {0.4311, 0.5419, -3.4}, -1, -1, -1},
-    {"paper: AKF", {4.0613, -1.0250, 3.9474, -1.0250, 1.3378, -0.6636, 3.9474, -0.6636, 6.1941},
-     {0.1949, 0.5882, -3.7665}, 7.8578, 0.4385, 0.0774},
+    {"paper: reference",
+     {1.0124, -0.3170, 0.3674, -0.3170, 0.8938, 0.0709, 0.3674, 0.0709, 1.2407},
+     {0.4311, 0.5419, -3.4},
+     -1,
+     -1,
+     -1},
+    {"paper: AKF",
+     {4.0613, -1.0250, 3.9474, -1.0250, 1.3378, -0.6636, 3.9474, -0.6636, 6.1941},
+     {0.1949, 0.5882, -3.7665},
+     7.8578,
+     0.4385,
+     0.0774},
 };
 const PaperRow paper_array[] = {
-    {"paper: reference", {1.0124, -0.3170, 0.3674, -0.3170, 0.8938, 0.0709, 0.3674, 0.0709, 1.2407},
-     {-0.1281, -0.5878, 0.5096}, -1, -1, -1},
-    {"paper: AKF", {1.1653, -0.3572, 0.5085, -0.3572, 0.9568, 0.0509, 0.5085, 0.0509, 1.4734},
-     {-0.1707, -0.5806, 0.4485}, 0.354, 0.0748, 0.0065},
+    {"paper: reference",
+     {1.0124, -0.3170, 0.3674, -0.3170, 0.8938, 0.0709, 0.3674, 0.0709, 1.2407},
+     {-0.1281, -0.5878, 0.5096},
+     -1,
+     -1,
+     -1},
+    {"paper: AKF",
+     {1.1653, -0.3572, 0.5085, -0.3572, 0.9568, 0.0509, 0.5085, 0.0509, 1.4734},
+     {-0.1707, -0.5806, 0.4485},
+     0.354,
+     0.0748,
+     0.0065},
 };
 
 /// One table row: R over three lines, b/F and the metrics on the first.
@@ -94,8 +111,10 @@ void print_row(const char* name, const Eigen::Matrix3d& R, const Eigen::Vector3d
     if (r == 0) {
       std::printf("  [% 8.4f % 8.4f % 8.4f]", bF(0), bF(1), bF(2));
       auto num = [](double v, const char* fmt) {
-        if (v < 0) std::printf("%10s", "-");
-        else std::printf(fmt, v);
+        if (v < 0)
+          std::printf("%10s", "-");
+        else
+          std::printf(fmt, v);
       };
       num(e_R, "%10.4f");
       num(e_b, "%10.5f");
@@ -128,8 +147,10 @@ std::vector<Source> sources(std::uint64_t seed, std::uint64_t M) {
   p.samples = M;
   const auto d = magarray::sim::generate<double, 32>(p);
   // The bound for this run's own trajectory of body-frame field directions.
-  const auto bound_sensor = magarray::crlb(d.truth.C_sensor(0), p.field_norm, p.noise_std, d.field_body);
-  const auto bound_array = magarray::crlb_unified(d.truth.C_bar, p.field_norm, p.noise_std, 32, d.field_body);
+  const auto bound_sensor =
+      magarray::crlb(d.truth.C_sensor(0), p.field_norm, p.noise_std, d.field_body);
+  const auto bound_array =
+      magarray::crlb_unified(d.truth.C_bar, p.field_norm, p.noise_std, 32, d.field_body);
   return {{"Sensor #1", d.sensor(0), d.truth.R_sensor(0), d.truth.b_sensor(0), bound_sensor},
           {"Magnetometer array (32)", d.average(), d.truth.R_bar, d.truth.b_bar, bound_array}};
 }
@@ -150,10 +171,12 @@ int main(int argc, char** argv) {
   const double F = magarray::sim::ScenarioParams{}.field_norm;
   int failures = 0;
 
-  std::printf("magarray %s: the paper's Table I, scenario of Sec. IV.A (N = 32, M = %llu, seed %llu)\n",
-              MAGARRAY_VERSION_STRING, static_cast<unsigned long long>(M),
-              static_cast<unsigned long long>(seed));
-  std::printf("e_R = |vec(R^ - R)|, e_b = |b^ - b|/F (eqs. 32-33); std: of |C^-1 (m - b)|/F over the run.\n");
+  std::printf(
+      "magarray %s: the paper's Table I, scenario of Sec. IV.A (N = 32, M = %llu, seed %llu)\n",
+      MAGARRAY_VERSION_STRING, static_cast<unsigned long long>(M),
+      static_cast<unsigned long long>(seed));
+  std::printf(
+      "e_R = |vec(R^ - R)|, e_b = |b^ - b|/F (eqs. 32-33); std: of |C^-1 (m - b)|/F over the run.\n");
   std::printf("The paper's rows are its own random draw: compare errors, not entries.\n\n");
   std::printf("  %-18s %-28s  %-28s%10s%10s%10s\n", "", "R", "b / F", "e_R", "e_b", "std");
   const auto src = sources(seed, M);
@@ -181,8 +204,8 @@ int main(int argc, char** argv) {
   }
 
   // Medians over seeds 1..K, for the paper's M = 300 and for M = 3000.
-  std::printf("\nMedians over seeds 1..%llu%28s%10s%10s%10s\n", static_cast<unsigned long long>(seeds), "",
-              "e_R", "e_b", "std");
+  std::printf("\nMedians over seeds 1..%llu%28s%10s%10s%10s\n",
+              static_cast<unsigned long long>(seeds), "", "e_R", "e_b", "std");
   for (std::uint64_t m : {std::uint64_t{300}, std::uint64_t{3000}}) {
     const std::size_t n_est = sizeof estimators / sizeof estimators[0];
     std::vector<std::vector<double>> eR(2 * n_est), eb(2 * n_est), sd(2 * n_est), sd_truth(2);
@@ -214,17 +237,19 @@ int main(int argc, char** argv) {
       const PaperRow& paper = (s == 0 ? paper_sensor : paper_array)[1];
       std::printf("  M = %-5llu %-24s %-18s%10s%10s%10.5f\n", static_cast<unsigned long long>(m),
                   src[s].title, "truth", "-", "-", median(sd_truth[s]));
-      std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10.5f\n", static_cast<unsigned long long>(m),
-                  src[s].title, "paper (its run)", paper.e_R, paper.e_b, paper.std);
+      std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10.5f\n",
+                  static_cast<unsigned long long>(m), src[s].title, "paper (its run)", paper.e_R,
+                  paper.e_b, paper.std);
       // The bound is on the RMS error; for these near-Gaussian errors the median of e_R
       // lies a little below the RMS.
       std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10s\n", static_cast<unsigned long long>(m),
                   src[s].title, "CRLB (RMS)", std::sqrt(bound_R2[s] / static_cast<double>(seeds)),
                   std::sqrt(bound_b2[s] / static_cast<double>(seeds)), "-");
       for (std::size_t e = 0; e < n_est; ++e)
-        std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10.5f\n", static_cast<unsigned long long>(m),
-                    src[s].title, estimators[e].name, median(eR[s * n_est + e]),
-                    median(eb[s * n_est + e]), median(sd[s * n_est + e]));
+        std::printf("  M = %-5llu %-24s %-18s%10.4f%10.5f%10.5f\n",
+                    static_cast<unsigned long long>(m), src[s].title, estimators[e].name,
+                    median(eR[s * n_est + e]), median(eb[s * n_est + e]),
+                    median(sd[s * n_est + e]));
     }
   }
   return failures == 0 ? 0 : 1;

@@ -54,7 +54,8 @@ int main(int argc, char** argv) {
   std::printf("x = [");
   for (int i = 0; i < 9; ++i) std::printf("%s%.6g", i ? " " : "", x(i));
   std::printf("]\nround trip: |ΔR|/|R| = %.2e, |Δb|/|b| = %.2e\n",
-              (back->R - t.R_bar).norm() / t.R_bar.norm(), (back->b - t.b_bar).norm() / t.b_bar.norm());
+              (back->R - t.R_bar).norm() / t.R_bar.norm(),
+              (back->b - t.b_bar).norm() / t.b_bar.norm());
   print_matrix("C̄⁻¹ (symmetric root of R̄)", cal->Cinv);
   return 0;
 }

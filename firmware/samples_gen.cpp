@@ -1,4 +1,5 @@
-// Writes the firmware's built-in sample sequence: a full-sphere run of one sensor, as exact hex floats.
+// Writes the firmware's built-in sample sequence: a full-sphere run of one sensor, as exact hex
+// floats.
 #include <magarray/sim/scenario.hpp>
 
 #include <cstdio>

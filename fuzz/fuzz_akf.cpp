@@ -1,4 +1,5 @@
-// libFuzzer target: AdaptiveKalmanFilter<float> and <double> on byte-derived options, samples and state blobs.
+// libFuzzer target: AdaptiveKalmanFilter<float> and <double> on byte-derived options, samples and
+// state blobs.
 //
 // Input: [option mask][F: f32][options the mask selects][unit exponent] then ops
 // (sample_stream.hpp; control tags: 12 checkpoint, 13 corrupted blob, 14 raw blob,
@@ -60,9 +61,12 @@ void describe_blob(const Blob<S>& b) {
       const S u = get(S{});
       if (k == r && !(u >= dmin)) dmin = u;
     }
-  std::fprintf(stderr, "saved state: count %llu, centre %g %g %g, scale %g, lambda %g, dof %g, prior_info %g, "
-               "min diag U %g\n", static_cast<unsigned long long>(count), double(c[0]), double(c[1]),
-               double(c[2]), double(scale), double(lambda), double(dof), double(prior), double(dmin));
+  std::fprintf(
+      stderr,
+      "saved state: count %llu, centre %g %g %g, scale %g, lambda %g, dof %g, prior_info %g, "
+      "min diag U %g\n",
+      static_cast<unsigned long long>(count), double(c[0]), double(c[1]), double(c[2]),
+      double(scale), double(lambda), double(dof), double(prior), double(dmin));
 }
 
 template <class S>
@@ -272,9 +276,9 @@ void run(const std::uint8_t* data, std::size_t size) {
   check_filter(f);
   if (shadow) MAGARRAY_FUZZ_CHECK(saved(*shadow) == saved(f));
   if (fuzz::verbose())
-    std::fprintf(stderr, "akf<%s>: options %s, %llu samples, calibration %s\n", sizeof(S) == 4 ? "float" : "double",
-                 to_string(f.options_status()), static_cast<unsigned long long>(f.count()),
-                 f.calibration() ? "yes" : "no");
+    std::fprintf(stderr, "akf<%s>: options %s, %llu samples, calibration %s\n",
+                 sizeof(S) == 4 ? "float" : "double", to_string(f.options_status()),
+                 static_cast<unsigned long long>(f.count()), f.calibration() ? "yes" : "no");
   // save() into too small a buffer is refused and writes nothing.
   std::array<std::uint8_t, N> small;
   small.fill(0x5A);

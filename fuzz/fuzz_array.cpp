@@ -1,4 +1,5 @@
-// libFuzzer target: SensorArray<S, N> and unified_average on byte-derived epochs, masks and mountings.
+// libFuzzer target: SensorArray<S, N> and unified_average on byte-derived epochs, masks and
+// mountings.
 //
 // Input: [config: N = {1,2,3,4,7,8,16,32}[bits 0-2], S = float/double [bit 3],
 // mountings [bits 4-5]: identity, rotations from int8 quaternions, int8/32 matrices,
@@ -65,7 +66,8 @@ struct Run {
     return make_decoders(unit, std::make_index_sequence<Nu>{});
   }
   template <std::size_t... I>
-  static std::array<fuzz::SampleDecoder<S>, Nu> make_decoders(std::uint8_t unit, std::index_sequence<I...>) {
+  static std::array<fuzz::SampleDecoder<S>, Nu> make_decoders(std::uint8_t unit,
+                                                              std::index_sequence<I...>) {
     return {((void)I, fuzz::SampleDecoder<S>(unit))...};
   }
 
@@ -105,7 +107,8 @@ struct Run {
       expect = Status::missing_sensor;
     else
       for (int i = 0; i < N; ++i)
-        if (set[static_cast<std::size_t>(i)] && !r.col(i).allFinite()) expect = Status::non_finite_sample;
+        if (set[static_cast<std::size_t>(i)] && !r.col(i).allFinite())
+          expect = Status::non_finite_sample;
     const std::uint64_t acc = a.epochs_accepted(), ref = a.epochs_refused();
     Vector3<S> out = Vector3<S>::Constant(S(-7.25));
     const Status st = a.average(r, valid, out);
@@ -125,7 +128,8 @@ struct Run {
       for (int i = 0; i < N; ++i) {
         if (!set[static_cast<std::size_t>(i)]) continue;
         for (int k = 0; k < 3; ++k) {
-          const L t = static_cast<L>(mount[static_cast<std::size_t>(i)](k, row)) * static_cast<L>(r(k, i));
+          const L t =
+              static_cast<L>(mount[static_cast<std::size_t>(i)](k, row)) * static_cast<L>(r(k, i));
           sum += t;
           bound += std::fabs(t);
         }
@@ -153,7 +157,8 @@ struct Run {
     for (std::size_t i = 0; i < Nu; ++i) {
       for (int k = 0; k < 9; ++k)
         models[i].C(k / 3, k % 3) = (k % 4 == 0 ? S(1) : S(0)) + S(in.raw<std::int8_t>()) / S(64);
-      for (int k = 0; k < 3; ++k) models[i].b(k) = static_cast<S>(dec[i].unit()) * S(in.raw<std::int16_t>());
+      for (int k = 0; k < 3; ++k)
+        models[i].b(k) = static_cast<S>(dec[i].unit()) * S(in.raw<std::int16_t>());
       models[i].mounting = mount[i];
     }
     const auto& set = a.calibration_set();
@@ -176,7 +181,8 @@ struct Run {
         L sc = 0, bc = 0, partial = 0, amplify = 0;
         for (std::size_t i = 0; i < Nu; ++i) {
           if (!set[i]) continue;
-          const Matrix3<L> P = mount[i].template cast<L>().transpose() * models[i].C.template cast<L>() *
+          const Matrix3<L> P = mount[i].template cast<L>().transpose() *
+                               models[i].C.template cast<L>() *
                                models[i].mounting.template cast<L>();
           // (Mᵀ C) M is evaluated left to right: the first product can overflow on its own.
           const Matrix3<L> A1 = mount[i].template cast<L>().cwiseAbs().transpose() *
@@ -185,7 +191,8 @@ struct Run {
           sc += P(r, c);
           bc += A(r, c);
           partial = std::max(partial, A1.maxCoeff());
-          amplify = std::max(amplify, models[i].mounting.template cast<L>().cwiseAbs().col(c).sum());
+          amplify =
+              std::max(amplify, models[i].mounting.template cast<L>().cwiseAbs().col(c).sum());
         }
         if (partial > static_cast<L>(std::numeric_limits<S>::max()) / 2) continue;  // no claim
         check_close<S>(C(r, c), sc, bc, 9 * set.count(), n, amplify);
@@ -220,12 +227,8 @@ struct Run {
           }
           break;
         }
-        case 13:
-          unified(readings(in.u8() % fuzz::first_control_tag));
-          break;
-        case 14:
-          truth(a);
-          break;
+        case 13: unified(readings(in.u8() % fuzz::first_control_tag)); break;
+        case 14: truth(a); break;
         default: {  // 15: every sensor valid, through the one-argument form
           const typename Array::Readings r = readings(in.u8() % fuzz::first_control_tag);
           typename Array::Mask all;

@@ -1,4 +1,5 @@
-// libFuzzer target: ConsistentEstimator<float>, <double> and <float, double> on byte-derived samples.
+// libFuzzer target: ConsistentEstimator<float>, <double> and <float, double> on byte-derived
+// samples.
 //
 // Input: [option mask][F: f32][σ²: f32 if mask bit 0][min_samples: u8 if bit 1][unit exponent]
 // then ops (sample_stream.hpp; control tags: 12 solve, 13 sample into the second
@@ -40,7 +41,8 @@ void check_solve(const ConsistentEstimator<S, T>& e) {
   const auto& o = e.options();
   typename E::Summary sol;
   const Status st = e.solve(sol);
-  const bool sigma_valid = !o.noise_variance || (std::isfinite(*o.noise_variance) && *o.noise_variance >= S(0));
+  const bool sigma_valid =
+      !o.noise_variance || (std::isfinite(*o.noise_variance) && *o.noise_variance >= S(0));
   const std::uint64_t need = std::max<std::uint64_t>(o.min_samples, E::minimum_samples);
   if (!field_norm_valid(o.field_norm))
     MAGARRAY_FUZZ_CHECK(st == Status::invalid_field_norm);
@@ -141,7 +143,8 @@ void run(const std::uint8_t* data, std::size_t size) {
     MAGARRAY_FUZZ_CHECK(a.save(blob.data(), blob.size()) == Status::ok);
     E r(o);
     const Status st = r.restore(blob.data(), blob.size());
-    MAGARRAY_FUZZ_CHECK(st == (a.options_status() == Status::ok ? Status::ok : Status::corrupt_state));
+    MAGARRAY_FUZZ_CHECK(st ==
+                        (a.options_status() == Status::ok ? Status::ok : Status::corrupt_state));
     if (st == Status::ok) {
       MAGARRAY_FUZZ_CHECK(r.save(again.data(), again.size()) == Status::ok);
       MAGARRAY_FUZZ_CHECK(blob == again);

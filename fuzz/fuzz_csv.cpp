@@ -73,12 +73,18 @@ std::size_t parse_prefix(const std::uint8_t* data, std::size_t size, CliOptions&
     const std::string key = item.substr(0, eq);
     const std::string value = eq == std::string::npos ? "" : item.substr(eq + 1);
     double v = 0;
-    if (key == "method") o.method = value;
-    else if (key == "columns") o.columns = value;
-    else if (key == "unit") o.unit = value;
-    else if (key == "strict") o.strict = true;
-    else if (key == "field-norm" && parse_double(value, v)) o.field_norm = v;
-    else if (key == "noise-sigma" && parse_double(value, v)) o.noise_sigma = v;
+    if (key == "method")
+      o.method = value;
+    else if (key == "columns")
+      o.columns = value;
+    else if (key == "unit")
+      o.unit = value;
+    else if (key == "strict")
+      o.strict = true;
+    else if (key == "field-norm" && parse_double(value, v))
+      o.field_norm = v;
+    else if (key == "noise-sigma" && parse_double(value, v))
+      o.noise_sigma = v;
     if (semi >= line.size()) break;
   }
   return nl < size ? nl + 1 : size;
@@ -103,13 +109,15 @@ void check_layout(const CsvReader& csv, const Layout& L, bool explicit_columns) 
   if (explicit_columns) return;
   for (int s = 0; s < L.sensors(); ++s)
     for (int a = 0; a < 3; ++a) {
-      const std::string n = lower(h[L.mag[static_cast<std::size_t>(s)][static_cast<std::size_t>(a)]]);
+      const std::string n =
+          lower(h[L.mag[static_cast<std::size_t>(s)][static_cast<std::size_t>(a)]]);
       const char axis = static_cast<char>('x' + a);
       if (!L.array) {
         MAGARRAY_FUZZ_CHECK(n == std::string("m") + axis);
       } else {
         // m<digits>_<axis>, the digits naming sensor s (leading zeros allowed)
-        MAGARRAY_FUZZ_CHECK(n.size() >= 4 && n[0] == 'm' && n[n.size() - 2] == '_' && n.back() == axis);
+        MAGARRAY_FUZZ_CHECK(n.size() >= 4 && n[0] == 'm' && n[n.size() - 2] == '_' &&
+                            n.back() == axis);
         MAGARRAY_FUZZ_CHECK(std::atoi(n.substr(1, n.size() - 3).c_str()) == s);
       }
     }
@@ -124,7 +132,8 @@ void check_log(const std::string& path, const Layout& L, const LogData& d) {
   CsvReader csv(path);
   const int N = L.sensors();
   const std::size_t n = d.samples.size();
-  MAGARRAY_FUZZ_CHECK(d.line.size() == n && d.t.size() == n && d.acc.size() == n && d.sensors.size() == n);
+  MAGARRAY_FUZZ_CHECK(d.line.size() == n && d.t.size() == n && d.acc.size() == n &&
+                      d.sensors.size() == n);
   std::uint64_t rows = 0;
   std::size_t k = 0;
   std::map<std::string, std::uint64_t> rejected;
@@ -146,7 +155,9 @@ void check_log(const std::string& path, const Layout& L, const LogData& d) {
     MAGARRAY_FUZZ_CHECK(k < n);
     MAGARRAY_FUZZ_CHECK(d.line[k] == csv.line());
     MAGARRAY_FUZZ_CHECK(d.sensors[k].size() == static_cast<std::size_t>(N));
-    for (int i = 0; i < N; ++i) MAGARRAY_FUZZ_CHECK(d.sensors[k][static_cast<std::size_t>(i)] == cells[static_cast<std::size_t>(i)]);
+    for (int i = 0; i < N; ++i)
+      MAGARRAY_FUZZ_CHECK(d.sensors[k][static_cast<std::size_t>(i)] ==
+                          cells[static_cast<std::size_t>(i)]);
     for (int a = 0; a < 3; ++a) {
       long double sum = 0, bound = 0;
       for (const auto& c : cells) {
@@ -212,9 +223,9 @@ void check_reading(const std::string& path, const CliOptions& o) {
     return;
   }
   if (fuzz::verbose())
-    std::fprintf(stderr, "read: %d sensor(s), %llu rows, %zu samples, %llu rejected\n", layout.sensors(),
-                 static_cast<unsigned long long>(plain->rows), plain->samples.size(),
-                 static_cast<unsigned long long>(plain->rejected_total()));
+    std::fprintf(stderr, "read: %d sensor(s), %llu rows, %zu samples, %llu rejected\n",
+                 layout.sensors(), static_cast<unsigned long long>(plain->rows),
+                 plain->samples.size(), static_cast<unsigned long long>(plain->rejected_total()));
   check_log(path, layout, *plain);
   // --strict refuses exactly the logs in which read_log refused an epoch, and reads
   // the others the same.
@@ -227,7 +238,8 @@ void check_reading(const std::string& path, const CliOptions& o) {
     MAGARRAY_FUZZ_CHECK(s.rows == plain->rows && s.line == plain->line);
     MAGARRAY_FUZZ_CHECK(s.samples.size() == plain->samples.size());
     for (std::size_t k = 0; k < s.samples.size(); ++k)
-      MAGARRAY_FUZZ_CHECK(std::memcmp(s.samples[k].data(), plain->samples[k].data(), 3 * sizeof(double)) == 0);
+      MAGARRAY_FUZZ_CHECK(
+          std::memcmp(s.samples[k].data(), plain->samples[k].data(), 3 * sizeof(double)) == 0);
   } catch (const InputError&) {
     MAGARRAY_FUZZ_CHECK(plain->rejected_total() > 0);
   }
@@ -260,8 +272,9 @@ void check_calibrate(const std::string& path, const CliOptions& o, const fs::pat
   try {
     c = read_calibration(co.output);
   } catch (const InputError& e) {
-    fuzz::finding((std::string("calibrate writes a file that read_calibration refuses: ") + e.what()).c_str(),
-                  __FILE__, __LINE__);
+    fuzz::finding(
+        (std::string("calibrate writes a file that read_calibration refuses: ") + e.what()).c_str(),
+        __FILE__, __LINE__);
   }
   fuzz::check_calibration(c.cal, c.cal.field_norm);
   if (o.field_norm) MAGARRAY_FUZZ_CHECK(c.cal.field_norm == *o.field_norm);

@@ -49,8 +49,9 @@ void check_calibration_file(const Json& j, const CalibrationFile& c) {
   try {
     d = calibration_from_json(Json::parse(text), "round-trip.json");
   } catch (const std::exception& e) {
-    fuzz::finding((std::string("a calibration read cannot be read back once written: ") + e.what()).c_str(),
-                  __FILE__, __LINE__);
+    fuzz::finding(
+        (std::string("a calibration read cannot be read back once written: ") + e.what()).c_str(),
+        __FILE__, __LINE__);
   }
   MAGARRAY_FUZZ_CHECK(bit_equal(d.cal, c.cal));
   MAGARRAY_FUZZ_CHECK(d.method == c.method && d.unit == c.unit && d.sensors == c.sensors);
@@ -90,7 +91,8 @@ void one_input(const std::uint8_t* data, std::size_t size) {
     const CalibrationFile c = calibration_from_json(j, file.path());
     check_calibration_file(j, c);
     exports(c);
-    if (fuzz::verbose()) std::fprintf(stderr, "calibration: %s, %d sensor(s)\n", c.method.c_str(), c.sensors);
+    if (fuzz::verbose())
+      std::fprintf(stderr, "calibration: %s, %d sensor(s)\n", c.method.c_str(), c.sensors);
   } catch (const InputError& e) {
     if (fuzz::verbose()) std::fprintf(stderr, "calibration: %s\n", e.what());
   }

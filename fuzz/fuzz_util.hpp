@@ -1,4 +1,5 @@
-// Shared helpers of magarray's libFuzzer targets: a checked invariant, a byte reader, in-memory files.
+// Shared helpers of magarray's libFuzzer targets: a checked invariant, a byte reader, in-memory
+// files.
 #pragma once
 
 #include <sys/mman.h>
@@ -20,14 +21,15 @@ namespace magarray::fuzz {
 /// A violated invariant is a finding: say which and where, then abort, so that
 /// libFuzzer stops and writes the input that caused it (crash-<sha1>).
 [[noreturn]] inline void finding(const char* what, const char* file, int line) {
-  std::fprintf(stderr, "magarray fuzz finding: invariant '%s' violated at %s:%d\n", what, file, line);
+  std::fprintf(stderr, "magarray fuzz finding: invariant '%s' violated at %s:%d\n", what, file,
+               line);
   std::fflush(stderr);
   std::abort();
 }
 
-#define MAGARRAY_FUZZ_CHECK(cond)                                          \
-  do {                                                                     \
-    if (!(cond)) ::magarray::fuzz::finding(#cond, __FILE__, __LINE__);     \
+#define MAGARRAY_FUZZ_CHECK(cond)                                      \
+  do {                                                                 \
+    if (!(cond)) ::magarray::fuzz::finding(#cond, __FILE__, __LINE__); \
   } while (0)
 
 /// Runs f. The code under test reports bad input by exceptions it handles itself (the

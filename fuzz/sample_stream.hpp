@@ -1,4 +1,5 @@
-// Byte-derived magnetometer samples for the estimator fuzz targets (the stream format is in README).
+// Byte-derived magnetometer samples for the estimator fuzz targets (the stream format is in
+// README).
 #pragma once
 
 #include "fuzz_util.hpp"
@@ -15,8 +16,10 @@ namespace magarray::fuzz {
 template <class S>
 S narrow(double v) {
   if (std::isnan(v)) return std::numeric_limits<S>::quiet_NaN();
-  if (v > static_cast<double>(std::numeric_limits<S>::max())) return std::numeric_limits<S>::infinity();
-  if (v < static_cast<double>(std::numeric_limits<S>::lowest())) return -std::numeric_limits<S>::infinity();
+  if (v > static_cast<double>(std::numeric_limits<S>::max()))
+    return std::numeric_limits<S>::infinity();
+  if (v < static_cast<double>(std::numeric_limits<S>::lowest()))
+    return -std::numeric_limits<S>::infinity();
   return static_cast<S>(v);
 }
 
@@ -34,7 +37,7 @@ S special_value(unsigned k) {
     case 6: return L::denorm_min();
     case 7: return -S(0);
     case 8: return L::epsilon();
-    case 9: return std::sqrt(L::max());       // its square overflows
+    case 9: return std::sqrt(L::max());              // its square overflows
     case 10: return std::sqrt(std::sqrt(L::max()));  // its fourth power overflows
     default: return S(1) / L::epsilon();
   }
@@ -70,7 +73,8 @@ class SampleDecoder {
         for (int a = 0; a < 3; ++a) m(a) = in.raw<double>();
         break;
       case 9:
-        for (int a = 0; a < 3; ++a) m(a) = prev_(a) + unit_ * static_cast<double>(in.raw<std::int8_t>());
+        for (int a = 0; a < 3; ++a)
+          m(a) = prev_(a) + unit_ * static_cast<double>(in.raw<std::int8_t>());
         break;
       case 10: {
         const unsigned b = in.u8();
@@ -79,8 +83,7 @@ class SampleDecoder {
         s(static_cast<int>(b % 3u)) = special_value<S>(b / 3u);
         return s;  // not remembered: the next step continues from the last ordinary sample
       }
-      case 11:
-        break;
+      case 11: break;
       default:
         for (int a = 0; a < 3; ++a) m(a) = unit_ * static_cast<double>(in.raw<std::int16_t>());
         break;

@@ -87,7 +87,8 @@ Errors errors(const Calibration<S>& cal, const Run<S>& run) {
 template <class S>
 double magnitude_std(const Calibration<double>& cal, const Run<S>& run) {
   RunningStats<double> st;
-  for (const auto& m : run.samples) st.add(normalized_magnitude(cal, Eigen::Vector3d(m.template cast<double>())));
+  for (const auto& m : run.samples)
+    st.add(normalized_magnitude(cal, Eigen::Vector3d(m.template cast<double>())));
   return st.std();
 }
 

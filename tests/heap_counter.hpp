@@ -24,8 +24,8 @@ inline void eigen_assert_failed(const char* what) {
 }
 }  // namespace heap_test
 
-#define eigen_assert(x)                                      \
-  do {                                                       \
+#define eigen_assert(x)                                            \
+  do {                                                             \
     if (!static_cast<bool>(x)) heap_test::eigen_assert_failed(#x); \
   } while (false)
 

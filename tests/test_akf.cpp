@@ -1,4 +1,5 @@
-// Unit tests of the adaptive Kalman filter: options, refusals, convergence, coordinates, P, Λ, state blobs.
+// Unit tests of the adaptive Kalman filter: options, refusals, convergence, coordinates, P, Λ,
+// state blobs.
 #include <magarray/akf.hpp>
 
 #include "akf_test_util.hpp"
@@ -86,7 +87,8 @@ TYPED_TEST(AkfTest, CalibrationEmptyUntilMinSamples) {
     ASSERT_EQ(f.update(run.samples[k]), Status::ok);
     EXPECT_FALSE(f.calibration().has_value()) << k;
   }
-  for (std::size_t k = 8; k < run.samples.size(); ++k) ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+  for (std::size_t k = 8; k < run.samples.size(); ++k)
+    ASSERT_EQ(f.update(run.samples[k]), Status::ok);
   ASSERT_TRUE(f.calibration().has_value());
   EXPECT_TRUE(f.bias_covariance().has_value());
   EXPECT_TRUE(f.R_covariance().has_value());
@@ -95,7 +97,8 @@ TYPED_TEST(AkfTest, CalibrationEmptyUntilMinSamples) {
 // Noise-free data over the whole sphere determine the ellipsoid exactly.
 TYPED_TEST(AkfTest, NoiseFreeFullSphereConvergesToTruth) {
   using S = TypeParam;
-  const double tol = std::is_same_v<S, double> ? 1e-6 : 5e-5;  // float: its rounding of the raw samples
+  const double tol =
+      std::is_same_v<S, double> ? 1e-6 : 5e-5;  // float: its rounding of the raw samples
   for (std::uint64_t seed = 1; seed <= 3; ++seed) {
     auto p = sim::full_sphere_params(3000, seed);
     p.noise_std = 0.0;
@@ -138,14 +141,15 @@ TYPED_TEST(AkfTest, RawCoordinatesMapExactly) {
   ASSERT_TRUE(cal.has_value());
   const Vector9<double> x_cal = cal->template cast<double>().parameters();
   const Vector9<double> x_raw =
-      Filter<double>::to_raw(f.normalized_x().template cast<double>(), f.centre().template cast<double>(),
-                             static_cast<double>(f.scale()));
+      Filter<double>::to_raw(f.normalized_x().template cast<double>(),
+                             f.centre().template cast<double>(), static_cast<double>(f.scale()));
   const double tol_cal = std::is_same_v<S, double> ? 1e-9 : 1e-5;
   EXPECT_LE(test::rel_err(x_raw, x_cal), tol_cal);
   const double tol_x = std::is_same_v<S, double> ? 1e-12 : 1e-5;
   EXPECT_LE(test::rel_err(f.x().template cast<double>(), x_raw), tol_x);
   const Matrix9<S> T = Filter<S>::raw_jacobian(f.centre(), f.scale());
-  EXPECT_LE(test::rel_err(f.P(), Matrix9<S>(T * f.normalized_P() * T.transpose())), 10 * test::Tol<S>::rel);
+  EXPECT_LE(test::rel_err(f.P(), Matrix9<S>(T * f.normalized_P() * T.transpose())),
+            10 * test::Tol<S>::rel);
 }
 
 // The preconditioning is a change of coordinates: the centre does not change the answer.
@@ -218,7 +222,8 @@ TYPED_TEST(AkfTest, StartupInnovationsDoNotPoisonLambda) {
       const Eigen::Vector3d mn = (run.samples[k].template cast<double>() - c) / run.F;
       const double v = target(mn) - regressor(mn).dot(xt.transpose());
       v2_sum += v * v;
-      const double ratio = static_cast<double>(fd.normalized_lambda()) / (v2_sum / static_cast<double>(k + 1));
+      const double ratio =
+          static_cast<double>(fd.normalized_lambda()) / (v2_sum / static_cast<double>(k + 1));
       // Never inflated once the first dozen innovations are in. (On this weakly exciting
       // motion the early fit is nearly exact and Λ reads low for a while: x̂ is unaffected.)
       if (k >= 12) {
@@ -285,7 +290,8 @@ TEST(AkfDouble, DeltaMethodJacobiansMatchFiniteDifferences) {
     const Eigen::Vector3d db = f.scale() * (ep->b - em->b) / (2 * h);
     const Eigen::Matrix3d dR = (ep->R - em->R) / (2 * h);
     EXPECT_LE((Jb.col(i) - db).norm(), 1e-6 * (1 + db.norm())) << i;
-    EXPECT_LE((JR.col(i) - Eigen::Map<const Vector9<double>>(dR.data())).norm(), 1e-6 * (1 + dR.norm()))
+    EXPECT_LE((JR.col(i) - Eigen::Map<const Vector9<double>>(dR.data())).norm(),
+              1e-6 * (1 + dR.norm()))
         << i;
   }
   // Cov(b̂) and Cov(vec R̂) are symmetric PSD; vec R's covariance is that of a symmetric R.

@@ -1,4 +1,5 @@
-// Proves that the filter's hot paths never touch the heap: Eigen's runtime no-malloc check plus a global operator new counter.
+// Proves that the filter's hot paths never touch the heap: Eigen's runtime no-malloc check plus a
+// global operator new counter.
 //
 // Eigen's check is an eigen_assert, compiled out with NDEBUG (Release), so eigen_assert is
 // routed to a counter here, before Eigen is included. operator new is replaced for the whole

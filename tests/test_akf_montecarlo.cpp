@@ -1,4 +1,5 @@
-// Monte Carlo acceptance of the adaptive Kalman filter on the paper's scenario (seeds 1..K; label long).
+// Monte Carlo acceptance of the adaptive Kalman filter on the paper's scenario (seeds 1..K; label
+// long).
 #include <magarray/akf.hpp>
 
 #include "akf_test_util.hpp"
@@ -33,8 +34,9 @@ TYPED_TEST(AkfMonteCarlo, NoDivergenceOver1000Seeds) {
       p.seed = seed;
       p.samples = M;
       const auto truth = sim::Scenario<double, 32>(p).truth();
-      std::array<AdaptiveKalmanFilter<S>, 2> f{AdaptiveKalmanFilter<S>(test::akf_options<S>(p.field_norm)),
-                                              AdaptiveKalmanFilter<S>(test::akf_options<S>(p.field_norm))};
+      std::array<AdaptiveKalmanFilter<S>, 2> f{
+          AdaptiveKalmanFilter<S>(test::akf_options<S>(p.field_norm)),
+          AdaptiveKalmanFilter<S>(test::akf_options<S>(p.field_norm))};
       sim::Scenario<S, 32> sc(p);
       sim::Epoch<S, 32> e;
       bool ok = true;
@@ -56,16 +58,17 @@ TYPED_TEST(AkfMonteCarlo, NoDivergenceOver1000Seeds) {
         max_eb[i] = std::max(max_eb[i], eb);
         if (!(eR < 0.5 && eb < 0.2)) {
           ++failed[i];
-          ADD_FAILURE() << "diverged: seed " << seed << " M " << M << " source " << i << " e_R " << eR
-                        << " e_b " << eb;
+          ADD_FAILURE() << "diverged: seed " << seed << " M " << M << " source " << i << " e_R "
+                        << eR << " e_b " << eb;
         }
       }
     }
-    std::printf("[%s M=%llu, %llu seeds] sensor #1: max e_R %.4f, max e_b %.4f, failed %d | array: "
-                "max e_R %.4f, max e_b %.5f, failed %d\n",
-                std::is_same_v<S, float> ? "float" : "double", static_cast<unsigned long long>(M),
-                static_cast<unsigned long long>(seeds), max_eR[0], max_eb[0], failed[0], max_eR[1],
-                max_eb[1], failed[1]);
+    std::printf(
+        "[%s M=%llu, %llu seeds] sensor #1: max e_R %.4f, max e_b %.4f, failed %d | array: "
+        "max e_R %.4f, max e_b %.5f, failed %d\n",
+        std::is_same_v<S, float> ? "float" : "double", static_cast<unsigned long long>(M),
+        static_cast<unsigned long long>(seeds), max_eR[0], max_eb[0], failed[0], max_eR[1],
+        max_eb[1], failed[1]);
     EXPECT_EQ(failed[0] + failed[1], 0);
   }
 }
@@ -73,7 +76,7 @@ TYPED_TEST(AkfMonteCarlo, NoDivergenceOver1000Seeds) {
 // --- Accuracy, magnitude, float vs double, delta method: 200 seeds, M = 3000 ---------------
 struct SeedResult {
   test::Errors sensor_d, array_d, sensor_f, array_f;
-  double mag_ratio_array;   ///< std of |m| with the estimate / with the truth, array
+  double mag_ratio_array;  ///< std of |m| with the estimate / with the truth, array
   double mag_ratio_sensor;
   double e_b2_array, tr_cov_b_array;  ///< |b̂ − b|², tr Cov(b̂) (raw units²)
   double e_R2_array, tr_cov_R_array;  ///< e_R², tr Cov(vec R̂)
@@ -143,9 +146,10 @@ TEST_F(AkfPaperScenario, AccuracyMedians) {
   const double array_eb = median_of(rs, [](const SeedResult& r) { return r.array_d.e_b; });
   const double sensor_eR = median_of(rs, [](const SeedResult& r) { return r.sensor_d.e_R; });
   const double sensor_eb = median_of(rs, [](const SeedResult& r) { return r.sensor_d.e_b; });
-  std::printf("[double M=3000, %llu seeds] median e_R: array %.5f, sensor #1 %.5f; median e_b: array "
-              "%.6f, sensor #1 %.5f (paper Table I: 0.354 / 7.8578, 0.0748 / 0.4385)\n",
-              static_cast<unsigned long long>(seeds), array_eR, sensor_eR, array_eb, sensor_eb);
+  std::printf(
+      "[double M=3000, %llu seeds] median e_R: array %.5f, sensor #1 %.5f; median e_b: array "
+      "%.6f, sensor #1 %.5f (paper Table I: 0.354 / 7.8578, 0.0748 / 0.4385)\n",
+      static_cast<unsigned long long>(seeds), array_eR, sensor_eR, array_eb, sensor_eb);
   EXPECT_LE(array_eR, 0.004);
   EXPECT_LE(array_eb, 0.001);
   EXPECT_LE(sensor_eR, 0.09);
@@ -159,18 +163,21 @@ TEST_F(AkfPaperScenario, MagnitudeStdWithinTenPercentOfTruth) {
     hi = std::max(hi, r.mag_ratio_array);
     EXPECT_NEAR(r.mag_ratio_array, 1.0, 0.10);
   }
-  std::printf("[double M=3000] array magnitude std / true-calibration std: median %.4f, range [%.4f, "
-              "%.4f]; sensor #1 median %.4f\n",
-              median_of(rs, [](const SeedResult& r) { return r.mag_ratio_array; }), lo, hi,
-              median_of(rs, [](const SeedResult& r) { return r.mag_ratio_sensor; }));
+  std::printf(
+      "[double M=3000] array magnitude std / true-calibration std: median %.4f, range [%.4f, "
+      "%.4f]; sensor #1 median %.4f\n",
+      median_of(rs, [](const SeedResult& r) { return r.mag_ratio_array; }), lo, hi,
+      median_of(rs, [](const SeedResult& r) { return r.mag_ratio_sensor; }));
 }
 
 TEST_F(AkfPaperScenario, FloatMatchesDouble) {
   const auto& rs = results();
-  const double d_array = median_of(rs, [](const SeedResult& r) { return std::abs(r.array_f.e_R - r.array_d.e_R); });
+  const double d_array =
+      median_of(rs, [](const SeedResult& r) { return std::abs(r.array_f.e_R - r.array_d.e_R); });
   const double d_sensor =
       median_of(rs, [](const SeedResult& r) { return std::abs(r.sensor_f.e_R - r.sensor_d.e_R); });
-  std::printf("[M=3000] median |e_R(float) - e_R(double)|: array %.2e, sensor #1 %.2e\n", d_array, d_sensor);
+  std::printf("[M=3000] median |e_R(float) - e_R(double)|: array %.2e, sensor #1 %.2e\n", d_array,
+              d_sensor);
   EXPECT_LE(d_array, 1e-3);
   EXPECT_LE(d_sensor, 1e-3);
 }
@@ -186,8 +193,9 @@ TEST_F(AkfPaperScenario, DeltaMethodCovarianceMatchesScatter) {
     eR2 += r.e_R2_array;
     cR += r.tr_cov_R_array;
   }
-  std::printf("[array, M=3000] mean |b̂-b|² / mean tr Cov(b̂) = %.3f; mean e_R² / mean tr Cov(vec R̂) = %.3f\n",
-              eb2 / cb, eR2 / cR);
+  std::printf(
+      "[array, M=3000] mean |b̂-b|² / mean tr Cov(b̂) = %.3f; mean e_R² / mean tr Cov(vec R̂) = %.3f\n",
+      eb2 / cb, eR2 / cR);
   EXPECT_GT(eb2 / cb, 0.5);
   EXPECT_LT(eb2 / cb, 3.0);
   EXPECT_GT(eR2 / cR, 0.5);
@@ -208,7 +216,8 @@ struct LiteralAkf {
   S s = S(1);
   bool nonpositive_innovation_variance = false;
 
-  LiteralAkf(bool pre, S field_norm) : P(Matrix9<S>::Identity() * S(1e4)), precondition(pre), F(field_norm) {}
+  LiteralAkf(bool pre, S field_norm)
+      : P(Matrix9<S>::Identity() * S(1e4)), precondition(pre), F(field_norm) {}
   void update(const Vector3<S>& raw) {
     if (k == 0 && precondition) {
       c = raw;
@@ -218,13 +227,13 @@ struct LiteralAkf {
     ++k;
     const Vector3<S> m = (raw - c) / s;
     const RowVector9<S> h = regressor(m);
-    const S e = target(m) - h.dot(x.transpose());                      // (20)
-    lambda += (e * e - lambda) / static_cast<S>(k);                     // (21)
+    const S e = target(m) - h.dot(x.transpose());    // (20)
+    lambda += (e * e - lambda) / static_cast<S>(k);  // (21)
     const S innov = (h * P * h.transpose())(0, 0) + lambda;
     if (!(innov > S(0))) nonpositive_innovation_variance = true;
-    const Vector9<S> K = P * h.transpose() / innov;                    // (22)
-    x += K * e;                                                         // (23)
-    P = P - K * innov * K.transpose();                                  // (24)
+    const Vector9<S> K = P * h.transpose() / innov;  // (22)
+    x += K * e;                                      // (23)
+    P = P - K * innov * K.transpose();               // (24)
   }
   bool psd() const {
     Eigen::SelfAdjointEigenSolver<Matrix9<S>> es(S(0.5) * (P + P.transpose()));
@@ -243,8 +252,9 @@ TEST(AkfNumerics, LiteralTranscriptionFailsWhereTheFilterDoesNot) {
   for (std::uint64_t seed = 1; seed <= seeds; ++seed) {
     const auto rd = test::paper_run<double>(seed, 3000, Source::sensor1);
     const auto rf = test::paper_run<float>(seed, 3000, Source::sensor1);
-    LiteralAkf<double> raw(false, rd.F);      // x̂₀ = 0, P₀ = 1e4 I, raw coordinates
-    LiteralAkf<float> pre(true, static_cast<float>(rf.F));  // preconditioned, but P by eq. (24), in float
+    LiteralAkf<double> raw(false, rd.F);  // x̂₀ = 0, P₀ = 1e4 I, raw coordinates
+    LiteralAkf<float> pre(true,
+                          static_cast<float>(rf.F));  // preconditioned, but P by eq. (24), in float
     AdaptiveKalmanFilter<float> ours(test::akf_options<float>(rf.F));
     for (std::size_t k = 0; k < rd.samples.size(); ++k) {
       raw.update(rd.samples[k]);
@@ -258,11 +268,13 @@ TEST(AkfNumerics, LiteralTranscriptionFailsWhereTheFilterDoesNot) {
     if (!c || test::errors(*c, rf).e_R > 0.5) ++ours_failures;
     if (Eigen::LLT<Matrix9<float>>(ours.normalized_P()).info() != Eigen::Success) ++ours_not_pd;
   }
-  std::printf("[sensor #1, M=3000, %llu seeds] literal eqs. (20-24), raw coordinates (double): %d "
-              "runs invalid or e_R > 10; preconditioned with eq. (24) in float: P indefinite in %d; "
-              "this filter (float): %d failures, P not positive definite in %d\n",
-              static_cast<unsigned long long>(seeds), raw_failures, float_not_psd, ours_failures, ours_not_pd);
-  EXPECT_GE(raw_failures, 1);    // the claim the numerics answer to
+  std::printf(
+      "[sensor #1, M=3000, %llu seeds] literal eqs. (20-24), raw coordinates (double): %d "
+      "runs invalid or e_R > 10; preconditioned with eq. (24) in float: P indefinite in %d; "
+      "this filter (float): %d failures, P not positive definite in %d\n",
+      static_cast<unsigned long long>(seeds), raw_failures, float_not_psd, ours_failures,
+      ours_not_pd);
+  EXPECT_GE(raw_failures, 1);  // the claim the numerics answer to
   EXPECT_GE(float_not_psd, 1);
   EXPECT_EQ(ours_failures, 0);
   EXPECT_EQ(ours_not_pd, 0);

@@ -1,4 +1,5 @@
-// Saved AKF states under damage: every truncation, every single-byte corruption, other versions and scalar types.
+// Saved AKF states under damage: every truncation, every single-byte corruption, other versions and
+// scalar types.
 //
 // Written against the public save/restore contract only (state_bytes, state_version,
 // state_magic, state_header_bytes, save(), restore()), so that it holds for any blob layout:
@@ -101,7 +102,8 @@ TYPED_TEST(AkfState, SaveWritesExactlyStateBytes) {
   constexpr std::size_t n = F::state_bytes;
   Blob buf(n + 16, 0xA5);
   ASSERT_EQ(this->src_.save(buf.data(), buf.size()), Status::ok);
-  EXPECT_TRUE(std::equal(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n), this->good_.begin()));
+  EXPECT_TRUE(
+      std::equal(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n), this->good_.begin()));
   for (std::size_t i = n; i < buf.size(); ++i) EXPECT_EQ(buf[i], 0xA5) << i;
   for (std::size_t cap : {std::size_t{0}, std::size_t{1}, n / 2, n - 1})
     EXPECT_EQ(this->src_.save(buf.data(), cap), Status::size_mismatch) << cap;
@@ -161,7 +163,8 @@ TYPED_TEST(AkfState, ChecksummedPayloadDamageLoadsAllOrNothing) {
       } else {
         ++refused;
         ASSERT_EQ(st, Status::corrupt_state) << "offset " << i << " mask " << int{mask};
-        ASSERT_EQ(test::state_blob(target), this->dst_before_) << "offset " << i << " mask " << int{mask};
+        ASSERT_EQ(test::state_blob(target), this->dst_before_)
+            << "offset " << i << " mask " << int{mask};
       }
     }
   }
@@ -180,7 +183,8 @@ TYPED_TEST(AkfState, OtherFormatVersionIsRefused) {
   constexpr std::size_t at = sizeof(F::state_magic);
   static_assert(at + sizeof(Version) <= F::state_header_bytes, "version lies in the header");
   Blob good = this->good_;
-  ASSERT_EQ(std::memcmp(good.data(), &F::state_magic, sizeof(F::state_magic)), 0) << "magic not first";
+  ASSERT_EQ(std::memcmp(good.data(), &F::state_magic, sizeof(F::state_magic)), 0)
+      << "magic not first";
   ASSERT_EQ(std::memcmp(good.data() + at, &F::state_version, sizeof(Version)), 0)
       << "version does not follow the magic";
   ASSERT_EQ(with_crc(good), good) << "trailer is not a CRC-32 of the rest";
@@ -289,7 +293,8 @@ TYPED_TEST(AkfState, LongerBlobNeverLoadsAnotherState) {
   // target untouched, an acceptance loads exactly the saved state whatever the extra bytes.
   using S = TypeParam;
   using F = typename TestFixture::Filter;
-  const std::vector<Vector3<S>> rest(this->run_.samples.begin() + 400, this->run_.samples.begin() + 450);
+  const std::vector<Vector3<S>> rest(this->run_.samples.begin() + 400,
+                                     this->run_.samples.begin() + 450);
   for (const std::size_t extra : {std::size_t{1}, std::size_t{3}, this->kBytes}) {
     for (const std::uint8_t fill : {std::uint8_t{0x00}, std::uint8_t{0xFF}}) {
       Blob longer = this->good_;

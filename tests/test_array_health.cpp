@@ -186,8 +186,8 @@ std::string describe(Fault f) { return to_string(f); }
 // --- Names -------------------------------------------------------------------------------
 
 TEST(ArrayHealthNames, FaultNamesAreDistinct) {
-  const Fault all[] = {Fault::ok,        Fault::not_enough_data, Fault::dead,          Fault::stuck,
-                       Fault::noisy,     Fault::disturbed,       Fault::no_calibration};
+  const Fault all[] = {Fault::ok,    Fault::not_enough_data, Fault::dead,          Fault::stuck,
+                       Fault::noisy, Fault::disturbed,       Fault::no_calibration};
   for (const Fault a : all)
     for (const Fault b : all)
       if (a != b) {
@@ -587,9 +587,10 @@ TEST(ArrayHealthPaper, FaultFreeArrayFlagsNobody) {
       worst_ratio = std::max(worst_ratio, h.noise_ratio);
     }
   }
-  std::printf("fault-free, seeds 1..%llu: nobody flagged; largest T_i %.3f (threshold 4), "
-              "largest sigma_i/sigma_ref %.3f (threshold 3)\n",
-              static_cast<unsigned long long>(K), worst_T, worst_ratio);
+  std::printf(
+      "fault-free, seeds 1..%llu: nobody flagged; largest T_i %.3f (threshold 4), "
+      "largest sigma_i/sigma_ref %.3f (threshold 3)\n",
+      static_cast<unsigned long long>(K), worst_T, worst_ratio);
 }
 
 TEST(ArrayHealthPaper, SeveralFaultsAtOnceAreEachNamed) {
@@ -666,10 +667,11 @@ TEST(ArrayHealthPaper, EachFaultIsNamedAndExcluded) {
   }
   for (int fi = 0; fi < F; ++fi) {
     const Inject f = faults[fi];
-    std::printf("%-18s worst over seeds 1..%llu: e_R ratio %.3f, e_b ratio %.3f (kept sensors); "
-                "without exclusion %.3g, %.3g\n",
-                name(f), static_cast<unsigned long long>(K), worst_R[fi], worst_b[fi],
-                worst_R_all[fi], worst_b_all[fi]);
+    std::printf(
+        "%-18s worst over seeds 1..%llu: e_R ratio %.3f, e_b ratio %.3f (kept sensors); "
+        "without exclusion %.3g, %.3g\n",
+        name(f), static_cast<unsigned long long>(K), worst_R[fi], worst_b[fi], worst_R_all[fi],
+        worst_b_all[fi]);
     // A dead or stuck sensor kept in the average breaks the unified model outright. Extra
     // white noise, or a zero-mean local field uncorrelated with the motion, mostly averages
     // out over 32 sensors (printed above, not asserted): the health check names them anyway.

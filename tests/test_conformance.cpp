@@ -36,10 +36,9 @@ struct EstimatorCase {
   }
 };
 
-using Cases = ::testing::Types<EstimatorCase<AdaptiveKalmanFilter<float>>,
-                               EstimatorCase<AdaptiveKalmanFilter<double>>,
-                               EstimatorCase<ConsistentEstimator<float>>,
-                               EstimatorCase<ConsistentEstimator<double>>>;
+using Cases = ::testing::Types<
+    EstimatorCase<AdaptiveKalmanFilter<float>>, EstimatorCase<AdaptiveKalmanFilter<double>>,
+    EstimatorCase<ConsistentEstimator<float>>, EstimatorCase<ConsistentEstimator<double>>>;
 
 template <class C>
 class Conformance : public ::testing::Test {};
@@ -211,7 +210,8 @@ TYPED_TEST(Conformance, SaveRestoreRoundTrip) {
   ASSERT_EQ(b.restore(blob.data(), E::state_bytes), Status::ok);
   EXPECT_EQ(test::state_blob(b), test::state_blob(a));
   EXPECT_EQ(b.count(), a.count());
-  EXPECT_EQ(static_cast<double>(b.options().field_norm), static_cast<double>(a.options().field_norm));
+  EXPECT_EQ(static_cast<double>(b.options().field_norm),
+            static_cast<double>(a.options().field_norm));
   for (std::size_t k = 1003; k < run.samples.size(); ++k) {
     ASSERT_EQ(a.add(run.samples[k]), Status::ok);
     ASSERT_EQ(b.add(run.samples[k]), Status::ok);
@@ -227,8 +227,8 @@ TYPED_TEST(Conformance, SaveRestoreRoundTrip) {
   const auto untouched = test::state_blob(c);
   EXPECT_EQ(before, untouched);
   const auto good = test::state_blob(a);
-  for (std::size_t n : {std::size_t{0}, std::size_t{4}, std::size_t{12}, good.size() / 2,
-                        good.size() - 1})
+  for (std::size_t n :
+       {std::size_t{0}, std::size_t{4}, std::size_t{12}, good.size() / 2, good.size() - 1})
     EXPECT_EQ(c.restore(good.data(), n), Status::corrupt_state) << n;
   EXPECT_EQ(c.restore(nullptr, good.size()), Status::corrupt_state);
   for (std::size_t i = 0; i < good.size(); i += 13) {

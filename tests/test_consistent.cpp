@@ -96,7 +96,8 @@ TYPED_TEST(ConsistentTest, SumsEqualDirectMonomialsInTheFrame) {
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
   for (const auto& v : data) mean += v;
   mean /= 1000.0;
-  EXPECT_LE((mo.centre.template cast<double>() - mean).norm(), 0.25 * static_cast<double>(mo.scale));
+  EXPECT_LE((mo.centre.template cast<double>() - mean).norm(),
+            0.25 * static_cast<double>(mo.scale));
 }
 
 TYPED_TEST(ConsistentTest, NoiseFreeDataGiveTheTruthAndZeroNoise) {
@@ -110,13 +111,12 @@ TYPED_TEST(ConsistentTest, NoiseFreeDataGiveTheTruthAndZeroNoise) {
     const Matrix3<S> R = d.truth.R_sensor(0).template cast<S>();
     const Vector3<S> b = d.truth.b_sensor(0).template cast<S>();
     // float: the paper's ±20° tilt amplifies rounding by the condition number (~6e3).
-    const double tol = is_float<S> ? (p.motion == sim::Motion::paper_tilt ? 2e-3 : 1e-4)
-                                                : 1e-9;
+    const double tol = is_float<S> ? (p.motion == sim::Motion::paper_tilt ? 2e-3 : 1e-4) : 1e-9;
     EXPECT_LE(static_cast<double>(error_R(sol.calibration.R, R)), tol);
     EXPECT_LE(static_cast<double>(error_b(sol.calibration.b, b, S(kF))), tol);
     EXPECT_LE(static_cast<double>(sol.noise_variance), is_float<S> ? 1e-2 : 1e-12);
     EXPECT_EQ(sol.count, 3000u * (p.motion == sim::Motion::paper_tilt) +
-                               500u * (p.motion == sim::Motion::full_sphere));
+                             500u * (p.motion == sim::Motion::full_sphere));
   }
 }
 
@@ -187,7 +187,8 @@ TEST(ConsistentNoise, FloatSamplesWithDoubleSolveResolveSmallNoise) {
     const auto vr = ref.noise_variance();
     ASSERT_TRUE(v.has_value() && vr.has_value());
     EXPECT_NEAR(std::sqrt(static_cast<double>(*v)), sigma, 0.05 * sigma) << "seed " << seed;
-    EXPECT_NEAR(std::sqrt(static_cast<double>(*v)), std::sqrt(*vr), 0.03 * sigma) << "seed " << seed;
+    EXPECT_NEAR(std::sqrt(static_cast<double>(*v)), std::sqrt(*vr), 0.03 * sigma)
+        << "seed " << seed;
   }
 }
 
@@ -237,8 +238,8 @@ TYPED_TEST(ConsistentTest, RawUnitsAndOffsetsMapConsistently) {
   const double tol = is_float<S> ? 2e-4 : 1e-9;
   EXPECT_LE(test::rel_err(sb.calibration.R, sa.calibration.R), tol);
   EXPECT_LE(test::rel_err(Vector3<S>(sb.calibration.b / S(k)), sa.calibration.b), tol);
-  EXPECT_NEAR(static_cast<double>(sb.noise_variance) / (k * k), static_cast<double>(sa.noise_variance),
-              is_float<S> ? 0.05 : 1e-6);
+  EXPECT_NEAR(static_cast<double>(sb.noise_variance) / (k * k),
+              static_cast<double>(sa.noise_variance), is_float<S> ? 0.05 : 1e-6);
   EXPECT_LE(test::rel_err(sc.calibration.R, sa.calibration.R), tol);
   EXPECT_LE(test::rel_err(Vector3<S>(sc.calibration.b - off.cast<S>()), sa.calibration.b),
             is_float<S> ? 1e-3 : 1e-9);  // float: |b + off| ~ 3e3 loses digits
@@ -273,8 +274,10 @@ void check_merge(double tol, double sigma2_tol) {
   typename ConsistentEstimator<S, double>::Summary r;
   ASSERT_EQ(ref.solve(r), Status::ok);
   for (const auto* x : {&a, &b}) {
-    EXPECT_LE(test::rel_err(x->calibration.R, r.calibration.R), tol) << (x == &a ? "one pass" : "merged");
-    EXPECT_LE(test::rel_err(x->calibration.b, r.calibration.b), tol) << (x == &a ? "one pass" : "merged");
+    EXPECT_LE(test::rel_err(x->calibration.R, r.calibration.R), tol)
+        << (x == &a ? "one pass" : "merged");
+    EXPECT_LE(test::rel_err(x->calibration.b, r.calibration.b), tol)
+        << (x == &a ? "one pass" : "merged");
   }
   EXPECT_NEAR(static_cast<double>(b.noise_variance), static_cast<double>(a.noise_variance),
               sigma2_tol * static_cast<double>(a.noise_variance));
@@ -473,7 +476,8 @@ TYPED_TEST(ConsistentTest, ResidualsMatchTheirDefinitionAndNoiseModel) {
   for (const auto& m : data) {
     const Vector3<S> ms = m.template cast<S>();
     const double e = static_cast<double>(sol.residual(ms));
-    const Eigen::Vector3d r = ms.template cast<double>() - sol.calibration.b.template cast<double>();
+    const Eigen::Vector3d r =
+        ms.template cast<double>() - sol.calibration.b.template cast<double>();
     const double F = static_cast<double>(sol.calibration.field_norm);
     const double e_ref = (r.dot(sol.calibration.R.template cast<double>() * r) - F * F) / (F * F);
     EXPECT_NEAR(e, e_ref, is_float<S> ? 1e-5 : 1e-12);

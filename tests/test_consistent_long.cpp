@@ -69,7 +69,8 @@ class ConsistentLongStream : public ::testing::Test {
     b_ = truth.b_sensor(0);
     // Reference frame: the true centre, scale 500 mG. Reference sums in long double of
     // the float samples (exactly as fed), and plain float sums in the same frame.
-    const float cf[3] = {static_cast<float>(b_(0)), static_cast<float>(b_(1)), static_cast<float>(b_(2))};
+    const float cf[3] = {static_cast<float>(b_(0)), static_cast<float>(b_(1)),
+                         static_cast<float>(b_(2))};
     c_ref_ = Eigen::Vector3d(cf[0], cf[1], cf[2]);
     const float inv_f = 1.0f / 500.0f;
     i_ref_ = inv_f;
@@ -137,8 +138,9 @@ TEST_F(ConsistentLongStream, FloatSumsStayAtRoundingLevel) {
         std::max(worst_naive, static_cast<double>(std::abs(naive_[k] - ref_[k]) / abs_[k]));
   }
   const double eps = std::numeric_limits<float>::epsilon();
-  std::printf("10^7 float samples: worst relative sum error %.3g eps (plain float summation %.3g eps)\n",
-              worst / eps, worst_naive / eps);
+  std::printf(
+      "10^7 float samples: worst relative sum error %.3g eps (plain float summation %.3g eps)\n",
+      worst / eps, worst_naive / eps);
   EXPECT_LE(worst, 4 * eps);
   EXPECT_GE(worst_naive, 100 * worst);
 }
@@ -150,10 +152,11 @@ TEST_F(ConsistentLongStream, FloatErrorWithinTwiceDouble) {
   const double eRd = error_R(double_sol_.calibration.R, R_);
   const double ebf = error_b(Eigen::Vector3d(float_sol_.calibration.b.cast<double>()), b_, kF);
   const double ebd = error_b(double_sol_.calibration.b, b_, kF);
-  std::printf("10^7 full-sphere samples: e_R float %.3g, double %.3g; e_b float %.3g, double %.3g; "
-              "sigma^2 float %.5f, double %.5f\n",
-              eRf, eRd, ebf, ebd, static_cast<double>(float_sol_.noise_variance),
-              double_sol_.noise_variance);
+  std::printf(
+      "10^7 full-sphere samples: e_R float %.3g, double %.3g; e_b float %.3g, double %.3g; "
+      "sigma^2 float %.5f, double %.5f\n",
+      eRf, eRd, ebf, ebd, static_cast<double>(float_sol_.noise_variance),
+      double_sol_.noise_variance);
   EXPECT_LE(eRf, 2 * eRd);
   EXPECT_LE(ebf, 2 * ebd);
   // σ²/s² ≈ 3.4e-6 ≈ 29 ε of float: the float solve resolves it to about 1%.

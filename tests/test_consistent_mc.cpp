@@ -33,8 +33,8 @@ struct Fit {
 };
 
 template <class S, class T = S>
-Fit fit(const std::vector<Eigen::Vector3d>& data, const Eigen::Matrix3d& R, const Eigen::Vector3d& b,
-        std::optional<double> noise_variance = std::nullopt) {
+Fit fit(const std::vector<Eigen::Vector3d>& data, const Eigen::Matrix3d& R,
+        const Eigen::Vector3d& b, std::optional<double> noise_variance = std::nullopt) {
   typename ConsistentEstimator<S, T>::Options o;
   o.field_norm = static_cast<S>(kF);
   if (noise_variance) o.noise_variance = static_cast<S>(*noise_variance);
@@ -86,8 +86,9 @@ TEST(ConsistentMonteCarlo, NoiseEstimateWithinTenPercentM3000) {
     avgfd.push_back(bf.sigma);
   }
   const double sa = 1.0 / std::sqrt(32.0);
-  std::printf("median sigma: sensor #1 %.4f (float %.4f) of 1; average %.4f (float/double %.4f) of %.4f\n",
-              median(s1), median(s1f), median(avg), median(avgfd), sa);
+  std::printf(
+      "median sigma: sensor #1 %.4f (float %.4f) of 1; average %.4f (float/double %.4f) of %.4f\n",
+      median(s1), median(s1f), median(avg), median(avgfd), sa);
   EXPECT_NEAR(median(s1), 1.0, 0.1);
   EXPECT_NEAR(median(s1f), 1.0, 0.1);
   EXPECT_NEAR(median(avg), sa, 0.1 * sa);
@@ -166,15 +167,15 @@ TEST(ConsistentMonteCarlo, ErrorFallsWithMWhileLeastSquaresHasAFloor) {
     }
   }
   std::printf("median e_R AKF: M=3000 %.5f, M=30000 %.5f\n", median(a3), median(a30));
-  EXPECT_LE(median(c30), median(a30) / 5);   // at most 1/5 of the AKF's on the same data
-  EXPECT_LT(median(a30), 2 * median(a3));    // the AKF's floor: changes by less than 2x ...
-  EXPECT_GT(median(a30), median(a3) / 2);    // ... in either direction
+  EXPECT_LE(median(c30), median(a30) / 5);  // at most 1/5 of the AKF's on the same data
+  EXPECT_LT(median(a30), 2 * median(a3));   // the AKF's floor: changes by less than 2x ...
+  EXPECT_GT(median(a30), median(a3) / 2);   // ... in either direction
   std::printf("median e_R consistent: M=3000 %.5f, M=30000 %.5f; LS: M=3000 %.5f, M=30000 %.5f\n",
               median(c3), median(c30), median(l3), median(l30));
-  EXPECT_LE(median(c30), median(c3) / 2);    // consistency: at least 2x lower with 10x the data
-  EXPECT_LE(median(c30), median(l30) / 5);   // at most 1/5 of the biased baseline
-  EXPECT_LT(median(l30), 2 * median(l3));    // the LS floor: changes by less than 2x ...
-  EXPECT_GT(median(l30), median(l3) / 2);    // ... in either direction
+  EXPECT_LE(median(c30), median(c3) / 2);   // consistency: at least 2x lower with 10x the data
+  EXPECT_LE(median(c30), median(l30) / 5);  // at most 1/5 of the biased baseline
+  EXPECT_LT(median(l30), 2 * median(l3));   // the LS floor: changes by less than 2x ...
+  EXPECT_GT(median(l30), median(l3) / 2);   // ... in either direction
 }
 
 }  // namespace

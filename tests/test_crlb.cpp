@@ -22,9 +22,16 @@ using VecX = Eigen::VectorXd;
 // Per-type agreement with the double reference, about 10x the largest error measured:
 // float 2e-4 (single, paper band) and 1.4e-3 (joint, cancelling rank-2 Schur updates);
 // double is limited by the central differences (2e-8 single, 2e-10 joint).
-template <class S> struct CrlbTol;
-template <> struct CrlbTol<float> { static constexpr double single = 2e-3, joint = 1e-2; };
-template <> struct CrlbTol<double> { static constexpr double single = 2e-7, joint = 1e-8; };
+template <class S>
+struct CrlbTol;
+template <>
+struct CrlbTol<float> {
+  static constexpr double single = 2e-3, joint = 1e-2;
+};
+template <>
+struct CrlbTol<double> {
+  static constexpr double single = 2e-7, joint = 1e-8;
+};
 
 std::vector<Eigen::Vector3d> random_directions(sim::NormalSampler& rng, int M) {
   std::vector<Eigen::Vector3d> u;
@@ -38,7 +45,8 @@ std::vector<Eigen::Vector3d> paper_directions(int M) {
   p.samples = static_cast<std::uint64_t>(M);
   sim::Scenario<double, 1> sc(p);
   std::vector<Eigen::Vector3d> u;
-  for (int k = 0; k < M; ++k) u.push_back(sc.field_body(static_cast<std::uint64_t>(k)).normalized());
+  for (int k = 0; k < M; ++k)
+    u.push_back(sc.field_body(static_cast<std::uint64_t>(k)).normalized());
   return u;
 }
 
@@ -98,7 +106,8 @@ Eigen::Matrix<double, 12, 12> reference_single(const Eigen::Matrix3d& C, const E
     const Eigen::Matrix3d Cx = Eigen::Map<const Eigen::Matrix3d>(x.data());
     VecX r(3 * M);
     for (int k = 0; k < M; ++k) {
-      const Eigen::Vector3d uk = sphere_plus(u[static_cast<std::size_t>(k)], x(12 + 2 * k), x(13 + 2 * k));
+      const Eigen::Vector3d uk =
+          sphere_plus(u[static_cast<std::size_t>(k)], x(12 + 2 * k), x(13 + 2 * k));
       r.segment<3>(3 * k) = -(Cx * F * uk + x.segment<3>(9)) / sigma;  // m̃ is a constant
     }
     return r;
@@ -125,12 +134,14 @@ TYPED_TEST(CrlbTest, SingleSensorMatchesFiniteDifferences) {
   using S = TypeParam;
   sim::NormalSampler rng(11);
   const double F = 491.682, sigma = 1.3;
-  const Eigen::Matrix3d C = (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
+  const Eigen::Matrix3d C =
+      (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
   const Eigen::Vector3d b(300, -200, 150);
   for (const auto& u : {random_directions(rng, 40), paper_directions(60)}) {
     const Eigen::Matrix<double, 12, 12> ref = reference_single(C, b, F, sigma, u);
     std::vector<Vector3<S>> us;
-    for (const auto& d : u) us.push_back(Eigen::Vector3d(F * d).template cast<S>());  // any length: normalized
+    for (const auto& d : u)
+      us.push_back(Eigen::Vector3d(F * d).template cast<S>());  // any length: normalized
     const auto cov = crlb<S>(C.cast<S>(), static_cast<S>(F), static_cast<S>(sigma), us);
     ASSERT_TRUE(cov.has_value());
     const Eigen::Matrix<double, 12, 12> got = cov->covariance.template cast<double>();
@@ -138,7 +149,8 @@ TYPED_TEST(CrlbTest, SingleSensorMatchesFiniteDifferences) {
     EXPECT_LE((got - got.transpose()).norm(), 1e-12 * got.norm() + 1e-30);
     EXPECT_NEAR(static_cast<double>(cov->rms_R()), std::sqrt(ref.topLeftCorner<9, 9>().trace()),
                 CrlbTol<S>::single * std::sqrt(ref.topLeftCorner<9, 9>().trace()));
-    EXPECT_NEAR(static_cast<double>(cov->rms_b()), std::sqrt(ref.bottomRightCorner<3, 3>().trace()) / F,
+    EXPECT_NEAR(static_cast<double>(cov->rms_b()),
+                std::sqrt(ref.bottomRightCorner<3, 3>().trace()) / F,
                 CrlbTol<S>::single * std::sqrt(ref.bottomRightCorner<3, 3>().trace()) / F);
   }
 }
@@ -162,9 +174,9 @@ TYPED_TEST(CrlbTest, GaugeAndScaling) {
   const auto d = crlb<S>(C.cast<S>(), S(2), S(0.01), u2);
   ASSERT_TRUE(a && g && s && d);
   const double tol = CrlbTol<S>::single * static_cast<double>(a->covariance.norm());
-  EXPECT_LE(static_cast<double>((g->covariance - a->covariance).norm()), tol);      // gauge free
+  EXPECT_LE(static_cast<double>((g->covariance - a->covariance).norm()), tol);  // gauge free
   EXPECT_LE(static_cast<double>((s->covariance - S(9) * a->covariance).norm()), 9 * tol);  // ∝ σ²
-  EXPECT_LE(static_cast<double>((S(2) * d->covariance - a->covariance).norm()), tol);   // ∝ 1/M
+  EXPECT_LE(static_cast<double>((S(2) * d->covariance - a->covariance).norm()), tol);  // ∝ 1/M
   const auto un = crlb_unified<S>(C.cast<S>(), S(2), S(0.04), 16, us);
   ASSERT_TRUE(un.has_value());
   EXPECT_LE(static_cast<double>((un->covariance - a->covariance).norm()), tol);  // σ/√N
@@ -203,23 +215,29 @@ struct JointReference {
   std::vector<Eigen::Matrix3d> rot;
 };
 
-JointReference reference_joint(const std::vector<Eigen::Matrix3d>& C, const std::vector<double>& sigma,
-                               double F, const std::vector<Eigen::Vector3d>& u,
+JointReference reference_joint(const std::vector<Eigen::Matrix3d>& C,
+                               const std::vector<double>& sigma, double F,
+                               const std::vector<Eigen::Vector3d>& u,
                                const std::vector<Eigen::Matrix3d>& T) {
   const int N = static_cast<int>(C.size()), M = static_cast<int>(u.size());
   const int np = 12 * N;
   VecX x0 = VecX::Zero(np + 2 * M);
   for (int i = 0; i < N; ++i) {
-    x0.segment<9>(12 * i) = Eigen::Map<const Eigen::Matrix<double, 9, 1>>(C[static_cast<std::size_t>(i)].data());
+    x0.segment<9>(12 * i) =
+        Eigen::Map<const Eigen::Matrix<double, 9, 1>>(C[static_cast<std::size_t>(i)].data());
     x0.segment<3>(12 * i + 9) = Eigen::Vector3d(10.0 * i, -5.0, 3.0);
   }
-  const auto Ci = [](const VecX& x, int i) { return Eigen::Matrix3d(Eigen::Map<const Eigen::Matrix3d>(x.data() + 12 * i)); };
+  const auto Ci = [](const VecX& x, int i) {
+    return Eigen::Matrix3d(Eigen::Map<const Eigen::Matrix3d>(x.data() + 12 * i));
+  };
   const auto residuals = [&](const VecX& x) {
     VecX r(3 * N * M);
     for (int k = 0; k < M; ++k) {
-      const Eigen::Vector3d uk = sphere_plus(u[static_cast<std::size_t>(k)], x(np + 2 * k), x(np + 2 * k + 1));
+      const Eigen::Vector3d uk =
+          sphere_plus(u[static_cast<std::size_t>(k)], x(np + 2 * k), x(np + 2 * k + 1));
       for (int i = 0; i < N; ++i)
-        r.segment<3>(3 * (N * k + i)) = -(Ci(x, i) * F * uk + x.segment<3>(12 * i + 9)) / sigma[static_cast<std::size_t>(i)];
+        r.segment<3>(3 * (N * k + i)) =
+            -(Ci(x, i) * F * uk + x.segment<3>(12 * i + 9)) / sigma[static_cast<std::size_t>(i)];
     }
     return r;
   };
@@ -241,7 +259,8 @@ JointReference reference_joint(const std::vector<Eigen::Matrix3d>& C, const std:
       bbar += T[si].transpose() * x.segment<3>(12 * i + 9) / N;
       const Eigen::Matrix3d P_true = polar_ref(C0_true.inverse() * C[si]);
       const Eigen::Matrix3d P_hat = polar_ref(Ci(x, 0).inverse() * c);
-      o.segment<3>(12 * N + 12 + 3 * i) = rotation_log((Qhat.transpose() * P_true * Qhat).transpose() * P_hat);
+      o.segment<3>(12 * N + 12 + 3 * i) =
+          rotation_log((Qhat.transpose() * P_true * Qhat).transpose() * P_hat);
     }
     const Eigen::Matrix3d Rbar = (Cbar * Cbar.transpose()).inverse();
     o.segment<9>(12 * N) = Eigen::Map<const Eigen::Matrix<double, 9, 1>>(Rbar.data());
@@ -268,7 +287,8 @@ TYPED_TEST(CrlbTest, JointArrayMatchesFiniteDifferences) {
   std::vector<double> sigma;
   for (int i = 0; i < 3; ++i) {
     // Sensors differ by a few degrees of mounting and a little soft iron.
-    const Eigen::Matrix3d mount = Eigen::AngleAxisd(0.05 * (i + 1), test::random_unit(rng)).toRotationMatrix();
+    const Eigen::Matrix3d mount =
+        Eigen::AngleAxisd(0.05 * (i + 1), test::random_unit(rng)).toRotationMatrix();
     Eigen::Matrix3d Ci = C_common * mount;
     for (int e = 0; e < 9; ++e) Ci(e / 3, e % 3) += 0.05 * rng();
     C.push_back(Ci);
@@ -295,18 +315,21 @@ TYPED_TEST(CrlbTest, JointArrayMatchesFiniteDifferences) {
     EXPECT_LE((got - ref.sensors[i]).norm(), tol * ref.sensors[i].norm()) << "sensor " << i;
     const Eigen::Matrix3d rot = jc->relative_rotation[i].template cast<double>();
     EXPECT_LE((rot - ref.rot[i]).norm(), tol * ref.rot[1].norm()) << "rotation " << i << "\n"
-                                                                 << rot << "\n\n" << ref.rot[i];
+                                                                  << rot << "\n\n"
+                                                                  << ref.rot[i];
   }
   const Eigen::Matrix<double, 12, 12> got_u = jc->unified.covariance.template cast<double>();
   EXPECT_LE((got_u - ref.unified).norm(), tol * ref.unified.norm());
   double mean_tr = 0;
   for (std::size_t i = 1; i < C.size(); ++i) mean_tr += ref.rot[i].trace() / 2.0;
-  EXPECT_NEAR(static_cast<double>(jc->rms_relative_angle()), std::sqrt(mean_tr), tol * std::sqrt(mean_tr));
+  EXPECT_NEAR(static_cast<double>(jc->rms_relative_angle()), std::sqrt(mean_tr),
+              tol * std::sqrt(mean_tr));
 }
 
 TYPED_TEST(CrlbTest, JointArrayReducesToSingleAndUnified) {
   using S = TypeParam;
-  const Eigen::Matrix3d C = (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
+  const Eigen::Matrix3d C =
+      (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
   std::vector<Vector3<S>> u;
   for (const auto& d : paper_directions(300)) u.push_back(d.cast<S>());
   const S F = static_cast<S>(491.682), sigma = S(1);
@@ -321,7 +344,8 @@ TYPED_TEST(CrlbTest, JointArrayReducesToSingleAndUnified) {
   // Equal sensors and noises: the average is sufficient for (C̄, b̄) at the truth, so the
   // joint bound on the unified calibration equals the single-sensor bound with σ/√N.
   const int N = 4;
-  const auto jn = joint_crlb<S>(std::vector<Matrix3<S>>(N, C.cast<S>()), std::vector<S>(N, sigma), F, u);
+  const auto jn =
+      joint_crlb<S>(std::vector<Matrix3<S>>(N, C.cast<S>()), std::vector<S>(N, sigma), F, u);
   const auto un = crlb_unified<S>(C.cast<S>(), F, sigma, N, u);
   ASSERT_TRUE(jn && un);
   EXPECT_LE(static_cast<double>((jn->unified.covariance - un->covariance).norm()),

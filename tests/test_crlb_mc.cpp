@@ -1,4 +1,5 @@
-// Monte Carlo: the Cramér-Rao covariance against the covariance of the ML estimate (M = 1000, seeds 1..1000).
+// Monte Carlo: the Cramér-Rao covariance against the covariance of the ML estimate (M = 1000,
+// seeds 1..1000).
 #include <magarray/ceres/ml.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/sim/dataset.hpp>
@@ -65,15 +66,16 @@ struct Study {
     // χ²(9K) if the errors are Gaussian with exactly the bound's covariance; the generalized
     // eigenvalues of (MC covariance, bound) show which directions differ.
     const Eigen::GeneralizedSelfAdjointEigenSolver<Mat9> ge(cov, bound);
-    std::printf("%s (%d runs): Mahalanobis sum %.1f for %d degrees of freedom; "
-                "MC/CRLB generalized eigenvalues %.3f .. %.3f\n",
-                what, static_cast<int>(K), mahalanobis, static_cast<int>(9 * K),
-                ge.eigenvalues().minCoeff(), ge.eigenvalues().maxCoeff());
+    std::printf(
+        "%s (%d runs): Mahalanobis sum %.1f for %d degrees of freedom; "
+        "MC/CRLB generalized eigenvalues %.3f .. %.3f\n",
+        what, static_cast<int>(K), mahalanobis, static_cast<int>(9 * K),
+        ge.eigenvalues().minCoeff(), ge.eigenvalues().maxCoeff());
     for (int i = 0; i < 9; ++i) {
       const double ratio = cov(i, i) / bound(i, i);
       const double bias = mean(i) / std::sqrt(bound(i, i));
-      std::printf("  %s: MC var %.4e, CRLB %.4e, ratio %.4f, bias %+.3f sigma\n", names[i], cov(i, i),
-                  bound(i, i), ratio, bias);
+      std::printf("  %s: MC var %.4e, CRLB %.4e, ratio %.4f, bias %+.3f sigma\n", names[i],
+                  cov(i, i), bound(i, i), ratio, bias);
       EXPECT_NEAR(ratio, 1.0, 0.2) << what << " " << names[i];
     }
   }

@@ -104,9 +104,9 @@ TYPED_TEST(EllipsoidTest, FieldNormRescalingKeepsTheMap) {
   EXPECT_NEAR(static_cast<double>(u.Cinv.determinant()), 1.0, 10 * Tol<S>::rel);
   const Vector3<S> raw(S(1), S(2), S(-1));
   // Same direction, magnitude scaled by F'/F.
-  EXPECT_LE(test::rel_err(Vector3<S>(u.apply(raw) * (cal->field_norm / u.field_norm)),
-                          cal->apply(raw)),
-            10 * Tol<S>::rel);
+  EXPECT_LE(
+      test::rel_err(Vector3<S>(u.apply(raw) * (cal->field_norm / u.field_norm)), cal->apply(raw)),
+      10 * Tol<S>::rel);
   // x(R, b, F) is invariant to the trade between R and F².
   EXPECT_LE(test::rel_err(u.parameters(), cal->parameters()), 100 * Tol<S>::rel);
 }
@@ -154,7 +154,8 @@ TYPED_TEST(EllipsoidTest, RefusesBadFieldNorm) {
   using S = TypeParam;
   const Vector9<S> x = ellipsoid_parameters<S>(Matrix3<S>::Identity(), Vector3<S>::Zero(), S(1));
   Ellipsoid<S> e;
-  for (S F : {S(0), S(-1), std::numeric_limits<S>::quiet_NaN(), std::numeric_limits<S>::infinity()}) {
+  for (S F :
+       {S(0), S(-1), std::numeric_limits<S>::quiet_NaN(), std::numeric_limits<S>::infinity()}) {
     EXPECT_EQ(ellipsoid_from_parameters(x, F, e), Status::invalid_field_norm);
     EXPECT_FALSE(Calibration<S>::from_parameters(x, F).has_value());
     EXPECT_FALSE(Calibration<S>::from_ellipsoid(Matrix3<S>::Identity(), Vector3<S>::Zero(), F));

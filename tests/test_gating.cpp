@@ -172,8 +172,7 @@ TYPED_TEST(GatingTest, ExtremeInputsNeverLeaveAnUnrestorableState) {
   // Consistent estimator: a frame refit that would overflow the sums keeps the old frame.
   const S big = std::is_same_v<S, float> ? S(1e12) : S(1e145);
   ConsistentEstimator<S> c(consistent_options<S>(1.0));
-  for (int k = 0; k < 40; ++k)
-    (void)c.add(Vector3<S>(S(k % 7 - 3), S(k % 5 - 2), big));
+  for (int k = 0; k < 40; ++k) (void)c.add(Vector3<S>(S(k % 7 - 3), S(k % 5 - 2), big));
   EXPECT_TRUE(c.moments().sums.allFinite());
 }
 

@@ -1,4 +1,5 @@
-// Long runs: 10⁸ float AKF updates and 10⁸ float consistent adds on a slowly turning full sphere, against double.
+// Long runs: 10⁸ float AKF updates and 10⁸ float consistent adds on a slowly turning full sphere,
+// against double.
 //
 // Each sample is generated once (in double, then rounded to float) and fed to the float
 // estimator and, as the identical float value, to a double one: the double run is the
@@ -8,8 +9,8 @@
 #include <magarray/metrics.hpp>
 #include <magarray/sim/scenario.hpp>
 
-#include <Eigen/Eigenvalues>
 #include <gtest/gtest.h>
+#include <Eigen/Eigenvalues>
 
 #include <algorithm>
 #include <array>
@@ -56,7 +57,8 @@ double min_correlation_eigenvalue(const Matrix9<S>& P) {
   const Matrix9<double> Pd = P.template cast<double>();
   const Vector9<double> d = Pd.diagonal().cwiseSqrt().cwiseInverse();
   const Matrix9<double> rho = d.asDiagonal() * Pd * d.asDiagonal();
-  return Eigen::SelfAdjointEigenSolver<Matrix9<double>>(rho, Eigen::EigenvaluesOnly).eigenvalues()(0);
+  return Eigen::SelfAdjointEigenSolver<Matrix9<double>>(rho, Eigen::EigenvaluesOnly)
+      .eigenvalues()(0);
 }
 
 /// Tolerance on λ_min(D P D): P in S may miss positive semi-definiteness by its rounding only.
@@ -91,7 +93,8 @@ struct Errors {
   double e_R, e_b;
 };
 template <class S>
-Errors errors(const Calibration<S>& c, const Eigen::Matrix3d& R, const Eigen::Vector3d& b, double F) {
+Errors errors(const Calibration<S>& c, const Eigen::Matrix3d& R, const Eigen::Vector3d& b,
+              double F) {
   const Calibration<double> d = c.template cast<double>();
   return {error_R(d.R, R), error_b(d.b, b, F)};
 }
@@ -166,8 +169,8 @@ TEST(LongRun, AkfFloatStaysPositiveSemiDefiniteAndWithinTwiceDouble) {
     ASSERT_EQ(fd.update(mf.cast<double>()), Status::ok) << "double, k = " << k;
     if ((k & 15u) == 0) seen[static_cast<std::size_t>(direction_bin(e.field_body))] = true;
     if (k % 1000000 == 0) {  // every 10⁶-sample window visits every bin
-      min_window_coverage =
-          std::min(min_window_coverage, static_cast<int>(std::count(seen.begin(), seen.end(), true)));
+      min_window_coverage = std::min(min_window_coverage,
+                                     static_cast<int>(std::count(seen.begin(), seen.end(), true)));
       seen.fill(false);
     }
     // Every sample at the start (where the prior dominates and P is least well conditioned),
@@ -185,25 +188,27 @@ TEST(LongRun, AkfFloatStaysPositiveSemiDefiniteAndWithinTwiceDouble) {
     if (is_decade(k)) {
       const Errors ef = errors(*ff.calibration(), R, b, p.field_norm);
       const Errors ed = errors(*fd.calibration(), R, b, p.field_norm);
-      std::printf("k = %.0e: e_R float %.4g double %.4g, e_b float %.4g double %.4g, "
-                  "|R_f - R_d| %.3g, Lambda float/double %.4g  (%.0f s)\n",
-                  static_cast<double>(k), ef.e_R, ed.e_R, ef.e_b, ed.e_b,
-                  error_R(Eigen::Matrix3d(ff.calibration()->R.cast<double>()), fd.calibration()->R),
-                  static_cast<double>(ff.lambda()) / fd.lambda(), seconds_since(t0));
+      std::printf(
+          "k = %.0e: e_R float %.4g double %.4g, e_b float %.4g double %.4g, "
+          "|R_f - R_d| %.3g, Lambda float/double %.4g  (%.0f s)\n",
+          static_cast<double>(k), ef.e_R, ed.e_R, ef.e_b, ed.e_b,
+          error_R(Eigen::Matrix3d(ff.calibration()->R.cast<double>()), fd.calibration()->R),
+          static_cast<double>(ff.lambda()) / fd.lambda(), seconds_since(t0));
       std::fflush(stdout);
     }
   }
   EXPECT_EQ(ff.count(), kSamples);
   const Errors ef = errors(*ff.calibration(), R, b, p.field_norm);
   const Errors ed = errors(*fd.calibration(), R, b, p.field_norm);
-  std::printf("AKF 10^8: %llu checks; worst lambda_min(D P D) float %.3g (%.2f eps, k = %llu), "
-              "double %.3g (k = %llu); tolerance float %.3g; min direction coverage per 10^6 "
-              "samples %d/288; float first beyond 2x double at k = %llu (0: never); %.0f s\n",
-              static_cast<unsigned long long>(checks), worst_f.value,
-              worst_f.value / std::numeric_limits<float>::epsilon(),
-              static_cast<unsigned long long>(worst_f.at), worst_d.value,
-              static_cast<unsigned long long>(worst_d.at), psd_tolerance<float>(),
-              min_window_coverage, static_cast<unsigned long long>(beyond.at), seconds_since(t0));
+  std::printf(
+      "AKF 10^8: %llu checks; worst lambda_min(D P D) float %.3g (%.2f eps, k = %llu), "
+      "double %.3g (k = %llu); tolerance float %.3g; min direction coverage per 10^6 "
+      "samples %d/288; float first beyond 2x double at k = %llu (0: never); %.0f s\n",
+      static_cast<unsigned long long>(checks), worst_f.value,
+      worst_f.value / std::numeric_limits<float>::epsilon(),
+      static_cast<unsigned long long>(worst_f.at), worst_d.value,
+      static_cast<unsigned long long>(worst_d.at), psd_tolerance<float>(), min_window_coverage,
+      static_cast<unsigned long long>(beyond.at), seconds_since(t0));
   EXPECT_EQ(min_window_coverage, 288);
   // The bound, as is: float within 2x of double on the same samples.
   EXPECT_LE(ef.e_R, 2 * ed.e_R);
@@ -245,10 +250,11 @@ TEST(LongRun, ConsistentFloatWithinTwiceDouble) {
     const Errors xd = errors(sd.calibration, R, b, p.field_norm);
     beyond.see(xf, xd, k);
     if (is_decade(k)) {
-      std::printf("k = %.0e: e_R float %.4g double %.4g, e_b float %.4g double %.4g, "
-                  "sigma^2 float %.5f double %.5f  (%.0f s)\n",
-                  static_cast<double>(k), xf.e_R, xd.e_R, xf.e_b, xd.e_b,
-                  static_cast<double>(sf.noise_variance), sd.noise_variance, seconds_since(t0));
+      std::printf(
+          "k = %.0e: e_R float %.4g double %.4g, e_b float %.4g double %.4g, "
+          "sigma^2 float %.5f double %.5f  (%.0f s)\n",
+          static_cast<double>(k), xf.e_R, xd.e_R, xf.e_b, xd.e_b,
+          static_cast<double>(sf.noise_variance), sd.noise_variance, seconds_since(t0));
       std::fflush(stdout);
     }
     if (k == kSamples) {

@@ -21,8 +21,9 @@ TYPED_TEST(MetricsTest, ErrorsAreFrobeniusAndNormalizedBias) {
   Rh(0, 1) = Rh(1, 0) = S(0.3);
   Rh(2, 2) = S(1.4);
   EXPECT_NEAR(static_cast<double>(error_R(Rh, R)), std::sqrt(0.09 * 2 + 0.16), 1e-6);
-  EXPECT_NEAR(static_cast<double>(error_b<S>(Vector3<S>(S(3), S(4), S(0)), Vector3<S>::Zero(), S(10))),
-              0.5, 1e-6);
+  EXPECT_NEAR(
+      static_cast<double>(error_b<S>(Vector3<S>(S(3), S(4), S(0)), Vector3<S>::Zero(), S(10))), 0.5,
+      1e-6);
 }
 
 TYPED_TEST(MetricsTest, RunningStatsMatchesTwoPass) {

@@ -65,8 +65,11 @@ void check_jacobians(const ceres::SizedCostFunction<3, P, 3>& f, std::vector<dou
     return Eigen::Vector3d((rp - rm) / (2 * h));
   };
   const double scale = Jt.cwiseAbs().maxCoeff();
-  for (int j = 0; j < P; ++j) EXPECT_LT((numeric(&theta[static_cast<std::size_t>(j)]) - Jt.col(j)).norm(), 1e-7 * scale) << "θ " << j;
-  for (int j = 0; j < 3; ++j) EXPECT_LT((numeric(&u(j)) - Ju.col(j)).norm(), 1e-7 * scale) << "u " << j;
+  for (int j = 0; j < P; ++j)
+    EXPECT_LT((numeric(&theta[static_cast<std::size_t>(j)]) - Jt.col(j)).norm(), 1e-7 * scale)
+        << "θ " << j;
+  for (int j = 0; j < 3; ++j)
+    EXPECT_LT((numeric(&u(j)) - Ju.col(j)).norm(), 1e-7 * scale) << "u " << j;
 }
 
 TEST(ML, ResidualJacobiansMatchFiniteDifferences) {
@@ -87,11 +90,17 @@ TEST(ML, ResidualJacobiansMatchFiniteDifferences) {
     const double* ps[2] = {sym.data(), u.data()};
     ASSERT_TRUE(rs.Evaluate(ps, r, nullptr));
     const Eigen::Vector3d beta_s(sym[6], sym[7], sym[8]);
-    EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) - w * (m - kF * (detail::symmetric_from_theta(sym.data()) * u + beta_s))).norm(), 1e-9);
+    EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) -
+               w * (m - kF * (detail::symmetric_from_theta(sym.data()) * u + beta_s)))
+                  .norm(),
+              1e-9);
     const double* pf[2] = {full.data(), u.data()};
     ASSERT_TRUE(rf.Evaluate(pf, r, nullptr));
     const Eigen::Vector3d beta_f(full[9], full[10], full[11]);
-    EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) - w * (m - kF * (Eigen::Map<const Eigen::Matrix3d>(full.data()) * u + beta_f))).norm(), 1e-9);
+    EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) -
+               w * (m - kF * (Eigen::Map<const Eigen::Matrix3d>(full.data()) * u + beta_f)))
+                  .norm(),
+              1e-9);
   }
 }
 
@@ -116,8 +125,8 @@ TEST(ML, EveryStartReachesTheSameOptimum) {
   const MLResult ref = ml_calibrate(m, o);
   ASSERT_TRUE(ref.ok());
   // Bad given start: a sphere of the wrong radius, 300 mG away from the centre.
-  const auto bad = Calibration<double>::from_ellipsoid(Eigen::Matrix3d::Identity() * 0.3,
-                                                       d.truth.b_sensor(0) + Eigen::Vector3d(200, -150, 150), kF);
+  const auto bad = Calibration<double>::from_ellipsoid(
+      Eigen::Matrix3d::Identity() * 0.3, d.truth.b_sensor(0) + Eigen::Vector3d(200, -150, 150), kF);
   ASSERT_TRUE(bad.has_value());
   std::vector<MLResult> runs;
   o.start = MLStart::sphere_fit;
@@ -290,7 +299,8 @@ TEST(ML, StartFitsAreCloseOnWellExcitedData) {
     // The sphere and mean starts ignore the soft iron: only the centre is close.
     EXPECT_LT((c->b - d.truth.b_sensor(0)).norm(), s == MLStart::ellipsoid_fit ? 1.0 : 0.5 * kF);
   }
-  EXPECT_FALSE(ml_start(std::vector<Eigen::Vector3d>(m.begin(), m.begin() + 5), kF, MLStart::ellipsoid_fit));
+  EXPECT_FALSE(
+      ml_start(std::vector<Eigen::Vector3d>(m.begin(), m.begin() + 5), kF, MLStart::ellipsoid_fit));
   EXPECT_FALSE(ml_start(m, -1.0, MLStart::sphere_fit));
 }
 
@@ -340,7 +350,8 @@ ArrayData make_data(int M, std::uint64_t seed, const std::vector<double>& sigma)
   d.b_bar.setZero();
   for (int i = 0; i < kN; ++i) {
     const Eigen::Matrix3d Ti = sim::rot_z(90.0 * sim::deg * i).transpose();
-    const Eigen::Matrix3d off = Eigen::AngleAxisd(0.5 * sim::deg * rng(), test::random_unit(rng)).toRotationMatrix();
+    const Eigen::Matrix3d off =
+        Eigen::AngleAxisd(0.5 * sim::deg * rng(), test::random_unit(rng)).toRotationMatrix();
     Eigen::Matrix3d Ci = C0;
     for (int e = 0; e < 9; ++e) Ci(e / 3, e % 3) += 0.02 * rng();
     d.T.push_back(Ti);
@@ -370,7 +381,8 @@ MLArrayOptions array_options(const ArrayData& d) {
 }
 
 // Aligned angle error (rad) of polar(Ĉ₀⁻¹Ĉ_i): Q̂ = polar(C₀⁻¹Ĉ₀), truth Q̂ᵀ polar(C₀⁻¹C_i) Q̂.
-double relative_angle_error(const MLArrayResult& r, const std::vector<Eigen::Matrix3d>& C, std::size_t i) {
+double relative_angle_error(const MLArrayResult& r, const std::vector<Eigen::Matrix3d>& C,
+                            std::size_t i) {
   const Eigen::Matrix3d Qh = polar_rotation(Eigen::Matrix3d(C[0].inverse() * r.C[0]));
   const Eigen::Matrix3d P = polar_rotation(Eigen::Matrix3d(C[0].inverse() * C[i]));
   return Eigen::AngleAxisd((Qh.transpose() * P * Qh).transpose() * r.relative_rotation[i]).angle();
@@ -388,7 +400,8 @@ TEST(MLArray, RecoversEverySensorInOneCommonFrame) {
   // Output gauge: C̄ = (1/N) Σ T_iᵀ Ĉ_i symmetric, the unified Cinv its inverse and the
   // symmetric root of R̄.
   Eigen::Matrix3d C_bar = Eigen::Matrix3d::Zero();
-  for (int i = 0; i < kN; ++i) C_bar += d.T[static_cast<std::size_t>(i)].transpose() * r.C[static_cast<std::size_t>(i)] / kN;
+  for (int i = 0; i < kN; ++i)
+    C_bar += d.T[static_cast<std::size_t>(i)].transpose() * r.C[static_cast<std::size_t>(i)] / kN;
   EXPECT_LT((C_bar - C_bar.transpose()).norm(), 1e-12);
   EXPECT_LT((r.unified->Cinv * C_bar - Eigen::Matrix3d::Identity()).norm(), 1e-10);
   EXPECT_LT((r.unified->Cinv - *symmetric_root(r.unified->R)).norm(), 1e-10);
@@ -401,20 +414,25 @@ TEST(MLArray, RecoversEverySensorInOneCommonFrame) {
     EXPECT_LT(e.e_R, 4 * bound->sensors[i].rms_R()) << "sensor " << i;
     EXPECT_LT(e.e_b, 4 * bound->sensors[i].rms_b()) << "sensor " << i;
     // The covariance at the estimate agrees with the bound at the truth.
-    EXPECT_NEAR(r.covariance->sensors[i].rms_R(), bound->sensors[i].rms_R(), 0.15 * bound->sensors[i].rms_R());
+    EXPECT_NEAR(r.covariance->sensors[i].rms_R(), bound->sensors[i].rms_R(),
+                0.15 * bound->sensors[i].rms_R());
     // Every sensor's calibrated reading is the field in the common frame: F û_k.
     double worst = 0;
     for (std::size_t k = 0; k < d.readings.size(); ++k)
-      worst = std::max(worst, (c.apply(d.readings[k].col(static_cast<int>(i))) / kF - r.directions[k]).norm());
+      worst = std::max(
+          worst, (c.apply(d.readings[k].col(static_cast<int>(i))) / kF - r.directions[k]).norm());
     EXPECT_LT(worst, 7.0 / kF) << "sensor " << i;
   }
   double s2 = 0;
-  for (std::size_t i = 1; i < static_cast<std::size_t>(kN); ++i) s2 += std::pow(relative_angle_error(r, d.C, i), 2);
+  for (std::size_t i = 1; i < static_cast<std::size_t>(kN); ++i)
+    s2 += std::pow(relative_angle_error(r, d.C, i), 2);
   EXPECT_LT(std::sqrt(s2 / (kN - 1)), 4 * bound->rms_relative_angle());
-  EXPECT_NEAR(r.covariance->rms_relative_angle(), bound->rms_relative_angle(), 0.15 * bound->rms_relative_angle());
+  EXPECT_NEAR(r.covariance->rms_relative_angle(), bound->rms_relative_angle(),
+              0.15 * bound->rms_relative_angle());
   // The rotation between sensors includes the 90° nominal mounting.
   EXPECT_NEAR(Eigen::AngleAxisd(r.relative_rotation[2]).angle(), 180 * sim::deg, 2 * sim::deg);
-  const auto eu = calibration_error(*r.unified, Eigen::Matrix3d((d.C_bar * d.C_bar.transpose()).inverse()), d.b_bar);
+  const auto eu = calibration_error(
+      *r.unified, Eigen::Matrix3d((d.C_bar * d.C_bar.transpose()).inverse()), d.b_bar);
   EXPECT_LT(eu.e_R, 4 * bound->unified.rms_R());
   EXPECT_LT(eu.e_b, 4 * bound->unified.rms_b());
   EXPECT_NEAR(r.noise_std[0], 1.0, 0.05);
@@ -430,7 +448,8 @@ TEST(MLArray, EstimatesPerSensorNoiseByReweighting) {
   EXPECT_GE(r.solves, 2);
   EXPECT_LE(r.solves, 1 + o.reweight_passes);
   for (std::size_t i = 0; i < sigma.size(); ++i)
-    EXPECT_NEAR(r.noise_std[i], sigma[i], 0.08 * sigma[i]) << "sensor " << i;  // ≈ 3.5 standard errors
+    EXPECT_NEAR(r.noise_std[i], sigma[i], 0.08 * sigma[i])
+        << "sensor " << i;  // ≈ 3.5 standard errors
   // Known σ_i: the same weights, returned as given.
   MLArrayOptions k = array_options(d);
   k.noise_std = sigma;
@@ -455,7 +474,8 @@ TEST(MLArray, OneSensorIsTheSingleSensorSolve) {
   EXPECT_LT((r.unified->R - s.calibration->R).norm(), 1e-9);
   EXPECT_LT((r.sensors[0].b - s.calibration->b).norm(), 1e-7);
   EXPECT_NEAR(r.noise_std[0], s.noise_std, 1e-9);
-  EXPECT_LT((r.covariance->unified.covariance - s.covariance->covariance).norm(), 1e-6 * s.covariance->covariance.norm());
+  EXPECT_LT((r.covariance->unified.covariance - s.covariance->covariance).norm(),
+            1e-6 * s.covariance->covariance.norm());
 }
 
 // Ceres orders the parameter blocks of a group by address; the solve keeps them in sensor
@@ -504,7 +524,8 @@ TEST(MLArray, RefusesBadInputBeforeSolving) {
   o = array_options(d);
   o.solver.linear_solver = ceres::SPARSE_NORMAL_CHOLESKY;
   refused(ml_calibrate_array(d.readings, o), Status::invalid_argument);
-  refused(ml_calibrate_array(std::vector<Readings>(d.readings.begin(), d.readings.begin() + 9), array_options(d)),
+  refused(ml_calibrate_array(std::vector<Readings>(d.readings.begin(), d.readings.begin() + 9),
+                             array_options(d)),
           Status::too_few_samples);
   std::vector<Eigen::Matrix3Xd> ragged;
   for (const auto& r : d.readings) ragged.emplace_back(r);

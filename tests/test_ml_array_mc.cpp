@@ -30,7 +30,8 @@ TEST(MLArrayMonteCarlo, PaperScenarioRelativeRotationsAndUnifiedCalibration) {
     MLArrayOptions o;
     o.field_norm = p.field_norm;
     const MLArrayResult r = ml_calibrate_array(d.readings, o);
-    ASSERT_TRUE(r.ok()) << "seed " << seed << ": " << to_string(r.status) << " " << r.report.message;
+    ASSERT_TRUE(r.ok()) << "seed " << seed << ": " << to_string(r.status) << " "
+                        << r.report.message;
     MLOptions so;
     so.field_norm = p.field_norm;
     so.compute_covariance = false;
@@ -43,7 +44,8 @@ TEST(MLArrayMonteCarlo, PaperScenarioRelativeRotationsAndUnifiedCalibration) {
     for (int i = 1; i < kN; ++i) {
       const Eigen::Matrix3d P = polar_rotation(Eigen::Matrix3d(C0_inv * d.truth.C_sensor(i)));
       const double a = Eigen::AngleAxisd((Qh.transpose() * P * Qh).transpose() *
-                                         r.relative_rotation[static_cast<std::size_t>(i)]).angle();
+                                         r.relative_rotation[static_cast<std::size_t>(i)])
+                           .angle();
       angle2 += a * a;
       ++angles;
     }
@@ -65,10 +67,12 @@ TEST(MLArrayMonteCarlo, PaperScenarioRelativeRotationsAndUnifiedCalibration) {
   const double rms_angle = std::sqrt(angle2 / angles) * kDeg;
   const double rms_bound = std::sqrt(bound2 / kSeeds) * kDeg;
   const double ratio_R = std::sqrt(joint_R2 / avg_R2);
-  std::printf("relative rotations: RMS angle error %.5f deg over %d (CRLB %.5f deg)\n", rms_angle, angles, rms_bound);
-  std::printf("unified: joint RMS e_R %.6f, ML on the average %.6f (ratio %.4f); e_b %.7f vs %.7f (ratio %.4f)\n",
-              std::sqrt(joint_R2 / kSeeds), std::sqrt(avg_R2 / kSeeds), ratio_R,
-              std::sqrt(joint_b2 / kSeeds), std::sqrt(avg_b2 / kSeeds), std::sqrt(joint_b2 / avg_b2));
+  std::printf("relative rotations: RMS angle error %.5f deg over %d (CRLB %.5f deg)\n", rms_angle,
+              angles, rms_bound);
+  std::printf(
+      "unified: joint RMS e_R %.6f, ML on the average %.6f (ratio %.4f); e_b %.7f vs %.7f (ratio %.4f)\n",
+      std::sqrt(joint_R2 / kSeeds), std::sqrt(avg_R2 / kSeeds), ratio_R,
+      std::sqrt(joint_b2 / kSeeds), std::sqrt(avg_b2 / kSeeds), std::sqrt(joint_b2 / avg_b2));
   EXPECT_LE(rms_angle, 0.02);
   EXPECT_LE(ratio_R, 1.05);
 }

@@ -33,9 +33,10 @@ struct Tally {
   double ratio_R() const { return std::sqrt(e_R2 / crlb_R2); }
   double ratio_b() const { return std::sqrt(e_b2 / crlb_b2); }
   void print(const char* what) const {
-    std::printf("%s: %d runs, RMS e_R %.6f (CRLB %.6f, ratio %.4f), RMS e_b %.7f (CRLB %.7f, ratio %.4f)\n",
-                what, runs, std::sqrt(e_R2 / runs), std::sqrt(crlb_R2 / runs), ratio_R(),
-                std::sqrt(e_b2 / runs), std::sqrt(crlb_b2 / runs), ratio_b());
+    std::printf(
+        "%s: %d runs, RMS e_R %.6f (CRLB %.6f, ratio %.4f), RMS e_b %.7f (CRLB %.7f, ratio %.4f)\n",
+        what, runs, std::sqrt(e_R2 / runs), std::sqrt(crlb_R2 / runs), ratio_R(),
+        std::sqrt(e_b2 / runs), std::sqrt(crlb_b2 / runs), ratio_b());
   }
 };
 

@@ -33,8 +33,8 @@ TEST(Scenario, NoiseFloorOfEq30) {
   sim::ScenarioParams p;
   p.mounting_std_deg = 0.0;
   const auto d = sim::generate<double, 1>(p);
-  const double floor = magnitude_noise_floor(
-      Eigen::Matrix3d(d.truth.C_bar.inverse()), 1.0, 1.0, d.field_body);
+  const double floor =
+      magnitude_noise_floor(Eigen::Matrix3d(d.truth.C_bar.inverse()), 1.0, 1.0, d.field_body);
   EXPECT_NEAR(floor, 1.083, 0.01);
 }
 
@@ -132,8 +132,7 @@ TEST(Scenario, GoldenFirstSamplesSeed1) {
 TEST(Scenario, FullSphereCoversAllOctants) {
   const auto d = sim::generate<double, 1>(sim::full_sphere_params(3000));
   int seen[8] = {0};
-  for (const auto& m : d.field_body)
-    seen[(m.x() > 0) + 2 * (m.y() > 0) + 4 * (m.z() > 0)]++;
+  for (const auto& m : d.field_body) seen[(m.x() > 0) + 2 * (m.y() > 0) + 4 * (m.z() > 0)]++;
   for (int o = 0; o < 8; ++o) EXPECT_GT(seen[o], 3000 / 40) << "octant " << o;
   // The paper's tilt scenario does not: |tilt| <= 20° keeps m^b_z away from +.
   const auto p = sim::generate<double, 1>(sim::ScenarioParams{});

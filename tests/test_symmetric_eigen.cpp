@@ -21,14 +21,16 @@ void check_random(std::uint64_t seed, double cond) {
     // Random orthogonal Q (QR of a Gaussian matrix) and log-spread eigenvalues, some negative.
     Eigen::Matrix<double, n, n> G;
     for (int i = 0; i < n * n; ++i) G.data()[i] = rng();
-    const Eigen::Matrix<double, n, n> Q = Eigen::HouseholderQR<Eigen::Matrix<double, n, n>>(G).householderQ();
+    const Eigen::Matrix<double, n, n> Q =
+        Eigen::HouseholderQR<Eigen::Matrix<double, n, n>>(G).householderQ();
     Eigen::Matrix<double, n, 1> l;
     for (int i = 0; i < n; ++i) l(i) = (i % 3 == 0 ? -1.0 : 1.0) * std::pow(cond, rng.uniform());
     const Eigen::Matrix<double, n, n> A = Q * l.asDiagonal() * Q.transpose();
     const Eigen::Matrix<S, n, n> As = A.template cast<S>();
     const auto es = detail::symmetric_eigen(As);
     ASSERT_TRUE(es.converged);
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, n, n>> ref(As.template cast<double>());
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, n, n>> ref(
+        As.template cast<double>());
     const double scale = l.cwiseAbs().maxCoeff();
     const double tol = 50.0 * n * static_cast<double>(std::numeric_limits<S>::epsilon());
     for (int i = 0; i < n; ++i)

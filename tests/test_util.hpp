@@ -4,8 +4,8 @@
 #include <magarray/sim/random.hpp>
 #include <magarray/types.hpp>
 
-#include <Eigen/Geometry>
 #include <gtest/gtest.h>
+#include <Eigen/Geometry>
 
 #include <cmath>
 
@@ -14,12 +14,15 @@ namespace magarray::test {
 using Scalars = ::testing::Types<float, double>;
 
 /// Per-type tolerances: `rel` is the round-trip tolerance the foundation promises.
-template <class S> struct Tol;
-template <> struct Tol<float> {
+template <class S>
+struct Tol;
+template <>
+struct Tol<float> {
   static constexpr float rel = 1e-4f;
   static constexpr float loose = 1e-3f;
 };
-template <> struct Tol<double> {
+template <>
+struct Tol<double> {
   static constexpr double rel = 1e-10;
   static constexpr double loose = 1e-8;
 };

@@ -21,8 +21,7 @@ void semihost_write0(const char* s) { semihost(0x04, s); }  // SYS_WRITE0
   // SYS_EXIT with ADP_Stopped_ApplicationExit (0x20026) means success; any other
   // reason (ADP_Stopped_RunTimeErrorUnknown, 0x20023) makes QEMU exit with 1.
   semihost(0x18, reinterpret_cast<const void*>(code == 0 ? 0x20026 : 0x20023));
-  for (;;) {
-  }
+  for (;;) {}
 }
 
 [[noreturn]] void Reset_Handler() {
@@ -47,9 +46,22 @@ volatile std::uint32_t systick_wraps = 0;
 void SysTick_Handler() { ++systick_wraps; }
 
 __attribute__((section(".isr_vector"), used)) void (*const vector_table[16])() = {
-    reinterpret_cast<void (*)()>(&_estack), Reset_Handler, Default_Handler, Default_Handler,
-    Default_Handler, Default_Handler, Default_Handler, nullptr, nullptr, nullptr, nullptr,
-    Default_Handler, Default_Handler, nullptr, Default_Handler, SysTick_Handler};
+    reinterpret_cast<void (*)()>(&_estack),
+    Reset_Handler,
+    Default_Handler,
+    Default_Handler,
+    Default_Handler,
+    Default_Handler,
+    Default_Handler,
+    nullptr,
+    nullptr,
+    nullptr,
+    nullptr,
+    Default_Handler,
+    Default_Handler,
+    nullptr,
+    Default_Handler,
+    SysTick_Handler};
 
 // Called by the C++ runtime on a pure virtual call or a failed Eigen check; never expected.
 void __cxa_pure_virtual() { Default_Handler(); }

@@ -1,4 +1,5 @@
-// The paper's adaptive Kalman filter (eqs. 19-24) on the 9-parameter ellipsoid model, then eqs. 25-29.
+// The paper's adaptive Kalman filter (eqs. 19-24) on the 9-parameter ellipsoid model, then eqs.
+// 25-29.
 #pragma once
 
 #include <magarray/config.hpp>
@@ -120,10 +121,10 @@ class AdaptiveKalmanFilter {
     S sensor_range = S(0);
     /// Innovation gate, in standard deviations (≥ 0): a sample whose innovation e of
     /// eq. (20) has e² > gate² · Var(e), Var(e) = h P hᵀ + max(Λ, Λ₀) (eq. 22, Λ before
-    /// this sample; Λ₀ = initial_lambda, the prior noise level), is refused as an outlier. Default 10: the algebraic residual is not
-    /// homoscedastic (its spread varies over the ellipsoid with the axis ratios), so
-    /// 10 keeps false refusals of Gaussian inliers below ~1e-8, while a spike of twice
-    /// the field is already hundreds of σ out. 0: off.
+    /// this sample; Λ₀ = initial_lambda, the prior noise level), is refused as an outlier. Default
+    /// 10: the algebraic residual is not homoscedastic (its spread varies over the ellipsoid with
+    /// the axis ratios), so 10 keeps false refusals of Gaussian inliers below ~1e-8, while a spike
+    /// of twice the field is already hundreds of σ out. 0: off.
     S outlier_gate = S(10);
     /// The gate applies only once Λ rests on this many residual degrees of freedom
     /// (ν of LambdaRecursion; samples − 9 for eq. 21), so that the start-up Λ cannot
@@ -155,25 +156,32 @@ class AdaptiveKalmanFilter {
       if (o.initial_x && !detail::all_finite(*o.initial_x)) return Status::invalid_argument;
       if (!(std::isfinite(o.initial_variance) && o.initial_variance > S(0)))
         return Status::invalid_argument;
-      if (!(std::isfinite(o.initial_lambda) && o.initial_lambda > S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.initial_lambda) && o.initial_lambda > S(0)))
+        return Status::invalid_argument;
       if (o.lambda_recursion != LambdaRecursion::noise_variance &&
           o.lambda_recursion != LambdaRecursion::paper_eq21)
         return Status::invalid_argument;
       if (!(std::isfinite(o.lambda_prior_weight) && o.lambda_prior_weight > S(0)))
         return Status::invalid_argument;
-      if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.lambda_floor) && o.lambda_floor > S(0)))
+        return Status::invalid_argument;
       if (!(o.forgetting > S(0) && o.forgetting <= S(1))) return Status::invalid_argument;
       // P̃₀ = P₀/Λ₀ (P₀ for eq. 21) and its inverse must both be normal numbers.
-      const S p0 = o.lambda_recursion == LambdaRecursion::paper_eq21 ? o.initial_variance
-                                                                     : o.initial_variance / o.initial_lambda;
+      const S p0 = o.lambda_recursion == LambdaRecursion::paper_eq21
+                       ? o.initial_variance
+                       : o.initial_variance / o.initial_lambda;
       if (!(std::isfinite(p0) && p0 >= std::numeric_limits<S>::min() &&
             S(1) / p0 >= std::numeric_limits<S>::min()))
         return Status::invalid_argument;
       if (o.min_samples < 1) return Status::invalid_argument;
-      if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0))) return Status::invalid_argument;
-      if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0))) return Status::invalid_argument;
-      if (!(std::isfinite(o.outlier_gate_dof) && o.outlier_gate_dof >= S(0))) return Status::invalid_argument;
-      if (!(std::isfinite(o.max_excursion) && o.max_excursion >= S(0))) return Status::invalid_argument;
+      if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0)))
+        return Status::invalid_argument;
+      if (!(std::isfinite(o.outlier_gate) && o.outlier_gate >= S(0)))
+        return Status::invalid_argument;
+      if (!(std::isfinite(o.outlier_gate_dof) && o.outlier_gate_dof >= S(0)))
+        return Status::invalid_argument;
+      if (!(std::isfinite(o.max_excursion) && o.max_excursion >= S(0)))
+        return Status::invalid_argument;
       if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
         return Status::invalid_argument;
       return Status::ok;
@@ -189,12 +197,11 @@ class AdaptiveKalmanFilter {
     Calibration<S> calibration{};  ///< R, b, C̄⁻¹, F: valid only when status is ok
     Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units² (ok only)
     Matrix9<S> covariance_R = Matrix9<S>::Zero();  ///< Cov(vec R̂), column-major (ok only)
-    S lambda = S(0);                ///< Λ in raw units (those of y², raw⁴)
-    std::uint64_t count = 0;        ///< accepted samples
-    Rejections rejections;          ///< refused samples by reason
-    Excitation<S> excitation;       ///< principal spreads of the accepted samples
+    S lambda = S(0);                               ///< Λ in raw units (those of y², raw⁴)
+    std::uint64_t count = 0;                       ///< accepted samples
+    Rejections rejections;                         ///< refused samples by reason
+    Excitation<S> excitation;                      ///< principal spreads of the accepted samples
   };
-
 
   explicit AdaptiveKalmanFilter(const Options& o) : opt_(o), opt_status_(o.validate()) { reset(); }
 
@@ -413,13 +420,11 @@ class AdaptiveKalmanFilter {
     for (int i = 0; i < 9; ++i) f.x(i) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.x_lo(i) = r.get<S>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
-    const bool finite = detail::all_finite(s.centre) && std::isfinite(s.scale) &&
-                        std::isfinite(s.lambda) && std::isfinite(s.dof) &&
-                        std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
-                        detail::all_finite(s.mean) && detail::all_finite(s.cov) &&
-                        detail::all_finite(f.P.U) && detail::all_finite(f.P.D) &&
-                        detail::all_finite(f.x) &&
-                        detail::all_finite(f.x_lo);
+    const bool finite =
+        detail::all_finite(s.centre) && std::isfinite(s.scale) && std::isfinite(s.lambda) &&
+        std::isfinite(s.dof) && std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
+        detail::all_finite(s.mean) && detail::all_finite(s.cov) && detail::all_finite(f.P.U) &&
+        detail::all_finite(f.P.D) && detail::all_finite(f.x) && detail::all_finite(f.x_lo);
     if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
         !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.P.D.minCoeff() >= S(0)))
       return Status::corrupt_state;
@@ -567,18 +572,18 @@ class AdaptiveKalmanFilter {
     const S y = target(m);
     if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
     if (beyond_excursion(s, m)) return gate_refusal(s);
-    const Memory mem = discount(s);                                              // λ_f
-    const S e = (y - h.dot(in.x.transpose())) - h.dot(in.x_lo.transpose());      // (20)
+    const Memory mem = discount(s);                                          // λ_f
+    const S e = (y - h.dot(in.x.transpose())) - h.dot(in.x_lo.transpose());  // (20)
     Vector9<S> f, v;
     in.P.project(h, mem.discount, f, v);
     if (!passes_gate(s, e, v.dot(f))) return gate_refusal(s);
     ++s.count;
-    const S r = paper_lambda(s, e);                                              // (21)
+    const S r = paper_lambda(s, e);  // (21)
     Factor& out = fac_[cur_ ^ 1];
     Vector9<S> k, probe = Vector9<S>::Zero();  // k = P hᵀ; probe: x·0 is 0 unless x is not finite
-    const S q = in.P.update(f, v, r, mem.discount, out.P, k, probe);            // (22), (24)
-    update_x(in, k * (e * q), out);                                              // (23)
-    noise_variance_lambda(s, e, q, k);                                           // Λ
+    const S q = in.P.update(f, v, r, mem.discount, out.P, k, probe);  // (22), (24)
+    update_x(in, k * (e * q), out);                                   // (23)
+    noise_variance_lambda(s, e, q, k);                                // Λ
     accumulate_moments(s, m, mem.keep);
     probe += (out.P.D + out.x + out.x_lo) * S(0);
     probe.template head<3>() += s.mean * S(0);
@@ -675,7 +680,8 @@ class AdaptiveKalmanFilter {
   /// J P Jᵀ with coefficient-wise products: at these sizes Eigen's operator* dispatches to
   /// its GEMM kernel, which references malloc.
   template <int Rows>
-  static Eigen::Matrix<S, Rows, Rows> sandwich(const Eigen::Matrix<S, Rows, 9>& J, const Matrix9<S>& P) {
+  static Eigen::Matrix<S, Rows, Rows> sandwich(const Eigen::Matrix<S, Rows, 9>& J,
+                                               const Matrix9<S>& P) {
     const Eigen::Matrix<S, Rows, 9> JP = J.lazyProduct(P);
     return JP.lazyProduct(J.transpose());
   }
@@ -683,9 +689,9 @@ class AdaptiveKalmanFilter {
   Options opt_;
   Status opt_status_;
   State st_;
-  Factor fac_[2];             ///< the current factor and the spare an update writes into
-  unsigned char cur_ = 0;     ///< index of the current factor
-  Rejections rejections_;     ///< diagnostics, not state
+  Factor fac_[2];          ///< the current factor and the spare an update writes into
+  unsigned char cur_ = 0;  ///< index of the current factor
+  Rejections rejections_;  ///< diagnostics, not state
 };
 
 }  // namespace magarray

@@ -1,4 +1,5 @@
-// Array health: a per-sensor estimator bank that names a dead, stuck, noisy or locally disturbed sensor.
+// Array health: a per-sensor estimator bank that names a dead, stuck, noisy or locally disturbed
+// sensor.
 #pragma once
 
 #include <magarray/array_model.hpp>
@@ -79,17 +80,19 @@ struct HealthOptions {
 template <class S>
 struct SensorHealth {
   Fault fault = Fault::not_enough_data;
-  Status fit = Status::too_few_samples;  ///< the sensor's own ConsistentEstimator::solve()
-  std::uint64_t samples = 0;             ///< epochs accepted by add()
-  Vector3<S> axis_std = Vector3<S>::Zero();  ///< raw per-axis std, sensor frame, raw units
+  Status fit = Status::too_few_samples;       ///< the sensor's own ConsistentEstimator::solve()
+  std::uint64_t samples = 0;                  ///< epochs accepted by add()
+  Vector3<S> axis_std = Vector3<S>::Zero();   ///< raw per-axis std, sensor frame, raw units
   Vector3<S> axis_mean = Vector3<S>::Zero();  ///< raw per-axis mean, sensor frame, raw units
-  S noise_std = S(0);    ///< σ̂_i, raw units (0 without a fit)
-  S noise_ratio = S(0);  ///< σ̂_i / σ_ref (0 without a fit or σ_ref)
-  bool in_consensus = false;  ///< one of the sensors whose median is the consensus
-  bool checked = false;       ///< the consensus check judged it
-  S disturbance = S(0);       ///< T_i (0 unless checked)
-  S disagreement_noise = S(0);  ///< s_i: per-epoch, per-axis white-noise std of d_ik (unit-normalized)
-  S disagreement_rms = S(0);    ///< √(RSS_i / (3 n_w)): RMS windowed disagreement left by the affine fit
+  S noise_std = S(0);                         ///< σ̂_i, raw units (0 without a fit)
+  S noise_ratio = S(0);                       ///< σ̂_i / σ_ref (0 without a fit or σ_ref)
+  bool in_consensus = false;                  ///< one of the sensors whose median is the consensus
+  bool checked = false;                       ///< the consensus check judged it
+  S disturbance = S(0);                       ///< T_i (0 unless checked)
+  S disagreement_noise =
+      S(0);  ///< s_i: per-epoch, per-axis white-noise std of d_ik (unit-normalized)
+  S disagreement_rms =
+      S(0);  ///< √(RSS_i / (3 n_w)): RMS windowed disagreement left by the affine fit
 };
 
 /// The health of every sensor of an array, and the calibration set it implies.
@@ -97,8 +100,8 @@ template <class S, int N>
 struct HealthReport {
   using Mask = std::bitset<static_cast<std::size_t>(N)>;
   std::array<SensorHealth<S>, static_cast<std::size_t>(N)> sensors;
-  S median_noise_std = S(0);     ///< σ_ref, raw units (0 when no sensor was fitted)
-  std::uint64_t epochs = 0;      ///< epochs accepted by add()
+  S median_noise_std = S(0);       ///< σ_ref, raw units (0 when no sensor was fitted)
+  std::uint64_t epochs = 0;        ///< epochs accepted by add()
   std::uint64_t check_epochs = 0;  ///< epochs accepted by check()
   std::uint64_t windows = 0;       ///< complete windows of the consensus check
 
@@ -401,8 +404,7 @@ class SensorBank {
       // RSS_i = Σ‖d̄ − mean‖² − tr(S_caᵀ S_cc⁻¹ S_ca) (centred: the intercept is implicit).
       const Matrix3<S> Sca = ca_m2_.template middleCols<3>(3 * col);
       const S rss = std::max(S(0), a_ss_(col) - (Sca.transpose() * cc_inv * Sca).trace());
-      const S s2 = std::max(diff2_(col) / (S(6) * static_cast<S>(check_n_ - 1)),
-                            noise_floor());
+      const S s2 = std::max(diff2_(col) / (S(6) * static_cast<S>(check_n_ - 1)), noise_floor());
       h.checked = true;
       h.disagreement_noise = std::sqrt(s2);
       h.disagreement_rms = std::sqrt(rss / (S(3) * static_cast<S>(n_w_)));

@@ -121,13 +121,15 @@ class SensorArray {
 
   /// Unified truth (C̄, b̄) of eq. (10) for per-sensor models over the current set,
   /// with the nominal mountings of this array.
-  Matrix3<S> unified_C(const std::array<SensorModel<S>, static_cast<std::size_t>(N)>& sensors) const {
+  Matrix3<S> unified_C(
+      const std::array<SensorModel<S>, static_cast<std::size_t>(N)>& sensors) const {
     Matrix3<S> sum = Matrix3<S>::Zero();
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
       if (set_[i]) sum += mounting_[i].transpose() * sensors[i].C * sensors[i].mounting;
     return sum / static_cast<S>(set_.count());
   }
-  Vector3<S> unified_b(const std::array<SensorModel<S>, static_cast<std::size_t>(N)>& sensors) const {
+  Vector3<S> unified_b(
+      const std::array<SensorModel<S>, static_cast<std::size_t>(N)>& sensors) const {
     Vector3<S> sum = Vector3<S>::Zero();
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
       if (set_[i]) sum += mounting_[i].transpose() * sensors[i].b;

@@ -6,9 +6,8 @@
 #define MAGARRAY_VERSION_PATCH 0
 #define MAGARRAY_VERSION_STRING "0.1.0"
 // One integer that grows with every release: major * 10000 + minor * 100 + patch.
-#define MAGARRAY_VERSION                                                   \
-  (MAGARRAY_VERSION_MAJOR * 10000 + MAGARRAY_VERSION_MINOR * 100 +         \
-   MAGARRAY_VERSION_PATCH)
+#define MAGARRAY_VERSION \
+  (MAGARRAY_VERSION_MAJOR * 10000 + MAGARRAY_VERSION_MINOR * 100 + MAGARRAY_VERSION_PATCH)
 
 // MAGARRAY_ASSERT checks programming errors (broken preconditions), never bad
 // data: bad data is reported through magarray::Status or an empty optional.

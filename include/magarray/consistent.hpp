@@ -1,4 +1,5 @@
-// The consistent streaming ellipsoid fit: adjusted least squares of the 9-parameter model (docs/design.md §4.2).
+// The consistent streaming ellipsoid fit: adjusted least squares of the 9-parameter model
+// (docs/design.md §4.2).
 #pragma once
 
 #include <magarray/config.hpp>
@@ -23,7 +24,6 @@
 #include <type_traits>
 
 namespace magarray {
-
 
 namespace detail {
 
@@ -67,11 +67,11 @@ struct ConsistentOptions {
   }
 };
 
-/// What ConsistentEstimator<S, T>::solve() reports: everything one fit produces, and why there is none (`status`). Covariances are first
-/// order in σ (homoscedastic algebraic residual, σ² taken as exact): Cov(x̂) ≈ (ē²/n)
-/// Ψ̄_hh(σ²)⁻¹ with ē² the mean squared algebraic residual, mapped to b and R by the
-/// Jacobian of eqs. (25-27). count, rejections and excitation are always filled; the
-/// fit's fields only on Status::ok.
+/// What ConsistentEstimator<S, T>::solve() reports: everything one fit produces, and why there is
+/// none (`status`). Covariances are first order in σ (homoscedastic algebraic residual, σ² taken as
+/// exact): Cov(x̂) ≈ (ē²/n) Ψ̄_hh(σ²)⁻¹ with ē² the mean squared algebraic residual, mapped to b and
+/// R by the Jacobian of eqs. (25-27). count, rejections and excitation are always filled; the fit's
+/// fields only on Status::ok.
 template <class S>
 struct ConsistentSummary {
   Status status = Status::too_few_samples;
@@ -80,11 +80,11 @@ struct ConsistentSummary {
   Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units²
   /// Cov(vec R̂), vec column-major (R dimensionless for F in raw units)
   Matrix9<S> covariance_R = Matrix9<S>::Zero();
-  S residual_rms = S(0);  ///< RMS over the samples of residual(m̃) (dimensionless)
-  S condition = S(0);     ///< largest/smallest eigenvalue of the equilibrated 9x9 normal matrix
-  std::uint64_t count = 0;    ///< accepted samples
-  Rejections rejections;      ///< refused samples by reason
-  Excitation<S> excitation;   ///< principal spreads of the samples
+  S residual_rms = S(0);     ///< RMS over the samples of residual(m̃) (dimensionless)
+  S condition = S(0);        ///< largest/smallest eigenvalue of the equilibrated 9x9 normal matrix
+  std::uint64_t count = 0;   ///< accepted samples
+  Rejections rejections;     ///< refused samples by reason
+  Excitation<S> excitation;  ///< principal spreads of the samples
 
   /// Normalized algebraic residual of one sample under this estimate:
   /// e = ((m̃ − b)ᵀ R (m̃ − b) − F²) / F² ≈ 2 (‖C̄⁻¹(m̃ − b)‖ − F) / F. It is the residual
@@ -99,8 +99,7 @@ struct ConsistentSummary {
   /// LS baseline, whose σ² is 0).
   S residual_std(const Vector3<S>& m) const {
     const S F2 = calibration.field_norm * calibration.field_norm;
-    return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() /
-           F2;
+    return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() / F2;
   }
 };
 
@@ -147,7 +146,7 @@ template <class S, class T = S>
 class ConsistentEstimator {
   static_assert(std::is_same_v<S, float> || std::is_same_v<S, double>,
                 "ConsistentEstimator<S> supports S = float or double");
-  static_assert((std::is_same_v<T, float> || std::is_same_v<T, double>) && sizeof(T) >= sizeof(S),
+  static_assert((std::is_same_v<T, float> || std::is_same_v<T, double>)&&sizeof(T) >= sizeof(S),
                 "the solve scalar T must be float or double and at least as precise as S");
 
  public:
@@ -256,8 +255,8 @@ class ConsistentEstimator {
     const Vector3<S> mb = other.centre_ + other.scale_ * first_moments(bhi + blo) / nb;
     const Vector3<S> mean = (na * ma + nb * mb) / (na + nb);
     const S va = spread_squared(ahi + alo, na) * scale_ * scale_ + (ma - mean).squaredNorm();
-    const S vb = spread_squared(bhi + blo, nb) * other.scale_ * other.scale_ +
-                 (mb - mean).squaredNorm();
+    const S vb =
+        spread_squared(bhi + blo, nb) * other.scale_ * other.scale_ + (mb - mean).squaredNorm();
     S s = std::sqrt((na * va + nb * vb) / (na + nb));
     if (!(std::isfinite(s) && s > S(0))) s = scale_;
     const Vector3<S> c = mean;
@@ -286,7 +285,7 @@ class ConsistentEstimator {
   /// Exact size of a saved state: header, options, sums and frame, CRC-32 of the rest.
   static constexpr std::size_t state_bytes = detail::BlobFormat::header_bytes +
                                              (4 + 3 + 1 + 1 + 3 * 36) * sizeof(S) + 1 + 8 +  //
-                                             8 + 4 +                                          //
+                                             8 + 4 +                                         //
                                              4;
 
   /// Writes the whole estimator (options included; not the rejection counts) into
@@ -491,7 +490,7 @@ class ConsistentEstimator {
     const S x = u(0), y = u(1), z = u(2);
     const S xx = x * x, xy = x * y, xz = x * z, yy = y * y, yz = y * z, zz = z * z;
     Sums p;
-    p << S(1), x, y, z, xx, xy, xz, yy, yz, zz,                                     //
+    p << S(1), x, y, z, xx, xy, xz, yy, yz, zz,                                          //
         xx * x, xx * y, xx * z, x * yy, x * yz, x * zz, yy * y, yy * z, y * zz, zz * z,  //
         xx * xx, xx * xy, xx * xz, xx * yy, xx * yz, xx * zz, xy * yy, xy * yz, xy * zz, xz * zz,
         yy * yy, yy * yz, yy * zz, yz * zz, zz * zz, S(0);
@@ -538,7 +537,8 @@ class ConsistentEstimator {
   /// Sums in the frame u' = (u − d)/k from sums in the frame u (exact in exact arithmetic):
   /// Σ u'^α = k^−|α| Σ_{β≤α} Π_i C(α_i, β_i) (−d_i)^(α_i−β_i) Σ u^β.
   template <class U>
-  static Eigen::Array<U, 36, 1> transform(const Eigen::Array<U, 36, 1>& s, const Vector3<U>& d, U k) {
+  static Eigen::Array<U, 36, 1> transform(const Eigen::Array<U, 36, 1>& s, const Vector3<U>& d,
+                                          U k) {
     std::array<std::array<U, 5>, 3> pw{};  // (−d_i)^j
     for (std::size_t i = 0; i < 3; ++i) {
       pw[i][0] = U(1);
@@ -649,8 +649,7 @@ class ConsistentEstimator {
             const int power = (e[0] + e[1] + e[2] - i - j - l) / 2;
             acc[power] += static_cast<T>(c) * mu(detail::monomial_index(i, j, l));
           }
-      for (int q = 0; q < 3; ++q)
-        M[q][static_cast<std::size_t>(m)] = acc[q];
+      for (int q = 0; q < 3; ++q) M[q][static_cast<std::size_t>(m)] = acc[q];
     }
     Matrix10T Q[3];
     for (int q = 0; q < 3; ++q)
@@ -749,7 +748,7 @@ class ConsistentEstimator {
     const Vector9T Dh = p.D.template tail<9>();
     // P = DΨD, so H w = g gives Ψ_hh (D_h w) = −Ψ_h0 D_0.
     const Vector9T x = Dh.cwiseProduct(w) / p.D(0);  // parameters in the frame
-    const T s = T(1) / T(inv_scale_);  // the scale add() applies
+    const T s = T(1) / T(inv_scale_);                // the scale add() applies
     const T Fu = T(options_.field_norm) / s;
     Ellipsoid<T> e;
     const Status st = ellipsoid_from_parameters(x, Fu, e);
@@ -778,7 +777,8 @@ class ConsistentEstimator {
     const Matrix9T cov_R = JR.lazyProduct(cov_x).lazyProduct(JR.transpose());
 
     out.calibration = *cal;
-    out.noise_variance = options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
+    out.noise_variance =
+        options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
     out.covariance_b = detail::symmetrized(cov_b).template cast<S>();
     out.covariance_R = detail::symmetrized(cov_R).template cast<S>();
     out.residual_rms = static_cast<S>(std::sqrt(e2) * r11 / (Fu * Fu));
@@ -789,9 +789,9 @@ class ConsistentEstimator {
   Options options_;
   Status options_status_ = Status::invalid_field_norm;
   Rejections rejections_;  ///< diagnostics, not state
-  Sums block_;          // plain sums of the current block
-  Sums hi_, lo_;        // compensated total: hi_ + lo_
-  Vector3<S> centre_;   // frame: u = (m̃ − centre_) / scale_
+  Sums block_;             // plain sums of the current block
+  Sums hi_, lo_;           // compensated total: hi_ + lo_
+  Vector3<S> centre_;      // frame: u = (m̃ − centre_) / scale_
   S scale_ = S(1);
   S inv_scale_ = S(1);
   std::uint64_t n_ = 0;

@@ -77,8 +77,8 @@ template <class S>
 void add_direction_information(Matrix9<S>& info, const Matrix3<S>& G_inv, const Vector3<S>& u) {
   const Vector3<S> n = (G_inv * u).normalized();
   Vector9<S> a;
-  a << n(0) * u(0), n(1) * u(1), n(2) * u(2), n(0) * u(1) + n(1) * u(0),
-      n(0) * u(2) + n(2) * u(0), n(1) * u(2) + n(2) * u(1), n;
+  a << n(0) * u(0), n(1) * u(1), n(2) * u(2), n(0) * u(1) + n(1) * u(0), n(0) * u(2) + n(2) * u(0),
+      n(1) * u(2) + n(2) * u(1), n;
   info.template selfadjointView<Eigen::Lower>().rankUpdate(a);
 }
 
@@ -161,9 +161,8 @@ std::optional<CalibrationCovariance<S>> crlb(const Matrix3<S>& C, S field_norm, 
 /// with equal independent noise σ (eqs. 6-10): the average m̄ = C̄ m^b + b̄ + η̄ is a
 /// single sensor with noise σ/√N.
 template <class S, class Range>
-std::optional<CalibrationCovariance<S>> crlb_unified(const Matrix3<S>& C_bar, S field_norm,
-                                                     S sigma, int n_sensors,
-                                                     const Range& directions) {
+std::optional<CalibrationCovariance<S>> crlb_unified(const Matrix3<S>& C_bar, S field_norm, S sigma,
+                                                     int n_sensors, const Range& directions) {
   if (n_sensors < 1) return std::nullopt;
   return crlb(C_bar, field_norm, sigma / std::sqrt(static_cast<S>(n_sensors)), directions);
 }

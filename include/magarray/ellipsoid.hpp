@@ -1,4 +1,5 @@
-// The 9-parameter ellipsoid model (eqs. 13-18, 25-27 as corrected in docs/design.md §3) and Calibration.
+// The 9-parameter ellipsoid model (eqs. 13-18, 25-27 as corrected in docs/design.md §3) and
+// Calibration.
 #pragma once
 
 #include <magarray/config.hpp>

@@ -1,4 +1,5 @@
-// How well the motion in a set of samples determines the ellipsoid: the figure, the refusal, the coverage.
+// How well the motion in a set of samples determines the ellipsoid: the figure, the refusal, the
+// coverage.
 #pragma once
 
 #include <magarray/detail/symmetric_eigen.hpp>
@@ -26,7 +27,7 @@ namespace magarray {
 /// sphere gives 1/√3 = 0.577).
 template <class S>
 struct Excitation {
-  Vector3<S> spread = Vector3<S>::Zero();  ///< s₁, s₂, s₃ divided by F, descending
+  Vector3<S> spread = Vector3<S>::Zero();       ///< s₁, s₂, s₃ divided by F, descending
   Vector3<S> least_axis = Vector3<S>::UnitZ();  ///< unit principal axis of s₃ (raw frame):
                                                 ///< rotate the board about axes ⟂ to it
   std::uint64_t samples = 0;
@@ -50,7 +51,8 @@ struct ExcitationThreshold {
 
   /// ok, invalid_argument (threshold negative or not finite), or weak_excitation.
   Status check(const Excitation<S>& e) const {
-    if (!(std::isfinite(min_least_spread) && min_least_spread >= S(0))) return Status::invalid_argument;
+    if (!(std::isfinite(min_least_spread) && min_least_spread >= S(0)))
+      return Status::invalid_argument;
     if (min_least_spread == S(0)) return Status::ok;
     return e.least_spread() >= min_least_spread ? Status::ok : Status::weak_excitation;
   }
@@ -60,7 +62,8 @@ namespace detail {
 
 /// Excitation from the samples' covariance in raw units² and F. Heap-free (Jacobi).
 template <class S>
-Excitation<S> excitation_from_covariance(const Matrix3<S>& cov, S field_norm, std::uint64_t samples) {
+Excitation<S> excitation_from_covariance(const Matrix3<S>& cov, S field_norm,
+                                         std::uint64_t samples) {
   Excitation<S> e;
   e.samples = samples;
   if (!(field_norm > S(0)) || !detail::all_finite(cov)) return e;

@@ -1,16 +1,16 @@
 // Umbrella header: everything in magarray that needs only Eigen.
 #pragma once
 
-#include <magarray/config.hpp>
-#include <magarray/status.hpp>
-#include <magarray/types.hpp>
-#include <magarray/array_model.hpp>
+#include <magarray/akf.hpp>
 #include <magarray/array_health.hpp>
+#include <magarray/array_model.hpp>
+#include <magarray/calibrate.hpp>
+#include <magarray/config.hpp>
 #include <magarray/consistent.hpp>
+#include <magarray/crlb.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/excitation.hpp>
 #include <magarray/factorization.hpp>
 #include <magarray/metrics.hpp>
-#include <magarray/akf.hpp>
-#include <magarray/crlb.hpp>
-#include <magarray/calibrate.hpp>
+#include <magarray/status.hpp>
+#include <magarray/types.hpp>

@@ -8,23 +8,23 @@ namespace magarray {
 /// Result of an operation that can refuse its input. `Status::ok` is the only
 /// success value; every other value names one reason for refusal. A refused
 /// sample never changes an estimator's state.
-enum class [[nodiscard]] Status : std::uint8_t {
-  ok = 0,
-  non_finite_sample,      ///< a reading holds NaN or Inf
-  out_of_range,           ///< a reading exceeds the configured sensor range (saturation)
-  outlier,                ///< a reading fails the innovation / residual gate
-  missing_sensor,         ///< an epoch lacks a sensor of the calibration set
-  empty_epoch,            ///< an epoch with no sensor in the calibration set
-  invalid_field_norm,     ///< the field norm F is zero, negative or not finite
-  not_positive_definite,  ///< a matrix that must be SPD is not (R, A, a covariance)
-  too_few_samples,        ///< not enough samples to determine the ellipsoid
-  singular,               ///< the system is numerically singular
-  weak_excitation,        ///< the samples do not cover enough directions
-  not_converged,          ///< an iterative solve stopped before converging
-  invalid_argument,       ///< an option or argument is out of its documented domain
-  corrupt_state,          ///< a saved state blob is truncated or damaged
-  version_mismatch,       ///< a saved state blob comes from another format version
-  size_mismatch,          ///< sizes of two objects disagree (e.g. merge of different N)
+enum class [[nodiscard]] Status : std::uint8_t{
+    ok = 0,
+    non_finite_sample,      ///< a reading holds NaN or Inf
+    out_of_range,           ///< a reading exceeds the configured sensor range (saturation)
+    outlier,                ///< a reading fails the innovation / residual gate
+    missing_sensor,         ///< an epoch lacks a sensor of the calibration set
+    empty_epoch,            ///< an epoch with no sensor in the calibration set
+    invalid_field_norm,     ///< the field norm F is zero, negative or not finite
+    not_positive_definite,  ///< a matrix that must be SPD is not (R, A, a covariance)
+    too_few_samples,        ///< not enough samples to determine the ellipsoid
+    singular,               ///< the system is numerically singular
+    weak_excitation,        ///< the samples do not cover enough directions
+    not_converged,          ///< an iterative solve stopped before converging
+    invalid_argument,       ///< an option or argument is out of its documented domain
+    corrupt_state,          ///< a saved state blob is truncated or damaged
+    version_mismatch,       ///< a saved state blob comes from another format version
+    size_mismatch,          ///< sizes of two objects disagree (e.g. merge of different N)
 };
 
 /// A short, stable, lower-case name of a status, for logs and messages.

@@ -7,11 +7,16 @@
 
 namespace magarray {
 
-template <class S> using Vector3 = Eigen::Matrix<S, 3, 1>;
-template <class S> using Matrix3 = Eigen::Matrix<S, 3, 3>;
-template <class S> using Vector9 = Eigen::Matrix<S, 9, 1>;
-template <class S> using Matrix9 = Eigen::Matrix<S, 9, 9>;
-template <class S> using RowVector9 = Eigen::Matrix<S, 1, 9>;
+template <class S>
+using Vector3 = Eigen::Matrix<S, 3, 1>;
+template <class S>
+using Matrix3 = Eigen::Matrix<S, 3, 3>;
+template <class S>
+using Vector9 = Eigen::Matrix<S, 9, 1>;
+template <class S>
+using Matrix9 = Eigen::Matrix<S, 9, 9>;
+template <class S>
+using RowVector9 = Eigen::Matrix<S, 1, 9>;
 
 namespace detail {
 

@@ -19,7 +19,8 @@ AtomicFile::AtomicFile(std::string path) : path_(std::move(path)) {
   std::vector<char> buf(tmpl.begin(), tmpl.end());
   buf.push_back('\0');
   const int fd = ::mkstemp(buf.data());
-  if (fd < 0) throw SystemError(path_ + ": cannot create a temporary file: " + std::strerror(errno));
+  if (fd < 0)
+    throw SystemError(path_ + ": cannot create a temporary file: " + std::strerror(errno));
   temp_ = buf.data();
   // mkstemp creates 0600; an output file gets the usual 0666 & ~umask.
   const mode_t mask = ::umask(0);

@@ -22,12 +22,14 @@ void run_apply(const ApplyOptions& o) {
   if (layout.sensors() != calib.sensors)
     throw InputError(o.input.log + ": the log has " + std::to_string(layout.sensors()) +
                      " sensor(s) but " + o.calibration + " calibrates the average of " +
-                     std::to_string(calib.sensors) + " (the unified calibration belongs to its sensor set)");
+                     std::to_string(calib.sensors) +
+                     " (the unified calibration belongs to its sensor set)");
   const std::vector<Eigen::Matrix3d>& mounting = in.read.mounting;
   const bool per_sensor = !calib.per_sensor.empty();
   if (per_sensor && static_cast<int>(calib.per_sensor.size()) != layout.sensors())
-    throw InputError(o.calibration + ": /per_sensor has " + std::to_string(calib.per_sensor.size()) +
-                     " entries for " + std::to_string(layout.sensors()) + " sensors");
+    throw InputError(o.calibration + ": /per_sensor has " +
+                     std::to_string(calib.per_sensor.size()) + " entries for " +
+                     std::to_string(layout.sensors()) + " sensors");
 
   AtomicFile out(o.output);
   std::string line;
@@ -65,11 +67,14 @@ void run_apply(const ApplyOptions& o) {
       for (int i = 0; i < N; ++i) {
         bool ok = true;
         for (int a = 0; a < 3; ++a) {
-          const std::size_t f = layout.mag[static_cast<std::size_t>(i)][static_cast<std::size_t>(a)];
+          const std::size_t f =
+              layout.mag[static_cast<std::size_t>(i)][static_cast<std::size_t>(a)];
           const Cell c = csv.number(f);
           if (!c.finite() && in.read.strict)
-            throw InputError(csv.where(f) + (c.kind == Cell::empty ? "empty cell" : "non-finite value " +
-                                                                        quote(std::string(csv.field(f)))) +
+            throw InputError(csv.where(f) +
+                             (c.kind == Cell::empty
+                                  ? "empty cell"
+                                  : "non-finite value " + quote(std::string(csv.field(f)))) +
                              " in column " + quote(csv.header()[f]) + " (--strict)");
           readings(a, i) = c.finite() ? c.value : nan;
           ok = ok && c.finite();
@@ -88,7 +93,8 @@ void run_apply(const ApplyOptions& o) {
         for (int i = 0; i < N; ++i) {
           if (valid[static_cast<std::size_t>(i)]) {
             // Sensor i's own calibration maps its raw reading into the common frame.
-            const Eigen::Vector3d m = calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(readings.col(i));
+            const Eigen::Vector3d m =
+                calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(readings.col(i));
             for (int a = 0; a < 3; ++a) line += "," + number_text(m(a));
           } else {
             line += ",,,";

@@ -47,7 +47,8 @@ void count_rejections(const Rejections& r, std::map<std::string, std::uint64_t>&
 void run_calibrate(const CalibrateOptions& o) {
   const std::string& log = o.input.log;
   const auto method = parse_method(o.method);
-  if (!method) throw InputError("--method: unknown method " + quote(o.method) + " (akf, consistent, ml, ls)");
+  if (!method)
+    throw InputError("--method: unknown method " + quote(o.method) + " (akf, consistent, ml, ls)");
   require_available(*method);  // before any file is read
   if (o.field_norm && !(std::isfinite(*o.field_norm) && *o.field_norm > 0))
     throw InputError("--field-norm must be a positive number");
@@ -113,17 +114,20 @@ void run_calibrate(const CalibrateOptions& o) {
 
   if (!o.quiet) {
     const std::string u = o.unit.empty() ? "" : " " + o.unit;
-    std::fprintf(stderr, "magarray calibrate: %s: %llu rows, %llu used, %llu rejected; method %s, %s\n",
-                 log.c_str(), static_cast<unsigned long long>(out.rows),
-                 static_cast<unsigned long long>(out.used), static_cast<unsigned long long>(out.rejected),
-                 out.method.c_str(), layout.describe(in.csv.header()).c_str());
+    std::fprintf(
+        stderr, "magarray calibrate: %s: %llu rows, %llu used, %llu rejected; method %s, %s\n",
+        log.c_str(), static_cast<unsigned long long>(out.rows),
+        static_cast<unsigned long long>(out.used), static_cast<unsigned long long>(out.rejected),
+        out.method.c_str(), layout.describe(in.csv.header()).c_str());
     for (const auto& [k, v] : out.rejected_by_reason)
       std::fprintf(stderr, "  rejected: %llu %s\n", static_cast<unsigned long long>(v), k.c_str());
     std::fprintf(stderr, "  b = %s%s, F = %.6g%s (%s)\n", vec_text(out.cal.b).c_str(), u.c_str(),
                  out.cal.field_norm, u.c_str(), out.field_norm_source.c_str());
     const Quality& q = *out.quality;
-    std::fprintf(stderr, "  |m| relative std %.3f%%, direction coverage %.1f%% of %d bins, fit condition %.3g\n",
-                 100 * q.magnitude_rel_std, 100 * q.direction_coverage, q.direction_bins, q.fit_condition);
+    std::fprintf(
+        stderr,
+        "  |m| relative std %.3f%%, direction coverage %.1f%% of %d bins, fit condition %.3g\n",
+        100 * q.magnitude_rel_std, 100 * q.direction_coverage, q.direction_bins, q.fit_condition);
     std::fprintf(stderr, "  noise sigma %.4g%s per sensor (%s)\n", *out.noise_sigma, u.c_str(),
                  out.noise_sigma_source.c_str());
     if (q.field_gravity_cos_std)

@@ -19,7 +19,8 @@ void run_export(const ExportOptions& o) {
   std::vector<std::string> warnings;
   if (o.format == "c-header") {
     bool ident = !o.name.empty() && !std::isdigit(static_cast<unsigned char>(o.name[0]));
-    for (char c : o.name) ident = ident && (std::isalnum(static_cast<unsigned char>(c)) || c == '_');
+    for (char c : o.name)
+      ident = ident && (std::isalnum(static_cast<unsigned char>(c)) || c == '_');
     if (!ident) throw InputError("--name: " + quote(o.name) + " is not a C identifier");
     text = format_c_header(cal, o.name, comment);
   } else if (o.format == "ardupilot" || o.format == "px4") {
@@ -33,23 +34,27 @@ void run_export(const ExportOptions& o) {
     } else if (const auto k = gauss_per_unit(calib.unit)) {
       g = *k;
     } else {
-      throw InputError(o.calibration + ": /unit " + quote(calib.unit) + " is not a known magnetic unit "
+      throw InputError(o.calibration + ": /unit " + quote(calib.unit) +
+                       " is not a known magnetic unit "
                        "(G, mG, uT, nT, T); pass --gauss-per-unit");
     }
     if (o.format == "ardupilot") {
       const int inst = o.instance < 0 ? 1 : o.instance;
       if (inst < 1 || inst > 3) throw InputError("--instance: ArduPilot compasses are 1..3");
       const ArduPilotParams p = to_ardupilot(cal, 1000.0 * g);
-      comment += "\nArduPilot: corrected = M (COMPASS_SCALE (raw_mG + COMPASS_OFS)), M from DIA (diagonal), "
-                 "ODI (xy, xz, yz)\nraw in milligauss, in the frame ArduPilot corrects (after COMPASS_ORIENT)";
+      comment +=
+          "\nArduPilot: corrected = M (COMPASS_SCALE (raw_mG + COMPASS_OFS)), M from DIA (diagonal), "
+          "ODI (xy, xz, yz)\nraw in milligauss, in the frame ArduPilot corrects (after COMPASS_ORIENT)";
       text = format_ardupilot(p, inst, comment);
       warnings = ardupilot_warnings(p, 1000.0 * g * cal.field_norm);
     } else {
       const int inst = o.instance < 0 ? 0 : o.instance;
-      if (inst < 0 || inst > 3) throw InputError("--instance: PX4 magnetometer calibrations are 0..3");
+      if (inst < 0 || inst > 3)
+        throw InputError("--instance: PX4 magnetometer calibrations are 0..3");
       const Px4Params p = to_px4(cal, g);
-      comment += "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
-                 "sensor frame";
+      comment +=
+          "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
+          "sensor frame";
       text = format_px4(p, inst, comment);
       warnings = px4_warnings(p);
     }

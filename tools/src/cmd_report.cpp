@@ -37,7 +37,8 @@ void make_dir(const std::string& d) {
   if (::mkdir(d.c_str(), 0777) != 0 && errno != EEXIST)
     throw SystemError(d + ": cannot create directory: " + std::strerror(errno));
   struct stat st {};
-  if (::stat(d.c_str(), &st) != 0 || !S_ISDIR(st.st_mode)) throw SystemError(d + ": not a directory");
+  if (::stat(d.c_str(), &st) != 0 || !S_ISDIR(st.st_mode))
+    throw SystemError(d + ": not a directory");
 }
 
 std::string gp_quote(const std::string& s) {
@@ -58,11 +59,13 @@ std::string ellipse_outline(const Calibration<double>& cal, int i, int j) {
   const Eigen::Matrix3d Rinv = cal.R.llt().solve(Eigen::Matrix3d::Identity());
   Eigen::Matrix2d P;
   P << Rinv(i, i), Rinv(i, j), Rinv(j, i), Rinv(j, j);
-  const Eigen::Matrix2d L = Eigen::LLT<Eigen::Matrix2d>(P * cal.field_norm * cal.field_norm).matrixL();
+  const Eigen::Matrix2d L =
+      Eigen::LLT<Eigen::Matrix2d>(P * cal.field_norm * cal.field_norm).matrixL();
   std::string s;
   for (int k = 0; k <= 360; ++k) {
     const double t = 2 * pi * k / 360.0;
-    const Eigen::Vector2d p = Eigen::Vector2d(cal.b(i), cal.b(j)) + L * Eigen::Vector2d(std::cos(t), std::sin(t));
+    const Eigen::Vector2d p =
+        Eigen::Vector2d(cal.b(i), cal.b(j)) + L * Eigen::Vector2d(std::cos(t), std::sin(t));
     s += number_text(p(0)) + " " + number_text(p(1)) + "\n";
   }
   return s;
@@ -83,8 +86,7 @@ void run_gnuplot(const std::string& dir, const std::string& script) {
     throw SystemError("cannot run gnuplot (" + std::string(std::strerror(rc)) +
                       "); install it (Debian: gnuplot-nox)");
   int status = 0;
-  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
-  }
+  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {}
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
     std::ifstream in(log);
     std::stringstream ss;
@@ -133,17 +135,19 @@ void run_report(const ReportOptions& o) {
     s = "# time |m|/F |raw-b|/mean\n";
     for (std::size_t k = 0; k < n; k += stride_t) {
       const double x = have_t ? data.t[k] : static_cast<double>(k);
-      s += number_text(x) + " " + number_text(cal.apply(data.samples[k]).norm() / cal.field_norm) + " " +
-           number_text((data.samples[k] - cal.b).norm() / raw_radius.mean()) + "\n";
+      s += number_text(x) + " " + number_text(cal.apply(data.samples[k]).norm() / cal.field_norm) +
+           " " + number_text((data.samples[k] - cal.b).norm() / raw_radius.mean()) + "\n";
     }
     write_file_atomic(pdir + "/magnitude.dat", s);
     const int pairs[3][2] = {{0, 1}, {0, 2}, {1, 2}};
     const char* names[3] = {"xy", "xz", "yz"};
     for (int p = 0; p < 3; ++p)
-      write_file_atomic(pdir + "/ellipse_" + names[p] + ".dat", ellipse_outline(cal, pairs[p][0], pairs[p][1]));
+      write_file_atomic(pdir + "/ellipse_" + names[p] + ".dat",
+                        ellipse_outline(cal, pairs[p][0], pairs[p][1]));
     std::string c;
     for (int k = 0; k <= 360; ++k)
-      c += number_text(std::cos(2 * pi * k / 360.0)) + " " + number_text(std::sin(2 * pi * k / 360.0)) + "\n";
+      c += number_text(std::cos(2 * pi * k / 360.0)) + " " +
+           number_text(std::sin(2 * pi * k / 360.0)) + "\n";
     write_file_atomic(pdir + "/circle.dat", c);
     const CoverageMap map = coverage_map(cal, data.samples);
     std::string m = "# azimuth_deg z log10(1+count)\n";
@@ -153,7 +157,8 @@ void run_report(const ReportOptions& o) {
         const double az = -180.0 + (sct + 0.5) * 360.0 / sectors;
         const double z = -1.0 + (b + 0.5) * 2.0 / bands;
         const auto cnt = map[static_cast<std::size_t>(b * sectors + sct)];
-        m += number_text(az) + " " + number_text(z) + " " + number_text(std::log10(1.0 + static_cast<double>(cnt))) + "\n";
+        m += number_text(az) + " " + number_text(z) + " " +
+             number_text(std::log10(1.0 + static_cast<double>(cnt))) + "\n";
       }
       m += "\n";
     }
@@ -177,30 +182,38 @@ void run_report(const ReportOptions& o) {
   const char* names[3] = {"xy", "xz", "yz"};
   for (int p = 0; p < 3; ++p) {
     const int i = pairs[p][0], j = pairs[p][1];
-    gp += "set xlabel 'raw " + std::string(ax[i]) + " (" + u + ")'\nset ylabel 'raw " + ax[j] + " (" + u + ")'\n";
+    gp += "set xlabel 'raw " + std::string(ax[i]) + " (" + u + ")'\nset ylabel 'raw " + ax[j] +
+          " (" + u + ")'\n";
     gp += "plot 'samples.dat' using " + std::to_string(i + 1) + ":" + std::to_string(j + 1) +
           " with points pt 7 ps 0.25 lc rgb '#1f77b4' title 'raw', 'ellipse_" + names[p] +
           ".dat' using 1:2 with lines lw 2 lc rgb '#d62728' title 'fitted ellipsoid (outline)'\n";
   }
   for (int p = 0; p < 3; ++p) {
     const int i = pairs[p][0], j = pairs[p][1];
-    gp += "set xlabel 'calibrated " + std::string(ax[i]) + " / F'\nset ylabel 'calibrated " + ax[j] + " / F'\n";
-    gp += "plot 'samples.dat' using " + std::to_string(i + 4) + ":" + std::to_string(j + 4) +
-          " with points pt 7 ps 0.25 lc rgb '#2ca02c' title 'calibrated', 'circle.dat' using 1:2 with lines "
-          "lw 2 lc rgb '#d62728' title 'unit circle'\n";
+    gp += "set xlabel 'calibrated " + std::string(ax[i]) + " / F'\nset ylabel 'calibrated " +
+          ax[j] + " / F'\n";
+    gp +=
+        "plot 'samples.dat' using " + std::to_string(i + 4) + ":" + std::to_string(j + 4) +
+        " with points pt 7 ps 0.25 lc rgb '#2ca02c' title 'calibrated', 'circle.dat' using 1:2 with lines "
+        "lw 2 lc rgb '#d62728' title 'unit circle'\n";
   }
   gp += "unset multiplot\nset output\n";
-  gp += "set size noratio\nset terminal " + term_small + "\nset output 'magnitude." + ext + ".tmp'\n";
-  gp += "set title 'Calibrated magnitude |m|/F over " + std::string(have_t ? "time" : "the samples") +
-        " (relative std " + fmt("%.3f", 100 * q.magnitude_rel_std) + " %)'\n";
-  gp += "set xlabel '" + std::string(have_t ? "t" : "sample") + "'\nset ylabel 'magnitude / reference'\n";
+  gp +=
+      "set size noratio\nset terminal " + term_small + "\nset output 'magnitude." + ext + ".tmp'\n";
+  gp += "set title 'Calibrated magnitude |m|/F over " +
+        std::string(have_t ? "time" : "the samples") + " (relative std " +
+        fmt("%.3f", 100 * q.magnitude_rel_std) + " %)'\n";
+  gp += "set xlabel '" + std::string(have_t ? "t" : "sample") +
+        "'\nset ylabel 'magnitude / reference'\n";
   gp += "set key top right box opaque\n";
-  gp += "plot 'magnitude.dat' using 1:3 with lines lc rgb '#aaaaaa' title 'raw |m - b| / its mean', "
-        "'magnitude.dat' using 1:2 with lines lw 1.5 lc rgb '#1f77b4' title 'calibrated |m| / F', "
-        "1 with lines dt 2 lc rgb '#d62728' title '1'\n";
+  gp +=
+      "plot 'magnitude.dat' using 1:3 with lines lc rgb '#aaaaaa' title 'raw |m - b| / its mean', "
+      "'magnitude.dat' using 1:2 with lines lw 1.5 lc rgb '#1f77b4' title 'calibrated |m| / F', "
+      "1 with lines dt 2 lc rgb '#d62728' title '1'\n";
   gp += "set output\n";
   gp += "set terminal " + term_small + "\nset output 'coverage." + ext + ".tmp'\n";
-  gp += "set title 'Direction coverage of the calibrated field: " + fmt("%.1f", 100 * q.direction_coverage) +
+  gp += "set title 'Direction coverage of the calibrated field: " +
+        fmt("%.1f", 100 * q.direction_coverage) +
         " % of 288 equal-area bins visited (white: never)'\n";
   gp += "set xlabel 'azimuth atan2(y, x) (deg)'\nset ylabel 'z = sin(elevation)'\n";
   gp += "set xrange [-180:180]\nset yrange [-1:1]\nset xtics 45\nset ytics 0.5\nunset key\n";
@@ -221,26 +234,32 @@ void run_report(const ReportOptions& o) {
         " samples used, " + std::to_string(data.rejected_total()) + " rejected; " +
         in.layout.describe(in.csv.header()) + ".\n";
   md += "Calibration `" + o.calibration + "`: method " + calib.method + ", unit " +
-        (calib.unit.empty() ? "not given" : calib.unit) + ", field norm F = " + fmt("%.6g", cal.field_norm) +
+        (calib.unit.empty() ? "not given" : calib.unit) +
+        ", field norm F = " + fmt("%.6g", cal.field_norm) +
         (calib.field_norm_source.empty() ? "" : " (" + calib.field_norm_source + ")") + ".\n\n";
   md += "| figure (on this log) | value |\n| --- | --- |\n";
-  md += "| relative std of the calibrated magnitude | " + fmt("%.3f", 100 * q.magnitude_rel_std) + " % |\n";
-  md += "| relative std of the raw distance to b | " + fmt("%.3f", 100 * raw_radius.std() / raw_radius.mean()) + " % |\n";
+  md += "| relative std of the calibrated magnitude | " + fmt("%.3f", 100 * q.magnitude_rel_std) +
+        " % |\n";
+  md += "| relative std of the raw distance to b | " +
+        fmt("%.3f", 100 * raw_radius.std() / raw_radius.mean()) + " % |\n";
   md += "| direction coverage | " + fmt("%.1f", 100 * q.direction_coverage) + " % of 288 bins |\n";
   md += "| fit condition | " + fmt("%.3g", q.fit_condition) + " |\n";
   if (calib.noise_sigma)
-    md += "| noise σ per sensor (" + calib.noise_sigma_source + ") | " + fmt("%.4g", *calib.noise_sigma) + " " +
-          (calib.unit.empty() ? "" : calib.unit) + " |\n";
+    md += "| noise σ per sensor (" + calib.noise_sigma_source + ") | " +
+          fmt("%.4g", *calib.noise_sigma) + " " + (calib.unit.empty() ? "" : calib.unit) + " |\n";
   if (q.field_gravity_cos_std)
-    md += "| cos(field, accelerometer): mean, std | " + fmt("%.5f", *q.field_gravity_cos_mean) + ", " +
-          fmt("%.5f", *q.field_gravity_cos_std) + " |\n";
-  md += "\nb = [" + fmt("%.6g", cal.b(0)) + ", " + fmt("%.6g", cal.b(1)) + ", " + fmt("%.6g", cal.b(2)) + "]\n\n";
-  md += "## Raw and calibrated samples\n\nRaw samples in the three axis-pair projections with the outline of the "
-        "fitted ellipsoid, and the calibrated samples (divided by F) with the unit circle.\n\n";
+    md += "| cos(field, accelerometer): mean, std | " + fmt("%.5f", *q.field_gravity_cos_mean) +
+          ", " + fmt("%.5f", *q.field_gravity_cos_std) + " |\n";
+  md += "\nb = [" + fmt("%.6g", cal.b(0)) + ", " + fmt("%.6g", cal.b(1)) + ", " +
+        fmt("%.6g", cal.b(2)) + "]\n\n";
+  md +=
+      "## Raw and calibrated samples\n\nRaw samples in the three axis-pair projections with the outline of the "
+      "fitted ellipsoid, and the calibrated samples (divided by F) with the unit circle.\n\n";
   md += "![projections](projections." + ext + ")\n\n";
   md += "## Calibrated magnitude\n\n![magnitude](magnitude." + ext + ")\n\n";
-  md += "## Direction coverage\n\nEach cell is one of 288 equal-area bins of the calibrated field direction; "
-        "white cells were never visited: turn the board so the field passes through them.\n\n";
+  md +=
+      "## Direction coverage\n\nEach cell is one of 288 equal-area bins of the calibrated field direction; "
+      "white cells were never visited: turn the board so the field passes through them.\n\n";
   md += "![coverage](coverage." + ext + ")\n\n";
   md += "Plot data and the gnuplot script are in `plot-data/`.\n";
   write_file_atomic(o.output_dir + "/index.md", md);

@@ -15,7 +15,8 @@ namespace magarray::tool {
 
 namespace {
 
-Calibration<double> truth_calibration(const Eigen::Matrix3d& R, const Eigen::Vector3d& b, double F) {
+Calibration<double> truth_calibration(const Eigen::Matrix3d& R, const Eigen::Vector3d& b,
+                                      double F) {
   const auto c = Calibration<double>::from_ellipsoid(R, b, F);
   if (!c) throw InputError("the scenario's truth is not a valid ellipsoid (check --soft-iron-std)");
   return *c;
@@ -36,7 +37,8 @@ void run_simulate(const SimulateOptions& o) {
     throw InputError("--sensors must be 1.." + std::to_string(max_sensors));
   if (o.samples < 1) throw InputError("--samples must be at least 1");
   if (!(o.field_norm > 0)) throw InputError("--field-norm must be positive");
-  if (!(o.noise_sigma >= 0) || !(o.bias_std >= 0) || !(o.mounting_std_deg >= 0) || !(o.soft_iron_std >= 0))
+  if (!(o.noise_sigma >= 0) || !(o.bias_std >= 0) || !(o.mounting_std_deg >= 0) ||
+      !(o.soft_iron_std >= 0))
     throw InputError("standard deviations must be non-negative");
   if (!(o.rate_hz > 0)) throw InputError("--rate must be positive");
   p.samples = o.samples;
@@ -89,7 +91,8 @@ void run_simulate(const SimulateOptions& o) {
     truth.rows = truth.used = o.samples;
     truth.quality = compute_quality(truth.cal, avg, {});
     for (int i = 0; i < N; ++i)
-      truth.per_sensor.push_back({i, truth_calibration(t.R_sensor(i), t.b_sensor(i), t.field_norm)});
+      truth.per_sensor.push_back(
+          {i, truth_calibration(t.R_sensor(i), t.b_sensor(i), t.field_norm)});
     Json s;
     s["name"] = o.scenario;
     s["sensors"] = N;

@@ -46,15 +46,33 @@ bool valid_utf8(std::string_view s, std::size_t& bad) {
     const auto c = static_cast<unsigned char>(s[i]);
     std::size_t len = 0;
     std::uint32_t cp = 0;
-    if (c < 0x80) { ++i; continue; }
-    if ((c & 0xE0) == 0xC0) { len = 2; cp = c & 0x1Fu; }
-    else if ((c & 0xF0) == 0xE0) { len = 3; cp = c & 0x0Fu; }
-    else if ((c & 0xF8) == 0xF0) { len = 4; cp = c & 0x07u; }
-    else { bad = i; return false; }
-    if (i + len > s.size()) { bad = i; return false; }
+    if (c < 0x80) {
+      ++i;
+      continue;
+    }
+    if ((c & 0xE0) == 0xC0) {
+      len = 2;
+      cp = c & 0x1Fu;
+    } else if ((c & 0xF0) == 0xE0) {
+      len = 3;
+      cp = c & 0x0Fu;
+    } else if ((c & 0xF8) == 0xF0) {
+      len = 4;
+      cp = c & 0x07u;
+    } else {
+      bad = i;
+      return false;
+    }
+    if (i + len > s.size()) {
+      bad = i;
+      return false;
+    }
     for (std::size_t k = 1; k < len; ++k) {
       const auto d = static_cast<unsigned char>(s[i + k]);
-      if ((d & 0xC0) != 0x80) { bad = i; return false; }
+      if ((d & 0xC0) != 0x80) {
+        bad = i;
+        return false;
+      }
       cp = (cp << 6) | (d & 0x3Fu);
     }
     // Overlong forms, surrogates and values past U+10FFFF are not UTF-8.
@@ -101,7 +119,9 @@ CsvReader::CsvReader(std::string path) : path_(std::move(path)) {
       break;
     }
   }
-  if (!got) throw InputError(path_ + ": empty file: no header and no data (expected a header such as mx,my,mz)");
+  if (!got)
+    throw InputError(path_ +
+                     ": empty file: no header and no data (expected a header such as mx,my,mz)");
   header_line_ = physical_line_;
   std::size_t bad = 0;
   if (!valid_utf8(line_buf_, bad)) {
@@ -117,8 +137,9 @@ CsvReader::CsvReader(std::string path) : path_(std::move(path)) {
     if (!(parse_double(h, v) || is_non_finite_word(h))) all_numbers = false;
   }
   if (all_numbers)
-    throw InputError(path_ + ":" + std::to_string(header_line_) + ":1: missing header: the first line " +
-                     quote(line_buf_) + " holds numbers; it must name the columns (e.g. mx,my,mz)");
+    throw InputError(path_ + ":" + std::to_string(header_line_) +
+                     ":1: missing header: the first line " + quote(line_buf_) +
+                     " holds numbers; it must name the columns (e.g. mx,my,mz)");
   for (std::size_t i = 0; i < header_.size(); ++i)
     if (header_[i].empty())
       throw InputError(path_ + ":" + std::to_string(header_line_) + ":" +

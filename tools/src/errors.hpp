@@ -9,9 +9,9 @@ namespace magarray::tool {
 /// Exit codes of `magarray` (documented in the README).
 enum ExitCode : int {
   exit_ok = 0,
-  exit_failure = 1,      ///< an I/O or system failure (disk full, gnuplot missing)
-  exit_bad_input = 2,    ///< malformed input file or bad usage: nothing was written
-  exit_refused = 3,      ///< the data are valid but cannot be calibrated (too little motion)
+  exit_failure = 1,    ///< an I/O or system failure (disk full, gnuplot missing)
+  exit_bad_input = 2,  ///< malformed input file or bad usage: nothing was written
+  exit_refused = 3,    ///< the data are valid but cannot be calibrated (too little motion)
 };
 
 /// Bad input or usage. The message already names file, line, column and the text.

@@ -9,8 +9,10 @@ namespace magarray::tool {
 
 std::optional<double> gauss_per_unit(const std::string& unit) {
   if (unit == "G" || unit == "Gs" || unit == "gauss" || unit == "Gauss") return 1.0;
-  if (unit == "mG" || unit == "mGs" || unit == "mgauss" || unit == "milligauss" || unit == "mGauss") return 1e-3;
-  if (unit == "uT" || unit == "\xC2\xB5T" || unit == "\xCE\xBCT" || unit == "microtesla") return 1e-2;
+  if (unit == "mG" || unit == "mGs" || unit == "mgauss" || unit == "milligauss" || unit == "mGauss")
+    return 1e-3;
+  if (unit == "uT" || unit == "\xC2\xB5T" || unit == "\xCE\xBCT" || unit == "microtesla")
+    return 1e-2;
   if (unit == "nT" || unit == "nanotesla") return 1e-5;
   if (unit == "mT" || unit == "millitesla") return 10.0;
   if (unit == "T" || unit == "tesla") return 1e4;
@@ -32,7 +34,8 @@ ArduPilotParams to_ardupilot(const Calibration<double>& cal, double k) {
 
 Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3f& raw) {
   // Parameters are float in ArduPilot; the arithmetic is float too.
-  const Eigen::Vector3f ofs = p.ofs.cast<float>(), dia = p.dia.cast<float>(), odi = p.odi.cast<float>();
+  const Eigen::Vector3f ofs = p.ofs.cast<float>(), dia = p.dia.cast<float>(),
+                        odi = p.odi.cast<float>();
   Eigen::Vector3f mag = raw + ofs;
   mag *= static_cast<float>(p.scale);
   Eigen::Matrix3f mat;
@@ -49,7 +52,8 @@ Px4Params to_px4(const Calibration<double>& cal, double g) {
 }
 
 Eigen::Vector3f px4_correct(const Px4Params& p, const Eigen::Vector3f& raw) {
-  const Eigen::Vector3f off = p.off.cast<float>(), sc = p.scale.cast<float>(), od = p.odiag.cast<float>();
+  const Eigen::Vector3f off = p.off.cast<float>(), sc = p.scale.cast<float>(),
+                        od = p.odiag.cast<float>();
   Eigen::Matrix3f S;
   S << sc.x(), od.x(), od.y(), od.x(), sc.y(), od.z(), od.y(), od.z(), sc.z();
   return S * (raw - off);
@@ -80,9 +84,12 @@ std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::
   const std::string n = instance <= 1 ? "" : std::to_string(instance);
   std::string out = comment_lines(comment, "# ");
   const char* ax[3] = {"X", "Y", "Z"};
-  for (int i = 0; i < 3; ++i) out += "COMPASS_OFS" + n + "_" + ax[i] + "," + float_text(p.ofs(i)) + "\n";
-  for (int i = 0; i < 3; ++i) out += "COMPASS_DIA" + n + "_" + ax[i] + "," + float_text(p.dia(i)) + "\n";
-  for (int i = 0; i < 3; ++i) out += "COMPASS_ODI" + n + "_" + ax[i] + "," + float_text(p.odi(i)) + "\n";
+  for (int i = 0; i < 3; ++i)
+    out += "COMPASS_OFS" + n + "_" + ax[i] + "," + float_text(p.ofs(i)) + "\n";
+  for (int i = 0; i < 3; ++i)
+    out += "COMPASS_DIA" + n + "_" + ax[i] + "," + float_text(p.dia(i)) + "\n";
+  for (int i = 0; i < 3; ++i)
+    out += "COMPASS_ODI" + n + "_" + ax[i] + "," + float_text(p.odi(i)) + "\n";
   out += "COMPASS_SCALE" + n + "," + float_text(p.scale) + "\n";
   return out;
 }
@@ -91,9 +98,12 @@ std::string format_px4(const Px4Params& p, int instance, const std::string& comm
   const std::string n = "CAL_MAG" + std::to_string(instance) + "_";
   std::string out = comment_lines(comment, "# ");
   const char* ax[3] = {"X", "Y", "Z"};
-  for (int i = 0; i < 3; ++i) out += "param set " + n + ax[i] + "OFF " + float_text(p.off(i)) + "\n";
-  for (int i = 0; i < 3; ++i) out += "param set " + n + ax[i] + "SCALE " + float_text(p.scale(i)) + "\n";
-  for (int i = 0; i < 3; ++i) out += "param set " + n + ax[i] + "ODIAG " + float_text(p.odiag(i)) + "\n";
+  for (int i = 0; i < 3; ++i)
+    out += "param set " + n + ax[i] + "OFF " + float_text(p.off(i)) + "\n";
+  for (int i = 0; i < 3; ++i)
+    out += "param set " + n + ax[i] + "SCALE " + float_text(p.scale(i)) + "\n";
+  for (int i = 0; i < 3; ++i)
+    out += "param set " + n + ax[i] + "ODIAG " + float_text(p.odiag(i)) + "\n";
   return out;
 }
 
@@ -107,7 +117,8 @@ std::string format_c_header(const Calibration<double>& cal, const std::string& p
                     " * Calibrated field m = Cinv (raw - b) (magarray eq. 11), |m| = field_norm\n"
                     " * for a noise-free sample. Units are those of the raw data.\n */\n";
   out += "#ifndef " + guard + "\n#define " + guard + "\n\n";
-  out += "static const float " + prefix + "_b[3] = {" + f(cal.b(0)) + ", " + f(cal.b(1)) + ", " + f(cal.b(2)) + "};\n";
+  out += "static const float " + prefix + "_b[3] = {" + f(cal.b(0)) + ", " + f(cal.b(1)) + ", " +
+         f(cal.b(2)) + "};\n";
   out += "static const float " + prefix + "_cinv[3][3] = {\n";
   for (int r = 0; r < 3; ++r)
     out += "    {" + f(cal.Cinv(r, 0)) + ", " + f(cal.Cinv(r, 1)) + ", " + f(cal.Cinv(r, 2)) + "}" +
@@ -121,7 +132,8 @@ std::string format_c_header(const Calibration<double>& cal, const std::string& p
   out += "  const float d2 = raw[2] - " + prefix + "_b[2];\n";
   for (int r = 0; r < 3; ++r) {
     const std::string row = prefix + "_cinv[" + std::to_string(r) + "]";
-    out += "  out[" + std::to_string(r) + "] = " + row + "[0] * d0 + " + row + "[1] * d1 + " + row + "[2] * d2;\n";
+    out += "  out[" + std::to_string(r) + "] = " + row + "[0] * d0 + " + row + "[1] * d1 + " + row +
+           "[2] * d2;\n";
   }
   out += "}\n\n#endif /* " + guard + " */\n";
   return out;
@@ -132,8 +144,9 @@ std::vector<std::string> ardupilot_warnings(const ArduPilotParams& p, double fie
   // 150..950 mG, diagonals 0.2..5, |off-diagonals| < 1, |offsets| < COMPASS_OFFS_MAX.
   std::vector<std::string> w;
   if (!(field_mgauss > 150 && field_mgauss < 950))
-    w.push_back("the calibrated field is " + float_text(field_mgauss) +
-                " mG; ArduPilot expects an Earth field of 150..950 mG (give --field-norm or check the unit)");
+    w.push_back(
+        "the calibrated field is " + float_text(field_mgauss) +
+        " mG; ArduPilot expects an Earth field of 150..950 mG (give --field-norm or check the unit)");
   for (int i = 0; i < 3; ++i) {
     if (!(p.dia(i) > 0.2 && p.dia(i) < 5.0))
       w.push_back("COMPASS_DIA_" + std::string(1, static_cast<char>('X' + i)) + " = " +
@@ -152,12 +165,16 @@ std::vector<std::string> px4_warnings(const Px4Params& p) {
   // less from the reset values (offset 0, scale identity) when loading parameters.
   std::vector<std::string> w;
   if (p.off.norm() > 0 && p.off.norm() <= 0.01)
-    w.push_back("PX4 ignores an offset vector of 0.01 G or less (|OFF| = " + float_text(p.off.norm()) + ")");
-  if ((p.scale - Eigen::Vector3d::Ones()).norm() > 0 && (p.scale - Eigen::Vector3d::Ones()).norm() <= 0.01)
+    w.push_back("PX4 ignores an offset vector of 0.01 G or less (|OFF| = " +
+                float_text(p.off.norm()) + ")");
+  if ((p.scale - Eigen::Vector3d::Ones()).norm() > 0 &&
+      (p.scale - Eigen::Vector3d::Ones()).norm() <= 0.01)
     w.push_back("PX4 ignores SCALE values within 0.01 of 1");
   if (p.odiag.norm() > 0 && p.odiag.norm() <= 0.01)
-    w.push_back("PX4 ignores ODIAG values within 0.01 of 0 (|ODIAG| = " + float_text(p.odiag.norm()) + ")");
-  w.push_back("PX4 applies CAL_MAGn_* only to the sensor whose device id is CAL_MAGn_ID; set it too");
+    w.push_back(
+        "PX4 ignores ODIAG values within 0.01 of 0 (|ODIAG| = " + float_text(p.odiag.norm()) + ")");
+  w.push_back(
+      "PX4 applies CAL_MAGn_* only to the sensor whose device id is CAL_MAGn_ID; set it too");
   return w;
 }
 

@@ -15,7 +15,8 @@ namespace magarray::tool {
 std::optional<double> gauss_per_unit(const std::string& unit);
 
 /// ArduPilot (AP_Compass_Backend::correct_field): with raw field r in milligauss,
-///   corrected = M · (s · (r + OFS)),  M = [[DIA.x ODI.x ODI.y] [ODI.x DIA.y ODI.z] [ODI.y ODI.z DIA.z]],
+///   corrected = M · (s · (r + OFS)),  M = [[DIA.x ODI.x ODI.y] [ODI.x DIA.y ODI.z] [ODI.y ODI.z
+///   DIA.z]],
 /// s = COMPASS_SCALE (1). magarray's m = C̄⁻¹(m̃ − b) maps onto it with k = mG per data unit:
 ///   OFS = −k b,  DIA = diag C̄⁻¹,  ODI = (C̄⁻¹₀₁, C̄⁻¹₀₂, C̄⁻¹₁₂),  corrected = k m.
 /// C̄⁻¹ must be symmetric (the default gauge) since M is.
@@ -28,7 +29,8 @@ ArduPilotParams to_ardupilot(const Calibration<double>& cal, double mgauss_per_u
 Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3f& raw_mgauss);
 
 /// PX4 (calibration::Magnetometer::Correct): with raw field r in gauss,
-///   corrected = S · (r − OFF),  S = [[XSCALE XODIAG YODIAG] [XODIAG YSCALE ZODIAG] [YODIAG ZODIAG ZSCALE]].
+///   corrected = S · (r − OFF),  S = [[XSCALE XODIAG YODIAG] [XODIAG YSCALE ZODIAG] [YODIAG ZODIAG
+///   ZSCALE]].
 /// With g = gauss per data unit: OFF = g b, SCALE = diag C̄⁻¹, ODIAG = (C̄⁻¹₀₁, C̄⁻¹₀₂, C̄⁻¹₁₂),
 /// corrected = g m.
 struct Px4Params {

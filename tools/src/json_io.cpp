@@ -21,7 +21,8 @@ Json json_of(const Eigen::Vector3d& v) { return Json::array({v(0), v(1), v(2)});
 
 namespace {
 
-[[noreturn]] void bad(const std::string& path, const std::string& pointer, const std::string& what) {
+[[noreturn]] void bad(const std::string& path, const std::string& pointer,
+                      const std::string& what) {
   throw InputError(path + ": " + (pointer.empty() ? "/" : pointer) + ": " + what);
 }
 
@@ -47,7 +48,8 @@ std::int64_t integer_at(const Json& j, const std::string& path, const std::strin
     bad(path, pointer, "expected an integer, found " + quote(j.dump()));
   }
   bad(path, pointer,
-      "integer " + j.dump() + " out of range [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+      "integer " + j.dump() + " out of range [" + std::to_string(lo) + ", " + std::to_string(hi) +
+          "]");
 }
 
 std::uint64_t count_at(const Json& j, const std::string& path, const std::string& pointer) {
@@ -90,13 +92,15 @@ Calibration<double> calibration_at(const Json& j, const std::string& path, const
 }  // namespace
 
 Eigen::Matrix3d json_matrix3(const Json& j, const std::string& path, const std::string& pointer) {
-  if (!j.is_array() || j.size() != 3) bad(path, pointer, "expected 3 rows of 3 numbers (row-major)");
+  if (!j.is_array() || j.size() != 3)
+    bad(path, pointer, "expected 3 rows of 3 numbers (row-major)");
   Eigen::Matrix3d M;
   for (std::size_t r = 0; r < 3; ++r) {
     const std::string p = pointer + "/" + std::to_string(r);
     if (!j[r].is_array() || j[r].size() != 3) bad(path, p, "expected a row of 3 numbers");
     for (std::size_t c = 0; c < 3; ++c)
-      M(static_cast<int>(r), static_cast<int>(c)) = number_at(j[r][c], path, p + "/" + std::to_string(c));
+      M(static_cast<int>(r), static_cast<int>(c)) =
+          number_at(j[r][c], path, p + "/" + std::to_string(c));
   }
   return M;
 }
@@ -186,7 +190,8 @@ Json parse_json_file(const std::string& path) {
     // nlohmann's message: "[json.exception.parse_error.101] parse error at line 1, column 5: ..."
     if (const auto p = what.find(": "); p != std::string::npos) what = what.substr(p + 2);
     throw InputError(path + ":" + std::to_string(line) + ":" + std::to_string(col) +
-                     ": JSON syntax error near " + quote(text.substr(from, 20)) + " (" + what + ")");
+                     ": JSON syntax error near " + quote(text.substr(from, 20)) + " (" + what +
+                     ")");
   }
 }
 
@@ -250,11 +255,13 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     bad(path, "/format", std::string("expected \"") + calibration_format_name + "\"");
   const Json& ver = member(j, "version", path);
   CalibrationFile c;
-  c.version = static_cast<int>(integer_at(ver, path, "/version", 0, std::numeric_limits<int>::max()));
+  c.version =
+      static_cast<int>(integer_at(ver, path, "/version", 0, std::numeric_limits<int>::max()));
   if (c.version != calibration_format_version)
-    bad(path, "/version", "format version " + std::to_string(c.version) +
-                              " is not supported (this program reads version " +
-                              std::to_string(calibration_format_version) + ")");
+    bad(path, "/version",
+        "format version " + std::to_string(c.version) +
+            " is not supported (this program reads version " +
+            std::to_string(calibration_format_version) + ")");
   const Json& method = member(j, "method", path);
   if (!method.is_string()) bad(path, "/method", "expected a string");
   c.method = method.get<std::string>();
@@ -280,18 +287,27 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
   if (j.contains("quality") && j["quality"].is_object()) {
     const Json& q = j["quality"];
     Quality Q;
-    if (q.contains("magnitude_rel_std")) Q.magnitude_rel_std = number_at(q["magnitude_rel_std"], path, "/quality/magnitude_rel_std");
-    if (q.contains("direction_coverage")) Q.direction_coverage = number_at(q["direction_coverage"], path, "/quality/direction_coverage");
+    if (q.contains("magnitude_rel_std"))
+      Q.magnitude_rel_std = number_at(q["magnitude_rel_std"], path, "/quality/magnitude_rel_std");
+    if (q.contains("direction_coverage"))
+      Q.direction_coverage =
+          number_at(q["direction_coverage"], path, "/quality/direction_coverage");
     if (q.contains("direction_bins"))
-      Q.direction_bins = static_cast<int>(integer_at(q["direction_bins"], path, "/quality/direction_bins", 0, 1 << 20));
-    if (q.contains("fit_condition")) Q.fit_condition = number_at(q["fit_condition"], path, "/quality/fit_condition");
+      Q.direction_bins = static_cast<int>(
+          integer_at(q["direction_bins"], path, "/quality/direction_bins", 0, 1 << 20));
+    if (q.contains("fit_condition"))
+      Q.fit_condition = number_at(q["fit_condition"], path, "/quality/fit_condition");
     if (q.contains("field_gravity_cos_std")) {
-      Q.field_gravity_cos_std = number_at(q["field_gravity_cos_std"], path, "/quality/field_gravity_cos_std");
+      Q.field_gravity_cos_std =
+          number_at(q["field_gravity_cos_std"], path, "/quality/field_gravity_cos_std");
       if (!q.contains("field_gravity_cos_mean"))
-        bad(path, "/quality", "missing member \"field_gravity_cos_mean\" (given with field_gravity_cos_std)");
-      Q.field_gravity_cos_mean = number_at(q["field_gravity_cos_mean"], path, "/quality/field_gravity_cos_mean");
+        bad(path, "/quality",
+            "missing member \"field_gravity_cos_mean\" (given with field_gravity_cos_std)");
+      Q.field_gravity_cos_mean =
+          number_at(q["field_gravity_cos_mean"], path, "/quality/field_gravity_cos_mean");
       if (q.contains("field_gravity_samples"))
-        Q.field_gravity_samples = count_at(q["field_gravity_samples"], path, "/quality/field_gravity_samples");
+        Q.field_gravity_samples =
+            count_at(q["field_gravity_samples"], path, "/quality/field_gravity_samples");
     }
     c.quality = Q;
   }
@@ -302,17 +318,18 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
       const Json& e = j["per_sensor"][i];
       if (!e.is_object()) bad(path, at, "expected an object");
       SensorCalibration s;
-      s.index = e.contains("index") ? static_cast<int>(integer_at(e["index"], path, at + "/index", 0, 1 << 20))
-                                    : static_cast<int>(i);
+      s.index = e.contains("index")
+                    ? static_cast<int>(integer_at(e["index"], path, at + "/index", 0, 1 << 20))
+                    : static_cast<int>(i);
       s.cal = calibration_at(e, path, at);
       c.per_sensor.push_back(s);
     }
   }
   if (j.contains("input") && j["input"].is_object()) c.input = j["input"];
-  static const char* known[] = {"format", "version", "method", "unit", "field_norm",
-                                "field_norm_source", "b", "R", "Cinv", "noise_sigma",
-                                "noise_sigma_source", "sensors", "samples", "quality",
-                                "per_sensor", "input"};
+  static const char* known[] = {
+      "format",  "version", "method",     "unit",        "field_norm",         "field_norm_source",
+      "b",       "R",       "Cinv",       "noise_sigma", "noise_sigma_source", "sensors",
+      "samples", "quality", "per_sensor", "input"};
   for (auto& [k, v] : j.items()) {
     bool is_known = false;
     for (const char* n : known) is_known = is_known || k == n;

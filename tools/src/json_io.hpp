@@ -20,10 +20,10 @@ inline constexpr const char* calibration_format_name = "magarray-calibration";
 
 /// Quality figures of a calibration on the samples it was fitted to.
 struct Quality {
-  double magnitude_rel_std = 0;    ///< std(|m|) / mean(|m|) of the calibrated samples
-  double direction_coverage = 0;   ///< share of equal-area direction bins visited
-  int direction_bins = 0;          ///< number of bins (12 z-bands x 24 sectors)
-  double fit_condition = 0;        ///< condition number of the normal matrix of eq. (16)
+  double magnitude_rel_std = 0;   ///< std(|m|) / mean(|m|) of the calibrated samples
+  double direction_coverage = 0;  ///< share of equal-area direction bins visited
+  int direction_bins = 0;         ///< number of bins (12 z-bands x 24 sectors)
+  double fit_condition = 0;       ///< condition number of the normal matrix of eq. (16)
   /// Cosine of the angle between the calibrated field and the accelerometer vector
   /// (constant for a fixed place; its std measures the calibration). Only with ax,ay,az.
   std::optional<double> field_gravity_cos_mean, field_gravity_cos_std;

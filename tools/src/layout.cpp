@@ -41,8 +41,8 @@ std::string header_list(const std::vector<std::string>& h) {
 
 std::string Layout::describe(const std::vector<std::string>& header) const {
   if (!array) return header[mag[0][0]] + "," + header[mag[0][1]] + "," + header[mag[0][2]];
-  return header[mag.front()[0]] + ".." + header[mag.back()[2]] + " (" +
-         std::to_string(mag.size()) + " sensors)";
+  return header[mag.front()[0]] + ".." + header[mag.back()[2]] + " (" + std::to_string(mag.size()) +
+         " sensors)";
 }
 
 Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& columns) {
@@ -104,8 +104,10 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
 
   const std::string expect = " (expected mx,my,mz or m<i>_x,m<i>_y,m<i>_z for i = 0..N-1)";
   if (single && !sensors.empty())
-    throw InputError(at_header + ":1: the header has both mx/my/mz and m<i>_ columns; choose with "
-                     "--columns (header: " + header_list(header) + ")");
+    throw InputError(at_header +
+                     ":1: the header has both mx/my/mz and m<i>_ columns; choose with "
+                     "--columns (header: " +
+                     header_list(header) + ")");
   if (single) {
     std::array<std::size_t, 3> t{};
     const char* axes[3] = {"mx", "my", "mz"};
@@ -124,8 +126,8 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
       if (i != expected_index)
         throw InputError(at_header + ":1: array sensors must be numbered 0..N-1: sensor " +
                          std::to_string(expected_index) + " is missing before " +
-                         quote("m" + std::to_string(i) + "_x") + " (header: " +
-                         header_list(header) + ")");
+                         quote("m" + std::to_string(i) + "_x") +
+                         " (header: " + header_list(header) + ")");
       std::array<std::size_t, 3> t{};
       for (int a = 0; a < 3; ++a) {
         if (!axes[static_cast<std::size_t>(a)])
@@ -152,8 +154,10 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
     if (role.count("ax") && role.count("ay") && role.count("az"))
       L.acc = std::array<std::size_t, 3>{role["ax"], role["ay"], role["az"]};
     else
-      throw InputError(at_header + ":1: the header has an incomplete accelerometer triple "
-                       "(ax,ay,az; header: " + header_list(header) + ")");
+      throw InputError(at_header +
+                       ":1: the header has an incomplete accelerometer triple "
+                       "(ax,ay,az; header: " +
+                       header_list(header) + ")");
   }
   return L;
 }

@@ -36,10 +36,13 @@ bool read_triple(const CsvReader& csv, const std::array<std::size_t, 3>& f, bool
       continue;
     }
     if (strict)
-      throw InputError(csv.where(i) + (c.kind == Cell::empty ? "empty cell" : "non-finite value " +
-                                                                   quote(std::string(csv.field(i)))) +
+      throw InputError(csv.where(i) +
+                       (c.kind == Cell::empty
+                            ? "empty cell"
+                            : "non-finite value " + quote(std::string(csv.field(i)))) +
                        " in column " + quote(csv.header()[i]) + " (--strict)");
-    if (c.kind == Cell::non_finite || reason == nullptr) reason = c.kind == Cell::empty ? "empty cell" : "non-finite cell";
+    if (c.kind == Cell::non_finite || reason == nullptr)
+      reason = c.kind == Cell::empty ? "empty cell" : "non-finite cell";
     ok = false;
   }
   return ok;
@@ -64,8 +67,8 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
   d.layout = layout;
   const int n = layout.sensors();
   if (!opt.mounting.empty() && static_cast<int>(opt.mounting.size()) != n)
-    throw InputError("--mounting gives " + std::to_string(opt.mounting.size()) +
-                     " rotations for " + std::to_string(n) + " sensors");
+    throw InputError("--mounting gives " + std::to_string(opt.mounting.size()) + " rotations for " +
+                     std::to_string(n) + " sensors");
   with_sensor_count(n, [&](auto N_) {
     constexpr int N = decltype(N_)::value;
     using Array = SensorArray<double, N>;
@@ -82,7 +85,8 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
       valid.reset();
       for (int i = 0; i < N; ++i) {
         Eigen::Vector3d m = Eigen::Vector3d::Constant(nan);
-        const bool ok = read_triple(csv, layout.mag[static_cast<std::size_t>(i)], opt.strict, m, reason);
+        const bool ok =
+            read_triple(csv, layout.mag[static_cast<std::size_t>(i)], opt.strict, m, reason);
         readings.col(i) = m;
         valid[static_cast<std::size_t>(i)] = ok;
       }
@@ -130,8 +134,8 @@ std::vector<Eigen::Matrix3d> read_mounting(const std::string& path, int sensors)
     throw InputError(path + ": expected an object with a \"mounting\" array of 3x3 rotations");
   const auto& a = j["mounting"];
   if (static_cast<int>(a.size()) != sensors)
-    throw InputError(path + ": \"mounting\" has " + std::to_string(a.size()) + " rotations; the log has " +
-                     std::to_string(sensors) + " sensors");
+    throw InputError(path + ": \"mounting\" has " + std::to_string(a.size()) +
+                     " rotations; the log has " + std::to_string(sensors) + " sensors");
   std::vector<Eigen::Matrix3d> out;
   for (std::size_t i = 0; i < a.size(); ++i) {
     const Eigen::Matrix3d M = json_matrix3(a[i], path, "/mounting/" + std::to_string(i));

@@ -30,7 +30,7 @@ struct LogData {
   Layout layout;
   std::vector<Eigen::Vector3d> samples;
   std::vector<std::size_t> line;
-  std::vector<double> t;            ///< NaN when the log has no t or the cell is empty
+  std::vector<double> t;             ///< NaN when the log has no t or the cell is empty
   std::vector<Eigen::Vector3d> acc;  ///< NaN when the log has no ax,ay,az or a cell is bad
   /// With keep_sensors: sensor i's own reading (its frame) at sample k, sensors[k][i].
   std::vector<std::vector<Eigen::Vector3d>> sensors;

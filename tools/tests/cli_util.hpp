@@ -70,7 +70,8 @@ class TempDir {
   std::vector<std::string> temporaries() const {
     std::vector<std::string> t;
     for (const auto& e : fs::recursive_directory_iterator(path_))
-      if (e.path().filename().string().find(".tmp.") != std::string::npos) t.push_back(e.path().string());
+      if (e.path().filename().string().find(".tmp.") != std::string::npos)
+        t.push_back(e.path().string());
     return t;
   }
 
@@ -80,13 +81,16 @@ class TempDir {
 
 #ifdef MAGARRAY_CLI_PATH
 /// Runs the magarray binary with `args`; stdout and stderr captured.
-inline RunResult run_magarray(const std::vector<std::string>& args, const std::string& prefix = "") {
+inline RunResult run_magarray(const std::vector<std::string>& args,
+                              const std::string& prefix = "") {
   static int counter = 0;
-  const fs::path base = fs::temp_directory_path() /
-                        ("magarray-cli-run-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
+  const fs::path base =
+      fs::temp_directory_path() /
+      ("magarray-cli-run-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
   std::string cmd = prefix + shell_quote(MAGARRAY_CLI_PATH);
   for (const auto& a : args) cmd += " " + shell_quote(a);
-  cmd += " >" + shell_quote(base.string() + ".out") + " 2>" + shell_quote(base.string() + ".err") + " </dev/null";
+  cmd += " >" + shell_quote(base.string() + ".out") + " 2>" + shell_quote(base.string() + ".err") +
+         " </dev/null";
   const int status = std::system(cmd.c_str());
   RunResult r;
   r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;

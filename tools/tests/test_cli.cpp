@@ -28,7 +28,8 @@ std::string sphere_log(std::size_t samples, std::uint64_t seed, bool accel = fal
   std::string s = accel ? "t,mx,my,mz,ax,ay,az\n" : "t,mx,my,mz\n";
   sim::Epoch<double, 1> e;
   while (sc.next(e)) {
-    s += num(e.t) + "," + num(e.readings(0, 0)) + "," + num(e.readings(1, 0)) + "," + num(e.readings(2, 0));
+    s += num(e.t) + "," + num(e.readings(0, 0)) + "," + num(e.readings(1, 0)) + "," +
+         num(e.readings(2, 0));
     if (accel) {
       const Eigen::Vector3d f = sc.attitude(e.k).transpose() * Eigen::Vector3d::UnitZ();
       s += "," + num(f(0)) + "," + num(f(1)) + "," + num(f(2));
@@ -71,7 +72,8 @@ TEST_F(Cli, HelpAndVersion) {
   EXPECT_TRUE(contains(v.out, "0.1.0")) << v.out;
   const RunResult none = run_magarray({});
   EXPECT_EQ(none.code, 2);
-  const RunResult unknown = run_magarray({"calibrate", good().string(), "-o", (dir / "x.json").string(), "--bogus"});
+  const RunResult unknown =
+      run_magarray({"calibrate", good().string(), "-o", (dir / "x.json").string(), "--bogus"});
   EXPECT_EQ(unknown.code, 2);
   EXPECT_FALSE(fs::exists(dir / "x.json"));
 }
@@ -79,9 +81,9 @@ TEST_F(Cli, HelpAndVersion) {
 // ---- simulate --------------------------------------------------------------
 
 TEST_F(Cli, SimulateWritesThePaperScenarioAndItsTruth) {
-  const RunResult r = run_magarray({"simulate", "--scenario", "paper", "--sensors", "4", "--samples", "50",
-                                    "--seed", "7", "-o", (dir / "sim.csv").string(), "--truth",
-                                    (dir / "truth.json").string()});
+  const RunResult r = run_magarray(
+      {"simulate", "--scenario", "paper", "--sensors", "4", "--samples", "50", "--seed", "7", "-o",
+       (dir / "sim.csv").string(), "--truth", (dir / "truth.json").string()});
   ASSERT_EQ(r.code, 0) << r.err;
   const std::string csv = read_text(dir / "sim.csv");
   EXPECT_EQ(csv.substr(0, csv.find('\n')),
@@ -94,7 +96,8 @@ TEST_F(Cli, SimulateWritesThePaperScenarioAndItsTruth) {
   sim::Scenario<double, 4> sc(p);
   sim::Epoch<double, 4> e;
   ASSERT_TRUE(sc.next(e));
-  const std::string row = csv.substr(csv.find('\n') + 1, csv.find('\n', csv.find('\n') + 1) - csv.find('\n') - 1);
+  const std::string row =
+      csv.substr(csv.find('\n') + 1, csv.find('\n', csv.find('\n') + 1) - csv.find('\n') - 1);
   std::string expect = num(0.0);
   for (int i = 0; i < 4; ++i)
     for (int a = 0; a < 3; ++a) expect += "," + num(e.readings(a, i));
@@ -114,12 +117,14 @@ TEST_F(Cli, SimulateWritesThePaperScenarioAndItsTruth) {
 }
 
 TEST_F(Cli, SimulateFullSphereSingleSensorWithAccelerometer) {
-  const RunResult r = run_magarray({"simulate", "--scenario", "full-sphere", "--sensors", "1", "--samples", "20",
-                                    "--accelerometer", "-o", (dir / "s.csv").string()});
+  const RunResult r =
+      run_magarray({"simulate", "--scenario", "full-sphere", "--sensors", "1", "--samples", "20",
+                    "--accelerometer", "-o", (dir / "s.csv").string()});
   ASSERT_EQ(r.code, 0) << r.err;
   const std::string csv = read_text(dir / "s.csv");
   EXPECT_EQ(csv.substr(0, csv.find('\n')), "t,mx,my,mz,ax,ay,az");
-  const RunResult bad = run_magarray({"simulate", "--scenario", "moon", "-o", (dir / "m.csv").string()});
+  const RunResult bad =
+      run_magarray({"simulate", "--scenario", "moon", "-o", (dir / "m.csv").string()});
   EXPECT_EQ(bad.code, 2);
   EXPECT_TRUE(contains(bad.err, "'moon'")) << bad.err;
   EXPECT_FALSE(fs::exists(dir / "m.csv"));
@@ -130,15 +135,15 @@ TEST_F(Cli, SimulateFullSphereSingleSensorWithAccelerometer) {
 TEST_F(Cli, CalibrateWritesTheDocumentedJson) {
   write_text(dir / "a.csv", sphere_log(2000, 5, true));
   const fs::path out = dir / "c.json";
-  const RunResult r = run_magarray({"calibrate", (dir / "a.csv").string(), "-o", out.string(), "--method", "ls",
-                                    "--unit", "mG", "--field-norm", "491.682"});
+  const RunResult r = run_magarray({"calibrate", (dir / "a.csv").string(), "-o", out.string(),
+                                    "--method", "ls", "--unit", "mG", "--field-norm", "491.682"});
   ASSERT_EQ(r.code, 0) << r.err;
   EXPECT_TRUE(contains(r.err, "2000 rows, 2000 used, 0 rejected")) << r.err;
   EXPECT_TRUE(contains(r.err, "relative std")) << r.err;
   EXPECT_EQ(r.err.find('\r'), std::string::npos) << "progress bar drawn on a non-terminal";
   const Json j = parse_json_file(out.string());
-  for (const char* k : {"format", "version", "method", "unit", "field_norm", "b", "R", "Cinv", "noise_sigma",
-                        "samples", "quality"})
+  for (const char* k : {"format", "version", "method", "unit", "field_norm", "b", "R", "Cinv",
+                        "noise_sigma", "samples", "quality"})
     EXPECT_TRUE(j.contains(k)) << k;
   EXPECT_EQ(j["version"], 1);
   EXPECT_EQ(j["method"], "ls");
@@ -166,7 +171,8 @@ TEST_F(Cli, CalibrateWritesTheDocumentedJson) {
 
 TEST_F(Cli, DefaultFieldNormKeepsTheRawScale) {
   const fs::path out = dir / "c.json";
-  const RunResult r = run_magarray({"calibrate", good().string(), "-o", out.string(), "--method", "ls"});
+  const RunResult r =
+      run_magarray({"calibrate", good().string(), "-o", out.string(), "--method", "ls"});
   ASSERT_EQ(r.code, 0) << r.err;
   const CalibrationFile c = read_calibration(out.string());
   EXPECT_NEAR(c.cal.Cinv.determinant(), 1.0, 1e-12);
@@ -185,7 +191,8 @@ TEST_F(Cli, UnavailableMethodsAreClearErrors) {
   // file, never another method's result.
   for (const char* m : {"akf", "ml", "consistent", "ls"}) {
     const fs::path out = dir / (std::string(m) + ".json");
-    const RunResult r = run_magarray({"calibrate", good().string(), "-o", out.string(), "--method", m});
+    const RunResult r =
+        run_magarray({"calibrate", good().string(), "-o", out.string(), "--method", m});
     if (method_available(*parse_method(m))) {
       EXPECT_EQ(r.code, 0) << m << ": " << r.err;
       continue;
@@ -194,7 +201,8 @@ TEST_F(Cli, UnavailableMethodsAreClearErrors) {
     EXPECT_TRUE(contains(r.err, std::string("method '") + m + "' is not available")) << r.err;
     EXPECT_FALSE(fs::exists(out));
   }
-  const RunResult r = run_magarray({"calibrate", good().string(), "-o", (dir / "x.json").string(), "--method", "magic"});
+  const RunResult r = run_magarray(
+      {"calibrate", good().string(), "-o", (dir / "x.json").string(), "--method", "magic"});
   EXPECT_EQ(r.code, 2);
   EXPECT_TRUE(contains(r.err, "'magic'")) << r.err;
 }
@@ -207,12 +215,17 @@ TEST_F(Cli, ColumnsOptionMapsOtherNames) {
   std::getline(in, line);
   while (std::getline(in, line)) s += line + ",0\n";
   write_text(dir / "named.csv", s);
-  const RunResult r = run_magarray({"calibrate", (dir / "named.csv").string(), "-o", (dir / "c.json").string(),
-                                    "--method", "ls", "--columns", "t=time,mx=MagX,my=MagY,mz=MagZ"});
+  const RunResult r =
+      run_magarray({"calibrate", (dir / "named.csv").string(), "-o", (dir / "c.json").string(),
+                    "--method", "ls", "--columns", "t=time,mx=MagX,my=MagY,mz=MagZ"});
   ASSERT_EQ(r.code, 0) << r.err;
-  const RunResult ref = run_magarray({"calibrate", good().string(), "-o", (dir / "ref.json").string(), "--method", "ls"});
+  const RunResult ref = run_magarray(
+      {"calibrate", good().string(), "-o", (dir / "ref.json").string(), "--method", "ls"});
   ASSERT_EQ(ref.code, 0);
-  EXPECT_LE((read_calibration((dir / "c.json").string()).cal.R - read_calibration((dir / "ref.json").string()).cal.R).norm(), 1e-12);
+  EXPECT_LE((read_calibration((dir / "c.json").string()).cal.R -
+             read_calibration((dir / "ref.json").string()).cal.R)
+                .norm(),
+            1e-12);
 }
 
 TEST_F(Cli, NonFiniteCellsAreCountedAndSkippedUnlessStrict) {
@@ -227,7 +240,8 @@ TEST_F(Cli, NonFiniteCellsAreCountedAndSkippedUnlessStrict) {
   for (const auto& l : lines) s += l + "\n";
   write_text(dir / "nan.csv", s);
   const fs::path out = dir / "c.json";
-  const RunResult r = run_magarray({"calibrate", (dir / "nan.csv").string(), "-o", out.string(), "--method", "ls"});
+  const RunResult r =
+      run_magarray({"calibrate", (dir / "nan.csv").string(), "-o", out.string(), "--method", "ls"});
   ASSERT_EQ(r.code, 0) << r.err;
   const CalibrationFile c = read_calibration(out.string());
   EXPECT_EQ(c.rows, 600u);
@@ -237,19 +251,26 @@ TEST_F(Cli, NonFiniteCellsAreCountedAndSkippedUnlessStrict) {
   EXPECT_TRUE(contains(r.err, "2 rejected")) << r.err;
 
   write_text(out, sentinel);
-  const RunResult strict = run_magarray({"calibrate", (dir / "nan.csv").string(), "-o", out.string(), "--method", "ls", "--strict"});
+  const RunResult strict = run_magarray(
+      {"calibrate", (dir / "nan.csv").string(), "-o", out.string(), "--method", "ls", "--strict"});
   EXPECT_EQ(strict.code, 2);
-  EXPECT_TRUE(contains(strict.err, (dir / "nan.csv").string() + ":3:6: non-finite value 'NaN' in column 'mx'")) << strict.err;
+  EXPECT_TRUE(contains(strict.err,
+                       (dir / "nan.csv").string() + ":3:6: non-finite value 'NaN' in column 'mx'"))
+      << strict.err;
   EXPECT_EQ(read_text(out), sentinel);
 }
 
 TEST_F(Cli, WeakMotionIsRefusedWithTheMissingRotation) {
   // Yaw only: the board never tilts, so rotations about x and y are missing.
   const fs::path sim = dir / "yaw.csv";
-  ASSERT_EQ(run_magarray({"simulate", "--sensors", "1", "--tilt-amplitude", "0", "-o", sim.string()}).code, 0);
+  ASSERT_EQ(
+      run_magarray({"simulate", "--sensors", "1", "--tilt-amplitude", "0", "-o", sim.string()})
+          .code,
+      0);
   const fs::path out = dir / "c.json";
   write_text(out, sentinel);
-  const RunResult r = run_magarray({"calibrate", sim.string(), "-o", out.string(), "--method", "ls"});
+  const RunResult r =
+      run_magarray({"calibrate", sim.string(), "-o", out.string(), "--method", "ls"});
   EXPECT_EQ(r.code, 3) << r.err;
   EXPECT_TRUE(contains(r.err, "too little motion")) << r.err;
   EXPECT_TRUE(contains(r.err, "rotate about the x axis and the y axis")) << r.err;
@@ -261,9 +282,11 @@ TEST_F(Cli, WeakMotionIsRefusedWithTheMissingRotation) {
   for (const std::uint64_t seed : {std::uint64_t{4}, std::uint64_t{7}}) {
     sim::NormalSampler rng(seed);
     std::string s = "mx,my,mz\n";
-    for (int k = 0; k < 300; ++k) s += num(100 + rng()) + "," + num(20 + rng()) + "," + num(30 + rng()) + "\n";
+    for (int k = 0; k < 300; ++k)
+      s += num(100 + rng()) + "," + num(20 + rng()) + "," + num(30 + rng()) + "\n";
     write_text(dir / "still.csv", s);
-    const RunResult still = run_magarray({"calibrate", (dir / "still.csv").string(), "-o", out.string(), "--method", "ls"});
+    const RunResult still = run_magarray(
+        {"calibrate", (dir / "still.csv").string(), "-o", out.string(), "--method", "ls"});
     EXPECT_EQ(still.code, 3) << seed;
     EXPECT_TRUE(contains(still.err, "ellipsoid")) << still.err;
     EXPECT_TRUE(contains(still.err, "rotate the board about the x, y and z axes")) << still.err;
@@ -273,8 +296,12 @@ TEST_F(Cli, WeakMotionIsRefusedWithTheMissingRotation) {
   // ±5° of tilt of the 32-sensor array is too little for a trustworthy fit: its smallest
   // principal spread is below the library's threshold (5%).
   const fs::path small = dir / "small.csv";
-  ASSERT_EQ(run_magarray({"simulate", "--sensors", "32", "--tilt-amplitude", "5", "-o", small.string()}).code, 0);
-  const RunResult weak = run_magarray({"calibrate", small.string(), "-o", out.string(), "--method", "ls"});
+  ASSERT_EQ(
+      run_magarray({"simulate", "--sensors", "32", "--tilt-amplitude", "5", "-o", small.string()})
+          .code,
+      0);
+  const RunResult weak =
+      run_magarray({"calibrate", small.string(), "-o", out.string(), "--method", "ls"});
   EXPECT_EQ(weak.code, 3);
   EXPECT_TRUE(contains(weak.err, "too little motion")) << weak.err;
   EXPECT_TRUE(contains(weak.err, "rotate about the x axis and the y axis")) << weak.err;
@@ -283,7 +310,8 @@ TEST_F(Cli, WeakMotionIsRefusedWithTheMissingRotation) {
 
 TEST_F(Cli, ArrayEpochMissingASensorIsRefusedAndCounted) {
   const fs::path sim = dir / "arr.csv";
-  ASSERT_EQ(run_magarray({"simulate", "--sensors", "8", "--samples", "400", "-o", sim.string()}).code, 0);
+  ASSERT_EQ(
+      run_magarray({"simulate", "--sensors", "8", "--samples", "400", "-o", sim.string()}).code, 0);
   std::vector<std::string> lines;
   std::istringstream in(read_text(sim));
   for (std::string l; std::getline(in, l);) lines.push_back(l);
@@ -298,7 +326,8 @@ TEST_F(Cli, ArrayEpochMissingASensorIsRefusedAndCounted) {
   std::string s;
   for (const auto& l : lines) s += l + "\n";
   write_text(dir / "gap.csv", s);
-  const RunResult r = run_magarray({"calibrate", (dir / "gap.csv").string(), "-o", (dir / "c.json").string(), "--method", "ls"});
+  const RunResult r = run_magarray(
+      {"calibrate", (dir / "gap.csv").string(), "-o", (dir / "c.json").string(), "--method", "ls"});
   ASSERT_EQ(r.code, 0) << r.err;
   const CalibrationFile c = read_calibration((dir / "c.json").string());
   EXPECT_EQ(c.sensors, 8);
@@ -311,7 +340,8 @@ TEST_F(Cli, MountingRotationsAreUndoneBeforeAveraging) {
   // Sensor 1 soldered turned by 90° about z: its readings are Rz(90°)ᵀ... in its own
   // frame. With the nominal mounting given, the unified calibration is unchanged.
   const fs::path sim = dir / "arr.csv";
-  ASSERT_EQ(run_magarray({"simulate", "--sensors", "2", "--samples", "600", "-o", sim.string()}).code, 0);
+  ASSERT_EQ(
+      run_magarray({"simulate", "--sensors", "2", "--samples", "600", "-o", sim.string()}).code, 0);
   const Eigen::Matrix3d M = sim::rot_z(90 * sim::deg).transpose();  // C_b^{b_1}: board -> sensor 1
   std::vector<std::string> lines;
   std::istringstream in(read_text(sim));
@@ -329,42 +359,54 @@ TEST_F(Cli, MountingRotationsAreUndoneBeforeAveraging) {
   Json mj;
   mj["mounting"] = Json::array({json_of(Eigen::Matrix3d(Eigen::Matrix3d::Identity())), json_of(M)});
   write_text(dir / "mount.json", mj.dump());
-  ASSERT_EQ(run_magarray({"calibrate", sim.string(), "-o", (dir / "ref.json").string(), "--method", "ls"}).code, 0);
-  const RunResult r = run_magarray({"calibrate", (dir / "turned.csv").string(), "-o", (dir / "c.json").string(),
-                                    "--method", "ls", "--mounting", (dir / "mount.json").string()});
+  ASSERT_EQ(
+      run_magarray({"calibrate", sim.string(), "-o", (dir / "ref.json").string(), "--method", "ls"})
+          .code,
+      0);
+  const RunResult r =
+      run_magarray({"calibrate", (dir / "turned.csv").string(), "-o", (dir / "c.json").string(),
+                    "--method", "ls", "--mounting", (dir / "mount.json").string()});
   ASSERT_EQ(r.code, 0) << r.err;
   const auto ref = read_calibration((dir / "ref.json").string()).cal;
   const auto got = read_calibration((dir / "c.json").string()).cal;
   EXPECT_LE((ref.R - got.R).norm(), 1e-6 * ref.R.norm());
   EXPECT_LE((ref.b - got.b).norm(), 1e-6 * ref.b.norm());
   // Without the mounting the turned sensor spoils the average.
-  ASSERT_EQ(run_magarray({"calibrate", (dir / "turned.csv").string(), "-o", (dir / "wrong.json").string(), "--method", "ls"}).code, 0);
-  EXPECT_GT((read_calibration((dir / "wrong.json").string()).cal.R - ref.R).norm(), 1e-2 * ref.R.norm());
+  ASSERT_EQ(run_magarray({"calibrate", (dir / "turned.csv").string(), "-o",
+                          (dir / "wrong.json").string(), "--method", "ls"})
+                .code,
+            0);
+  EXPECT_GT((read_calibration((dir / "wrong.json").string()).cal.R - ref.R).norm(),
+            1e-2 * ref.R.norm());
 }
 
 TEST_F(Cli, ProgressBarOnlyOnATerminalForLongFiles) {
-  if (std::system("command -v script >/dev/null 2>&1") != 0) SKIP_UNLESS_CI("util-linux script(1) not installed");
+  if (std::system("command -v script >/dev/null 2>&1") != 0)
+    SKIP_UNLESS_CI("util-linux script(1) not installed");
   write_text(dir / "big.csv", sphere_log(120000, 2));
   const fs::path out = dir / "c.json";
-  const RunResult plain = run_magarray({"calibrate", (dir / "big.csv").string(), "-o", out.string(), "--method", "ls"});
+  const RunResult plain =
+      run_magarray({"calibrate", (dir / "big.csv").string(), "-o", out.string(), "--method", "ls"});
   ASSERT_EQ(plain.code, 0) << plain.err;
   EXPECT_EQ(plain.err.find('\r'), std::string::npos);
   // Under a pseudo-terminal the bar is drawn.
   const std::string cmd = "script -qec " +
-                          shell_quote(shell_quote(MAGARRAY_CLI_PATH) + " calibrate " + shell_quote((dir / "big.csv").string()) +
-                                      " -o " + shell_quote(out.string()) + " --method ls") +
+                          shell_quote(shell_quote(MAGARRAY_CLI_PATH) + " calibrate " +
+                                      shell_quote((dir / "big.csv").string()) + " -o " +
+                                      shell_quote(out.string()) + " --method ls") +
                           " /dev/null > " + shell_quote((dir / "tty.txt").string());
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   const std::string tty = read_text(dir / "tty.txt");
   EXPECT_TRUE(contains(tty, "\r")) << tty;
   EXPECT_TRUE(contains(tty, "100%")) << tty;
   // A short file shows no bar even on a terminal.
-  const std::string cmd2 = "script -qec " +
-                           shell_quote(shell_quote(MAGARRAY_CLI_PATH) + " calibrate " + shell_quote(good().string()) +
-                                       " -o " + shell_quote(out.string()) + " --method ls") +
-                           " /dev/null > " + shell_quote((dir / "tty2.txt").string());
+  const std::string cmd2 =
+      "script -qec " +
+      shell_quote(shell_quote(MAGARRAY_CLI_PATH) + " calibrate " + shell_quote(good().string()) +
+                  " -o " + shell_quote(out.string()) + " --method ls") +
+      " /dev/null > " + shell_quote((dir / "tty2.txt").string());
   ASSERT_EQ(std::system(cmd2.c_str()), 0);
-  EXPECT_FALSE(contains(read_text(dir / "tty2.txt"), "%]")) ;
+  EXPECT_FALSE(contains(read_text(dir / "tty2.txt"), "%]"));
   EXPECT_FALSE(contains(read_text(dir / "tty2.txt"), "100%"));
 }
 
@@ -377,24 +419,36 @@ TEST_F(Cli, BadInputMalformedNumber) {
 
 TEST_F(Cli, BadInputWrongColumnCount) {
   const RunResult r = bad_calibrate("mx,my,mz\n1,2,3\n4,5,6,7\n");
-  EXPECT_TRUE(contains(r.err, "bad.csv:3:7: wrong column count: 4 fields where the header has 3 in '4,5,6,7'")) << r.err;
+  EXPECT_TRUE(contains(
+      r.err, "bad.csv:3:7: wrong column count: 4 fields where the header has 3 in '4,5,6,7'"))
+      << r.err;
   const RunResult few = bad_calibrate("mx,my,mz\n1,2\n");
-  EXPECT_TRUE(contains(few.err, "bad.csv:2:4: wrong column count: 2 fields where the header has 3 in '1,2'")) << few.err;
+  EXPECT_TRUE(contains(few.err,
+                       "bad.csv:2:4: wrong column count: 2 fields where the header has 3 in '1,2'"))
+      << few.err;
 }
 
 TEST_F(Cli, BadInputMissingHeader) {
   const RunResult r = bad_calibrate("1.5,2,3\n4,5,6\n");
-  EXPECT_TRUE(contains(r.err, "bad.csv:1:1: missing header: the first line '1.5,2,3' holds numbers")) << r.err;
+  EXPECT_TRUE(
+      contains(r.err, "bad.csv:1:1: missing header: the first line '1.5,2,3' holds numbers"))
+      << r.err;
 }
 
 TEST_F(Cli, BadInputUnknownColumnInColumnsOption) {
   const RunResult r = bad_calibrate("a,b,c\n1,2,3\n", {"--columns", "mx=a,my=b,mz=zz"});
-  EXPECT_TRUE(contains(r.err, "bad.csv:1: --columns names column 'zz', which the header does not have (header: 'a,b,c')")) << r.err;
+  EXPECT_TRUE(contains(
+      r.err,
+      "bad.csv:1: --columns names column 'zz', which the header does not have (header: 'a,b,c')"))
+      << r.err;
 }
 
 TEST_F(Cli, BadInputHeaderWithoutATriple) {
   const RunResult r = bad_calibrate("t,mx,my\n0,1,2\n");
-  EXPECT_TRUE(contains(r.err, "bad.csv:1:1: the header has no complete magnetometer triple: mz is missing (header: 't,mx,my')")) << r.err;
+  EXPECT_TRUE(contains(
+      r.err,
+      "bad.csv:1:1: the header has no complete magnetometer triple: mz is missing (header: 't,mx,my')"))
+      << r.err;
   const RunResult arr = bad_calibrate("m0_x,m0_y,m0_z,m1_x,m1_z\n1,2,3,4,5\n");
   EXPECT_TRUE(contains(arr.err, "no complete triple for sensor 1: 'm1_y' is missing")) << arr.err;
   const RunResult none = bad_calibrate("x,y,z\n1,2,3\n");
@@ -405,34 +459,44 @@ TEST_F(Cli, BadInputEmptyFile) {
   const RunResult r = bad_calibrate("");
   EXPECT_TRUE(contains(r.err, "bad.csv: empty file")) << r.err;
   const RunResult header_only = bad_calibrate("mx,my,mz\n");
-  EXPECT_TRUE(contains(header_only.err, "bad.csv: no data rows after the header")) << header_only.err;
+  EXPECT_TRUE(contains(header_only.err, "bad.csv: no data rows after the header"))
+      << header_only.err;
 }
 
 TEST_F(Cli, BadInputNonUtf8Header) {
-  const RunResult r = bad_calibrate("mx,my,m\xff" "z\n1,2,3\n");
-  EXPECT_TRUE(contains(r.err, "bad.csv:1:8: header is not valid UTF-8 at 'mx,my,m\\xffz'")) << r.err;
+  const RunResult r = bad_calibrate(
+      "mx,my,m\xff"
+      "z\n1,2,3\n");
+  EXPECT_TRUE(contains(r.err, "bad.csv:1:8: header is not valid UTF-8 at 'mx,my,m\\xffz'"))
+      << r.err;
 }
 
 TEST_F(Cli, BadInputForApplyAndReportToo) {
-  ASSERT_EQ(run_magarray({"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ls"}).code, 0);
+  ASSERT_EQ(run_magarray(
+                {"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ls"})
+                .code,
+            0);
   write_text(dir / "bad.csv", "mx,my,mz\n1,2,3\n4,five,6\n");
   write_text(dir / "out.csv", sentinel);
-  const RunResult a = run_magarray({"apply", "-c", (dir / "c.json").string(), (dir / "bad.csv").string(), "-o",
-                                    (dir / "out.csv").string()});
+  const RunResult a = run_magarray({"apply", "-c", (dir / "c.json").string(),
+                                    (dir / "bad.csv").string(), "-o", (dir / "out.csv").string()});
   EXPECT_EQ(a.code, 2);
   EXPECT_TRUE(contains(a.err, "bad.csv:3:3: malformed number 'five' in column 'my'")) << a.err;
   EXPECT_EQ(read_text(dir / "out.csv"), sentinel);
   EXPECT_TRUE(dir.temporaries().empty());
-  const RunResult rep = run_magarray({"report", (dir / "bad.csv").string(), "-c", (dir / "c.json").string(), "-o",
-                                      (dir / "rep").string()});
+  const RunResult rep = run_magarray({"report", (dir / "bad.csv").string(), "-c",
+                                      (dir / "c.json").string(), "-o", (dir / "rep").string()});
   EXPECT_EQ(rep.code, 2);
   EXPECT_TRUE(contains(rep.err, "bad.csv:3:3: malformed number 'five'")) << rep.err;
   EXPECT_FALSE(fs::exists(dir / "rep"));
 }
 
 TEST_F(Cli, BadCalibrationJson) {
-  write_text(dir / "broken.json", "{\n  \"format\": \"magarray-calibration\",\n  \"version\": 1,\n  \"R\": [1, 2,,]\n}\n");
-  const RunResult r = run_magarray({"export", "-c", (dir / "broken.json").string(), "--format", "px4"});
+  write_text(
+      dir / "broken.json",
+      "{\n  \"format\": \"magarray-calibration\",\n  \"version\": 1,\n  \"R\": [1, 2,,]\n}\n");
+  const RunResult r =
+      run_magarray({"export", "-c", (dir / "broken.json").string(), "--format", "px4"});
   EXPECT_EQ(r.code, 2);
   EXPECT_TRUE(contains(r.err, "broken.json:4:14: JSON syntax error")) << r.err;
   write_text(dir / "v2.json", "{\"format\": \"magarray-calibration\", \"version\": 2}");
@@ -444,10 +508,12 @@ TEST_F(Cli, BadCalibrationJson) {
 // ---- apply -----------------------------------------------------------------
 
 TEST_F(Cli, ApplyAppendsCalibratedColumns) {
-  ASSERT_EQ(run_magarray({"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ls",
-                          "--field-norm", "491.682"}).code, 0);
-  const RunResult r = run_magarray({"apply", "--calibration", (dir / "c.json").string(), good().string(), "-o",
-                                    (dir / "out.csv").string()});
+  ASSERT_EQ(run_magarray({"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method",
+                          "ls", "--field-norm", "491.682"})
+                .code,
+            0);
+  const RunResult r = run_magarray({"apply", "--calibration", (dir / "c.json").string(),
+                                    good().string(), "-o", (dir / "out.csv").string()});
   ASSERT_EQ(r.code, 0) << r.err;
   const CalibrationFile c = read_calibration((dir / "c.json").string());
   std::istringstream in(read_text(dir / "out.csv")), orig(read_text(good()));
@@ -471,9 +537,13 @@ TEST_F(Cli, ApplyAppendsCalibratedColumns) {
   }
   EXPECT_EQ(rows, 600);
   // A calibration of another sensor set is refused.
-  ASSERT_EQ(run_magarray({"simulate", "--sensors", "3", "--samples", "10", "-o", (dir / "arr.csv").string()}).code, 0);
-  const RunResult mismatch = run_magarray({"apply", "-c", (dir / "c.json").string(), (dir / "arr.csv").string(), "-o",
-                                           (dir / "o2.csv").string()});
+  ASSERT_EQ(run_magarray(
+                {"simulate", "--sensors", "3", "--samples", "10", "-o", (dir / "arr.csv").string()})
+                .code,
+            0);
+  const RunResult mismatch =
+      run_magarray({"apply", "-c", (dir / "c.json").string(), (dir / "arr.csv").string(), "-o",
+                    (dir / "o2.csv").string()});
   EXPECT_EQ(mismatch.code, 2);
   EXPECT_TRUE(contains(mismatch.err, "3 sensor(s)")) << mismatch.err;
   EXPECT_FALSE(fs::exists(dir / "o2.csv"));
@@ -483,9 +553,12 @@ TEST_F(Cli, ApplyAppendsCalibratedColumns) {
 
 TEST_F(Cli, ReportWritesPlotsAndIndex) {
   write_text(dir / "a.csv", sphere_log(1500, 4, true));
-  ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "ls"}).code, 0);
-  const RunResult r = run_magarray({"report", (dir / "a.csv").string(), "--calibration", (dir / "c.json").string(), "-o",
-                                    (dir / "rep").string()});
+  ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(),
+                          "--method", "ls"})
+                .code,
+            0);
+  const RunResult r = run_magarray({"report", (dir / "a.csv").string(), "--calibration",
+                                    (dir / "c.json").string(), "-o", (dir / "rep").string()});
   ASSERT_EQ(r.code, 0) << r.err;
   for (const char* f : {"projections.png", "magnitude.png", "coverage.png"}) {
     const std::string png = read_text(dir / "rep" / f);
@@ -493,12 +566,14 @@ TEST_F(Cli, ReportWritesPlotsAndIndex) {
     EXPECT_EQ(png.substr(0, 8), std::string("\x89PNG\r\n\x1a\n", 8)) << f;
   }
   const std::string md = read_text(dir / "rep" / "index.md");
-  for (const char* s : {"![projections](projections.png)", "![magnitude](magnitude.png)", "![coverage](coverage.png)",
-                        "relative std of the calibrated magnitude", "direction coverage", "cos(field, accelerometer)"})
+  for (const char* s : {"![projections](projections.png)", "![magnitude](magnitude.png)",
+                        "![coverage](coverage.png)", "relative std of the calibrated magnitude",
+                        "direction coverage", "cos(field, accelerometer)"})
     EXPECT_TRUE(contains(md, s)) << s;
   EXPECT_TRUE(dir.temporaries().empty());
-  const RunResult svg = run_magarray({"report", (dir / "a.csv").string(), "-c", (dir / "c.json").string(), "-o",
-                                      (dir / "rep-svg").string(), "--format", "svg"});
+  const RunResult svg =
+      run_magarray({"report", (dir / "a.csv").string(), "-c", (dir / "c.json").string(), "-o",
+                    (dir / "rep-svg").string(), "--format", "svg"});
   ASSERT_EQ(svg.code, 0) << svg.err;
   EXPECT_TRUE(contains(read_text(dir / "rep-svg" / "coverage.svg"), "<svg"));
 }
@@ -526,12 +601,16 @@ std::map<std::string, float> parse_params(const std::string& text) {
 
 TEST_F(Cli, ExportArduPilotAndPx4ReproduceApply) {
   write_text(dir / "a.csv", sphere_log(1500, 8));
-  ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "ls",
-                          "--unit", "mG"}).code, 0);
+  ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(),
+                          "--method", "ls", "--unit", "mG"})
+                .code,
+            0);
   const CalibrationFile c = read_calibration((dir / "c.json").string());
-  const RunResult ap = run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "ardupilot"});
+  const RunResult ap =
+      run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "ardupilot"});
   ASSERT_EQ(ap.code, 0) << ap.err;
-  const RunResult px = run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "px4", "--instance", "1"});
+  const RunResult px = run_magarray(
+      {"export", "-c", (dir / "c.json").string(), "--format", "px4", "--instance", "1"});
   ASSERT_EQ(px.code, 0) << px.err;
   auto a = parse_params(ap.out);
   auto p = parse_params(px.out);
@@ -550,33 +629,44 @@ TEST_F(Cli, ExportArduPilotAndPx4ReproduceApply) {
     const Eigen::Vector3d raw(v[1], v[2], v[3]);
     const Eigen::Vector3d m = c.cal.apply(raw);
     // ArduPilot, raw in mG: mag += offsets; mag *= scale; mag = M * mag.
-    Eigen::Vector3f mag = raw.cast<float>() + Eigen::Vector3f(a["COMPASS_OFS_X"], a["COMPASS_OFS_Y"], a["COMPASS_OFS_Z"]);
+    Eigen::Vector3f mag =
+        raw.cast<float>() +
+        Eigen::Vector3f(a["COMPASS_OFS_X"], a["COMPASS_OFS_Y"], a["COMPASS_OFS_Z"]);
     mag *= a["COMPASS_SCALE"];
     Eigen::Matrix3f M;
-    M << a["COMPASS_DIA_X"], a["COMPASS_ODI_X"], a["COMPASS_ODI_Y"], a["COMPASS_ODI_X"], a["COMPASS_DIA_Y"],
-        a["COMPASS_ODI_Z"], a["COMPASS_ODI_Y"], a["COMPASS_ODI_Z"], a["COMPASS_DIA_Z"];
+    M << a["COMPASS_DIA_X"], a["COMPASS_ODI_X"], a["COMPASS_ODI_Y"], a["COMPASS_ODI_X"],
+        a["COMPASS_DIA_Y"], a["COMPASS_ODI_Z"], a["COMPASS_ODI_Y"], a["COMPASS_ODI_Z"],
+        a["COMPASS_DIA_Z"];
     mag = M * mag;
     worst_ap = std::max(worst_ap, (mag.cast<double>() - m).norm() / c.cal.field_norm);
     // PX4, raw in gauss: S (raw - offset).
     const Eigen::Vector3f rg = (raw * 1e-3).cast<float>();
     Eigen::Matrix3f S;
-    S << p["CAL_MAG1_XSCALE"], p["CAL_MAG1_XODIAG"], p["CAL_MAG1_YODIAG"], p["CAL_MAG1_XODIAG"], p["CAL_MAG1_YSCALE"],
-        p["CAL_MAG1_ZODIAG"], p["CAL_MAG1_YODIAG"], p["CAL_MAG1_ZODIAG"], p["CAL_MAG1_ZSCALE"];
-    const Eigen::Vector3f cg = S * (rg - Eigen::Vector3f(p["CAL_MAG1_XOFF"], p["CAL_MAG1_YOFF"], p["CAL_MAG1_ZOFF"]));
+    S << p["CAL_MAG1_XSCALE"], p["CAL_MAG1_XODIAG"], p["CAL_MAG1_YODIAG"], p["CAL_MAG1_XODIAG"],
+        p["CAL_MAG1_YSCALE"], p["CAL_MAG1_ZODIAG"], p["CAL_MAG1_YODIAG"], p["CAL_MAG1_ZODIAG"],
+        p["CAL_MAG1_ZSCALE"];
+    const Eigen::Vector3f cg =
+        S * (rg - Eigen::Vector3f(p["CAL_MAG1_XOFF"], p["CAL_MAG1_YOFF"], p["CAL_MAG1_ZOFF"]));
     worst_px = std::max(worst_px, (cg.cast<double>() * 1e3 - m).norm() / c.cal.field_norm);
   }
   EXPECT_LE(worst_ap, 1e-6);
   EXPECT_LE(worst_px, 1e-6);
-  std::printf("export round trip, worst |autopilot - apply| / F: ardupilot %.2e, px4 %.2e\n", worst_ap, worst_px);
+  std::printf("export round trip, worst |autopilot - apply| / F: ardupilot %.2e, px4 %.2e\n",
+              worst_ap, worst_px);
 }
 
 TEST_F(Cli, ExportNeedsAKnownUnitOrAScale) {
-  ASSERT_EQ(run_magarray({"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ls"}).code, 0);
-  const RunResult r = run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "ardupilot"});
+  ASSERT_EQ(run_magarray(
+                {"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ls"})
+                .code,
+            0);
+  const RunResult r =
+      run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "ardupilot"});
   EXPECT_EQ(r.code, 2);
   EXPECT_TRUE(contains(r.err, "pass --gauss-per-unit")) << r.err;
-  const RunResult ok = run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "ardupilot",
-                                     "--gauss-per-unit", "0.001", "--instance", "2", "-o", (dir / "ap.param").string()});
+  const RunResult ok = run_magarray({"export", "-c", (dir / "c.json").string(), "--format",
+                                     "ardupilot", "--gauss-per-unit", "0.001", "--instance", "2",
+                                     "-o", (dir / "ap.param").string()});
   ASSERT_EQ(ok.code, 0) << ok.err;
   EXPECT_TRUE(contains(read_text(dir / "ap.param"), "COMPASS_OFS2_X,"));
   EXPECT_EQ(ok.out, "");
@@ -585,18 +675,24 @@ TEST_F(Cli, ExportNeedsAKnownUnitOrAScale) {
 TEST_F(Cli, ExportCHeaderCompilesAndReproducesApply) {
   if (std::system("command -v cc >/dev/null 2>&1") != 0) SKIP_UNLESS_CI("no C compiler");
   write_text(dir / "a.csv", sphere_log(300, 9));
-  ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "ls"}).code, 0);
-  const RunResult h = run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "c-header", "--name",
-                                    "board_mag", "-o", (dir / "board_mag.h").string()});
+  ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(),
+                          "--method", "ls"})
+                .code,
+            0);
+  const RunResult h =
+      run_magarray({"export", "-c", (dir / "c.json").string(), "--format", "c-header", "--name",
+                    "board_mag", "-o", (dir / "board_mag.h").string()});
   ASSERT_EQ(h.code, 0) << h.err;
-  write_text(dir / "main.c",
-             "#include <stdio.h>\n#include \"board_mag.h\"\n"
-             "int main(void) { float raw[3], out[3];\n"
-             "  while (scanf(\"%f %f %f\", &raw[0], &raw[1], &raw[2]) == 3) {\n"
-             "    board_mag_apply(raw, out); printf(\"%.9g %.9g %.9g\\n\", out[0], out[1], out[2]); }\n"
-             "  return 0; }\n");
-  const std::string cc = "cc -std=c99 -Wall -Wextra -Werror -o " + shell_quote((dir / "applyc").string()) + " " +
-                         shell_quote((dir / "main.c").string()) + " -I" + shell_quote(dir.path().string());
+  write_text(
+      dir / "main.c",
+      "#include <stdio.h>\n#include \"board_mag.h\"\n"
+      "int main(void) { float raw[3], out[3];\n"
+      "  while (scanf(\"%f %f %f\", &raw[0], &raw[1], &raw[2]) == 3) {\n"
+      "    board_mag_apply(raw, out); printf(\"%.9g %.9g %.9g\\n\", out[0], out[1], out[2]); }\n"
+      "  return 0; }\n");
+  const std::string cc =
+      "cc -std=c99 -Wall -Wextra -Werror -o " + shell_quote((dir / "applyc").string()) + " " +
+      shell_quote((dir / "main.c").string()) + " -I" + shell_quote(dir.path().string());
   ASSERT_EQ(std::system(cc.c_str()), 0);
   const CalibrationFile c = read_calibration((dir / "c.json").string());
   std::istringstream in(read_text(dir / "a.csv"));
@@ -611,8 +707,11 @@ TEST_F(Cli, ExportCHeaderCompilesAndReproducesApply) {
     expect.push_back(c.cal.apply(Eigen::Vector3d(v[1], v[2], v[3])));
   }
   write_text(dir / "in.txt", input);
-  ASSERT_EQ(std::system((shell_quote((dir / "applyc").string()) + " < " + shell_quote((dir / "in.txt").string()) +
-                         " > " + shell_quote((dir / "out.txt").string())).c_str()), 0);
+  ASSERT_EQ(std::system((shell_quote((dir / "applyc").string()) + " < " +
+                         shell_quote((dir / "in.txt").string()) + " > " +
+                         shell_quote((dir / "out.txt").string()))
+                            .c_str()),
+            0);
   std::istringstream out(read_text(dir / "out.txt"));
   double worst = 0;
   for (const auto& e : expect) {
@@ -631,15 +730,19 @@ namespace {
 
 TEST_F(Cli, MlSolvesAnArrayJointlyAndApplyUsesEverySensor) {
   if (!method_available(Method::ml)) {
-    const RunResult r = run_magarray({"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ml"});
+    const RunResult r = run_magarray(
+        {"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ml"});
     EXPECT_EQ(r.code, 2);
     EXPECT_TRUE(contains(r.err, "method 'ml' is not available")) << r.err;
     return;
   }
   const fs::path sim = dir / "arr.csv", truth = dir / "truth.json";
-  ASSERT_EQ(run_magarray({"simulate", "--sensors", "4", "--samples", "600", "-o", sim.string(), "--truth", truth.string()}).code, 0);
-  const RunResult r = run_magarray({"calibrate", sim.string(), "-o", (dir / "c.json").string(), "--method", "ml",
-                                    "--field-norm", "491.682"});
+  ASSERT_EQ(run_magarray({"simulate", "--sensors", "4", "--samples", "600", "-o", sim.string(),
+                          "--truth", truth.string()})
+                .code,
+            0);
+  const RunResult r = run_magarray({"calibrate", sim.string(), "-o", (dir / "c.json").string(),
+                                    "--method", "ml", "--field-norm", "491.682"});
   ASSERT_EQ(r.code, 0) << r.err;
   const CalibrationFile c = read_calibration((dir / "c.json").string());
   const CalibrationFile t = read_calibration(truth.string());
@@ -647,20 +750,26 @@ TEST_F(Cli, MlSolvesAnArrayJointlyAndApplyUsesEverySensor) {
   EXPECT_EQ(c.noise_sigma_source, "estimated");
   EXPECT_NEAR(*c.noise_sigma, 1.0, 0.1);
   EXPECT_LE(error_R(c.cal.R, t.cal.R), 0.02);
-  for (int i = 0; i < 4; ++i) EXPECT_LE(error_R(c.per_sensor[i].cal.R, t.per_sensor[i].cal.R), 0.02) << i;
-  const RunResult a = run_magarray({"apply", "-c", (dir / "c.json").string(), sim.string(), "-o", (dir / "out.csv").string()});
+  for (int i = 0; i < 4; ++i)
+    EXPECT_LE(error_R(c.per_sensor[i].cal.R, t.per_sensor[i].cal.R), 0.02) << i;
+  const RunResult a = run_magarray(
+      {"apply", "-c", (dir / "c.json").string(), sim.string(), "-o", (dir / "out.csv").string()});
   ASSERT_EQ(a.code, 0) << a.err;
   const std::string out = read_text(dir / "out.csv");
-  EXPECT_TRUE(contains(out.substr(0, out.find('\n')), ",cal_x,cal_y,cal_z,m0_cal_x,m0_cal_y,m0_cal_z,")) << out.substr(0, 300);
+  EXPECT_TRUE(
+      contains(out.substr(0, out.find('\n')), ",cal_x,cal_y,cal_z,m0_cal_x,m0_cal_y,m0_cal_z,"))
+      << out.substr(0, 300);
 }
 
 TEST_F(Cli, AkfCalibrates) {
   write_text(dir / "a.csv", sphere_log(2000, 6));
-  const RunResult r = run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--method", "akf",
-                                    "--field-norm", "491.682"});
+  const RunResult r =
+      run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(),
+                    "--method", "akf", "--field-norm", "491.682"});
   ASSERT_EQ(r.code, 0) << r.err;
   sim::Scenario<double, 1> sc(sim::full_sphere_params(2000, 6));
-  EXPECT_LE(error_R(read_calibration((dir / "c.json").string()).cal.R, sc.truth().R_sensor(0)), 0.02);
+  EXPECT_LE(error_R(read_calibration((dir / "c.json").string()).cal.R, sc.truth().R_sensor(0)),
+            0.02);
 }
 
 }  // namespace

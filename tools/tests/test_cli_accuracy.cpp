@@ -36,14 +36,16 @@ RoundTrip round_trip(Method method, const TempDir& dir) {
   const std::string m = method_name(method);
   for (int seed = 1; seed <= 20; ++seed) {
     const std::string sim = (dir / "sim.csv").string(), truth = (dir / "truth.json").string();
-    const RunResult s = run_magarray({"simulate", "--scenario", "paper", "--sensors", "32", "--samples", "3000",
-                                      "--seed", std::to_string(seed), "-o", sim, "--truth", truth});
+    const RunResult s =
+        run_magarray({"simulate", "--scenario", "paper", "--sensors", "32", "--samples", "3000",
+                      "--seed", std::to_string(seed), "-o", sim, "--truth", truth});
     EXPECT_EQ(s.code, 0) << s.err;
     const CalibrationFile t = read_calibration(truth);
     const std::string c1 = (dir / "c1.json").string(), ca = (dir / "ca.json").string();
-    const RunResult r1 = run_magarray({"calibrate", sim, "-o", c1, "--method", m, "--field-norm", "491.682", "-q",
-                                       "--columns", "mx=m0_x,my=m0_y,mz=m0_z"});
-    const RunResult ra = run_magarray({"calibrate", sim, "-o", ca, "--method", m, "--field-norm", "491.682", "-q"});
+    const RunResult r1 = run_magarray({"calibrate", sim, "-o", c1, "--method", m, "--field-norm",
+                                       "491.682", "-q", "--columns", "mx=m0_x,my=m0_y,mz=m0_z"});
+    const RunResult ra =
+        run_magarray({"calibrate", sim, "-o", ca, "--method", m, "--field-norm", "491.682", "-q"});
     EXPECT_EQ(r1.code, 0) << m << " seed " << seed << ": " << r1.err;
     EXPECT_EQ(ra.code, 0) << m << " seed " << seed << ": " << ra.err;
     if (r1.code != 0 || ra.code != 0) continue;
@@ -53,8 +55,10 @@ RoundTrip round_trip(Method method, const TempDir& dir) {
     rt.e_R_array.push_back(error_R(ea.cal.R, t.cal.R));
     rt.e_b_array.push_back(error_b(ea.cal.b, t.cal.b, 491.682));
   }
-  std::printf("round trip %-10s seeds 1..20: median e_R sensor #1 %.5f, array %.6f; median e_b sensor #1 %.5f, array %.6f\n",
-              m.c_str(), median(rt.e_R_sensor1), median(rt.e_R_array), median(rt.e_b_sensor1), median(rt.e_b_array));
+  std::printf(
+      "round trip %-10s seeds 1..20: median e_R sensor #1 %.5f, array %.6f; median e_b sensor #1 %.5f, array %.6f\n",
+      m.c_str(), median(rt.e_R_sensor1), median(rt.e_R_array), median(rt.e_b_sensor1),
+      median(rt.e_b_array));
   return rt;
 }
 
@@ -82,15 +86,17 @@ struct RealFigures {
 RealFigures calibrate_real(Method m, const TempDir& dir) {
   const std::string log = std::string(MAGARRAY_DATA_DIR) + "/ckexplorer-accmag/acc_mag_log.csv";
   const std::string out = (dir / (std::string(method_name(m)) + ".json")).string();
-  const RunResult r = run_magarray({"calibrate", log, "-o", out, "--method", method_name(m), "--unit", "G", "-q"});
+  const RunResult r =
+      run_magarray({"calibrate", log, "-o", out, "--method", method_name(m), "--unit", "G", "-q"});
   EXPECT_EQ(r.code, 0) << r.err;
   if (r.code != 0) return {1, 1};
   const CalibrationFile c = read_calibration(out);
   EXPECT_EQ(c.used, 12000u);
   EXPECT_TRUE(c.quality && c.quality->field_gravity_cos_std);
   const RealFigures f{c.quality->magnitude_rel_std, *c.quality->field_gravity_cos_std};
-  std::printf("real data ckexplorer-accmag, %-10s: magnitude relative std %.4f %%, cos(field, acc) std %.5f, coverage %.1f %%\n",
-              method_name(m), 100 * f.magnitude_rel_std, f.cos_std, 100 * c.quality->direction_coverage);
+  std::printf(
+      "real data ckexplorer-accmag, %-10s: magnitude relative std %.4f %%, cos(field, acc) std %.5f, coverage %.1f %%\n",
+      method_name(m), 100 * f.magnitude_rel_std, f.cos_std, 100 * c.quality->direction_coverage);
   return f;
 }
 

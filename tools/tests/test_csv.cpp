@@ -51,13 +51,13 @@ TEST(ParseDouble, FromCharsWithWholeFieldRule) {
 TEST(Utf8, AcceptsValidRejectsBroken) {
   std::size_t bad = 0;
   EXPECT_TRUE(valid_utf8("mx,my,mz", bad));
-  EXPECT_TRUE(valid_utf8("B_\xC2\xB5T", bad));           // µ
+  EXPECT_TRUE(valid_utf8("B_\xC2\xB5T", bad));                   // µ
   EXPECT_TRUE(valid_utf8("\xE2\x82\xAC\xF0\x9F\x98\x80", bad));  // € and an emoji
   EXPECT_FALSE(valid_utf8("ab\xff", bad));
   EXPECT_EQ(bad, 2u);
   EXPECT_FALSE(valid_utf8("a\xC2", bad));  // truncated
   EXPECT_EQ(bad, 1u);
-  EXPECT_FALSE(valid_utf8("\xC0\xAF", bad));  // overlong '/'
+  EXPECT_FALSE(valid_utf8("\xC0\xAF", bad));      // overlong '/'
   EXPECT_FALSE(valid_utf8("\xED\xA0\x80", bad));  // surrogate
 }
 
@@ -86,9 +86,15 @@ TEST_F(CsvTest, QuotedFields) {
   ASSERT_TRUE(r.next());
   EXPECT_EQ(r.number(1).value, 2.0);
   const std::string p = r.path();
-  EXPECT_EQ(error_of([&] { CsvReader u(file("a,b\n\"1,2\n")); u.next(); }),
+  EXPECT_EQ(error_of([&] {
+              CsvReader u(file("a,b\n\"1,2\n"));
+              u.next();
+            }),
             p + ":2:1: unterminated quoted field '\"1,2'");
-  EXPECT_EQ(error_of([&] { CsvReader u(file("a,b\n\"1\"x,2\n")); u.next(); }),
+  EXPECT_EQ(error_of([&] {
+              CsvReader u(file("a,b\n\"1\"x,2\n"));
+              u.next();
+            }),
             p + ":2:4: text after a closing quote '\"1\"x,2'");
 }
 
@@ -104,19 +110,27 @@ TEST_F(CsvTest, CellKinds) {
 
 TEST_F(CsvTest, ErrorsNameFileLineColumnAndText) {
   const std::string p = (dir / "t.csv").string();
-  EXPECT_EQ(error_of([&] { CsvReader r(file("mx,my,mz\n1,2,3\n1, 2.5.1 ,3\n")); while (r.next()) (void)r.number(1); }),
+  EXPECT_EQ(error_of([&] {
+              CsvReader r(file("mx,my,mz\n1,2,3\n1, 2.5.1 ,3\n"));
+              while (r.next()) (void)r.number(1);
+            }),
             p + ":3:4: malformed number '2.5.1' in column 'my'");
-  EXPECT_EQ(error_of([&] { CsvReader r(file("mx,my,mz\n1,2,3,4\n")); r.next(); }),
+  EXPECT_EQ(error_of([&] {
+              CsvReader r(file("mx,my,mz\n1,2,3,4\n"));
+              r.next();
+            }),
             p + ":2:7: wrong column count: 4 fields where the header has 3 in '1,2,3,4'");
   EXPECT_EQ(error_of([&] { CsvReader r(file("")); }),
             p + ": empty file: no header and no data (expected a header such as mx,my,mz)");
   EXPECT_EQ(error_of([&] { CsvReader r(file("\n  \n")); }),
             p + ": empty file: no header and no data (expected a header such as mx,my,mz)");
-  EXPECT_EQ(error_of([&] { CsvReader r(file("1,2,nan\n")); }),
-            p + ":1:1: missing header: the first line '1,2,nan' holds numbers; it must name the columns (e.g. mx,my,mz)");
+  EXPECT_EQ(
+      error_of([&] { CsvReader r(file("1,2,nan\n")); }),
+      p + ":1:1: missing header: the first line '1,2,nan' holds numbers; it must name the columns (e.g. mx,my,mz)");
   EXPECT_EQ(error_of([&] { CsvReader r(file("\nmx,\xfe\xff\n")); }),
             p + ":2:4: header is not valid UTF-8 at 'mx,\\xfe\\xff'");
-  EXPECT_EQ(error_of([&] { CsvReader r(file("mx,,mz\n")); }), p + ":1:4: empty column name in header 'mx,,mz'");
+  EXPECT_EQ(error_of([&] { CsvReader r(file("mx,,mz\n")); }),
+            p + ":1:4: empty column name in header 'mx,,mz'");
   EXPECT_EQ(error_of([&] { CsvReader r((dir / "none.csv").string()); }),
             (dir / "none.csv").string() + ": cannot open file for reading");
 }
@@ -136,7 +150,8 @@ TEST_F(CsvTest, LayoutSingleArrayAndExtras) {
     const Layout L = detect_layout(r, std::nullopt);
     EXPECT_TRUE(L.array);
     ASSERT_EQ(L.sensors(), 2);
-    EXPECT_EQ(L.mag[0], (std::array<std::size_t, 3>{3, 4, 5}));  // sensor 0 first, whatever the order
+    EXPECT_EQ(L.mag[0],
+              (std::array<std::size_t, 3>{3, 4, 5}));  // sensor 0 first, whatever the order
     EXPECT_EQ(L.mag[1], (std::array<std::size_t, 3>{0, 1, 2}));
     EXPECT_FALSE(L.acc);
   }
@@ -152,22 +167,29 @@ TEST_F(CsvTest, LayoutSingleArrayAndExtras) {
 TEST_F(CsvTest, LayoutErrors) {
   const std::string p = (dir / "t.csv").string();
   auto detect = [&](const std::string& header, std::optional<std::string> cols = std::nullopt) {
-    return error_of([&] { CsvReader r(file(header + "\n")); (void)detect_layout(r, cols); });
+    return error_of([&] {
+      CsvReader r(file(header + "\n"));
+      (void)detect_layout(r, cols);
+    });
   };
-  EXPECT_EQ(detect("mx,my,t"), p + ":1:1: the header has no complete magnetometer triple: mz is missing (header: "
-                                   "'mx,my,t') (expected mx,my,mz or m<i>_x,m<i>_y,m<i>_z for i = 0..N-1)");
-  EXPECT_EQ(detect("m0_x,m0_y,m0_z,m2_x,m2_y,m2_z"),
-            p + ":1:1: array sensors must be numbered 0..N-1: sensor 1 is missing before 'm2_x' (header: "
-                "'m0_x,m0_y,m0_z,m2_x,m2_y,m2_z')");
+  EXPECT_EQ(detect("mx,my,t"),
+            p + ":1:1: the header has no complete magnetometer triple: mz is missing (header: "
+                "'mx,my,t') (expected mx,my,mz or m<i>_x,m<i>_y,m<i>_z for i = 0..N-1)");
+  EXPECT_EQ(
+      detect("m0_x,m0_y,m0_z,m2_x,m2_y,m2_z"),
+      p + ":1:1: array sensors must be numbered 0..N-1: sensor 1 is missing before 'm2_x' (header: "
+          "'m0_x,m0_y,m0_z,m2_x,m2_y,m2_z')");
   EXPECT_TRUE(contains(detect("mx,my,mz,m0_x,m0_y,m0_z"), "both mx/my/mz and m<i>_ columns"));
-  EXPECT_EQ(detect("mx,my,mz,ax,ay"), p + ":1:1: the header has an incomplete accelerometer triple (ax,ay,az; header: "
-                                          "'mx,my,mz,ax,ay')");
+  EXPECT_EQ(detect("mx,my,mz,ax,ay"),
+            p + ":1:1: the header has an incomplete accelerometer triple (ax,ay,az; header: "
+                "'mx,my,mz,ax,ay')");
   EXPECT_EQ(detect("mx,my,mz,MX"), p + ":1:10: duplicate column name 'MX'");
   EXPECT_EQ(detect("a,b,c", std::string("mx=a,my=b,mz=q")),
             p + ":1: --columns names column 'q', which the header does not have (header: 'a,b,c')");
   EXPECT_EQ(detect("a,b,c", std::string("mx=a,my=b,speed=c")),
             "--columns: unknown role 'speed' (roles: mx my mz t ax ay az m<i>_x m<i>_y m<i>_z)");
-  EXPECT_EQ(detect("a,b,c", std::string("mx=a,my")), "--columns: 'my' is not role=column (e.g. mx=MagX)");
+  EXPECT_EQ(detect("a,b,c", std::string("mx=a,my")),
+            "--columns: 'my' is not role=column (e.g. mx=MagX)");
 }
 
 }  // namespace

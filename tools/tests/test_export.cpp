@@ -122,7 +122,9 @@ TEST(Export, FormatsAndUnits) {
   EXPECT_NE(px.find("param set CAL_MAG0_ZOFF 0.003\n"), std::string::npos) << px;
   const std::string h = format_c_header(cal, "imu", "c");
   EXPECT_NE(h.find("static const float imu_b[3] = {1f, 2f, 3f};"), std::string::npos) << h;
-  EXPECT_NE(h.find("static inline void imu_apply(const float raw[3], float out[3])"), std::string::npos) << h;
+  EXPECT_NE(h.find("static inline void imu_apply(const float raw[3], float out[3])"),
+            std::string::npos)
+      << h;
   EXPECT_NE(h.find("#ifndef IMU_CALIBRATION_H"), std::string::npos);
   EXPECT_EQ(*gauss_per_unit("mG"), 1e-3);
   EXPECT_EQ(*gauss_per_unit("uT"), 1e-2);

@@ -22,7 +22,8 @@ Calibration<double> random_calibration(sim::NormalSampler& rng) {
   Eigen::Matrix3d A;
   for (int i = 0; i < 9; ++i) A(i / 3, i % 3) = rng();
   const Eigen::Matrix3d R = A * A.transpose() + 0.5 * Eigen::Matrix3d::Identity();
-  return *Calibration<double>::from_ellipsoid(R, Eigen::Vector3d(rng(), rng(), rng()) * 300.0, 1.0 + rng.uniform());
+  return *Calibration<double>::from_ellipsoid(R, Eigen::Vector3d(rng(), rng(), rng()) * 300.0,
+                                              1.0 + rng.uniform());
 }
 
 CalibrationFile sample_file(sim::NormalSampler& rng) {
@@ -104,16 +105,19 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
     return error_of([&] { (void)calibration_from_json(j, "c.json"); });
   };
   EXPECT_EQ(err([](Json&) {}), "");
-  EXPECT_EQ(err([](Json& j) { j["format"] = "other"; }), "c.json: /format: expected \"magarray-calibration\"");
+  EXPECT_EQ(err([](Json& j) { j["format"] = "other"; }),
+            "c.json: /format: expected \"magarray-calibration\"");
   EXPECT_EQ(err([](Json& j) { j["version"] = 7; }),
             "c.json: /version: format version 7 is not supported (this program reads version 1)");
   EXPECT_EQ(err([](Json& j) { j.erase("Cinv"); }), "c.json: /: missing member \"Cinv\"");
-  EXPECT_EQ(err([](Json& j) { j["R"][1][2] = "x"; }), "c.json: /R/1/2: expected a number, found '\"x\"'");
+  EXPECT_EQ(err([](Json& j) { j["R"][1][2] = "x"; }),
+            "c.json: /R/1/2: expected a number, found '\"x\"'");
   EXPECT_EQ(err([](Json& j) { j["b"] = Json::array({1, 2}); }), "c.json: /b: expected 3 numbers");
   EXPECT_EQ(err([](Json& j) { j["R"][0][0] = j["R"][0][0].get<double>() * 2; }),
             "c.json: /Cinv: does not match R (R must equal Cinvᵀ Cinv)");
   EXPECT_EQ(err([](Json& j) { j["field_norm"] = -1; }), "c.json: /field_norm: must be positive");
-  EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }), "c.json: /per_sensor/1/b: expected 3 numbers");
+  EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }),
+            "c.json: /per_sensor/1/b: expected 3 numbers");
   // Integers are range-checked, never truncated or converted from huge floats.
   EXPECT_EQ(err([](Json& j) { j["version"] = 4294967297LL; }),
             "c.json: /version: integer 4294967297 out of range [0, 2147483647]");
@@ -121,11 +125,12 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
             "c.json: /sensors: integer 4294967297 out of range [1, 1048576]");
   EXPECT_EQ(err([](Json& j) { j["samples"]["rows"] = 1e300; }),
             "c.json: /samples/rows: expected an integer, found '1e+300'");
-  EXPECT_EQ(err([](Json& j) {
-              j["quality"]["field_gravity_cos_std"] = 0.1;
-              j["quality"].erase("field_gravity_cos_mean");
-            }),
-            "c.json: /quality: missing member \"field_gravity_cos_mean\" (given with field_gravity_cos_std)");
+  EXPECT_EQ(
+      err([](Json& j) {
+        j["quality"]["field_gravity_cos_std"] = 0.1;
+        j["quality"].erase("field_gravity_cos_mean");
+      }),
+      "c.json: /quality: missing member \"field_gravity_cos_mean\" (given with field_gravity_cos_std)");
 }
 
 TEST(CalibrationJson, SyntaxErrorsGiveLineAndColumn) {

@@ -1,4 +1,5 @@
-// Maximum-likelihood calibration of one magnetometer with Ceres (Wu & Shi 2015; docs/design.md §4.3).
+// Maximum-likelihood calibration of one magnetometer with Ceres (Wu & Shi 2015; docs/design.md
+// §4.3).
 #pragma once
 
 #include <magarray/consistent.hpp>
@@ -16,8 +17,8 @@
 #include <ceres/sphere_manifold.h>
 #include <ceres/types.h>
 
-#include <Eigen/Core>
 #include <Eigen/Cholesky>
+#include <Eigen/Core>
 
 #include <cmath>
 #include <cstddef>
@@ -60,9 +61,9 @@ struct MLReport {
   double initial_cost = 0.0;  ///< ½ Σ ‖r_k‖² at the start (weighted residuals for arrays)
   double final_cost = 0.0;    ///< ½ Σ ‖r_k‖² at the end
   int iterations = 0;         ///< Levenberg-Marquardt iterations (steps tried, accepted or not)
-  int successful_steps = 0;   ///< iterations whose step was accepted (Ceres counts the start as one)
+  int successful_steps = 0;  ///< iterations whose step was accepted (Ceres counts the start as one)
   ceres::TerminationType termination = ceres::FAILURE;
-  std::string message;        ///< Ceres' explanation of the termination
+  std::string message;  ///< Ceres' explanation of the termination
 };
 
 /// Options of the single-sensor ML solve.
@@ -83,7 +84,8 @@ struct MLResult {
   /// Cov of [vec R; b] at the solution: the Schur-complement information of the model
   /// at the estimate, with noise_std (the same formula as crlb()).
   std::optional<CalibrationCovariance<double>> covariance;
-  double noise_std = 0.0;  ///< σ given, or estimated √(Σ‖r_k‖² / (M − 9)) (3M residuals, 2M + 9 unknowns)
+  double noise_std =
+      0.0;  ///< σ given, or estimated √(Σ‖r_k‖² / (M − 9)) (3M residuals, 2M + 9 unknowns)
   Eigen::Matrix3d C = Eigen::Matrix3d::Zero();  ///< Ĉ = Cinv⁻¹ (symmetric)
   std::vector<Eigen::Vector3d> directions;      ///< û_k, in the frame of the calibrated output
   MLReport report;
@@ -387,10 +389,12 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
   res.directions.resize(static_cast<std::size_t>(M));
   for (int k = 0; k < M; ++k)
     res.directions[static_cast<std::size_t>(k)] =
-        (to_output * Eigen::Map<const Eigen::Vector3d>(&u[3 * static_cast<std::size_t>(k)])).normalized();
+        (to_output * Eigen::Map<const Eigen::Vector3d>(&u[3 * static_cast<std::size_t>(k)]))
+            .normalized();
   // 3M residuals, 2M + 9 unknowns: M − 9 degrees of freedom.
-  res.noise_std = options.noise_std ? *options.noise_std
-                                    : std::sqrt(2.0 * summary.final_cost / static_cast<double>(M - 9));
+  res.noise_std = options.noise_std
+                      ? *options.noise_std
+                      : std::sqrt(2.0 * summary.final_cost / static_cast<double>(M - 9));
   if (options.compute_covariance) {
     // crlb() needs σ > 0: compute for σ = 1, scale by σ² (zero for noise-free data).
     auto cov = crlb(gauge->G, F, 1.0, res.directions);

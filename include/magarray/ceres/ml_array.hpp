@@ -64,8 +64,8 @@ struct MLArrayResult {
   std::vector<double> noise_std;
   std::optional<JointCovariance<double>> covariance;  ///< joint_crlb() at the estimate
   std::vector<Eigen::Vector3d> directions;            ///< û_k in the common frame
-  MLReport report;  ///< of the last Ceres solve
-  int solves = 0;   ///< Ceres solves run (1 + reweighting passes)
+  MLReport report;                                    ///< of the last Ceres solve
+  int solves = 0;                                     ///< Ceres solves run (1 + reweighting passes)
 
   bool ok() const { return status == Status::ok; }
 };
@@ -107,7 +107,6 @@ class FullSensorResidual final : public ceres::SizedCostFunction<3, 12, 3> {
   const double* w_;
 };
 
-
 template <class S, int N>
 using ArrayReadings = std::vector<Eigen::Matrix<S, 3, N>>;
 
@@ -147,7 +146,8 @@ Status check_array_input(const ArrayReadings<S, N>& readings, const MLArrayOptio
 
 /// The nominal mountings T_i, identity when none are given.
 inline std::vector<Eigen::Matrix3d> array_mountings(const MLArrayOptions& options, std::size_t n) {
-  if (options.nominal_mounting.empty()) return std::vector<Eigen::Matrix3d>(n, Eigen::Matrix3d::Identity());
+  if (options.nominal_mounting.empty())
+    return std::vector<Eigen::Matrix3d>(n, Eigen::Matrix3d::Identity());
   return options.nominal_mounting;
 }
 
@@ -458,9 +458,9 @@ inline bool array_covariance(const MLArrayOptions& options, const std::vector<Ei
 /// invalid_argument (σ_i ≤ 0, bad solver options or start), weak_excitation; after a
 /// solve not_converged or not_positive_definite. The unified solve's status is passed on.
 template <class S, int N>
-MLArrayResult ml_calibrate_array(const std::vector<Eigen::Matrix<S, 3, N>>& readings,
-                                 const MLArrayOptions& options,
-                                 const std::optional<Calibration<double>>& unified_start = std::nullopt) {
+MLArrayResult ml_calibrate_array(
+    const std::vector<Eigen::Matrix<S, 3, N>>& readings, const MLArrayOptions& options,
+    const std::optional<Calibration<double>>& unified_start = std::nullopt) {
   MLArrayResult res;
   const auto fail = [&res](Status st) {
     res.status = st;

@@ -49,11 +49,8 @@ constexpr int binomial(int n, int k) {
 /// E[He_n(μ + e)] = μ^n for e ~ N(0, t): x² → x² − t, x³ → x³ − 3tx, x⁴ → x⁴ − 6tx² + 3t².
 constexpr int hermite_coefficient(int n, int k) {
   if (k > n || (n - k) % 2 != 0) return 0;
-  constexpr int table[5][5] = {{1, 0, 0, 0, 0},
-                               {0, 1, 0, 0, 0},
-                               {-1, 0, 1, 0, 0},
-                               {0, -3, 0, 1, 0},
-                               {3, 0, -6, 0, 1}};
+  constexpr int table[5][5] = {
+      {1, 0, 0, 0, 0}, {0, 1, 0, 0, 0}, {-1, 0, 1, 0, 0}, {0, -3, 0, 1, 0}, {3, 0, -6, 0, 1}};
   return table[n][k];
 }
 

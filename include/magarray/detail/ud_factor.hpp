@@ -49,8 +49,8 @@ struct UdFactor {
   /// On return k = P hᵀ (the gain's numerator), the result is 1/(h P hᵀ + r), and
   /// `probe` has had (every U column written, and h P hᵀ + r)·0 added: NaN when any of
   /// them is not finite.
-  MAGARRAY_ALWAYS_INLINE S update(const Vector& f, const Vector& v, S r, S discount,
-                                  UdFactor& out, Vector& k, Vector& probe) const {
+  MAGARRAY_ALWAYS_INLINE S update(const Vector& f, const Vector& v, S r, S discount, UdFactor& out,
+                                  Vector& k, Vector& probe) const {
     // α_j and α_{j−1} for all j first (a prefix sum), so that the N divisions are
     // independent of one another and of the column updates.
     Vector alpha, alpha_prev;

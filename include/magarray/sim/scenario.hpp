@@ -1,4 +1,5 @@
-// The paper's simulation (Sec. IV.A, docs/design.md §6) and a full-sphere variant, as a seeded stream.
+// The paper's simulation (Sec. IV.A, docs/design.md §6) and a full-sphere variant, as a seeded
+// stream.
 #pragma once
 
 #include <magarray/array_model.hpp>
@@ -29,23 +30,24 @@ enum class Motion : std::uint8_t {
 /// Every number of the scenario. Defaults are the paper's (docs/design.md §6).
 /// Units: field, bias and noise in mG; angles in degrees; rate in Hz.
 struct ScenarioParams {
-  double field_norm = 491.682;     ///< F = |m^n|
-  double declination_deg = -5.9;   ///< D, east of north positive
-  double inclination_deg = 47.5;   ///< I, downward positive
+  double field_norm = 491.682;    ///< F = |m^n|
+  double declination_deg = -5.9;  ///< D, east of north positive
+  double inclination_deg = 47.5;  ///< I, downward positive
   /// C_i of eq. (30), the same for every sensor (plus soft_iron_std noise).
-  Eigen::Matrix3d C = (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
-  double soft_iron_std = 0.0;      ///< per-entry std of C_i around C (paper: 0)
-  double mounting_std_deg = 0.1;   ///< std of each Euler angle of C_b^{b_i}
-  double bias_std = 490.0;         ///< per-axis std of b_i
-  double noise_std = 1.0;          ///< per-axis std σ of η_i
-  double rate_hz = 50.0;           ///< sampling rate (only sets timestamps)
+  Eigen::Matrix3d C =
+      (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
+  double soft_iron_std = 0.0;     ///< per-entry std of C_i around C (paper: 0)
+  double mounting_std_deg = 0.1;  ///< std of each Euler angle of C_b^{b_i}
+  double bias_std = 490.0;        ///< per-axis std of b_i
+  double noise_std = 1.0;         ///< per-axis std σ of η_i
+  double rate_hz = 50.0;          ///< sampling rate (only sets timestamps)
   Motion motion = Motion::paper_tilt;
   double tilt_amplitude_deg = 20.0;
-  double tilt_cycles = 10.0;       ///< 20πk/M = 2π·10·k/M
+  double tilt_cycles = 10.0;  ///< 20πk/M = 2π·10·k/M
   double yaw_turns = 1.0;
   double sphere_pitch_cycles = 7.0;
   double sphere_roll_cycles = 11.0;
-  std::uint64_t samples = 3000;    ///< M
+  std::uint64_t samples = 3000;  ///< M
   std::uint64_t seed = 1;
 };
 
@@ -158,7 +160,8 @@ class Scenario {
     }
     t.C_bar = C_bar_.template cast<S>();
     t.b_bar = b_bar_.template cast<S>();
-    t.R_bar = (C_bar_ * C_bar_.transpose()).llt().solve(Eigen::Matrix3d::Identity()).template cast<S>();
+    t.R_bar =
+        (C_bar_ * C_bar_.transpose()).llt().solve(Eigen::Matrix3d::Identity()).template cast<S>();
     t.field_nav = field_nav_.template cast<S>();
     t.field_norm = static_cast<S>(p_.field_norm);
     return t;
