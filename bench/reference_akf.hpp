@@ -17,14 +17,14 @@ class ReferenceAkf {
 
   void update(const Vector3<S>& m) {
     const RowVector9<S> h = regressor(m);
-    const S e = target(m) - h.dot(x_.transpose());  // (20)
+    const S e = target(m) - h.dot(x_.transpose());     // (20)
     ++k_;
     lambda_ += (e * e - lambda_) / static_cast<S>(k_);  // (21)
     const Vector9<S> Ph = P_ * h.transpose();
     const S s = h.dot(Ph.transpose()) + lambda_;
-    const Vector9<S> K = Ph / s;  // (22)
-    x_ += K * e;                  // (23)
-    P_ -= K * s * K.transpose();  // (24)
+    const Vector9<S> K = Ph / s;                        // (22)
+    x_ += K * e;                                        // (23)
+    P_ -= K * s * K.transpose();                        // (24)
   }
 
   const Vector9<S>& x() const { return x_; }
