@@ -55,6 +55,18 @@ Run<S> paper_run(std::uint64_t seed, std::uint64_t M, Source src) {
   return scenario_run<S>(p, src);
 }
 
+/// 3000 samples of the paper's motion (the array's average) with a given tilt amplitude
+/// and yaw sweep.
+template <class S>
+Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 1) {
+  sim::ScenarioParams p;
+  p.seed = seed;
+  p.samples = 3000;
+  p.tilt_amplitude_deg = tilt_deg;
+  p.yaw_turns = yaw_turns;
+  return scenario_run<S>(p, Source::array);
+}
+
 template <class S>
 typename AdaptiveKalmanFilter<S>::Options akf_options(double F) {
   typename AdaptiveKalmanFilter<S>::Options o;

@@ -44,17 +44,6 @@ template <class C>
 class Conformance : public ::testing::Test {};
 TYPED_TEST_SUITE(Conformance, Cases);
 
-/// The samples of the paper's motion with a given tilt amplitude and yaw sweep.
-template <class S>
-test::Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 1) {
-  sim::ScenarioParams p;
-  p.seed = seed;
-  p.samples = 3000;
-  p.tilt_amplitude_deg = tilt_deg;
-  p.yaw_turns = yaw_turns;
-  return test::scenario_run<S>(p, Source::array);
-}
-
 /// Smallest principal spread of the samples over F, computed directly in double.
 template <class S>
 double least_spread(const std::vector<Vector3<S>>& samples, double F) {
@@ -154,7 +143,7 @@ TYPED_TEST(Conformance, WeakMotionIsRefusedThePaperScenarioIsNot) {
   using S = typename TypeParam::Scalar;
   const double tol = std::is_same_v<S, float> ? 1e-3 : 1e-9;
   for (std::uint64_t seed : {1u, 2u, 3u}) {
-    const auto paper = motion_run<S>(20, 1, seed);
+    const auto paper = test::motion_run<S>(20, 1, seed);
     E e(TypeParam::options(paper.F));
     ASSERT_EQ(test::feed(e, paper.samples), Status::ok);
     typename E::Summary summary;
@@ -173,7 +162,7 @@ TYPED_TEST(Conformance, WeakMotionIsRefusedThePaperScenarioIsNot) {
   };
   for (const Case& c : {Case{"flat on a table", 0, 1}, Case{"+-2 deg tilt", 2, 1},
                         Case{"small cap: +-20 deg tilt, 18 deg of yaw", 20, 0.05}}) {
-    const auto run = motion_run<S>(c.tilt, c.yaw);
+    const auto run = test::motion_run<S>(c.tilt, c.yaw);
     E e(TypeParam::options(run.F));
     ASSERT_EQ(test::feed(e, run.samples), Status::ok);
     typename E::Summary summary;
@@ -184,7 +173,7 @@ TYPED_TEST(Conformance, WeakMotionIsRefusedThePaperScenarioIsNot) {
     EXPECT_LT(static_cast<double>(summary.excitation.completeness()), 0.1) << c.name;
   }
   // The check can be switched off: the flat rotation then gets past it.
-  const auto flat = motion_run<S>(0, 1);
+  const auto flat = test::motion_run<S>(0, 1);
   auto o = TypeParam::options(flat.F);
   o.excitation.min_least_spread = S(0);
   E e(o);

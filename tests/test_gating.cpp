@@ -176,24 +176,13 @@ TYPED_TEST(GatingTest, ExtremeInputsNeverLeaveAnUnrestorableState) {
   EXPECT_TRUE(c.moments().sums.allFinite());
 }
 
-/// Samples of the paper's motion with a given tilt amplitude and yaw sweep.
-template <class S>
-test::Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 1) {
-  sim::ScenarioParams p;
-  p.seed = seed;
-  p.samples = 3000;
-  p.tilt_amplitude_deg = tilt_deg;
-  p.yaw_turns = yaw_turns;
-  return test::scenario_run<S>(p, Source::array);
-}
-
 // The least-spread axis says which rotation is missing: for a flat rotation the samples
 // lie in the plane C̄ (board xy) + b̄, whose normal is C̄⁻ᵀ z in the raw frame. The AKF
 // and the consistent estimator agree on the figure.
 TYPED_TEST(GatingTest, LeastSpreadAxisNamesTheMissingRotation) {
   using S = TypeParam;
   const double tol = std::is_same_v<S, float> ? 1e-3 : 1e-9;
-  const auto run = motion_run<S>(0, 1);
+  const auto run = test::motion_run<S>(0, 1);
   Filter<S> f(test::akf_options<S>(run.F));
   ConsistentEstimator<S> c(consistent_options<S>(run.F));
   ASSERT_EQ(test::feed(f, run.samples), Status::ok);
