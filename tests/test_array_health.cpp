@@ -484,8 +484,11 @@ TYPED_TEST(ArrayHealthTest, OptionsAreValidated) {
   const auto r = readings_as<S>(dataset<kN>(1, 300));
   auto try_options = [&](HealthOptions<S> o) {
     SensorBank<S, kN> bank(o);
-    for (const auto& e : r) EXPECT_EQ(bank.add(e), Status::ok);
+    const Status refusal = bank.options_status();
+    for (const auto& e : r) EXPECT_EQ(bank.add(e), refusal);  // unusable options: every epoch
+    EXPECT_EQ(bank.epochs(), 0u);
     const Status st = bank.solve();
+    EXPECT_EQ(st, refusal);
     EXPECT_FALSE(bank.solved());
     EXPECT_EQ(bank.check(r[0]), Status::too_few_samples);
     return st;

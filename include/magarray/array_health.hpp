@@ -226,10 +226,20 @@ class SensorBank {
     clear_solution();
   }
 
+  /// Status::ok, or why the options are unusable: invalid_field_norm, invalid_argument
+  /// (an option out of its domain). With unusable options add() and solve() refuse.
+  Status options_status() const {
+    if (!(std::isfinite(options_.field_norm) && options_.field_norm > S(0)))
+      return Status::invalid_field_norm;
+    return options_valid() ? Status::ok : Status::invalid_argument;
+  }
+
   /// Pass 1: one epoch of raw readings (column i: sensor i, sensor frame). Refused, state
-  /// unchanged: non_finite_sample (a NaN/Inf anywhere), out_of_range (|component| >
-  /// max_reading). An epoch is used whole or not at all, so every sensor sees the same epochs.
+  /// unchanged: the options' status when they are unusable, non_finite_sample (a NaN/Inf anywhere),
+  /// out_of_range (|component| > max_reading). An epoch is used whole or not at all, so every
+  /// sensor sees the same epochs.
   Status add(const Readings& raw) {
+    if (const Status os = options_status(); os != Status::ok) return os;
     const Status st = validate(raw);
     if (st != Status::ok) {
       ++refused_;
@@ -269,9 +279,7 @@ class SensorBank {
   /// evaluate() reports the pass-1 verdicts whatever this returns.
   Status solve() {
     clear_solution();
-    if (!(std::isfinite(options_.field_norm) && options_.field_norm > S(0)))
-      return Status::invalid_field_norm;
-    if (!options_valid()) return Status::invalid_argument;
+    if (const Status os = options_status(); os != Status::ok) return os;
     // Per-sensor fits.
     std::array<S, static_cast<std::size_t>(N)> buf{};
     int fitted = 0;
