@@ -528,6 +528,10 @@ class AdaptiveKalmanFilter {
   /// Fixes the preconditioning at the first sample and sets x̂₀, P₀, Λ₀.
   void start(State& s, Factor& f, const Vector3<S>& first) const {
     s.centre = opt_.centre.value_or(first);
+    // The motion moments start with the data (a restored empty state may hold others).
+    s.weight = S(0);
+    s.mean.setZero();
+    s.cov.setZero();
     s.scale = opt_.scale > S(0) ? opt_.scale : opt_.field_norm;
     const S Fn = opt_.field_norm / s.scale;
     if (opt_.initial_x) {
@@ -586,7 +590,8 @@ class AdaptiveKalmanFilter {
     noise_variance_lambda(s, e, q, k);                                // Λ
     accumulate_moments(s, m, mem.keep);
     probe += (out.P.D + out.x + out.x_lo) * S(0);
-    probe.template head<3>() += s.mean * S(0);
+    // The motion moments too: a restored state may hold moments near overflow.
+    probe.template head<3>() += (s.mean + s.cov.col(0) + s.cov.col(1) + s.cov.col(2)) * S(0);
     return commit(s, probe.sum() + (s.lambda + s.dof + s.prior_info) * S(0));
   }
 
