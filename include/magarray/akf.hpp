@@ -591,8 +591,10 @@ class AdaptiveKalmanFilter {
     accumulate_moments(s, m, mem.keep);
     probe += (out.P.D + out.x + out.x_lo) * S(0);
     // The motion moments too: a restored state may hold moments near overflow.
-    probe.template head<3>() += (s.mean + s.cov.col(0) + s.cov.col(1) + s.cov.col(2)) * S(0);
-    return commit(s, probe.sum() + (s.lambda + s.dof + s.prior_info) * S(0));
+    probe.template head<3>() += s.mean * S(0);
+    const S moments =
+        s.cov(0, 0) + s.cov(1, 1) + s.cov(2, 2) + s.cov(0, 1) + s.cov(0, 2) + s.cov(1, 2);
+    return commit(s, probe.sum() + (s.lambda + s.dof + s.prior_info + moments) * S(0));
   }
 
   /// The excursion gate (Options::max_excursion): m far from the centre c.
