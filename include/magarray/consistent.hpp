@@ -379,8 +379,9 @@ class ConsistentEstimator {
     return s.calibration;
   }
 
-  /// σ² (raw units²): the given value, or the estimate from the data (which needs no F).
-  /// Status as for solve(): invalid_argument, too_few_samples, singular, not_converged.
+  /// σ² (raw units²): the given value, or the estimate from the data (the same for any valid F).
+  /// Status: the options' status (invalid_field_norm, invalid_argument), too_few_samples,
+  /// singular, not_converged.
   Status noise_variance(S& out) const {
     Status st = options_status_;
     if (st != Status::ok) return st;
