@@ -44,6 +44,8 @@ magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LAB
 magarray_add_test(NAME test_long_run SOURCES test_long_run.cpp LABELS long TIMEOUT 1800)
 # Array health on the paper's scenario (release about 1 s, sanitizers about 10 s).
 magarray_add_test(NAME test_array_health SOURCES test_array_health.cpp)
+# Refusals of hostile or degenerate arguments to the library (also under the sanitizers).
+magarray_add_test(NAME test_hostile_library SOURCES test_hostile_library.cpp LABELS hostile)
 
 # --- Static size checks: each case must fail to compile, the control must build.
 foreach(case 0 1 2 3 4 5)
