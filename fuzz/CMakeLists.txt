@@ -7,6 +7,7 @@ if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
 endif()
 
 find_package(nlohmann_json 3.10 REQUIRED)
+find_package(CLI11 2.1 REQUIRED)
 
 # Coverage for libFuzzer and the sanitizers on everything that is fuzzed; -UNDEBUG keeps
 # MAGARRAY_ASSERT and Eigen's index checks live whatever the build type. Line tables are
@@ -24,19 +25,17 @@ target_link_options(magarray_fuzz_options INTERFACE -fsanitize=address,undefined
 # tree; ML (Ceres) is left out: `method=ml` is then refused as in any build without Ceres.
 set(_tool ${PROJECT_SOURCE_DIR}/tools/src)
 add_library(magarray_fuzz_tool STATIC
-  ${_tool}/atomic_file.cpp ${_tool}/cmd_calibrate.cpp ${_tool}/csv.cpp ${_tool}/export.cpp
-  ${_tool}/fit.cpp ${_tool}/json_io.cpp ${_tool}/layout.cpp ${_tool}/log.cpp ${_tool}/progress.cpp
-  ${_tool}/quality.cpp)
+  ${_tool}/atomic_file.cpp ${_tool}/cli.cpp ${_tool}/cmd_calibrate.cpp ${_tool}/csv.cpp
+  ${_tool}/export.cpp ${_tool}/fit.cpp ${_tool}/json_io.cpp ${_tool}/layout.cpp ${_tool}/log.cpp
+  ${_tool}/progress.cpp ${_tool}/quality.cpp ${_tool}/spool.cpp)
 # read_log is instantiated for every sensor count 1..64: at -O1 under the sanitizers it is
 # the longest compile of the fuzz build, and its per-row work needs no optimizer.
 set_source_files_properties(${_tool}/log.cpp PROPERTIES COMPILE_OPTIONS -O0)
 target_include_directories(magarray_fuzz_tool PUBLIC ${_tool})
 target_link_libraries(magarray_fuzz_tool PUBLIC magarray::magarray nlohmann_json::nlohmann_json
-  magarray_fuzz_options)
-target_compile_definitions(magarray_fuzz_tool PRIVATE MAGARRAY_TOOL_HAVE_CONSISTENT=1
-  MAGARRAY_TOOL_HAVE_AKF=1)
+  magarray_fuzz_options PRIVATE CLI11::CLI11)
 
-set(MAGARRAY_FUZZERS fuzz_csv fuzz_json fuzz_akf fuzz_consistent fuzz_array)
+set(MAGARRAY_FUZZERS fuzz_csv fuzz_json fuzz_cli fuzz_akf fuzz_consistent fuzz_array)
 foreach(name ${MAGARRAY_FUZZERS})
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE magarray::magarray magarray_fuzz_options magarray_dev_options)
@@ -44,4 +43,5 @@ foreach(name ${MAGARRAY_FUZZERS})
 endforeach()
 target_link_libraries(fuzz_csv PRIVATE magarray_fuzz_tool)
 target_link_libraries(fuzz_json PRIVATE magarray_fuzz_tool)
+target_link_libraries(fuzz_cli PRIVATE magarray_fuzz_tool)
 add_custom_target(fuzzers DEPENDS ${MAGARRAY_FUZZERS})

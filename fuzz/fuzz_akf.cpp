@@ -133,7 +133,9 @@ void update(Akf<S>& f, const Vector3<S>& m) {
     MAGARRAY_FUZZ_CHECK(saved(f) == saved(before));
     return;
   }
-  MAGARRAY_FUZZ_CHECK(f.count() == before.count() + 1);
+  // A re-centring (Options::recentre_patience) starts again at this sample: one sample.
+  const bool recentred = before.count() > 0 && f.count() == 1 && f.centre() == m;
+  MAGARRAY_FUZZ_CHECK(f.count() == before.count() + 1 || recentred);
   MAGARRAY_FUZZ_CHECK(f.normalized_x().allFinite());
   MAGARRAY_FUZZ_CHECK(std::isfinite(f.normalized_lambda()) && f.normalized_lambda() > S(0));
   // The calibration (a few 3x3 eigen-decompositions) at counts 1, 2, 4, 8, ... and at

@@ -3,7 +3,8 @@
 //
 // Input: [config: N = {1,2,3,4,7,8,16,32}[bits 0-2], S = float/double [bit 3],
 // mountings [bits 4-5]: identity, rotations from int8 quaternions, int8/32 matrices,
-// finite float32 matrices][unit exponent][mountings][calibration set: ceil(N/8) bytes]
+// finite float32 matrices (both refused by SensorArray unless they are rotations)]
+// [unit exponent][mountings][calibration set: ceil(N/8) bytes]
 // then ops: tags 0..11 an epoch (valid mask, then one reading per sensor, all decoded
 // with that tag as in sample_stream.hpp), 12 set_calibration_set, 13 unified_average,
 // 14 unified_C / unified_b of byte-derived sensor models, 15 an epoch with all valid.
@@ -41,9 +42,13 @@ std::bitset<N> read_mask(Bytes& in) {
 /// adds an absolute error of about S's smallest normal per term, times `amplify` when
 /// an underflowed intermediate is multiplied again.
 template <class S>
+L big() {
+  return static_cast<L>(std::numeric_limits<S>::max()) / 2;
+}
+
+template <class S>
 void check_close(S out, L ref, L bound, std::size_t terms, L n, L amplify = 1) {
-  const L big = static_cast<L>(std::numeric_limits<S>::max()) / 2;
-  if (!(bound <= big)) return;
+  if (!(bound <= big<S>())) return;
   MAGARRAY_FUZZ_CHECK(std::isfinite(out));
   const L eps = static_cast<L>(std::numeric_limits<S>::epsilon());
   const L tiny = static_cast<L>(std::numeric_limits<S>::min());
@@ -96,12 +101,31 @@ struct Run {
     return r;
   }
 
+  /// The largest absolute sum Σ |(C_b^{b_i})ᵀ_(row,k) r(k, i)| over the set, of any row:
+  /// no partial sum of the average can overflow while it is at most big<S>().
+  L max_bound(const Array& a, const typename Array::Readings& r) const {
+    L worst = 0;
+    for (int row = 0; row < 3; ++row) {
+      L bound = 0;
+      for (int i = 0; i < N; ++i) {
+        if (!a.calibration_set()[static_cast<std::size_t>(i)]) continue;
+        for (int k = 0; k < 3; ++k)
+          bound += std::fabs(static_cast<L>(mount[static_cast<std::size_t>(i)](k, row)) *
+                             static_cast<L>(r(k, i)));
+      }
+      worst = std::max(worst, bound);
+    }
+    return worst;
+  }
+
   /// One epoch: the status the documentation gives, an untouched output and the
   /// right counter on refusal, the unified average of the set on success.
   void epoch(Array& a, const typename Array::Readings& r, const typename Array::Mask& valid) {
     const auto& set = a.calibration_set();
     Status expect = Status::ok;
-    if (set.none() || valid.none())
+    if (a.validate() != Status::ok)
+      expect = a.validate();  // a mounting that is not a rotation, or an empty set
+    else if (set.none() || valid.none())
       expect = Status::empty_epoch;
     else if ((set & ~valid).any())
       expect = Status::missing_sensor;
@@ -112,12 +136,15 @@ struct Run {
     const std::uint64_t acc = a.epochs_accepted(), ref = a.epochs_refused();
     Vector3<S> out = Vector3<S>::Constant(S(-7.25));
     const Status st = a.average(r, valid, out);
-    MAGARRAY_FUZZ_CHECK(st == expect);
+    // An average that overflows is refused; only where a partial sum can overflow (below).
+    const bool overflow = expect == Status::ok && st == Status::out_of_range;
+    MAGARRAY_FUZZ_CHECK(st == expect || overflow);
     const auto opt = a.average(r, valid);
     MAGARRAY_FUZZ_CHECK(opt.has_value() == (st == Status::ok));
     if (st != Status::ok) {
       MAGARRAY_FUZZ_CHECK(out == Vector3<S>::Constant(S(-7.25)));
       MAGARRAY_FUZZ_CHECK(a.epochs_accepted() == acc && a.epochs_refused() == ref + 2);
+      if (overflow) MAGARRAY_FUZZ_CHECK(!(max_bound(a, r) <= big<S>()));
       return;
     }
     MAGARRAY_FUZZ_CHECK(a.epochs_accepted() == acc + 2 && a.epochs_refused() == ref);
@@ -162,9 +189,21 @@ struct Run {
       models[i].mounting = mount[i];
     }
     const auto& set = a.calibration_set();
-    if (set.none()) return;  // no set, no unified truth
-    const Matrix3<S> C = a.unified_C(models);
-    const Vector3<S> b = a.unified_b(models);
+    Matrix3<S> C = Matrix3<S>::Constant(S(-7.25));
+    Vector3<S> b = Vector3<S>::Constant(S(-7.25));
+    const Status st_C = a.unified_C(models, C), st_b = a.unified_b(models, b);
+    MAGARRAY_FUZZ_CHECK(a.unified_C(models).has_value() == (st_C == Status::ok));
+    MAGARRAY_FUZZ_CHECK(a.unified_b(models).has_value() == (st_b == Status::ok));
+    const bool C_kept = C == Matrix3<S>::Constant(S(-7.25));
+    const bool b_kept = b == Vector3<S>::Constant(S(-7.25));
+    if (a.validate() != Status::ok) {  // an unusable mounting or no set: no unified truth
+      MAGARRAY_FUZZ_CHECK(st_C == a.validate() && st_b == a.validate() && C_kept && b_kept);
+      return;
+    }
+    // The models are finite: a refusal is an overflow, allowed only where no claim is made.
+    MAGARRAY_FUZZ_CHECK(st_C == Status::ok || (st_C == Status::out_of_range && C_kept));
+    MAGARRAY_FUZZ_CHECK(st_b == Status::ok || (st_b == Status::out_of_range && b_kept));
+    bool C_may_overflow = false, b_may_overflow = false;
     const L n = static_cast<L>(set.count());
     for (int r = 0; r < 3; ++r) {
       L sb = 0, bb = 0;
@@ -176,7 +215,8 @@ struct Run {
           bb += std::fabs(t);
         }
       }
-      check_close<S>(b(r), sb, bb, 3 * set.count(), n);
+      b_may_overflow = b_may_overflow || !(bb <= big<S>());
+      if (st_b == Status::ok) check_close<S>(b(r), sb, bb, 3 * set.count(), n);
       for (int c = 0; c < 3; ++c) {
         L sc = 0, bc = 0, partial = 0, amplify = 0;
         for (std::size_t i = 0; i < Nu; ++i) {
@@ -194,10 +234,13 @@ struct Run {
           amplify =
               std::max(amplify, models[i].mounting.template cast<L>().cwiseAbs().col(c).sum());
         }
-        if (partial > static_cast<L>(std::numeric_limits<S>::max()) / 2) continue;  // no claim
-        check_close<S>(C(r, c), sc, bc, 9 * set.count(), n, amplify);
+        C_may_overflow = C_may_overflow || !(bc <= big<S>()) || partial > big<S>();
+        if (partial > big<S>()) continue;  // no claim
+        if (st_C == Status::ok) check_close<S>(C(r, c), sc, bc, 9 * set.count(), n, amplify);
       }
     }
+    MAGARRAY_FUZZ_CHECK(st_C == Status::ok || C_may_overflow);
+    MAGARRAY_FUZZ_CHECK(st_b == Status::ok || b_may_overflow);
   }
 
   void operator()(unsigned mount_mode) {

@@ -1,11 +1,11 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-# magarray_add_test(NAME name SOURCES a.cpp ... [LIBS ...] [LABELS ...] [TIMEOUT s])
+# magarray_add_test(NAME name SOURCES a.cpp ... [LIBS ...] [LABELS ...] [TIMEOUT s] [ARGS ...])
 # One executable, one ctest entry. Tests labelled `long` are left out of the
 # sanitizer pass (scripts/test runs it with -LE long).
 function(magarray_add_test)
-  cmake_parse_arguments(T "" "NAME;TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(T "" "NAME;TIMEOUT" "SOURCES;LIBS;LABELS;ARGS" ${ARGN})
   # The sanitizer pass never runs `long` tests, so it does not build them either.
   if(MAGARRAY_SANITIZE AND "long" IN_LIST T_LABELS)
     return()
@@ -13,7 +13,7 @@ function(magarray_add_test)
   add_executable(${T_NAME} ${T_SOURCES})
   target_link_libraries(${T_NAME} PRIVATE magarray::magarray magarray_dev_options
     GTest::gtest_main ${T_LIBS})
-  add_test(NAME ${T_NAME} COMMAND ${T_NAME} --gtest_brief=1)
+  add_test(NAME ${T_NAME} COMMAND ${T_NAME} --gtest_brief=1 ${T_ARGS})
   if(NOT T_TIMEOUT)
     set(T_TIMEOUT 600)
   endif()

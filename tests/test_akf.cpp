@@ -52,7 +52,22 @@ TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
   bad([](auto& o) { o.min_samples = 0; });
   bad([](auto& o) { o.centre = Vector3<S>(S(0), std::numeric_limits<S>::infinity(), S(0)); });
   bad([](auto& o) { o.lambda_recursion = static_cast<LambdaRecursion>(7); });
+  // Re-centring (on by default) on an excursion gate narrower than the field sphere.
+  bad([](auto& o) { o.max_excursion = S(1.5); });
   EXPECT_EQ(test::akf_options<S>(491.682).validate(), Status::ok);
+  auto o = test::akf_options<S>(491.682);
+  for (S reach : {S(0), S(2), S(1e30)}) {
+    o.max_excursion = reach;
+    EXPECT_EQ(o.validate(), Status::ok) << reach;
+  }
+  o.max_excursion = S(1.5);
+  o.recentre_patience = 0;  // without re-centring a narrow gate only refuses samples
+  EXPECT_EQ(o.validate(), Status::ok);
+  for (std::uint32_t patience : {1u, 100u, std::numeric_limits<std::uint32_t>::max()}) {
+    o = test::akf_options<S>(491.682);
+    o.recentre_patience = patience;
+    EXPECT_EQ(o.validate(), Status::ok) << patience;
+  }
 }
 
 TYPED_TEST(AkfTest, RejectedSampleLeavesStateBitIdentical) {
@@ -335,6 +350,180 @@ TYPED_TEST(AkfTest, ForgettingTracksChangingHardIron) {
   EXPECT_LT(static_cast<double>(with.normalized_lambda()), 20 * sigma_n * sigma_n);
 }
 
+/// x̂, P, Λ and the count bit for bit: the filter's estimate, whatever its options.
+template <class S>
+bool same_estimate(const Filter<S>& a, const Filter<S>& b) {
+  const Matrix9<S> Pa = a.normalized_P(), Pb = b.normalized_P();
+  return std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)) == 0 &&
+         std::memcmp(Pa.data(), Pb.data(), 81 * sizeof(S)) == 0 &&
+         a.normalized_lambda() == b.normalized_lambda() && a.count() == b.count() &&
+         a.centre() == b.centre();
+}
+
+// A garbage first sample (finite: 1e10, a read before the sensor was up) becomes the centre,
+// and the excursion gate then refuses every good sample, each more than 8F from it. After
+// recentre_patience refusals the next good sample starts the filter again.
+TYPED_TEST(AkfTest, GarbageFirstSampleIsRecentred) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(12, 3000, Source::array);
+  const auto o = test::akf_options<S>(run.F);
+  const std::size_t P = o.recentre_patience;  // the default, 100
+  ASSERT_GT(P, 0u);
+  const Vector3<S> garbage = Vector3<S>::Constant(S(1e10));
+  Filter<S> bad(o), clean(o), late(o);
+  ASSERT_EQ(bad.update(garbage), Status::ok);  // any finite first sample is a valid centre
+  for (std::size_t k = 0; k < run.samples.size(); ++k) {
+    // Refused while the run is shorter than the patience, never sooner re-centred.
+    ASSERT_EQ(bad.update(run.samples[k]), k < P ? Status::outlier : Status::ok) << k;
+    if (k <= P) {  // the garbage alone, then the restart's first sample
+      ASSERT_EQ(bad.count(), 1u) << k;
+    }
+    if (k == P) {
+      EXPECT_EQ(bad.centre(), run.samples[P]);
+    }
+    ASSERT_EQ(clean.update(run.samples[k]), Status::ok) << k;
+    if (k >= P) {
+      ASSERT_EQ(late.update(run.samples[k]), Status::ok) << k;
+    }
+  }
+  // The refusals stay counted; the restart counts as an accepted sample.
+  EXPECT_EQ(bad.rejections().outlier, P);
+  EXPECT_EQ(bad.rejections().total(), P);
+  EXPECT_EQ(bad.rejections().consecutive_outliers, 0u);
+
+  // What is compared, and why.
+  // (1) Exactly: the whole saved state, byte for byte, is that of a fresh filter fed the good
+  //     samples from the one it re-centred at. A re-centring is a fresh start, so nothing of
+  //     the garbage may survive it: not its centre, its count, its motion moments or the
+  //     gates' run counts. (Both types: the same arithmetic on the same samples.)
+  EXPECT_EQ(test::state_blob(bad), test::state_blob(late));
+  // (2) Against the run that never saw the garbage: the count differs by exactly the P good
+  //     samples refused before the restart (the garbage was accepted, then dropped by it).
+  //     The calibrations differ by what those P of 3000 samples carry, not more: for nested
+  //     least-squares fits the difference has covariance Cov(late) − Cov(clean), so its norm
+  //     is held to 5 times the root of that covariance's trace (5, not 3: the filter's own
+  //     covariance under-predicts the algebraic fit's scatter by up to ~1.4x, docs/akf.md),
+  //     plus the rounding of S, relative: 1e-5 in float (where float and double agree,
+  //     docs/akf.md), 1e-12 in double.
+  EXPECT_EQ(bad.count() + P, clean.count());
+  typename Filter<S>::Summary sb, sc;
+  ASSERT_EQ(bad.solve(sb), Status::ok);
+  ASSERT_EQ(clean.solve(sc), Status::ok);
+  const double eps = std::is_same_v<S, float> ? 1e-5 : 1e-12;
+  const auto cb = sb.calibration.template cast<double>(),
+             cc = sc.calibration.template cast<double>();
+  const double var_b = static_cast<double>((sb.covariance_b - sc.covariance_b).trace());
+  const double var_R = static_cast<double>((sb.covariance_R - sc.covariance_R).trace());
+  ASSERT_GT(var_b, 0.0);  // the dropped samples carried information: the bound is not vacuous
+  ASSERT_GT(var_R, 0.0);
+  EXPECT_LE((cb.b - cc.b).norm(), 5 * std::sqrt(var_b) + eps * cc.b.norm());
+  EXPECT_LE((cb.R - cc.R).norm(), 5 * std::sqrt(var_R) + eps * cc.R.norm());
+  const auto e = test::errors(sb.calibration, run);
+  EXPECT_LT(e.e_R, 0.01);
+  EXPECT_LT(e.e_b, 0.003);
+
+  // A wrong Options::centre is cured the same way: here a previous b in nT for data in mG
+  // (100x, some 170F off). The first sample is accepted (the gate needs a sample), the next
+  // P refused, and the filter starts again at the one after: its estimate is then that of
+  // the clean filter started there (the centre option only sets the first start).
+  auto wrong = o;
+  wrong.centre = Vector3<S>(S(100) * run.b.template cast<S>());
+  Filter<S> w(wrong), from(o);
+  ASSERT_EQ(w.update(run.samples[0]), Status::ok);
+  for (std::size_t k = 1; k < run.samples.size(); ++k) {
+    ASSERT_EQ(w.update(run.samples[k]), k <= P ? Status::outlier : Status::ok) << k;
+    if (k > P) {
+      ASSERT_EQ(from.update(run.samples[k]), Status::ok) << k;
+    }
+  }
+  EXPECT_EQ(w.centre(), run.samples[P + 1]);
+  EXPECT_TRUE(same_estimate(w, from));
+}
+
+// recentre_patience = 0 keeps the filter as it was without the option: locked out by a
+// garbage first sample, its estimate that of the garbage alone.
+TYPED_TEST(AkfTest, RecentrePatienceZeroNeverRecentres) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(12, 3000, Source::array);
+  auto o = test::akf_options<S>(run.F);
+  o.recentre_patience = 0;
+  const Vector3<S> garbage = Vector3<S>::Constant(S(1e10));
+  Filter<S> f(o), only(o);
+  ASSERT_EQ(f.update(garbage), Status::ok);
+  ASSERT_EQ(only.update(garbage), Status::ok);
+  for (std::size_t k = 0; k < run.samples.size(); ++k)
+    ASSERT_EQ(f.update(run.samples[k]), Status::outlier) << k;
+  EXPECT_EQ(f.count(), 1u);
+  EXPECT_EQ(f.centre(), garbage);
+  EXPECT_TRUE(same_estimate(f, only));
+  EXPECT_FALSE(f.calibration().has_value());
+  EXPECT_EQ(f.rejections().outlier, run.samples.size());
+  EXPECT_EQ(f.rejections().consecutive_outliers, run.samples.size());
+  // Its saved state is one restore() accepts (the run is not counted when it cannot end in
+  // a re-centring), and the restored filter is as locked out.
+  Filter<S> g(test::akf_options<S>(1.0));
+  const auto blob = test::state_blob(f);
+  ASSERT_EQ(g.restore(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(g.update(run.samples[0]), Status::outlier);
+}
+
+// A genuine, sustained change beyond the excursion gate (the hard iron jumps by 20F) is
+// refused for exactly recentre_patience samples, each leaving the estimate as it was. A
+// sample within reach ends the run, whether accepted or refused by the χ² gate, so the count
+// starts over. Then the filter starts again at the changed data, exactly as a fresh filter
+// started there, and calibrates to the new hard iron.
+TYPED_TEST(AkfTest, SustainedChangeIsRecentredAfterThePatienceNotSooner) {
+  using S = TypeParam;
+  const auto run = test::scenario_run<S>(sim::full_sphere_params(3000, 13), Source::sensor1);
+  const auto o = test::akf_options<S>(run.F);
+  const std::size_t P = o.recentre_patience, n = 1500;
+  const Vector3<S> jump = static_cast<S>(20 * run.F) * Vector3<S>(S(0.6), S(-0.8), S(0));
+  auto far = [&](std::size_t k) { return Vector3<S>(run.samples[k] + jump); };
+  Filter<S> f(o);
+  for (std::size_t k = 0; k < n; ++k) ASSERT_EQ(f.update(run.samples[k]), Status::ok) << k;
+  const Filter<S> before = f;
+  std::size_t k = n;
+  auto refuse_run = [&](std::size_t length) {  // far samples, none of them re-centring
+    for (const std::size_t first = k; k < first + length; ++k) {
+      ASSERT_EQ(f.update(far(k)), Status::outlier) << k;
+      ASSERT_TRUE(same_estimate(f, before)) << k;
+    }
+  };
+  // A short run (the χ² gate still shut: fewer than outlier_patience outliers), ended by a
+  // χ² outlier within reach, 10% more field than the calibration says; with the short run
+  // it would make a whole patience.
+  const std::size_t short_run = o.outlier_patience / 2;
+  refuse_run(short_run);
+  const auto cal = f.calibration();
+  ASSERT_TRUE(cal.has_value());
+  const Vector3<S> off = cal->Cinv.inverse() * (S(1.1) * cal->apply(run.samples[k])) + cal->b;
+  ASSERT_EQ(f.update(off), Status::outlier);
+  ASSERT_TRUE(same_estimate(f, before));
+  refuse_run(P - 1);  // one short of the patience, ended by an accepted sample
+  ASSERT_EQ(f.update(run.samples[k++]), Status::ok);
+  ASSERT_EQ(f.count(), n + 1);
+  const Filter<S> after = f;
+  for (const std::size_t first = k; k < first + P; ++k) {  // a whole patience of refusals
+    ASSERT_EQ(f.update(far(k)), Status::outlier) << k;
+    ASSERT_TRUE(same_estimate(f, after)) << k;
+  }
+  Filter<S> fresh(o);  // the next far sample starts again
+  ASSERT_EQ(f.update(far(k)), Status::ok);
+  ASSERT_EQ(fresh.update(far(k)), Status::ok);
+  EXPECT_EQ(f.count(), 1u);
+  EXPECT_EQ(f.centre(), far(k));
+  for (++k; k < run.samples.size(); ++k) {
+    ASSERT_EQ(f.update(far(k)), Status::ok) << k;
+    ASSERT_EQ(fresh.update(far(k)), Status::ok) << k;
+  }
+  EXPECT_EQ(test::state_blob(f), test::state_blob(fresh));
+  EXPECT_EQ(f.rejections().outlier, short_run + 1 + (P - 1) + P);
+  const auto changed = f.calibration();
+  ASSERT_TRUE(changed.has_value());
+  const Eigen::Vector3d b2 = run.b + jump.template cast<double>();
+  EXPECT_LT(error_b(changed->template cast<double>().b, b2, run.F), 1e-3);
+}
+
 TYPED_TEST(AkfTest, ResetReturnsToTheInitialState) {
   using S = TypeParam;
   const auto run = test::paper_run<S>(9, 300, Source::array);
@@ -433,9 +622,12 @@ TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
   }
   // A valid checksum over an impossible state: a negative entry of D (P indefinite), a NaN.
   {
-    // Options: 24 scalars, 3 flag bytes, min_samples and outlier_patience (4 bytes
-    // each); then the sample count (8) and the gate's outlier count (4).
-    const std::size_t state_start = F::state_header_bytes + 24 * sizeof(S) + 3 + 4 + 4 + 8 + 4;
+    // Options: 24 scalars, 3 flag bytes, min_samples, outlier_patience and
+    // recentre_patience (4 bytes each); then the sample count (8) and the gates' run
+    // counts (outliers, excursions: 4 each).
+    const std::size_t patience_at = F::state_header_bytes + 24 * sizeof(S) + 3 + 4 + 4;
+    const std::size_t excursions_at = patience_at + 4 + 8 + 4;
+    const std::size_t state_start = excursions_at + 4;
     // after centre, scale, Λ, ν, prior, weight, mean, cov (6) and the 36 entries of U
     const std::size_t d0 = state_start + (3 + 5 + 3 + 6 + 36) * sizeof(S);
     auto bad = good;
@@ -449,6 +641,29 @@ TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
     bad = good;
     const S zero = S(0);
     std::memcpy(bad.data() + F::state_header_bytes, &zero, sizeof(S));  // F = 0
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
+    // A run of excursion refusals longer than the patience (it re-centres before that).
+    std::uint32_t patience;
+    std::memcpy(&patience, good.data() + patience_at, 4);
+    ASSERT_EQ(patience, src.options().recentre_patience);
+    for (const std::uint32_t run_length : {patience + 1, ~0u}) {
+      bad = good;
+      std::memcpy(bad.data() + excursions_at, &run_length, 4);
+      EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
+    }
+    bad = good;  // the control: a run as long as the patience is a possible state
+    std::memcpy(bad.data() + excursions_at, &patience, 4);
+    F probe(test::akf_options<S>(run.F));
+    EXPECT_EQ(probe.restore(with_crc(bad).data(), bad.size()), Status::ok);
+    // Re-centring on a gate narrower than the field sphere: options validate() refuses.
+    // max_excursion follows 19 scalars, the flags, min_samples and 3 more scalars.
+    const std::size_t reach_at = F::state_header_bytes + 22 * sizeof(S) + 3 + 4;
+    S reach;
+    std::memcpy(&reach, good.data() + reach_at, sizeof(S));
+    ASSERT_EQ(reach, src.options().max_excursion);
+    bad = good;
+    const S narrow = S(1.5);
+    std::memcpy(bad.data() + reach_at, &narrow, sizeof(S));
     EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
   }
   EXPECT_TRUE(untouched());

@@ -275,6 +275,26 @@ TYPED_TEST(AkfState, CorrectBlobResumesBitIdentically) {
   expect_same_future(b, blank, rest);
 }
 
+TYPED_TEST(AkfState, RunOfExcursionRefusalsIsSavedAndResumed) {
+  // A garbage first sample, then half the run of refusals it causes (Options::
+  // recentre_patience): the blob must carry the run, or the restored filter would re-centre
+  // later than the original and their futures part.
+  using S = TypeParam;
+  using F = typename TestFixture::Filter;
+  F a(test::akf_options<S>(this->run_.F));
+  ASSERT_EQ(a.update(Vector3<S>::Constant(S(1e10))), Status::ok);
+  const std::size_t half = a.options().recentre_patience / 2;
+  ASSERT_GT(half, 0u);
+  for (std::size_t k = 0; k < half; ++k)
+    ASSERT_EQ(a.update(this->run_.samples[k]), Status::outlier) << k;
+  const Blob blob = test::state_blob(a);
+  ASSERT_EQ(this->restore_copy(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(test::state_blob(this->dst_), blob);
+  const std::vector<Vector3<S>> rest(this->run_.samples.begin() + half, this->run_.samples.end());
+  expect_same_future(a, this->dst_, rest);  // through the re-centring
+  EXPECT_EQ(this->dst_.count() + a.options().recentre_patience, this->run_.samples.size());
+}
+
 TYPED_TEST(AkfState, FreshFilterRoundTrips) {
   using S = TypeParam;
   using F = typename TestFixture::Filter;

@@ -1,6 +1,7 @@
 // Tests of the batch entry point calibrate(): equal to a hand-written loop over each estimator,
 // the same from an iterator range and a pull source, refusals with their reason, invalid
-// options, the quality pass and no heap use.
+// options, the quality pass, no heap use; and the real-world input it must survive: glitch
+// rows (the robust pass), readings pinned at a converter limit, motion in any sample order.
 #include "heap_counter.hpp"  // first: it routes Eigen's allocation check
 
 #include <magarray/calibrate.hpp>
@@ -10,10 +11,13 @@
 #include "akf_test_util.hpp"
 #include "test_util.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
 #include <iterator>
 #include <limits>
+#include <string>
 #include <vector>
 
 namespace magarray {
@@ -107,7 +111,7 @@ HandLoop<S> hand_loop(Method method, S F_given, const Samples<S>& samples) {
     run(est, s);
   }
   if (out.status == Status::ok && !(F_given > S(0))) {
-    out.cal = out.cal.with_unit_determinant();
+    if ((out.status = out.cal.with_unit_determinant(out.cal)) != Status::ok) return out;
     const S k = out.cal.field_norm / F;
     out.covariance_R *= k * k * k * k;
   }
@@ -156,7 +160,7 @@ TYPED_TEST(CalibrateTest, TheAkfInItsOwnFrameEqualsTheLibraryDefaultLoop) {
   CalibrateOptions<S> o = options(Method::akf, F);
   o.akf_frame_from_data = false;
   o.akf.lambda_recursion = LambdaRecursion::paper_eq21;
-  EXPECT_EQ(o.passes(), 2);
+  EXPECT_EQ(o.passes(), 3);  // the pinned scan, the fit, the assessment
   CalibrateSummary<S> s;
   ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
   typename AdaptiveKalmanFilter<S>::Options a;
@@ -233,6 +237,8 @@ TYPED_TEST(CalibrateTest, OnePassSourcesServeWhenOnePassSuffices) {
   const auto samples = sphere<S>(1000, 2);
   CalibrateOptions<S> o = options(Method::consistent, S(491.682));
   o.assess = false;
+  o.robust = false;
+  o.detect_pinned = false;
   ASSERT_EQ(o.passes(), 1);
   CalibrateSummary<S> ref, a, b;
   ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &ref), Status::ok);
@@ -395,6 +401,16 @@ TYPED_TEST(CalibrateTest, InvalidOptionsAreRefused) {
   o = {};
   o.method = static_cast<Method>(7);
   EXPECT_EQ(refused(o), Status::invalid_argument);
+  // The robust cut: finite, and no closer than 3 σ̂ (it would trim the noise itself).
+  o = {};
+  o.robust_threshold = S(2.9);
+  EXPECT_EQ(refused(o), Status::invalid_argument);
+  o.robust_threshold = nan;
+  EXPECT_EQ(refused(o), Status::invalid_argument);
+  o.robust_threshold = std::numeric_limits<S>::infinity();
+  EXPECT_EQ(refused(o), Status::invalid_argument);
+  o.robust_threshold = S(3);
+  EXPECT_EQ(o.validate(), Status::ok);
   // The AKF's own options are checked too, and only for the AKF.
   o = {};
   o.akf.initial_variance = S(0);
@@ -451,7 +467,8 @@ TYPED_TEST(CalibrateTest, QualityFiguresOfTheSecondPass) {
 
 TYPED_TEST(CalibrateTest, NoHeapInAnyPass) {
   using S = TypeParam;
-  const auto samples = paper_sensor1<S>(1000);
+  auto samples = paper_sensor1<S>(1000);
+  samples[500] = S(10) * samples[500];  // the robust cut applies
   for (const Method method : kMethods) {
     CalibrateSummary<S> s;
     const CalibrateOptions<S> o = options(method, S(0));  // every pass
@@ -464,7 +481,507 @@ TYPED_TEST(CalibrateTest, NoHeapInAnyPass) {
       EXPECT_EQ(w.eigen_mallocs(), 0) << to_string(method) << ": " << heap_test::last_eigen_assert;
     }
     EXPECT_EQ(st, Status::ok) << to_string(method);
+    if (method != Method::akf) {
+      EXPECT_EQ(s.robust_outliers, 1u) << to_string(method);
+    }
   }
+}
+
+// --- Real-world input: glitch rows, converter limits, sample order -------------------------
+
+enum class Motion { paper, sphere };
+constexpr Motion kMotions[] = {Motion::paper, Motion::sphere};
+constexpr Method kFits[] = {Method::least_squares, Method::consistent};  // the robust pass's
+
+const char* to_string(Motion m) { return m == Motion::paper ? "paper's motion" : "full sphere"; }
+
+/// 3000 samples of sensor #1 (σ = 1 mG, F = 491.682 mG) moving as the paper's scenario or over
+/// the full sphere.
+template <class S>
+Samples<S> clean_log(Motion motion, std::uint64_t seed = 1) {
+  return motion == Motion::paper ? paper_sensor1<S>(3000, seed) : sphere<S>(3000, seed);
+}
+
+/// What a glitch row reads: int16 saturation on every axis, or ten times the reading.
+enum class Glitch { int16_saturation, ten_times };
+constexpr Glitch kGlitches[] = {Glitch::int16_saturation, Glitch::ten_times};
+const char* to_string(Glitch g) {
+  return g == Glitch::int16_saturation ? "-32768 on every axis" : "10 times the reading";
+}
+template <class S>
+Vector3<S> glitch(Glitch g, const Vector3<S>& m) {
+  return g == Glitch::int16_saturation ? Vector3<S>::Constant(S(-32768)) : Vector3<S>(S(10) * m);
+}
+
+std::string trace(Motion motion, Method method, double F) {
+  return std::string(to_string(motion)) + ", " + to_string(method) +
+         (F > 0 ? ", F given" : ", F unknown");
+}
+
+/// Every entry of b and R within one standard error of the clean run's (its Cov(b̂), Cov(vec R̂)).
+template <class S>
+void expect_within_standard_error(const CalibrateSummary<S>& got,
+                                  const CalibrateSummary<S>& clean) {
+  for (int i = 0; i < 3; ++i)
+    EXPECT_LE(std::abs(static_cast<double>(got.calibration.b(i) - clean.calibration.b(i))),
+              std::sqrt(static_cast<double>(clean.covariance_b(i, i))))
+        << "b(" << i << ")";
+  for (int k = 0; k < 9; ++k)  // vec R, column-major
+    EXPECT_LE(std::abs(static_cast<double>(got.calibration.R(k % 3, k / 3) -
+                                           clean.calibration.R(k % 3, k / 3))),
+              std::sqrt(static_cast<double>(clean.covariance_R(k, k))))
+        << "vec R (" << k << ")";
+}
+
+/// Bit for bit for the batch fits; the AKF runs in the frame of the samples' mean and
+/// spread, which the pinned samples' presence changes by rounding.
+template <class S>
+void expect_same_or_rounding(Method method, const Calibration<S>& a, const Calibration<S>& b) {
+  if (method != Method::akf) return expect_same_calibration(a, b);
+  EXPECT_LT(test::rel_err(a.R, b.R), Tol<S>::loose);
+  EXPECT_LT(test::rel_err(a.b, b.b), Tol<S>::loose);
+}
+
+/// The samples without those at the given positions (ascending).
+template <class S>
+Samples<S> without(const Samples<S>& all, const std::vector<std::size_t>& rows) {
+  Samples<S> out;
+  std::size_t r = 0;
+  for (std::size_t k = 0; k < all.size(); ++k) {
+    if (r < rows.size() && rows[r] == k) {
+      ++r;
+      continue;
+    }
+    out.push_back(all[k]);
+  }
+  return out;
+}
+
+TYPED_TEST(CalibrateTest, TheRobustPassLeavesACleanLogBitForBit) {
+  // On clean data no normalized residual reaches 6 σ̂ (2·10⁻⁹ a sample), so the fit pass feeds
+  // the estimator the same samples in the same order, and F unknown, the provisional F is the
+  // spread of the same samples: the sums, hence every figure, are the same bits as without the
+  // pass. (Equality, not nearness: nothing about the pass may move a clean result.)
+  using S = TypeParam;
+  const S F = S(491.682);
+  for (const Motion motion : kMotions) {
+    const auto samples = clean_log<S>(motion);
+    for (const Method method : kFits)
+      for (const S given : {F, S(0)}) {
+        SCOPED_TRACE(trace(motion, method, static_cast<double>(given)));
+        CalibrateOptions<S> o = options(method, given);
+        CalibrateSummary<S> with, plain;
+        ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &with), Status::ok);
+        o.robust = false;
+        ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &plain), Status::ok);
+        EXPECT_TRUE(with.robust);
+        EXPECT_FALSE(plain.robust);
+        EXPECT_EQ(with.robust_outliers, 0u);
+        EXPECT_EQ(with.pinned, 0u);
+        EXPECT_FALSE(with.limits.any());
+        // σ̂ of the screening fit: the simulated σ = 1 mG.
+        EXPECT_NEAR(static_cast<double>(with.robust_sigma), 1.0, 0.1);
+        expect_same_calibration(with.calibration, plain.calibration);
+        EXPECT_EQ(with.covariance_b, plain.covariance_b);
+        EXPECT_EQ(with.covariance_R, plain.covariance_R);
+        EXPECT_EQ(with.noise_variance, plain.noise_variance);
+        EXPECT_EQ(with.fit_field_norm, plain.fit_field_norm);
+        EXPECT_EQ(with.count, samples.size());
+        EXPECT_EQ(with.quality.magnitude_rel_std, plain.quality.magnitude_rel_std);
+        EXPECT_EQ(with.quality.count, plain.quality.count);
+      }
+  }
+}
+
+TYPED_TEST(CalibrateTest, OneGlitchRowNoLongerTurnsAGoodLogIntoARefusal) {
+  using S = TypeParam;
+  const S F = S(491.682);
+  for (const Motion motion : kMotions) {
+    const auto clean = clean_log<S>(motion);
+    for (const Glitch g : kGlitches)
+      for (const std::size_t row : {std::size_t(0), std::size_t(1500)}) {
+        auto samples = clean;
+        samples[row] = glitch(g, samples[row]);
+        const auto kept = without(clean, {row});
+        for (const Method method : kFits)
+          for (const S given : {F, S(0)}) {
+            SCOPED_TRACE(trace(motion, method, static_cast<double>(given)) + ", " + to_string(g) +
+                         " at row " + std::to_string(row));
+            CalibrateOptions<S> o = options(method, given);
+            CalibrateSummary<S> ref, s;
+            ASSERT_EQ(calibrate(o, clean.begin(), clean.end(), &ref), Status::ok);
+            if (row == 1500) {  // without the pass: a good log refused, or its b far off
+              o.robust = false;
+              if (calibrate(o, samples.begin(), samples.end(), &s) == Status::ok) {
+                EXPECT_GT((s.calibration.b - ref.calibration.b).norm(),
+                          S(10) * std::sqrt(ref.covariance_b.trace()));
+              }
+              o.robust = true;
+            }
+            ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+            EXPECT_EQ(s.samples, samples.size());
+            EXPECT_EQ(s.robust_outliers, 1u);
+            EXPECT_EQ(s.pinned, 0u);  // a float log: no converter limit, a far outlier
+            EXPECT_EQ(s.rejections.total(), 0u);
+            EXPECT_EQ(s.count, samples.size() - 1);
+            EXPECT_EQ(s.rejected(), 1u);
+            expect_within_standard_error(s, ref);
+            // The figures are those of the samples used: the glitch is not among them.
+            ASSERT_TRUE(s.assessed);
+            const auto q = calibration_quality(s.calibration, kept.begin(), kept.end());
+            EXPECT_EQ(s.quality.count, kept.size());
+            EXPECT_EQ(s.quality.magnitude_rel_std, q.magnitude_rel_std);
+            EXPECT_EQ(s.quality.fit_condition, q.fit_condition);
+            EXPECT_EQ(s.quality.residual_sigma, q.residual_sigma);
+            EXPECT_LT(s.quality.magnitude_rel_std, S(1.1) * ref.quality.magnitude_rel_std);
+          }
+      }
+  }
+}
+
+TYPED_TEST(CalibrateTest, OnePercentOfGlitchRowsIsCountedByReasonAndLeftOut) {
+  using S = TypeParam;
+  const S F = S(491.682);
+  for (const Motion motion : kMotions) {
+    const auto clean = clean_log<S>(motion);
+    std::vector<std::size_t> rows;
+    sim::NormalSampler rng(17);
+    for (std::size_t k = 0; k < clean.size(); ++k)
+      if (rng.uniform() < 0.01) rows.push_back(k);
+    ASSERT_GE(rows.size(), 20u);
+    for (const Glitch g : kGlitches) {
+      auto samples = clean;
+      for (const std::size_t k : rows) samples[k] = glitch(g, samples[k]);
+      for (const Method method : kFits)
+        for (const S given : {F, S(0)}) {
+          SCOPED_TRACE(trace(motion, method, static_cast<double>(given)) + ", " + to_string(g));
+          CalibrateOptions<S> o = options(method, given);
+          CalibrateSummary<S> ref, s;
+          ASSERT_EQ(calibrate(o, clean.begin(), clean.end(), &ref), Status::ok);
+          ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+          // The same −32768 on every glitch row is each axis's minimum, repeated: a converter
+          // limit by the repeat rule. Ten times the reading is no limit: the robust pass.
+          const bool limit = g == Glitch::int16_saturation;
+          EXPECT_EQ(s.pinned, limit ? rows.size() : 0u);
+          EXPECT_EQ(s.robust_outliers, limit ? 0u : rows.size());
+          EXPECT_EQ(s.count, samples.size() - rows.size());
+          EXPECT_EQ(s.samples, s.count + s.rejected());
+          if (limit)
+            for (std::size_t a = 0; a < 3; ++a) {
+              EXPECT_TRUE(s.limits.low[a]);
+              EXPECT_EQ(s.limits.low_value(static_cast<int>(a)), S(-32768));
+              EXPECT_FALSE(s.limits.high[a]);
+            }
+          expect_within_standard_error(s, ref);
+          EXPECT_EQ(s.quality.count, s.count);
+          // Without the limits the robust pass takes them.
+          o.detect_pinned = false;
+          CalibrateSummary<S> r;
+          ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &r), Status::ok);
+          EXPECT_EQ(r.pinned, 0u);
+          EXPECT_EQ(r.robust_outliers, rows.size());
+          expect_within_standard_error(r, ref);
+        }
+    }
+  }
+}
+
+/// The log in integer counts of the converter, at counts_per_mg.
+template <class S>
+Samples<S> in_counts(const Samples<S>& mg, double counts_per_mg) {
+  Samples<S> out;
+  for (const auto& m : mg)
+    out.push_back(
+        (m.template cast<double>() * counts_per_mg).array().round().matrix().template cast<S>());
+  return out;
+}
+
+TYPED_TEST(CalibrateTest, Int16CountsAtTheirLimitsArePinnedAndLeftOut) {
+  using S = TypeParam;
+  const double k = 4000 / 491.682;  // counts per mG
+  const S F = S(4000);
+  for (const Motion motion : kMotions) {
+    const auto clean = in_counts(clean_log<S>(motion), k);
+    // Three rows saturated on every axis (too few for the repeat rule: the int16 rule), two
+    // pinned at +32767 on y alone.
+    auto samples = clean;
+    const std::vector<std::size_t> rows = {10, 700, 1400, 2100, 2800};
+    for (const std::size_t r : {rows[0], rows[2], rows[4]})
+      samples[r] = Vector3<S>::Constant(S(-32768));
+    for (const std::size_t r : {rows[1], rows[3]}) samples[r](1) = S(32767);
+    const auto kept = without(clean, rows);
+    for (const Method method : kMethods) {
+      SCOPED_TRACE(std::string(to_string(motion)) + ", " + to_string(method));
+      CalibrateOptions<S> o = options(method, F);
+      o.robust = false;  // the limits alone
+      CalibrateSummary<S> s, ref;
+      ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+      EXPECT_EQ(s.pinned, rows.size());
+      EXPECT_EQ(s.count, kept.size());
+      for (std::size_t a = 0; a < 3; ++a) {
+        const int i = static_cast<int>(a);
+        EXPECT_TRUE(s.limits.low[a]);
+        EXPECT_EQ(s.limits.low_value(i), S(-32768));
+        EXPECT_EQ(s.limits.high[a], a == 1);
+        if (a == 1) {
+          EXPECT_EQ(s.limits.high_value(i), S(32767));
+        }
+      }
+      // The fit saw exactly the other samples, in order: the log without those rows (the
+      // AKF also runs in the frame of their mean and spread, equal to rounding).
+      ASSERT_EQ(calibrate(o, kept.begin(), kept.end(), &ref), Status::ok);
+      EXPECT_FALSE(ref.limits.any());
+      expect_same_or_rounding(method, s.calibration, ref.calibration);
+      // With the robust pass too the limits take them first.
+      o.robust = true;
+      ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+      EXPECT_EQ(s.pinned, rows.size());
+      EXPECT_EQ(s.robust_outliers, 0u);
+      // Not looked for, they reach the estimator, which the batch fits cannot survive.
+      o.robust = false;
+      o.detect_pinned = false;
+      const Status st = calibrate(o, samples.begin(), samples.end(), &s);
+      EXPECT_EQ(s.pinned, 0u);
+      if (method != Method::akf) {
+        EXPECT_NE(st, Status::ok);
+      }
+    }
+  }
+}
+
+TYPED_TEST(CalibrateTest, AClippedAxisIsPinnedByTheRepeatRule) {
+  // A float log whose x saturates below its largest reading: every sample beyond reads the
+  // same value, which is then the axis's maximum, held many times over the next value's once.
+  using S = TypeParam;
+  const S F = S(491.682);
+  for (const Motion motion : kMotions) {
+    auto samples = clean_log<S>(motion);
+    S lo = samples[0](0), hi = samples[0](0);
+    for (const auto& m : samples) {
+      lo = std::min(lo, m(0));
+      hi = std::max(hi, m(0));
+    }
+    const S clip = hi - S(0.05) * (hi - lo);
+    std::vector<std::size_t> rows;
+    for (std::size_t k = 0; k < samples.size(); ++k)
+      if (samples[k](0) > clip) {
+        samples[k](0) = clip;
+        rows.push_back(k);
+      }
+    ASSERT_GE(rows.size(), 8u);
+    for (const Method method : kMethods) {
+      SCOPED_TRACE(std::string(to_string(motion)) + ", " + to_string(method));
+      CalibrateOptions<S> o = options(method, F);
+      CalibrateSummary<S> s, ref;
+      ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+      EXPECT_EQ(s.pinned, rows.size());
+      EXPECT_TRUE(s.limits.high[0]);
+      EXPECT_EQ(s.limits.high_value(0), clip);
+      EXPECT_FALSE(s.limits.low[0] || s.limits.low[1] || s.limits.low[2] || s.limits.high[1] ||
+                   s.limits.high[2]);
+      const auto kept = without(samples, rows);
+      ASSERT_EQ(calibrate(o, kept.begin(), kept.end(), &ref), Status::ok);
+      expect_same_or_rounding(method, s.calibration, ref.calibration);
+      // The repeat rule off: the clipped samples stay (the int16 rule cannot see them).
+      o.pinned_min_repeats = 0;
+      ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+      EXPECT_EQ(s.pinned, 0u);
+    }
+  }
+}
+
+TYPED_TEST(CalibrateTest, CleanLogsHoldNoConverterLimit) {
+  // Float logs repeat no value; integer logs repeat many, but never 5 times the next value's
+  // count on an extreme. Both rules stay off them, so nothing clean is refused as pinned.
+  using S = TypeParam;
+  CalibrateOptions<S> o;
+  o.robust = false;  // the limits alone
+  for (const Motion motion : kMotions)
+    for (const std::uint64_t seed : {1, 2, 3}) {
+      const auto mg = clean_log<S>(motion, seed);
+      for (const double F_counts : {0.0, 100.0, 1000.0, 10000.0}) {
+        SCOPED_TRACE(std::string(to_string(motion)) + ", seed " + std::to_string(seed) +
+                     (F_counts > 0 ? ", F = " + std::to_string(F_counts) + " counts" : ", mG"));
+        const auto samples = F_counts > 0 ? in_counts(mg, F_counts / 491.682) : mg;
+        CalibrateSummary<S> s;
+        ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+        EXPECT_FALSE(s.limits.any());
+        EXPECT_EQ(s.pinned, 0u);
+        EXPECT_EQ(s.count, samples.size());
+      }
+    }
+}
+
+TYPED_TEST(CalibrateTest, EveryRefusalIsCountedOnceByItsReason) {
+  using S = TypeParam;
+  const S F = S(491.682);
+  const auto clean = clean_log<S>(Motion::sphere);
+  auto samples = clean;
+  const S nan = std::numeric_limits<S>::quiet_NaN();
+  samples[100] = Vector3<S>(nan, S(0), S(0));
+  samples[200](2) = std::numeric_limits<S>::infinity();
+  samples[300] = Vector3<S>(S(0), S(2e5), S(0));  // beyond the sensor range
+  std::vector<std::size_t> sentinel;              // a driver's overflow value, ten times
+  for (std::size_t k = 1000; k < 1100; k += 10) {
+    samples[k] = Vector3<S>::Constant(S(-4096));
+    sentinel.push_back(k);
+  }
+  samples[2000] = S(10) * samples[2000];  // a far glitch
+  std::vector<std::size_t> rows = {100, 200, 300};
+  rows.insert(rows.end(), sentinel.begin(), sentinel.end());
+  rows.push_back(2000);
+  const auto kept = without(clean, rows);
+  for (const Method method : kFits)
+    for (const S given : {F, S(0)}) {
+      SCOPED_TRACE(trace(Motion::sphere, method, static_cast<double>(given)));
+      CalibrateOptions<S> o = options(method, given);
+      o.sensor_range = S(1e5);
+      CalibrateSummary<S> s;
+      ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+      EXPECT_EQ(s.samples, samples.size());
+      EXPECT_EQ(s.rejections.non_finite, 2u);
+      EXPECT_EQ(s.rejections.out_of_range, 1u);
+      EXPECT_EQ(s.rejections.outlier, 0u);
+      EXPECT_EQ(s.pinned, sentinel.size());
+      EXPECT_EQ(s.robust_outliers, 1u);
+      EXPECT_EQ(s.count, kept.size());
+      EXPECT_EQ(s.rejected(), rows.size());
+      EXPECT_EQ(s.samples, s.count + s.rejected());
+      // The figures over the samples used, exactly.
+      const auto q = calibration_quality(s.calibration, kept.begin(), kept.end());
+      EXPECT_EQ(s.quality.count, kept.size());
+      EXPECT_EQ(s.quality.magnitude_rel_std, q.magnitude_rel_std);
+      EXPECT_EQ(s.quality.magnitude_mean, q.magnitude_mean);
+      EXPECT_EQ(s.quality.coverage.visited_bins(), q.coverage.visited_bins());
+    }
+}
+
+TYPED_TEST(CalibrateTest, TheAkfGatesGlitchesItselfAndIsAssessedOnWhatItAccepted) {
+  // The robust pass does not apply to the filter: its innovation gate refuses the glitch
+  // (Rejections::outlier), and the assessment replays the filter to leave it out.
+  using S = TypeParam;
+  const S F = S(491.682);
+  for (const Motion motion : kMotions) {
+    auto samples = clean_log<S>(motion);
+    samples[1500] = glitch(Glitch::ten_times, samples[1500]);
+    const auto kept = without(samples, {1500});
+    const CalibrateOptions<S> o = options(Method::akf, F);
+    EXPECT_FALSE(o.uses_robust_pass());
+    EXPECT_EQ(o.passes(), 4);  // mean and pinned scan, spread (the filter's frame), fit, assess
+    CalibrateSummary<S> s;
+    ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok) << to_string(motion);
+    EXPECT_FALSE(s.robust);
+    EXPECT_EQ(s.robust_outliers, 0u);
+    EXPECT_EQ(s.rejections.outlier, 1u);
+    EXPECT_EQ(s.count, kept.size());
+    EXPECT_EQ(s.quality.count, kept.size());
+    const auto q = calibration_quality(s.calibration, kept.begin(), kept.end());
+    EXPECT_EQ(s.quality.magnitude_rel_std, q.magnitude_rel_std);
+  }
+}
+
+TEST(Calibrate, PassesCountTheRobustPassAndThePinnedScan) {
+  CalibrateOptions<double> o;  // consistent, F unknown
+  EXPECT_EQ(o.passes(), 7);    // mean + limits, spread, 3 robust, fit, assess
+  o.field_norm = 491.682;
+  EXPECT_EQ(o.passes(), 7);  // the robust pass needs the spread anyway
+  o.robust = false;
+  EXPECT_EQ(o.passes(), 3);  // limits, fit, assess
+  o.detect_pinned = false;
+  EXPECT_EQ(o.passes(), 2);
+  o.method = Method::least_squares;
+  o.robust = true;
+  EXPECT_EQ(o.passes(), 7);  // the limits ride on the mean pass: none fewer without them
+  o.method = Method::akf;    // ignores the robust pass
+  o.akf_frame_from_data = false;
+  EXPECT_FALSE(o.uses_robust_pass());
+  EXPECT_EQ(o.passes(), 2);
+}
+
+/// n samples of the field at directions u drawn uniformly on the sphere, through sensor #1's
+/// truth (C_1, b_1), with per-axis noise σ = 1% of F, in the order drawn.
+template <class S>
+Samples<S> random_orientations(std::size_t n, double F, std::uint64_t seed,
+                               std::vector<Eigen::Vector3d>* directions = nullptr) {
+  sim::ScenarioParams p;
+  const auto truth = sim::Scenario<double, 1>(p).truth();
+  const Eigen::Matrix3d C = truth.C_sensor(0);
+  const Eigen::Vector3d b = truth.b_sensor(0);
+  sim::NormalSampler rng(seed);
+  Samples<S> out;
+  for (std::size_t k = 0; k < n; ++k) {
+    const Eigen::Vector3d u = test::random_unit(rng);
+    if (directions) directions->push_back(u);
+    const Eigen::Vector3d eta(rng(), rng(), rng());
+    out.push_back((C * (F * u) + b + 0.01 * F * eta).cast<S>());
+  }
+  return out;
+}
+
+TYPED_TEST(CalibrateTest, MotionIsJudgedWhateverTheOrderOfTheSamples) {
+  // The excitation check uses the samples' covariance, which no ordering changes: 20,000
+  // samples at random orientations calibrate as they come and re-ordered along a sweep, and
+  // so does a continuous motion; a board that never moved stays refused.
+  using S = TypeParam;
+  const double F = 491.682;
+  const std::size_t n = 20000;
+  std::vector<Eigen::Vector3d> u;
+  const auto drawn = random_orientations<S>(n, F, 23, &u);
+  // The sweep: 20 bands of latitude, each by longitude, alternately east and west.
+  std::vector<std::size_t> order(n);
+  for (std::size_t k = 0; k < n; ++k) order[k] = k;
+  const auto band = [&](std::size_t k) { return static_cast<int>(std::floor((u[k](2) + 1) * 10)); };
+  const auto lon = [&](std::size_t k) { return std::atan2(u[k](1), u[k](0)); };
+  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+    if (band(a) != band(b)) return band(a) < band(b);
+    return band(a) % 2 == 0 ? lon(a) < lon(b) : lon(a) > lon(b);
+  });
+  Samples<S> swept;
+  for (const std::size_t k : order) swept.push_back(drawn[k]);
+  sim::ScenarioParams cp = sim::full_sphere_params(n, 5);
+  cp.noise_std = 0.01 * F;
+  Samples<S> continuous;
+  for (const auto& m : sim::generate<double, 1>(cp).sensor(0))
+    continuous.push_back(m.template cast<S>());
+  // Never moved: one orientation, the noise alone.
+  Samples<S> still;
+  {
+    sim::ScenarioParams p;
+    const auto truth = sim::Scenario<double, 1>(p).truth();
+    sim::NormalSampler rng(29);
+    const Eigen::Vector3d m0 =
+        truth.C_sensor(0) * (F * Eigen::Vector3d(0.6, 0, 0.8)) + truth.b_sensor(0);
+    for (std::size_t k = 0; k < n; ++k)
+      still.push_back((m0 + 0.01 * F * Eigen::Vector3d(rng(), rng(), rng())).cast<S>());
+  }
+  for (const Method method : kMethods)
+    for (const S given : {S(F), S(0)}) {
+      SCOPED_TRACE(std::string(to_string(method)) + (given > S(0) ? ", F given" : ", F unknown"));
+      const CalibrateOptions<S> o = options(method, given);
+      CalibrateSummary<S> a, b, c, d;
+      EXPECT_EQ(calibrate(o, drawn.begin(), drawn.end(), &a), Status::ok);
+      EXPECT_EQ(calibrate(o, swept.begin(), swept.end(), &b), Status::ok);
+      EXPECT_EQ(calibrate(o, continuous.begin(), continuous.end(), &c), Status::ok);
+      const Status st = calibrate(o, still.begin(), still.end(), &d);
+      EXPECT_FALSE(d.assessed);
+      if (given > S(0)) {  // the spread is the noise's: a sliver of F
+        EXPECT_EQ(st, Status::weak_excitation);
+        EXPECT_LT(d.excitation.least_spread(), o.excitation.min_least_spread);
+      } else {  // the provisional F is that spread itself; no ellipsoid fits a ball of noise
+        EXPECT_EQ(st, Status::not_positive_definite);
+      }
+      // The same samples in another order: the batch fits sum the same monomials, equal to
+      // rounding, far within their standard error.
+      if (method != Method::akf && a.status == Status::ok && b.status == Status::ok) {
+        for (int i = 0; i < 3; ++i)
+          EXPECT_LE(std::abs(static_cast<double>(a.calibration.b(i) - b.calibration.b(i))),
+                    0.01 * std::sqrt(static_cast<double>(a.covariance_b(i, i))));
+        EXPECT_EQ(a.count, b.count);
+        EXPECT_NEAR(static_cast<double>(a.excitation.least_spread()),
+                    static_cast<double>(b.excitation.least_spread()),
+                    Tol<S>::loose * static_cast<double>(a.excitation.least_spread()));
+      }
+    }
 }
 
 }  // namespace

@@ -100,7 +100,8 @@ TYPED_TEST(EllipsoidTest, FieldNormRescalingKeepsTheMap) {
   const auto cal = Calibration<S>::from_ellipsoid(test::random_spd(rng, 10.0).cast<S>(),
                                                   Vector3<S>(S(0.1), S(-0.2), S(0.3)), S(2));
   ASSERT_TRUE(cal.has_value());
-  const Calibration<S> u = cal->with_unit_determinant();
+  Calibration<S> u{};
+  ASSERT_EQ(cal->with_unit_determinant(u), Status::ok);
   EXPECT_NEAR(static_cast<double>(u.Cinv.determinant()), 1.0, 10 * Tol<S>::rel);
   const Vector3<S> raw(S(1), S(2), S(-1));
   // Same direction, magnitude scaled by F'/F.

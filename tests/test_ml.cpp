@@ -136,7 +136,7 @@ TEST(ML, EveryStartReachesTheSameOptimum) {
   runs.push_back(ml_calibrate(m, options(), bad));
   // A start in another gauge and field norm (Q Cinv, 2F) is the same ellipsoid.
   sim::NormalSampler rng(9);
-  Calibration<double> rotated = ref.calibration->with_field_norm(2 * kF);
+  Calibration<double> rotated = ref.calibration->with_field_norm(2 * kF).value();
   rotated.Cinv = test::random_rotation(rng) * rotated.Cinv;
   runs.push_back(ml_calibrate(m, options(), rotated));
   for (std::size_t i = 0; i < runs.size(); ++i) {

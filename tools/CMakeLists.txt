@@ -5,6 +5,7 @@ find_package(CLI11 2.1 REQUIRED)
 
 add_library(magarray_tool STATIC
   src/atomic_file.cpp
+  src/cli.cpp
   src/cmd_apply.cpp
   src/cmd_calibrate.cpp
   src/cmd_export.cpp
@@ -17,11 +18,12 @@ add_library(magarray_tool STATIC
   src/layout.cpp
   src/log.cpp
   src/progress.cpp
+  src/spool.cpp
   src/quality.cpp)
 target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(magarray_tool
   PUBLIC magarray::magarray nlohmann_json::nlohmann_json
-  PRIVATE magarray_dev_options)
+  PRIVATE CLI11::CLI11 magarray_dev_options)
 # LS, AKF and consistent are the library's own (magarray/calibrate.hpp); ML needs Ceres.
 if(TARGET magarray::ceres)
   target_link_libraries(magarray_tool PUBLIC magarray::ceres)
@@ -30,7 +32,7 @@ endif()
 
 add_executable(magarray_cli src/main.cpp)
 set_target_properties(magarray_cli PROPERTIES OUTPUT_NAME magarray)
-target_link_libraries(magarray_cli PRIVATE magarray_tool CLI11::CLI11 magarray_dev_options)
+target_link_libraries(magarray_cli PRIVATE magarray_tool magarray_dev_options)
 
 if(MAGARRAY_INSTALL)
   install(TARGETS magarray_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -59,10 +59,11 @@ enum class LambdaRecursion : std::uint8_t {
 /// coordinates, ends invalid or with e_R > 10 on over a third of the paper's single-sensor
 /// runs, and with preconditioning alone its P turns indefinite in float):
 /// - Preconditioning. The filter runs on m' = (m̃ − c)/s, with c the first sample (or
-///   Options::centre) and s = F (or Options::scale), so h' is O(1) instead of spanning
-///   raw⁰..raw². The ellipsoid family is closed under this change: x = T x' + t exactly
-///   (T, t depend on c and s only), so the raw x̂ and P are T x̂' + t and T P' Tᵀ, while
-///   R, b come from x' directly (R is unchanged, b = c + s b').
+///   Options::centre; after a re-centring, the sample it started at) and s = F (or
+///   Options::scale), so h' is O(1) instead of spanning raw⁰..raw². The ellipsoid family
+///   is closed under this change: x = T x' + t exactly (T, t depend on c and s only), so
+///   the raw x̂ and P are T x̂' + t and T P' Tᵀ, while R, b come from x' directly (R is
+///   unchanged, b = c + s b').
 /// - U-D factorized covariance (Bierman 1977). P = U diag(D) Uᵀ with U unit upper
 ///   triangular and D ≥ 0 (P = Λ P̃ by default, the factor then holds P̃). Eqs. (22-24)
 ///   for the scalar measurement are applied to U and D directly: the update only adds
@@ -70,9 +71,9 @@ enum class LambdaRecursion : std::uint8_t {
 ///   positive semi-definite by construction in float as in double, whatever P₀, with no
 ///   difference of nearly equal numbers as in (24). About 9·9 + 2·8·9 multiply-adds and
 ///   9 divisions per sample, no square root: the order of the plain covariance form.
-/// - An update writes into a spare factor and switches to it only when every number it
-///   wrote is finite: a refused sample leaves the filter bit-for-bit as it was, without
-///   copying the state.
+/// - An update writes into a spare state and factor and switches to them only when every
+///   number it wrote is finite: a refused sample leaves the filter bit-for-bit as it was,
+///   without copying the factor back.
 /// - The forgetting factor λ_f (default 1: off, as in the paper) divides P by λ_f before
 ///   each update (D scaled by 1/λ_f): an exponential memory of about 1/(1 − λ_f)
 ///   samples, for a slowly varying hard iron.
@@ -93,7 +94,8 @@ class AdaptiveKalmanFilter {
     /// Preconditioning scale s, raw units; 0 (default) means s = F.
     S scale = S(0);
     /// Preconditioning centre c, raw units; empty (default) means the first sample.
-    /// A rough hard iron (e.g. a previous b) conditions the problem best.
+    /// A rough hard iron (e.g. a previous b) conditions the problem best. A re-centring
+    /// (recentre_patience) replaces it by the sample it starts again at.
     std::optional<Vector3<S>> centre;
     /// x̂₀ in raw coordinates (e.g. a previous Calibration::parameters()); empty (default)
     /// means the sphere of radius F around c: x' = [1 1 0 0 0 0 0 0 −(F/s)²].
@@ -143,6 +145,16 @@ class AdaptiveKalmanFilter {
     /// hard iron jumped): the gate stays open, accepting samples, until one passes it
     /// again; with forgetting the filter then tracks the change. Default 20.
     std::uint32_t outlier_patience = 20;
+    /// After this many consecutive refusals by the excursion gate (max_excursion), the
+    /// next sample beyond its reach re-centres the filter: the filter starts again at that
+    /// sample, as a fresh filter would (centre c = that sample, x̂₀, P₀, Λ₀, no motion), and
+    /// the refusals already counted stay counted. The cure for a garbage centre (a bad
+    /// first sample, a wrong Options::centre) and for a change of more than max_excursion·F,
+    /// both of which the gate would otherwise refuse forever. A sample within reach ends
+    /// the run. Default 100 (2 s at 50 Hz): longer than a burst of spikes, and a garbage
+    /// first sample costs 100 good ones. 0: never. While it is on, max_excursion must be 0
+    /// or at least 2 (the field sphere's diameter): a narrower gate refuses valid samples.
+    std::uint32_t recentre_patience = 100;
     /// calibration() refuses (weak_excitation) samples whose smallest principal spread
     /// is below this fraction of F (excitation.hpp). Default 0.05.
     ExcitationThreshold<S> excitation;
@@ -182,6 +194,11 @@ class AdaptiveKalmanFilter {
         return Status::invalid_argument;
       if (!(std::isfinite(o.max_excursion) && o.max_excursion >= S(0)))
         return Status::invalid_argument;
+      // Re-centring restarts the fit on the excursion gate's refusals. A gate narrower than
+      // the field sphere (2F across) refuses valid samples of a perfect sensor, the far side
+      // of the sphere from a centre on it, and would restart a good fit over and over.
+      if (o.recentre_patience > 0 && o.max_excursion > S(0) && o.max_excursion < S(2))
+        return Status::invalid_argument;
       if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
         return Status::invalid_argument;
       return Status::ok;
@@ -211,8 +228,9 @@ class AdaptiveKalmanFilter {
 
   /// Back to the state before the first sample (same options).
   void reset() {
-    st_ = State{};
-    st_.lambda = opt_.initial_lambda;
+    st_[0] = State{};
+    st_[0].lambda = opt_.initial_lambda;
+    st_[1] = st_[0];
     fac_[0] = fac_[1] = Factor{};
     cur_ = 0;
     rejections_ = Rejections{};
@@ -237,8 +255,9 @@ class AdaptiveKalmanFilter {
 
   /// The motion seen so far: principal spreads of the accepted samples (excitation.hpp).
   Excitation<S> excitation() const {
-    const Matrix3<S> cov = detail::symmetrized(st_.cov) * (st_.scale * st_.scale);
-    return detail::excitation_from_covariance(cov, opt_.field_norm, st_.count);
+    const State& s = state();
+    const Matrix3<S> cov = detail::symmetrized(s.cov) * (s.scale * s.scale);
+    return detail::excitation_from_covariance(cov, opt_.field_norm, s.count);
   }
 
   /// The calibration of x̂ (eqs. 25-29) and its quality figures, or why there is none
@@ -246,7 +265,7 @@ class AdaptiveKalmanFilter {
   /// min_samples), weak_excitation (Options::excitation), not_positive_definite (x̂ is not
   /// a real ellipsoid: A not positive definite, r11 ≤ 0). No allocation.
   Status solve(Summary& summary) const {
-    summary.count = st_.count;
+    summary.count = state().count;
     summary.rejections = rejections_;
     summary.excitation = excitation();
     summary.lambda = lambda();
@@ -268,30 +287,30 @@ class AdaptiveKalmanFilter {
     return c;
   }
   /// Number k of accepted samples.
-  std::uint64_t count() const { return st_.count; }
+  std::uint64_t count() const { return state().count; }
 
   /// x̂ in raw coordinates, comparable with ellipsoid_parameters(R, b, F). Before the first
   /// sample (which fixes the coordinates) x̂ and P hold no prior yet.
-  Vector9<S> x() const { return to_raw(normalized_x(), st_.centre, st_.scale); }
+  Vector9<S> x() const { return to_raw(normalized_x(), state().centre, state().scale); }
   /// P in raw coordinates, T P' Tᵀ (symmetric).
   Matrix9<S> P() const {
-    const Matrix9<S> T = raw_jacobian(st_.centre, st_.scale);
+    const Matrix9<S> T = raw_jacobian(state().centre, state().scale);
     return detail::symmetrized(sandwich(T, normalized_P()));
   }
   /// Λ in raw units (those of y², raw⁴): s⁴ Λ'.
   S lambda() const {
-    const S s2 = st_.scale * st_.scale;
-    return st_.lambda * s2 * s2;
+    const S s2 = state().scale * state().scale;
+    return state().lambda * s2 * s2;
   }
   /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
   Vector9<S> normalized_x() const { return fac().x + fac().x_lo; }
   Matrix9<S> normalized_P() const {
     return detail::symmetrized(Matrix9<S>(p_scale() * fac().P.covariance()));
   }
-  S normalized_lambda() const { return st_.lambda; }
-  /// Preconditioning centre c and scale s (set by the first sample).
-  const Vector3<S>& centre() const { return st_.centre; }
-  S scale() const { return st_.scale; }
+  S normalized_lambda() const { return state().lambda; }
+  /// Preconditioning centre c and scale s (set by the first sample, or a re-centring).
+  const Vector3<S>& centre() const { return state().centre; }
+  S scale() const { return state().scale; }
 
   /// Cov(b̂), raw units², by the delta method from P: J_b P J_bᵀ; empty with calibration().
   /// It is the covariance under the filter's own model (constant Λ, v independent).
@@ -313,23 +332,24 @@ class AdaptiveKalmanFilter {
   bool jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
     if (!calibration()) return false;
     // b = c + s b': ∂b/∂x' is s times the Jacobian in the frame.
-    if (ellipsoid_jacobians(normalized_x(), opt_.field_norm / st_.scale, Jb, JR) != Status::ok)
+    if (ellipsoid_jacobians(normalized_x(), opt_.field_norm / state().scale, Jb, JR) != Status::ok)
       return false;
-    Jb *= st_.scale;
+    Jb *= state().scale;
     return true;
   }
 
   // --- Save / restore ---------------------------------------------------------------
   /// Format version of a saved state; a blob of another version is refused.
-  static constexpr std::uint16_t state_version = 2;
+  /// 3: Options::recentre_patience and its run of excursion refusals.
+  static constexpr std::uint16_t state_version = 3;
   static constexpr std::uint32_t state_magic = 0x464B414Du;  // "MAKF" in little-endian bytes
   /// Size in bytes of a header: magic, version, scalar size, reserved byte, payload length.
   static constexpr std::size_t state_header_bytes = detail::BlobFormat::header_bytes;
   /// Exact size of a saved state: header, payload (options, state), CRC-32 of the rest.
   static constexpr std::size_t state_bytes =
-      state_header_bytes + (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 +  // options
-      8 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9 + 9) * sizeof(S) +  // state
-      4;                                                                      // CRC-32
+      state_header_bytes + (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 + 4 +  // options
+      8 + 4 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9 + 9) * sizeof(S) +  // state
+      4;                                                                          // CRC-32
 
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
   /// is touched. Status::size_mismatch when capacity < state_bytes. Native byte order.
@@ -351,13 +371,16 @@ class AdaptiveKalmanFilter {
                 opt_.excitation.min_least_spread})
       w.put(v);
     w.put(opt_.outlier_patience);
-    w.put(st_.count);
-    w.put(st_.consecutive_outliers);
-    for (int i = 0; i < 3; ++i) w.put(st_.centre(i));
-    for (S v : {st_.scale, st_.lambda, st_.dof, st_.prior_info, st_.weight}) w.put(v);
-    for (int i = 0; i < 3; ++i) w.put(st_.mean(i));
+    w.put(opt_.recentre_patience);
+    const State& s = state();
+    w.put(s.count);
+    w.put(s.consecutive_outliers);
+    w.put(s.consecutive_excursions);
+    for (int i = 0; i < 3; ++i) w.put(s.centre(i));
+    for (S v : {s.scale, s.lambda, s.dof, s.prior_info, s.weight}) w.put(v);
+    for (int i = 0; i < 3; ++i) w.put(s.mean(i));
     for (int r = 0; r < 3; ++r)
-      for (int c = r; c < 3; ++c) w.put(st_.cov(r, c));
+      for (int c = r; c < 3; ++c) w.put(s.cov(r, c));
     for (int r = 0; r < 9; ++r)
       for (int c = r + 1; c < 9; ++c) w.put(fac().P.U(r, c));
     for (int i = 0; i < 9; ++i) w.put(fac().P.D(i));
@@ -395,6 +418,7 @@ class AdaptiveKalmanFilter {
     o.max_excursion = r.get<S>();
     o.excitation.min_least_spread = r.get<S>();
     o.outlier_patience = r.get<std::uint32_t>();
+    o.recentre_patience = r.get<std::uint32_t>();
     if (has_c0 > 1 || has_x0 > 1 || mode > 1) return Status::corrupt_state;
     if (has_c0) o.centre = c0;
     if (has_x0) o.initial_x = x0;
@@ -404,6 +428,7 @@ class AdaptiveKalmanFilter {
     State s;
     s.count = r.get<std::uint64_t>();
     s.consecutive_outliers = r.get<std::uint32_t>();
+    s.consecutive_excursions = r.get<std::uint32_t>();
     for (int i = 0; i < 3; ++i) s.centre(i) = r.get<S>();
     s.scale = r.get<S>();
     s.lambda = r.get<S>();
@@ -425,12 +450,14 @@ class AdaptiveKalmanFilter {
         std::isfinite(s.dof) && std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
         detail::all_finite(s.mean) && detail::all_finite(s.cov) && detail::all_finite(f.P.U) &&
         detail::all_finite(f.P.D) && detail::all_finite(f.x) && detail::all_finite(f.x_lo);
+    // The run of excursion refusals never exceeds the patience (and is not counted at 0).
     if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
-        !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.P.D.minCoeff() >= S(0)))
+        !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.P.D.minCoeff() >= S(0)) ||
+        s.consecutive_excursions > o.recentre_patience)
       return Status::corrupt_state;
     opt_ = o;
     opt_status_ = Status::ok;
-    st_ = s;
+    st_[0] = s;
     fac_[0] = f;
     cur_ = 0;
     rejections_ = Rejections{};
@@ -476,6 +503,8 @@ class AdaptiveKalmanFilter {
   struct State {
     std::uint64_t count = 0;
     std::uint32_t consecutive_outliers = 0;  ///< the gate's memory (Options::outlier_patience)
+    /// Excursion refusals since the last sample within reach (Options::recentre_patience).
+    std::uint32_t consecutive_excursions = 0;
     Vector3<S> centre = Vector3<S>::Zero();
     S scale = S(1);
     S lambda = S(1);
@@ -500,6 +529,8 @@ class AdaptiveKalmanFilter {
   };
 
   const Factor& fac() const { return fac_[cur_]; }
+  const State& state() const { return st_[cur_]; }
+  State& state() { return st_[cur_]; }
 
   static constexpr detail::BlobFormat blob_format() {
     return detail::BlobFormat{state_magic, state_version, sizeof(S), state_bytes};
@@ -508,13 +539,14 @@ class AdaptiveKalmanFilter {
   /// The calibration of x̂, or why there is none (see solve()). `out` is written only on ok.
   Status calibrate(Calibration<S>& out) const {
     if (opt_status_ != Status::ok) return opt_status_;
-    if (st_.count < opt_.min_samples) return Status::too_few_samples;
+    if (state().count < opt_.min_samples) return Status::too_few_samples;
     if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
+    const State& s = state();
     Ellipsoid<S> e;
-    const Status st = ellipsoid_from_parameters(normalized_x(), opt_.field_norm / st_.scale, e);
+    const Status st = ellipsoid_from_parameters(normalized_x(), opt_.field_norm / s.scale, e);
     if (st != Status::ok) return st;
-    auto cal = Calibration<S>::from_ellipsoid(e.R, Vector3<S>(st_.centre + st_.scale * e.b),
-                                              opt_.field_norm);
+    auto cal =
+        Calibration<S>::from_ellipsoid(e.R, Vector3<S>(s.centre + s.scale * e.b), opt_.field_norm);
     if (!cal) return Status::not_positive_definite;
     out = *cal;
     return Status::ok;
@@ -522,12 +554,16 @@ class AdaptiveKalmanFilter {
 
   /// P = p_scale · U D Uᵀ: Λ for the default recursion (P = Λ P̃), 1 for eq. (21).
   S p_scale() const {
-    return opt_.lambda_recursion == LambdaRecursion::paper_eq21 ? S(1) : st_.lambda;
+    return opt_.lambda_recursion == LambdaRecursion::paper_eq21 ? S(1) : state().lambda;
   }
 
-  /// Fixes the preconditioning at the first sample and sets x̂₀, P₀, Λ₀.
-  void start(State& s, Factor& f, const Vector3<S>& first) const {
-    s.centre = opt_.centre.value_or(first);
+  /// Fixes the preconditioning at centre c and sets x̂₀, P₀, Λ₀: the state of a fresh
+  /// filter about to take its first sample.
+  void start(State& s, Factor& f, const Vector3<S>& c) const {
+    s.count = 0;
+    s.consecutive_outliers = 0;
+    s.consecutive_excursions = 0;
+    s.centre = c;
     // The motion moments start with the data (a restored empty state may hold others).
     s.weight = S(0);
     s.mean.setZero();
@@ -549,9 +585,11 @@ class AdaptiveKalmanFilter {
     s.dof = opt_.lambda_prior_weight;
   }
 
-  /// An outlier: counted towards outlier_patience; the estimate itself is untouched.
-  Status gate_refusal(const State& s) {
-    st_.consecutive_outliers = s.consecutive_outliers + 1;
+  /// An outlier: counted towards outlier_patience, and `excursions` is the run of
+  /// excursion refusals it leaves (recentre_patience); the estimate itself is untouched.
+  Status gate_refusal(const State& s, std::uint32_t excursions) {
+    state().consecutive_outliers = s.consecutive_outliers + 1;
+    state().consecutive_excursions = excursions;
     return Status::outlier;
   }
 
@@ -559,28 +597,46 @@ class AdaptiveKalmanFilter {
     if (!detail::all_finite(sample)) return Status::non_finite_sample;
     if (opt_.sensor_range > S(0) && !(sample.cwiseAbs().maxCoeff() < opt_.sensor_range))
       return Status::out_of_range;
-    if (st_.count > 0) return step(st_, fac_[cur_], sample);
-    // The first sample fixes the preconditioning and the prior: built aside, so that a
-    // refused first sample leaves the filter as it was.
-    State s = st_;
+    const bool running = state().count > 0;
+    if (running && !recentre_due(sample)) return step(state(), fac_[cur_], sample);
+    return start_at(sample, running ? sample : opt_.centre.value_or(sample));
+  }
+
+  /// The first sample fixes the preconditioning (centre c) and the prior, and so does a
+  /// re-centring: built aside, so that a refused start leaves the filter as it was. Out of
+  /// line, so that the path of every other sample does not set up its frame.
+  [[gnu::noinline]] Status start_at(const Vector3<S>& sample, const Vector3<S>& c) {
+    State s;
     Factor prior;
-    start(s, prior, sample);
+    start(s, prior, c);
     return step(s, prior, sample);
   }
 
-  /// Eqs. (20-24) from (s, in) into the spare factor, as a sequence of named steps;
-  /// commits s and the new factor only when everything written is finite.
-  Status step(State s, const Factor& in, const Vector3<S>& sample) {
+  /// Options::recentre_patience: the excursion gate has refused that many samples in a row
+  /// and would refuse this one too.
+  bool recentre_due(const Vector3<S>& sample) const {
+    if (opt_.recentre_patience == 0 || state().consecutive_excursions < opt_.recentre_patience)
+      return false;
+    return beyond_excursion(state(), Vector3<S>((sample - state().centre) / state().scale));
+  }
+
+  /// Eqs. (20-24) from (from, in) into the spare state and factor, as a sequence of named
+  /// steps; switches to them only when everything written is finite.
+  Status step(const State& from, const Factor& in, const Vector3<S>& sample) {
+    State& s = st_[cur_ ^ 1];
+    s = from;
     const Vector3<S> m = (sample - s.centre) / s.scale;
     const RowVector9<S> h = regressor(m);
     const S y = target(m);
     if (!detail::all_finite(h) || !std::isfinite(y)) return Status::out_of_range;
-    if (beyond_excursion(s, m)) return gate_refusal(s);
+    if (beyond_excursion(s, m))  // counted towards recentre_patience when that is on
+      return gate_refusal(s, opt_.recentre_patience > 0 ? s.consecutive_excursions + 1 : 0);
+    s.consecutive_excursions = 0;                                            // within reach
     const Memory mem = discount(s);                                          // λ_f
     const S e = (y - h.dot(in.x.transpose())) - h.dot(in.x_lo.transpose());  // (20)
     Vector9<S> f, v;
     in.P.project(h, mem.discount, f, v);
-    if (!passes_gate(s, e, v.dot(f))) return gate_refusal(s);
+    if (!passes_gate(s, e, v.dot(f))) return gate_refusal(s, 0);
     ++s.count;
     const S r = paper_lambda(s, e);  // (21)
     Factor& out = fac_[cur_ ^ 1];
@@ -594,7 +650,7 @@ class AdaptiveKalmanFilter {
     probe.template head<3>() += s.mean * S(0);
     const S moments =
         s.cov(0, 0) + s.cov(1, 1) + s.cov(2, 2) + s.cov(0, 1) + s.cov(0, 2) + s.cov(1, 2);
-    return commit(s, probe.sum() + (s.lambda + s.dof + s.prior_info + moments) * S(0));
+    return commit(probe.sum() + (s.lambda + s.dof + s.prior_info + moments) * S(0));
   }
 
   /// The excursion gate (Options::max_excursion): m far from the centre c.
@@ -674,12 +730,12 @@ class AdaptiveKalmanFilter {
     s.cov += w * (d * (m - s.mean).transpose() - s.cov);
   }
 
-  /// Switches to the spare factor and s when `probe` (a sum of everything written,
-  /// times 0) is 0, i.e. all of it is finite, and s is a state restore() accepts.
-  Status commit(const State& s, S probe) {
+  /// Switches to the spare state and factor when `probe` (a sum of everything written,
+  /// times 0) is 0, i.e. all of it is finite, and the spare is a state restore() accepts.
+  Status commit(S probe) {
+    const State& s = st_[cur_ ^ 1];
     if (!(probe == S(0))) return Status::out_of_range;
     if (!(s.lambda > S(0) && s.dof > S(0) && s.prior_info >= S(0))) return Status::out_of_range;
-    st_ = s;
     cur_ ^= 1;
     return Status::ok;
   }
@@ -695,9 +751,13 @@ class AdaptiveKalmanFilter {
 
   Options opt_;
   Status opt_status_;
-  State st_;
-  Factor fac_[2];          ///< the current factor and the spare an update writes into
-  unsigned char cur_ = 0;  ///< index of the current factor
+  // The current state and factor, and the spares an update writes into: switching to them
+  // is the commit, so the next update reads nothing the last one has just stored (a copy of
+  // the state into place at the end of an update cost add() 14% in double, its loads
+  // waiting for the stores before them).
+  State st_[2];
+  Factor fac_[2];
+  unsigned char cur_ = 0;  ///< index of the current state and factor
   Rejections rejections_;  ///< diagnostics, not state
 };
 

@@ -10,6 +10,7 @@
 #include <Eigen/Cholesky>
 
 #include <cmath>
+#include <limits>
 #include <optional>
 
 namespace magarray {
@@ -48,9 +49,10 @@ Vector9<S> ellipsoid_parameters(const Matrix3<S>& R, const Vector3<S>& b, S fiel
   MAGARRAY_ASSERT(field_norm > S(0));
   const Matrix3<S> A = R / R(0, 0);
   const Vector3<S> Ab = A * b;
+  // F²/r11 as (F/√r11)²: F² alone overflows where the quotient does not.
+  const S Fr = field_norm / std::sqrt(R(0, 0));
   Vector9<S> x;
-  x << A(1, 1), A(2, 2), Ab(0), Ab(1), Ab(2), A(0, 1), A(0, 2), A(1, 2),
-      b.dot(Ab) - field_norm * field_norm / R(0, 0);
+  x << A(1, 1), A(2, 2), Ab(0), Ab(1), Ab(2), A(0, 1), A(0, 2), A(1, 2), b.dot(Ab) - Fr * Fr;
   return x;
 }
 
@@ -66,7 +68,9 @@ Matrix3<S> shape_from_parameters(const Vector9<S>& x) {
 ///   b = A⁻¹ [x3 x4 x5]ᵀ, r11 = F² / (bᵀ A b − x9), R = r11 A.
 /// Status::not_positive_definite when A is not SPD or r11 ≤ 0 (no real ellipsoid),
 /// Status::invalid_field_norm when F is not a positive finite number,
-/// Status::non_finite_sample when x holds NaN/Inf.
+/// Status::non_finite_sample when x holds NaN/Inf,
+/// Status::out_of_range when x is finite but b, bᵀAb, r11 or R is not a number of S
+/// (overflow, or r11 below the smallest normal). `out` is written only on Status::ok.
 template <class S>
 Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>& out) {
   if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
@@ -77,8 +81,14 @@ Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>
   if (llt.info() != Eigen::Success) return Status::not_positive_definite;
   const Vector3<S> b = llt.solve(x.template segment<3>(2));
   const S d = b.dot(A * b) - x(8);
-  if (!(d > S(0)) || !std::isfinite(d)) return Status::not_positive_definite;
-  out.R = (field_norm * field_norm / d) * A;
+  if (!detail::all_finite(b) || !std::isfinite(d)) return Status::out_of_range;
+  if (!(d > S(0))) return Status::not_positive_definite;
+  // F² overflows past √max even when F²/d would not; a refusal, not an Inf in R.
+  const S r11 = field_norm * field_norm / d;
+  if (!(std::isfinite(r11) && r11 >= std::numeric_limits<S>::min())) return Status::out_of_range;
+  const Matrix3<S> R = r11 * A;
+  if (!detail::all_finite(R)) return Status::out_of_range;
+  out.R = R;
   out.b = b;
   return Status::ok;
 }
@@ -120,11 +130,57 @@ std::optional<Ellipsoid<S>> ellipsoid_from_parameters(const Vector9<S>& x, S fie
   return e;
 }
 
+namespace detail {
+
+/// ∛det M without overflow or underflow of det M itself: M is first scaled by the power
+/// of two s with s ≤ max|M_ij| < 2s (exactly, with ldexp), so det(M/s) is of order 1,
+/// and ∛det M = s ∛det(M/s). False when M is not finite, zero, or det M ≤ 0. `out` may
+/// be Inf or below the smallest normal when ∛det M itself is not a number of S.
+template <class S>
+bool cbrt_determinant(const Matrix3<S>& M, S& out) {
+  if (!all_finite(M)) return false;
+  const S m = M.cwiseAbs().maxCoeff();
+  if (!(m > S(0))) return false;
+  int e = 0;
+  (void)std::frexp(m, &e);  // m = f·2^e, f in [0.5, 1)
+  const Matrix3<S> Ms = M.unaryExpr([e](S v) { return std::ldexp(v, 1 - e); });
+  const S d = Ms.determinant();
+  if (!(d > S(0))) return false;
+  out = std::ldexp(std::cbrt(d), e - 1);
+  return true;
+}
+
+/// Whether a calibration (R, b, C̄⁻¹, F) holds only numbers of S (docs/design.md §1):
+/// R, b and C̄⁻¹ finite, det C̄⁻¹ a finite normal number (so det C̄⁻¹ and det C̄ can be
+/// formed and with_unit_determinant() is exact to rounding), F·C̄⁻¹ finite, and the 9
+/// parameters x of eq. (18) finite (so F², bᵀRb and the squared calibrated magnitude
+/// are numbers too). Status::out_of_range otherwise, or not_positive_definite for a
+/// hand-made R with R11 ≤ 0. F > 0 finite is the caller's to check first.
+template <class S>
+Status calibration_representable(const Matrix3<S>& R, const Vector3<S>& b, const Matrix3<S>& Cinv,
+                                 S field_norm) {
+  if (!all_finite(R) || !all_finite(b) || !all_finite(Cinv)) return Status::out_of_range;
+  S c = S(0);
+  if (!cbrt_determinant(Cinv, c)) return Status::out_of_range;
+  const S det = c * c * c;
+  if (!(std::isfinite(det) && det >= std::numeric_limits<S>::min())) return Status::out_of_range;
+  if (!all_finite(Matrix3<S>(field_norm * Cinv))) return Status::out_of_range;
+  if (!(R(0, 0) > S(0))) return Status::not_positive_definite;  // ellipsoid_parameters' premise
+  if (!all_finite(ellipsoid_parameters(R, b, field_norm))) return Status::out_of_range;
+  return Status::ok;
+}
+
+}  // namespace detail
+
 /// A calibration of a magnetometer (or of an array's unified average):
 ///   m = C̄⁻¹ (m̃ − b)   (eq. 11),   ‖m‖ = F for every noise-free sample,
 /// with R = C̄⁻ᵀ C̄⁻¹. Cinv is the symmetric root of R (the default gauge, eq. 29).
 /// Units: b and apply() are in the units of the raw data; R has units of
 /// F² / raw²; with F in the raw units R and Cinv are dimensionless.
+/// Every calibration that from_ellipsoid, from_parameters, with_field_norm and
+/// with_unit_determinant hand back is representable in S (its numbers finite, det C̄⁻¹
+/// normal: see from_ellipsoid): they refuse instead of returning one with an Inf, a zero
+/// determinant or a zero F. A hand-made one (the fields are public) is not checked.
 template <class S>
 struct Calibration {
   Matrix3<S> R;     ///< SPD ellipsoid matrix
@@ -135,14 +191,35 @@ struct Calibration {
   /// Calibrated field m = C̄⁻¹ (m̃ − b) (eq. 11). No allocation, no checks.
   Vector3<S> apply(const Vector3<S>& raw) const { return Cinv * (raw - b); }
 
-  /// The calibration of (R, b, F): empty unless R is SPD and F > 0 is finite.
+  /// The calibration of (R, b, F) into `out`, written only on Status::ok:
+  /// invalid_field_norm when F is not a positive finite number, non_finite_sample when
+  /// R or b holds NaN/Inf, not_positive_definite when R is not symmetric positive
+  /// definite (spd_eigen), out_of_range when R is SPD but the calibration is not
+  /// representable in S: an entry of R beyond max/2 (its symmetrization would overflow),
+  /// det C̄⁻¹ = √det R overflowing or below the smallest normal (R = 1e300·I in double),
+  /// F·C̄⁻¹ or the parameters x overflowing.
+  static Status from_ellipsoid(const Matrix3<S>& R, const Vector3<S>& b, S field_norm,
+                               Calibration& out) {
+    if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
+    if (!detail::all_finite(b) || !detail::all_finite(R)) return Status::non_finite_sample;
+    // No SPD R with such an entry has a representable det C̄⁻¹ (its smallest eigenvalue
+    // is at least min_eigenvalue_ratio() of the largest), so nothing usable is lost.
+    if (R.cwiseAbs().maxCoeff() > std::numeric_limits<S>::max() / S(2)) return Status::out_of_range;
+    const auto root = symmetric_root(R);
+    if (!root) return Status::not_positive_definite;
+    const Calibration c{detail::symmetrized(R), b, *root, field_norm};
+    const Status st = detail::calibration_representable(c.R, c.b, c.Cinv, c.field_norm);
+    if (st != Status::ok) return st;
+    out = c;
+    return Status::ok;
+  }
+
+  /// Optional-returning form of from_ellipsoid: empty when refused.
   static std::optional<Calibration> from_ellipsoid(const Matrix3<S>& R, const Vector3<S>& b,
                                                    S field_norm) {
-    if (!(std::isfinite(field_norm) && field_norm > S(0))) return std::nullopt;
-    if (!detail::all_finite(b)) return std::nullopt;
-    const auto root = symmetric_root(R);
-    if (!root) return std::nullopt;
-    return Calibration{detail::symmetrized(R), b, *root, field_norm};
+    Calibration c{};
+    if (from_ellipsoid(R, b, field_norm, c) != Status::ok) return std::nullopt;
+    return c;
   }
 
   /// The calibration held in the 9-parameter vector x for field norm F.
@@ -155,22 +232,57 @@ struct Calibration {
   /// The 9-parameter vector x of this calibration (eq. 18).
   Vector9<S> parameters() const { return ellipsoid_parameters(R, b, field_norm); }
 
-  /// The same calibration with another field norm F': R' = R F'²/F², C̄⁻¹' = C̄⁻¹ F'/F.
+  /// The same calibration with another field norm F': R' = R F'²/F², C̄⁻¹' = C̄⁻¹ F'/F,
+  /// into `out` (which may be *this), written only on Status::ok.
   /// R and F² trade freely: the data alone cannot tell them apart (docs/design.md §1).
-  Calibration with_field_norm(S new_field_norm) const {
-    MAGARRAY_ASSERT(new_field_norm > S(0));
+  /// Status::invalid_field_norm when F' (or this calibration's F) is not a positive finite
+  /// number; Status::out_of_range when the rescaled calibration is not representable
+  /// in S (see from_ellipsoid), e.g. F' = 1e30 F in float.
+  Status with_field_norm(S new_field_norm, Calibration& out) const {
+    if (!(std::isfinite(new_field_norm) && new_field_norm > S(0)))
+      return Status::invalid_field_norm;
+    if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
     const S k = new_field_norm / field_norm;
-    return Calibration{R * (k * k), b, Cinv * k, new_field_norm};
+    // (R k) k: k² alone can overflow where R k² does not.
+    const Calibration c{Matrix3<S>(R * k * k), b, Matrix3<S>(Cinv * k), new_field_norm};
+    const Status st = detail::calibration_representable(c.R, c.b, c.Cinv, c.field_norm);
+    if (st != Status::ok) return st;
+    out = c;
+    return Status::ok;
   }
 
-  /// The same calibration scaled so that det(C̄⁻¹) = 1: it keeps the raw data's
-  /// scale and is the choice when no field norm is known (docs/design.md §1).
-  Calibration with_unit_determinant() const {
-    const S d = Cinv.determinant();
-    MAGARRAY_ASSERT(d > S(0));
-    return with_field_norm(field_norm / std::cbrt(d));
+  /// Optional-returning form of with_field_norm: empty when refused.
+  std::optional<Calibration> with_field_norm(S new_field_norm) const {
+    Calibration c{};
+    if (with_field_norm(new_field_norm, c) != Status::ok) return std::nullopt;
+    return c;
   }
 
+  /// The same calibration scaled so that det(C̄⁻¹) = 1, into `out` (which may be *this),
+  /// written only on Status::ok: it keeps the raw data's scale and is the choice when no
+  /// field norm is known (docs/design.md §1). ∛det C̄⁻¹ is formed from C̄⁻¹ scaled to
+  /// order 1, so it neither overflows nor underflows where det C̄⁻¹ would.
+  /// Status::not_positive_definite when det C̄⁻¹ ≤ 0 or C̄⁻¹ is not finite (never for a
+  /// calibration from from_ellipsoid), invalid_field_norm as with_field_norm,
+  /// out_of_range when F' = F / ∛det C̄⁻¹ or the result is not representable in S.
+  Status with_unit_determinant(Calibration& out) const {
+    if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
+    S c = S(0);
+    if (!detail::cbrt_determinant(Cinv, c)) return Status::not_positive_definite;
+    const S new_field_norm = field_norm / c;
+    if (!(std::isfinite(new_field_norm) && new_field_norm > S(0))) return Status::out_of_range;
+    return with_field_norm(new_field_norm, out);
+  }
+
+  /// Optional-returning form of with_unit_determinant: empty when refused.
+  std::optional<Calibration> with_unit_determinant() const {
+    Calibration c{};
+    if (with_unit_determinant(c) != Status::ok) return std::nullopt;
+    return c;
+  }
+
+  /// The calibration in another scalar type, unchecked: a narrowing cast of one that T
+  /// cannot hold gives Inf or zeros; pass the cast R, b, F to from_ellipsoid to check it.
   template <class T>
   Calibration<T> cast() const {
     return Calibration<T>{R.template cast<T>(), b.template cast<T>(), Cinv.template cast<T>(),

@@ -15,6 +15,7 @@
 namespace magarray::tool {
 
 void run_apply(const ApplyOptions& o) {
+  check_outputs({o.input.log, o.calibration, o.input.mounting.value_or("")}, {o.output});
   const CalibrationFile calib = read_calibration(o.calibration);
   OpenedLog in(o.input);
   CsvReader& csv = in.csv;

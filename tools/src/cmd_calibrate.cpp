@@ -33,13 +33,19 @@ std::string vec_text(const Eigen::Vector3d& v) {
   return buf;
 }
 
-/// The estimator's refusals as the calibration file counts them ("estimator: outlier").
-void count_rejections(const Rejections& r, std::map<std::string, std::uint64_t>& by_reason) {
-  const std::pair<Status, std::uint64_t> counts[] = {{Status::non_finite_sample, r.non_finite},
-                                                     {Status::out_of_range, r.out_of_range},
-                                                     {Status::outlier, r.outlier}};
-  for (const auto& [st, n] : counts)
-    if (n > 0) by_reason[std::string("estimator: ") + to_string(st)] += n;
+/// The fit's refusals as the calibration file counts them, one reason per cause
+/// ("estimator: outlier (the filter's gate)", "estimator: outlier (robust pass)").
+void count_rejections(const magarray::CalibrateSummary<double>& s,
+                      std::map<std::string, std::uint64_t>& by_reason) {
+  const Rejections& r = s.rejections;
+  const std::pair<const char*, std::uint64_t> counts[] = {
+      {"non-finite sample", r.non_finite},
+      {"sample out of sensor range", r.out_of_range},
+      {"outlier (the filter's gate)", r.outlier},
+      {"pinned at the converter limit", s.pinned},
+      {"outlier (robust pass)", s.robust_outliers}};
+  for (const auto& [what, n] : counts)
+    if (n > 0) by_reason[std::string("estimator: ") + what] += n;
 }
 
 }  // namespace
@@ -55,19 +61,26 @@ void run_calibrate(const CalibrateOptions& o) {
   if (o.noise_sigma && !(std::isfinite(*o.noise_sigma) && *o.noise_sigma >= 0))
     throw InputError("--noise-sigma must be a non-negative number");
 
+  check_outputs({log, o.input.mounting.value_or("")}, {o.output});
+
   OpenedLog in(o.input);
   const Layout& layout = in.layout;
   const bool long_work = *method == Method::ml || estimate_rows(log) > progress_rows_threshold;
-  Progress progress("reading " + log, long_work && stderr_is_tty());
-  in.read.keep_sensors = *method == Method::ml && layout.array;
+  Progress progress("reading " + display_name(log), long_work && stderr_is_tty());
   in.read.progress = &progress;
-  LogData data = read_log(in.csv, layout, in.read);
-  if (data.rows == 0) throw InputError(log + ": no data rows after the header");
+  // One pass over the log into a spool file: the fit's passes read it back, so memory
+  // stays flat however long the log is, and a pipe or standard input will do.
+  const bool joint = *method == Method::ml && layout.array;
+  EpochStore epochs(layout.acc.has_value(), joint ? layout.sensors() : 0);
+  const ReadCounts read =
+      read_epochs(in.csv, layout, in.read, [&](const Epoch& e) { epochs.append(e); });
+  if (read.rows == 0) throw InputError(display_name(log) + ": no data rows after the header");
 
   const double N = static_cast<double>(layout.sensors());
-  FitInput fin(data.samples);
-  fin.sensors = in.read.keep_sensors ? &data.sensors : nullptr;
+  FitInput fin(epochs);
   fin.mounting = in.read.mounting;
+  fin.max_samples = o.max_samples.value_or(default_ml_max_samples(layout.sensors()));
+  if (o.sensor_range) fin.options.sensor_range = *o.sensor_range;
   // F: the user's, or unknown (the library fits with a provisional F of the data's scale
   // and keeps the raw scale, det C̄⁻¹ = 1).
   fin.options.field_norm = o.field_norm.value_or(0.0);
@@ -79,16 +92,21 @@ void run_calibrate(const CalibrateOptions& o) {
   progress.finish();
   const magarray::CalibrateSummary<double>& fs = fr.summary;
   if (fs.status != Status::ok)
-    throw RefusedError(log + ": " + refusal_message(fr.solver, fin.options, fs));
+    throw RefusedError(display_name(log) + ": " + refusal_message(fr.solver, fin.options, fs));
 
   CalibrationFile out;
   out.method = method_name(*method);
   out.unit = o.unit;
   out.cal = fs.calibration;
   out.field_norm_source = o.field_norm ? "given" : "unit determinant";
-  for (auto& sc : fr.per_sensor)
-    out.per_sensor.push_back({sc.index, sc.cal.with_field_norm(out.cal.field_norm)});
-  out.quality = quality_of(fs.quality, out.cal, data.samples, data.acc);
+  for (auto& sc : fr.per_sensor) {
+    const auto cal = sc.cal.with_field_norm(out.cal.field_norm);
+    if (!cal)
+      throw RefusedError(display_name(log) + ": sensor " + std::to_string(sc.index) +
+                         "'s calibration cannot be rescaled to the unified field norm");
+    out.per_sensor.push_back({sc.index, *cal});
+  }
+  out.quality = quality_of(fs.quality, out.cal, epochs);
   if (o.noise_sigma) {
     out.noise_sigma = *o.noise_sigma;
     out.noise_sigma_source = "given";
@@ -100,12 +118,22 @@ void run_calibrate(const CalibrateOptions& o) {
     out.noise_sigma_source = "residual";
   }
   out.sensors = layout.sensors();
-  out.rows = data.rows;
-  out.rejected_by_reason = data.rejected;
-  count_rejections(fs.rejections, out.rejected_by_reason);
-  const std::uint64_t est_rejected = fs.rejections.total();
-  out.rejected = data.rejected_total() + est_rejected;
-  out.used = data.samples.size() - est_rejected;
+  out.rows = read.rows;
+  out.rejected_by_reason = read.rejected;
+  count_rejections(fs, out.rejected_by_reason);
+  out.rejected = read.rejected_total() + fs.rejected();
+  out.used = fs.count;
+  if (fr.fitted > 0) {
+    out.extra["thinned"] = {{"fitted", fr.fitted}, {"stride", fr.stride}, {"of", epochs.size()}};
+    if (!o.quiet)
+      std::fprintf(stderr,
+                   "magarray calibrate: ml fits every %llu-th of %llu epochs (%llu; "
+                   "--max-samples %llu)\n",
+                   static_cast<unsigned long long>(fr.stride),
+                   static_cast<unsigned long long>(epochs.size()),
+                   static_cast<unsigned long long>(fr.fitted),
+                   static_cast<unsigned long long>(fin.max_samples));
+  }
   out.input["file"] = log;
   out.input["columns"] = layout.describe(in.csv.header());
   if (o.input.mounting) out.input["mounting"] = *o.input.mounting;
@@ -121,6 +149,18 @@ void run_calibrate(const CalibrateOptions& o) {
         out.method.c_str(), layout.describe(in.csv.header()).c_str());
     for (const auto& [k, v] : out.rejected_by_reason)
       std::fprintf(stderr, "  rejected: %llu %s\n", static_cast<unsigned long long>(v), k.c_str());
+    for (int a = 0; a < 3; ++a) {
+      const char axis = static_cast<char>('x' + a);
+      if (fs.limits.low[static_cast<std::size_t>(a)])
+        std::fprintf(stderr, "  converter limit: %c pinned at %.9g%s\n", axis,
+                     fs.limits.low_value(a), u.c_str());
+      if (fs.limits.high[static_cast<std::size_t>(a)])
+        std::fprintf(stderr, "  converter limit: %c pinned at %.9g%s\n", axis,
+                     fs.limits.high_value(a), u.c_str());
+    }
+    if (fs.robust)
+      std::fprintf(stderr, "  robust pass: sigma %.4g%s, cut at %.3g sigma\n", fs.robust_sigma,
+                   u.c_str(), fin.options.robust_threshold);
     std::fprintf(stderr, "  b = %s%s, F = %.6g%s (%s)\n", vec_text(out.cal.b).c_str(), u.c_str(),
                  out.cal.field_norm, u.c_str(), out.field_norm_source.c_str());
     const Quality& q = *out.quality;
@@ -134,7 +174,8 @@ void run_calibrate(const CalibrateOptions& o) {
       std::fprintf(stderr, "  field/gravity angle: cos mean %.5f, std %.5f over %llu samples\n",
                    *q.field_gravity_cos_mean, *q.field_gravity_cos_std,
                    static_cast<unsigned long long>(q.field_gravity_samples));
-    std::fprintf(stderr, "  wrote %s\n", o.output.c_str());
+    std::fprintf(stderr, "  wrote %s\n",
+                 is_standard_output(o.output) ? "standard output" : o.output.c_str());
   }
 }
 

@@ -11,10 +11,20 @@
 namespace magarray::tool {
 
 void run_export(const ExportOptions& o) {
+  const std::string output = o.output.value_or("-");
+  check_outputs({o.calibration}, {output});
   const CalibrationFile calib = read_calibration(o.calibration);
   const Calibration<double>& cal = calib.cal;
-  std::string comment = "magarray " + calib.method + " calibration from " + o.calibration +
-                        (calib.unit.empty() ? "" : " (unit " + calib.unit + ")");
+  // Text from the file and the command line goes into generated code and parameter files:
+  // one printable line each, unable to end the comment it stands in (comment_text).
+  std::string comment = "magarray " + comment_text(calib.method) + " calibration from " +
+                        comment_text(o.calibration) +
+                        (calib.unit.empty() ? "" : " (unit " + comment_text(calib.unit) + ")");
+  // Every exported number is a float in the firmware: one it cannot hold is refused.
+  const auto refuse_unrepresentable = [&](const std::vector<ExportedValue>& values) {
+    const std::string why = unrepresentable_value(values);
+    if (!why.empty()) throw InputError(o.calibration + ": " + why + "; not exported");
+  };
   std::string text;
   std::vector<std::string> warnings;
   if (o.format == "c-header") {
@@ -22,6 +32,7 @@ void run_export(const ExportOptions& o) {
     for (char c : o.name)
       ident = ident && (std::isalnum(static_cast<unsigned char>(c)) || c == '_');
     if (!ident) throw InputError("--name: " + quote(o.name) + " is not a C identifier");
+    refuse_unrepresentable(c_header_values(cal, o.name));
     text = format_c_header(cal, o.name, comment);
   } else if (o.format == "ardupilot" || o.format == "px4") {
     if (!symmetric_cinv(cal))
@@ -45,6 +56,7 @@ void run_export(const ExportOptions& o) {
       comment +=
           "\nArduPilot: corrected = M (COMPASS_SCALE (raw_mG + COMPASS_OFS)), M from DIA (diagonal), "
           "ODI (xy, xz, yz)\nraw in milligauss, in the frame ArduPilot corrects (after COMPASS_ORIENT)";
+      refuse_unrepresentable(ardupilot_values(p, inst));
       text = format_ardupilot(p, inst, comment);
       warnings = ardupilot_warnings(p, 1000.0 * g * cal.field_norm);
     } else {
@@ -55,19 +67,16 @@ void run_export(const ExportOptions& o) {
       comment +=
           "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
           "sensor frame";
+      refuse_unrepresentable(px4_values(p, inst));
       text = format_px4(p, inst, comment);
       warnings = px4_warnings(p);
     }
   } else {
     throw InputError("--format: " + quote(o.format) + " is not ardupilot, px4 or c-header");
   }
+  write_file_atomic(output, text);  // "-" (the default): standard output, write errors checked
+  // After the output, so that a failed write is the first thing said.
   for (const auto& w : warnings) std::fprintf(stderr, "magarray export: warning: %s\n", w.c_str());
-  if (o.output) {
-    write_file_atomic(*o.output, text);
-  } else {
-    std::fwrite(text.data(), 1, text.size(), stdout);
-    std::fflush(stdout);
-  }
 }
 
 }  // namespace magarray::tool

@@ -23,6 +23,7 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <memory>
 #include <sstream>
 
 extern char** environ;
@@ -95,11 +96,27 @@ void run_gnuplot(const std::string& dir, const std::string& script) {
   }
 }
 
+/// Every file report writes under `dir`, for check_outputs() before anything is read.
+std::vector<std::string> report_files(const std::string& dir, const std::string& ext) {
+  std::vector<std::string> f{dir + "/index.md"};
+  for (const char* name : {"projections", "magnitude", "coverage"})
+    f.push_back(dir + "/" + name + "." + ext);
+  for (const char* name :
+       {"samples.dat", "magnitude.dat", "ellipse_xy.dat", "ellipse_xz.dat", "ellipse_yz.dat",
+        "circle.dat", "coverage.dat", "plots.gp", "gnuplot.log"})
+    f.push_back(dir + "/plot-data/" + name);
+  return f;
+}
+
 }  // namespace
 
 void run_report(const ReportOptions& o) {
   if (o.format != "png" && o.format != "svg")
     throw InputError("--format: " + quote(o.format) + " is not png or svg");
+  if (is_standard_output(o.output_dir))
+    throw InputError("-o: report writes a directory of files, not standard output ('-')");
+  check_outputs({o.input.log, o.calibration, o.input.mounting.value_or("")},
+                report_files(o.output_dir, o.format), {o.output_dir, o.output_dir + "/plot-data"});
   const CalibrationFile calib = read_calibration(o.calibration);
   OpenedLog in(o.input);
   if (in.layout.sensors() != calib.sensors)
@@ -221,12 +238,30 @@ void run_report(const ReportOptions& o) {
   gp += "set cblabel 'log10(1 + samples)'\nset cbrange [0:*]\n";
   gp += "plot 'coverage.dat' using 1:2:3 with image\nset output\n";
   write_file_atomic(pdir + "/plots.gp", gp);
+  // gnuplot's outputs are temporaries until renamed into place: removed on a failure or a
+  // fatal signal.
+  std::vector<std::unique_ptr<TemporaryPath>> plots;
+  for (const char* f : {"projections", "magnitude", "coverage"})
+    plots.push_back(std::make_unique<TemporaryPath>(pdir + "/" + f + "." + ext + ".tmp"));
   run_gnuplot(pdir, pdir + "/plots.gp");
-  for (const char* f : {"projections", "magnitude", "coverage"}) {
-    const std::string from = pdir + "/" + f + "." + ext + ".tmp";
-    const std::string to = o.output_dir + "/" + f + "." + ext;
-    if (std::rename(from.c_str(), to.c_str()) != 0)
-      throw SystemError(to + ": cannot write: " + std::strerror(errno));
+  for (std::size_t i = 0; i < plots.size(); ++i) {
+    const char* f[] = {"projections", "magnitude", "coverage"};
+    const std::string to = o.output_dir + "/" + f[i] + "." + ext;
+    // As every output: a symlink's target is replaced (keeping its mode), a device or FIFO
+    // written through.
+    const OutputTarget t = resolve_output(to);
+    if (t.kind == OutputTarget::create || t.kind == OutputTarget::replace) {
+      if (std::rename(plots[i]->path().c_str(), t.file.c_str()) != 0)
+        throw SystemError(to + ": cannot write: " + std::strerror(errno));
+      plots[i]->release();
+      if (t.kind == OutputTarget::replace) ::chmod(t.file.c_str(), t.mode);
+    } else {
+      std::ifstream plot(plots[i]->path(), std::ios::binary);
+      std::stringstream ss;
+      ss << plot.rdbuf();
+      write_file_atomic(to, ss.str());
+      plots[i]->remove();
+    }
   }
 
   std::string md = "# magarray calibration report\n\n";

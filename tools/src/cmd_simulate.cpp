@@ -50,6 +50,7 @@ void run_simulate(const SimulateOptions& o) {
   p.mounting_std_deg = o.mounting_std_deg;
   p.soft_iron_std = o.soft_iron_std;
   p.rate_hz = o.rate_hz;
+  check_outputs({}, {o.output, o.truth.value_or("")});
 
   CalibrationFile truth;
   AtomicFile csv(o.output);
@@ -112,7 +113,9 @@ void run_simulate(const SimulateOptions& o) {
     truth.extra["C_bar"] = json_of(Eigen::Matrix3d(t.C_bar));
     truth.input["file"] = o.output;
   });
-  // Both files or neither: the truth is written first, the log committed last.
+  // Both files or neither: the log is written out (a write error shows here), then the
+  // truth is written, and the log is committed last.
+  csv.close();
   if (o.truth) write_file_atomic(*o.truth, pretty_json(to_json(truth)));
   csv.commit();
 }

@@ -19,6 +19,8 @@ struct CalibrateOptions {
   std::string output;
   std::string method = "consistent";
   std::optional<double> field_norm, noise_sigma;
+  std::optional<double> sensor_range;  ///< full scale, data units (refuses saturated readings)
+  std::optional<std::uint64_t> max_samples;  ///< ml: thin to at most this many epochs
   std::string unit;
   bool quiet = false;
 };

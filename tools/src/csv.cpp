@@ -3,10 +3,16 @@
 
 #include "errors.hpp"
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <cctype>
+#include <cerrno>
 #include <charconv>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <system_error>
 
 namespace magarray::tool {
@@ -30,14 +36,29 @@ std::string quote(const std::string& text, std::size_t max_len) {
   return out + "'";
 }
 
-bool parse_double(std::string_view s, double& out) {
+std::string display_name(const std::string& path) { return path == "-" ? "<stdin>" : path; }
+
+bool parse_double(std::string_view s, double& out, NumberError* why) {
+  if (why) *why = NumberError::malformed;
   if (s.empty()) return false;
   const char* first = s.data();
   const char* last = s.data() + s.size();
-  if (*first == '+') ++first;
-  if (first == last) return false;
-  const auto r = std::from_chars(first, last, out, std::chars_format::general);
-  return r.ec == std::errc() && r.ptr == last;
+  if (*first == '+') {
+    ++first;
+    // from_chars takes a '-' of its own: "+-5" would read as -5.
+    if (first == last || *first == '-' || *first == '+') return false;
+  }
+  double v = 0;
+  const auto r = std::from_chars(first, last, v, std::chars_format::general);
+  if (r.ptr != last) return false;
+  if (r.ec == std::errc::result_out_of_range) {
+    if (why) *why = NumberError::out_of_range;
+    return false;
+  }
+  if (r.ec != std::errc()) return false;
+  out = v;
+  if (why) *why = NumberError::none;
+  return true;
 }
 
 bool valid_utf8(std::string_view s, std::size_t& bad) {
@@ -103,12 +124,21 @@ bool is_non_finite_word(std::string_view s) {
 
 }  // namespace
 
-CsvReader::CsvReader(std::string path) : path_(std::move(path)) {
-  in_.open(path_, std::ios::binary);
-  if (!in_) throw InputError(path_ + ": cannot open file for reading");
-  in_.seekg(0, std::ios::end);
-  file_size_ = static_cast<std::uint64_t>(in_.tellg());
-  in_.seekg(0, std::ios::beg);
+CsvReader::CsvReader(std::string path) : path_(std::move(path)), name_(display_name(path_)) {
+  if (path_ == "-") {
+    fd_.fd = STDIN_FILENO;
+  } else {
+    fd_.fd = ::open(path_.c_str(), O_RDONLY | O_CLOEXEC);
+    if (fd_.fd < 0)
+      throw InputError(name_ + ": cannot open file for reading: " + std::strerror(errno));
+    fd_.own = true;
+  }
+  struct stat st {};
+  if (::fstat(fd_.fd, &st) == 0) {
+    if (S_ISDIR(st.st_mode)) throw InputError(name_ + ": is a directory (expected a CSV log)");
+    if (S_ISREG(st.st_mode)) file_size_ = static_cast<std::uint64_t>(st.st_size);
+  }
+  buf_.resize(std::size_t{1} << 16);
 
   // The header is the first non-blank line.
   bool got = false;
@@ -120,13 +150,13 @@ CsvReader::CsvReader(std::string path) : path_(std::move(path)) {
     }
   }
   if (!got)
-    throw InputError(path_ +
+    throw InputError(name_ +
                      ": empty file: no header and no data (expected a header such as mx,my,mz)");
   header_line_ = physical_line_;
   std::size_t bad = 0;
   if (!valid_utf8(line_buf_, bad)) {
     const std::size_t from = bad >= 8 ? bad - 8 : 0;
-    throw InputError(path_ + ":" + std::to_string(header_line_) + ":" + std::to_string(bad + 1) +
+    throw InputError(name_ + ":" + std::to_string(header_line_) + ":" + std::to_string(bad + 1) +
                      ": header is not valid UTF-8 at " +
                      quote(line_buf_.substr(from, bad - from + 8)));
   }
@@ -137,33 +167,83 @@ CsvReader::CsvReader(std::string path) : path_(std::move(path)) {
     if (!(parse_double(h, v) || is_non_finite_word(h))) all_numbers = false;
   }
   if (all_numbers)
-    throw InputError(path_ + ":" + std::to_string(header_line_) +
+    throw InputError(name_ + ":" + std::to_string(header_line_) +
                      ":1: missing header: the first line " + quote(line_buf_) +
                      " holds numbers; it must name the columns (e.g. mx,my,mz)");
   for (std::size_t i = 0; i < header_.size(); ++i)
     if (header_[i].empty())
-      throw InputError(path_ + ":" + std::to_string(header_line_) + ":" +
+      throw InputError(name_ + ":" + std::to_string(header_line_) + ":" +
                        std::to_string(header_cols_[i]) + ": empty column name in header " +
                        quote(line_buf_));
 }
 
+CsvReader::Fd::~Fd() {
+  if (own && fd >= 0) ::close(fd);
+}
+
+bool CsvReader::fill() {
+  if (eof_) return false;
+  while (true) {
+    const ssize_t n = ::read(fd_.fd, buf_.data(), buf_.size());
+    if (n > 0) {
+      buf_pos_ = 0;
+      buf_len_ = static_cast<std::size_t>(n);
+      return true;
+    }
+    if (n == 0) {
+      eof_ = true;
+      return false;
+    }
+    if (errno == EINTR) continue;
+    const int e = errno;
+    throw SystemError(name_ + ": read error after line " + std::to_string(physical_line_) + ": " +
+                      std::strerror(e) + " (nothing was written)");
+  }
+}
+
 bool CsvReader::read_line() {
-  if (!std::getline(in_, line_buf_)) return false;
+  line_buf_.clear();
+  bool any = false;
+  while (true) {
+    if (buf_pos_ == buf_len_ && !fill()) break;
+    any = true;
+    const char* begin = buf_.data() + buf_pos_;
+    const std::size_t avail = buf_len_ - buf_pos_;
+    const void* nl = std::memchr(begin, '\n', avail);
+    const std::size_t take =
+        nl ? static_cast<std::size_t>(static_cast<const char*>(nl) - begin) : avail;
+    if (line_buf_.size() + take > max_line_bytes)
+      throw InputError(name_ + ":" + std::to_string(physical_line_ + 1) + ":1: line longer than " +
+                       std::to_string(max_line_bytes >> 20) +
+                       " MiB (not a text log, or a damaged one)");
+    line_buf_.append(begin, take);
+    buf_pos_ += take;
+    bytes_read_ += take;
+    if (nl) {
+      ++buf_pos_;
+      ++bytes_read_;
+      break;
+    }
+  }
+  if (!any) return false;
   ++physical_line_;
-  bytes_read_ += line_buf_.size() + 1;
   if (!line_buf_.empty() && line_buf_.back() == '\r') line_buf_.pop_back();
   return true;
 }
 
 void CsvReader::split(std::string_view s, std::size_t line, std::vector<std::string>& out,
                       std::vector<std::size_t>& cols) const {
-  out.clear();
+  // The strings of `out` are reused from record to record: a log has the same fields on
+  // every line, so after the first record no field allocates.
+  std::size_t k = 0;
   cols.clear();
   std::size_t i = 0;
   const std::size_t n = s.size();
   while (true) {
     while (i < n && (s[i] == ' ' || s[i] == '\t')) ++i;
-    std::string field;
+    if (k == out.size()) out.emplace_back();
+    std::string& field = out[k++];
+    field.clear();
     cols.push_back(i + 1);
     if (i < n && s[i] == '"') {
       const std::size_t open = i;
@@ -184,35 +264,36 @@ void CsvReader::split(std::string_view s, std::size_t line, std::vector<std::str
         }
       }
       if (!closed)
-        throw InputError(path_ + ":" + std::to_string(line) + ":" + std::to_string(open + 1) +
+        throw InputError(name_ + ":" + std::to_string(line) + ":" + std::to_string(open + 1) +
                          ": unterminated quoted field " + quote(std::string(s.substr(open))));
       while (i < n && (s[i] == ' ' || s[i] == '\t')) ++i;
       if (i < n && s[i] != ',')
-        throw InputError(path_ + ":" + std::to_string(line) + ":" + std::to_string(i + 1) +
+        throw InputError(name_ + ":" + std::to_string(line) + ":" + std::to_string(i + 1) +
                          ": text after a closing quote " + quote(std::string(s.substr(open))));
     } else {
       const std::size_t start = i;
-      while (i < n && s[i] != ',') ++i;
+      const void* comma = std::memchr(s.data() + i, ',', n - i);
+      i = comma ? static_cast<std::size_t>(static_cast<const char*>(comma) - s.data()) : n;
       std::size_t end = i;
       while (end > start && (s[end - 1] == ' ' || s[end - 1] == '\t')) --end;
-      field.assign(s.substr(start, end - start));
+      field.assign(s.data() + start, end - start);
     }
-    out.push_back(std::move(field));
     if (i >= n) break;
     ++i;  // the comma
   }
+  out.resize(k);
 }
 
 bool CsvReader::next() {
   while (read_line()) {
     if (blank(line_buf_)) continue;
     line_ = physical_line_;
-    text_ = line_buf_;
+    text_.swap(line_buf_);  // no copy: read_line() refills line_buf_
     split(text_, line_, fields_, cols_);
     if (fields_.size() != header_.size()) {
       const std::size_t col =
           fields_.size() > header_.size() ? cols_[header_.size()] : text_.size() + 1;
-      throw InputError(path_ + ":" + std::to_string(line_) + ":" + std::to_string(col) +
+      throw InputError(name_ + ":" + std::to_string(line_) + ":" + std::to_string(col) +
                        ": wrong column count: " + std::to_string(fields_.size()) +
                        " fields where the header has " + std::to_string(header_.size()) + " in " +
                        quote(text_, 60));
@@ -222,17 +303,18 @@ bool CsvReader::next() {
   return false;
 }
 
-std::string CsvReader::where() const { return path_ + ":" + std::to_string(line_) + ": "; }
+std::string CsvReader::where() const { return name_ + ":" + std::to_string(line_) + ": "; }
 
 std::string CsvReader::where(std::size_t i) const {
-  return path_ + ":" + std::to_string(line_) + ":" + std::to_string(cols_[i]) + ": ";
+  return name_ + ":" + std::to_string(line_) + ":" + std::to_string(cols_[i]) + ": ";
 }
 
 Cell CsvReader::number(std::size_t i) const {
   const std::string& s = fields_[i];
   Cell c;
   if (s.empty()) return c;
-  if (parse_double(s, c.value)) {
+  NumberError why = NumberError::none;
+  if (parse_double(s, c.value, &why)) {
     c.kind = std::isfinite(c.value) ? Cell::number : Cell::non_finite;
     return c;
   }
@@ -240,6 +322,9 @@ Cell CsvReader::number(std::size_t i) const {
     c.kind = Cell::non_finite;
     return c;
   }
+  if (why == NumberError::out_of_range)
+    throw InputError(where(i) + "number out of range " + quote(s) + " in column " +
+                     quote(header_[i]) + " (beyond double precision's range)");
   throw InputError(where(i) + "malformed number " + quote(s) + " in column " + quote(header_[i]));
 }
 

@@ -3,7 +3,6 @@
 #pragma once
 
 #include <cstdint>
-#include <fstream>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -18,19 +17,31 @@ struct Cell {
   bool finite() const { return kind == number; }
 };
 
+/// Longest line a log may have (bytes, without its line ending): a line longer than this
+/// is an error, so that a damaged file (or /dev/zero) cannot exhaust memory.
+inline constexpr std::size_t max_line_bytes = std::size_t{1} << 20;
+
+/// The name messages give a path: "<stdin>" for "-".
+std::string display_name(const std::string& path);
+
 /// Reads a CSV file whose first non-blank line is a header of column names.
 /// Fields are separated by ','; a field may be quoted ("a,b", "" for a quote);
 /// spaces around a field are ignored; CRLF and a UTF-8 byte-order mark are accepted;
 /// blank lines are skipped. Quoted fields may not span lines (a log never needs it).
-/// Every problem throws InputError with "FILE:LINE:COL: what 'text'".
+/// The file is read front to back once: a pipe, a FIFO or standard input ("-") will do.
+/// Every problem in the text throws InputError with "FILE:LINE:COL: what 'text'"; a read
+/// error throws SystemError with the file and the line reached.
 class CsvReader {
  public:
-  /// Opens the file and reads the header. Throws InputError when the file
-  /// cannot be opened, is empty, has no header (first line all numbers) or a
-  /// header that is not valid UTF-8.
+  /// Opens the file ("-": standard input) and reads the header. Throws InputError when
+  /// the file cannot be opened, is a directory, is empty, has no header (first line all
+  /// numbers) or a header that is not valid UTF-8.
   explicit CsvReader(std::string path);
+  CsvReader(const CsvReader&) = delete;
+  CsvReader& operator=(const CsvReader&) = delete;
 
-  const std::string& path() const { return path_; }
+  /// The path as messages give it ("<stdin>" for "-").
+  const std::string& path() const { return name_; }
   const std::vector<std::string>& header() const { return header_; }
   /// 1-based character column where header field i starts (line header_line()).
   std::size_t header_column(std::size_t i) const { return header_cols_[i]; }
@@ -55,7 +66,8 @@ class CsvReader {
   /// entirely a decimal number throws InputError naming the column.
   Cell number(std::size_t i) const;
 
-  /// Bytes consumed so far and the file's size (for a progress bar).
+  /// Bytes consumed so far and the file's size (for a progress bar; 0 when the input is
+  /// not a regular file).
   std::uint64_t bytes_read() const { return bytes_read_; }
   std::uint64_t file_size() const { return file_size_; }
 
@@ -66,11 +78,23 @@ class CsvReader {
 
  private:
   bool read_line();  // next physical line into line_buf_ (false at EOF)
+  bool fill();       // more bytes into buf_ (false at EOF); throws SystemError on a read error
   void split(std::string_view s, std::size_t line, std::vector<std::string>& out,
              std::vector<std::size_t>& cols) const;
 
   std::string path_;
-  std::ifstream in_;
+  std::string name_;  // path_ as messages give it
+  struct Fd {         // closed however the constructor ends
+    int fd = -1;
+    bool own = false;
+    Fd() = default;
+    Fd(const Fd&) = delete;
+    Fd& operator=(const Fd&) = delete;
+    ~Fd();
+  } fd_;
+  std::vector<char> buf_;
+  std::size_t buf_pos_ = 0, buf_len_ = 0;
+  bool eof_ = false;
   std::uint64_t file_size_ = 0;
   std::uint64_t bytes_read_ = 0;
   std::string line_buf_;
@@ -86,9 +110,14 @@ class CsvReader {
   std::size_t line_ = 0;
 };
 
-/// Parses a whole string_view as a double with std::from_chars (a leading '+'
-/// is accepted). Returns false when any character is left over.
-bool parse_double(std::string_view s, double& out);
+/// Why parse_double() failed.
+enum class NumberError : std::uint8_t { none, malformed, out_of_range };
+
+/// Parses a whole string_view as a double with std::from_chars (one leading '+' is
+/// accepted; "+-5" is not a number). Returns false when any character is left over
+/// (`why` = malformed) or the number is beyond double's range, such as 1e400 or 1e-400
+/// (`why` = out_of_range).
+bool parse_double(std::string_view s, double& out, NumberError* why = nullptr);
 
 /// True when s is valid UTF-8; otherwise `bad` is the byte offset of the first bad byte.
 bool valid_utf8(std::string_view s, std::size_t& bad);

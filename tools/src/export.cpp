@@ -4,6 +4,8 @@
 #include <cctype>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <limits>
 
 namespace magarray::tool {
 
@@ -65,14 +67,60 @@ std::string float_text(double v) {
   return buf;
 }
 
+std::string comment_text(const std::string& text, std::size_t max_len) {
+  std::string out;
+  for (char ch : text) {
+    if (out.size() >= max_len) {
+      out += "...";
+      break;
+    }
+    const auto u = static_cast<unsigned char>(ch);
+    char c = u >= 0x20 && u < 0x7f ? ch : '?';
+    if (c == '\\') c = '/';
+    // "*/" would end a C comment, "/*" open a nested one (-Wcomment): keep them apart.
+    if (!out.empty() && ((out.back() == '*' && c == '/') || (out.back() == '/' && c == '*')))
+      out += ' ';
+    out += c;
+  }
+  return out;
+}
+
+std::string float_problem(double v) {
+  const std::string text = float_text(v);
+  const float f = std::strtof(text.c_str(), nullptr);
+  if (!std::isfinite(v) || !std::isfinite(f))
+    return "is outside the range of a float (|x| <= " +
+           float_text(std::numeric_limits<float>::max()) + ")";
+  if (v != 0 && !(std::fabs(f) >= std::numeric_limits<float>::min()))
+    return "is below the smallest normal float (" + float_text(std::numeric_limits<float>::min()) +
+           "): it would be stored as " + (f == 0 ? "0" : "a denormal");
+  return std::string();
+}
+
+std::string unrepresentable_value(const std::vector<ExportedValue>& values) {
+  for (const auto& v : values) {
+    const std::string why = float_problem(v.value);
+    if (!why.empty())
+      return (v.member.empty() ? "" : v.member + ": ") + v.name + " = " + float_text(v.value) +
+             " " + why;
+  }
+  return std::string();
+}
+
 namespace {
+
+const char* const axis[3] = {"X", "Y", "Z"};
+// The Cinv entries of the diagonal and of the off-diagonal triple (xy, xz, yz).
+const char* const diag_member[3] = {"/Cinv/0/0", "/Cinv/1/1", "/Cinv/2/2"};
+const char* const offdiag_member[3] = {"/Cinv/0/1", "/Cinv/0/2", "/Cinv/1/2"};
+const char* const b_member[3] = {"/b/0", "/b/1", "/b/2"};
 
 std::string comment_lines(const std::string& comment, const char* lead) {
   std::string out;
   std::size_t pos = 0;
   while (pos < comment.size()) {
     const std::size_t nl = std::min(comment.find('\n', pos), comment.size());
-    out += lead + comment.substr(pos, nl - pos) + "\n";
+    out += lead + comment_text(comment.substr(pos, nl - pos), std::string::npos) + "\n";
     pos = nl + 1;
   }
   return out;
@@ -80,30 +128,52 @@ std::string comment_lines(const std::string& comment, const char* lead) {
 
 }  // namespace
 
-std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment) {
+std::vector<ExportedValue> ardupilot_values(const ArduPilotParams& p, int instance) {
   const std::string n = instance <= 1 ? "" : std::to_string(instance);
+  std::vector<ExportedValue> v;
+  for (int i = 0; i < 3; ++i)
+    v.push_back({"COMPASS_OFS" + n + "_" + axis[i], b_member[i], p.ofs(i)});
+  for (int i = 0; i < 3; ++i)
+    v.push_back({"COMPASS_DIA" + n + "_" + axis[i], diag_member[i], p.dia(i)});
+  for (int i = 0; i < 3; ++i)
+    v.push_back({"COMPASS_ODI" + n + "_" + axis[i], offdiag_member[i], p.odi(i)});
+  v.push_back({"COMPASS_SCALE" + n, "", p.scale});
+  return v;
+}
+
+std::vector<ExportedValue> px4_values(const Px4Params& p, int instance) {
+  const std::string n = "CAL_MAG" + std::to_string(instance) + "_";
+  std::vector<ExportedValue> v;
+  for (int i = 0; i < 3; ++i) v.push_back({n + axis[i] + "OFF", b_member[i], p.off(i)});
+  for (int i = 0; i < 3; ++i) v.push_back({n + axis[i] + "SCALE", diag_member[i], p.scale(i)});
+  for (int i = 0; i < 3; ++i) v.push_back({n + axis[i] + "ODIAG", offdiag_member[i], p.odiag(i)});
+  return v;
+}
+
+std::vector<ExportedValue> c_header_values(const Calibration<double>& cal,
+                                           const std::string& prefix) {
+  std::vector<ExportedValue> v;
+  for (int i = 0; i < 3; ++i)
+    v.push_back({prefix + "_b[" + std::to_string(i) + "]", b_member[i], cal.b(i)});
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c)
+      v.push_back({prefix + "_cinv[" + std::to_string(r) + "][" + std::to_string(c) + "]",
+                   "/Cinv/" + std::to_string(r) + "/" + std::to_string(c), cal.Cinv(r, c)});
+  v.push_back({prefix + "_field_norm", "/field_norm", cal.field_norm});
+  return v;
+}
+
+std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment) {
   std::string out = comment_lines(comment, "# ");
-  const char* ax[3] = {"X", "Y", "Z"};
-  for (int i = 0; i < 3; ++i)
-    out += "COMPASS_OFS" + n + "_" + ax[i] + "," + float_text(p.ofs(i)) + "\n";
-  for (int i = 0; i < 3; ++i)
-    out += "COMPASS_DIA" + n + "_" + ax[i] + "," + float_text(p.dia(i)) + "\n";
-  for (int i = 0; i < 3; ++i)
-    out += "COMPASS_ODI" + n + "_" + ax[i] + "," + float_text(p.odi(i)) + "\n";
-  out += "COMPASS_SCALE" + n + "," + float_text(p.scale) + "\n";
+  for (const auto& v : ardupilot_values(p, instance))
+    out += v.name + "," + float_text(v.value) + "\n";
   return out;
 }
 
 std::string format_px4(const Px4Params& p, int instance, const std::string& comment) {
-  const std::string n = "CAL_MAG" + std::to_string(instance) + "_";
   std::string out = comment_lines(comment, "# ");
-  const char* ax[3] = {"X", "Y", "Z"};
-  for (int i = 0; i < 3; ++i)
-    out += "param set " + n + ax[i] + "OFF " + float_text(p.off(i)) + "\n";
-  for (int i = 0; i < 3; ++i)
-    out += "param set " + n + ax[i] + "SCALE " + float_text(p.scale(i)) + "\n";
-  for (int i = 0; i < 3; ++i)
-    out += "param set " + n + ax[i] + "ODIAG " + float_text(p.odiag(i)) + "\n";
+  for (const auto& v : px4_values(p, instance))
+    out += "param set " + v.name + " " + float_text(v.value) + "\n";
   return out;
 }
 
@@ -112,7 +182,12 @@ std::string format_c_header(const Calibration<double>& cal, const std::string& p
   std::string guard;
   for (char c : prefix) guard += static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
   guard += "_CALIBRATION_H";
-  auto f = [](double v) { return float_text(v) + "f"; };
+  // A C float literal needs a '.' or an exponent: "33f" does not compile, "33.0f" does.
+  auto f = [](double v) {
+    std::string t = float_text(v);
+    if (t.find_first_of(".eE") == std::string::npos) t += ".0";
+    return t + "f";
+  };
   std::string out = "/*\n" + comment_lines(comment, " * ") +
                     " * Calibrated field m = Cinv (raw - b) (magarray eq. 11), |m| = field_norm\n"
                     " * for a noise-free sample. Units are those of the raw data.\n */\n";

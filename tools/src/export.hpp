@@ -5,6 +5,7 @@
 
 #include <Eigen/Core>
 
+#include <cstddef>
 #include <optional>
 #include <string>
 #include <vector>
@@ -59,5 +60,32 @@ std::vector<std::string> px4_warnings(const Px4Params& p);
 
 /// Number with 9 significant digits (round-trips a float).
 std::string float_text(double v);
+
+/// Text from the calibration file or the command line (method, unit, file name) made safe for
+/// one line of a comment in generated code or a parameter file: printable ASCII only (any
+/// other byte, a newline or a carriage return included, becomes '?'), '\' becomes '/', "*/"
+/// and "/*" are split by a space (a C comment cannot be closed or nested early), and more
+/// than `max_len` characters are cut with "...".
+std::string comment_text(const std::string& text, std::size_t max_len = 200);
+
+/// One exported number: its name in the output (COMPASS_OFS_X, magarray_cinv[0][1]), the
+/// calibration member it comes from (a JSON pointer: /b/0, /Cinv/0/1, /field_norm) and the
+/// value as written.
+struct ExportedValue {
+  std::string name, member;
+  double value = 0;
+};
+std::vector<ExportedValue> ardupilot_values(const ArduPilotParams& p, int instance);
+std::vector<ExportedValue> px4_values(const Px4Params& p, int instance);
+std::vector<ExportedValue> c_header_values(const Calibration<double>& cal,
+                                           const std::string& prefix);
+
+/// Why a value cannot be exported as a float (every ArduPilot and PX4 parameter, every
+/// c-header constant), or empty: its printed text must read back as a finite float, and a
+/// non-zero value as a normal one (below FLT_MIN it would become 0 or lose its precision).
+std::string float_problem(double v);
+/// The first value of `values` that float_problem() refuses, as a message naming it and its
+/// member; empty when all fit.
+std::string unrepresentable_value(const std::vector<ExportedValue>& values);
 
 }  // namespace magarray::tool

@@ -9,8 +9,22 @@
 #endif
 
 #include <cmath>
+#include <limits>
 
 namespace magarray::tool {
+
+namespace {
+
+// Peak RSS per fitted epoch of an ML solve, measured as the slope of peak RSS between two
+// runs (docs/cli.md, "Input, limits and memory"): 5·10⁴ and 2·10⁵ epochs of one sensor
+// (82 and 295 MiB), 5,000 and 15,000 epochs of 32 sensors (145 and 413 MiB).
+constexpr double ml_single_bytes_per_epoch = 1500;
+constexpr double ml_array_bytes_per_reading = 880;
+// What the fitted epochs may take of the 1 GB a default run stays under (the rest: the
+// program, the solver's fixed costs).
+constexpr double ml_memory_budget = 0.9e9;
+
+}  // namespace
 
 std::optional<Method> parse_method(const std::string& name) {
   if (name == "consistent") return Method::consistent;
@@ -47,10 +61,46 @@ void require_available(Method m) {
         "available: consistent, akf, ls");
 }
 
+EpochStore::EpochStore(bool with_acc, int kept_sensors)
+    : acc_(with_acc),
+      kept_(kept_sensors),
+      spool_(3 + (with_acc ? 3 : 0) + 3 * static_cast<std::size_t>(kept_sensors)),
+      rec_(spool_.width()) {}
+
+void EpochStore::append(const Epoch& e) {
+  std::size_t k = 0;
+  for (int a = 0; a < 3; ++a) rec_[k++] = e.sample(a);
+  if (acc_)
+    for (int a = 0; a < 3; ++a) rec_[k++] = e.acc(a);
+  for (int i = 0; i < kept_; ++i)
+    for (int a = 0; a < 3; ++a) rec_[k++] = e.sensors[i](a);
+  spool_.append(rec_.data());
+}
+
+Eigen::Vector3d EpochStore::acc(const double* r) const {
+  if (!acc_) return Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  return {r[3], r[4], r[5]};
+}
+
+Eigen::Vector3d EpochStore::sensor(const double* r, int i) const {
+  const double* p = r + 3 + (acc_ ? 3 : 0) + 3 * i;
+  return {p[0], p[1], p[2]};
+}
+
+// Measured peak RSS of `magarray calibrate --method ml` over epochs fitted (docs/cli.md):
+// a single sensor, and the joint solve of N sensors (its residuals per sensor reading).
+double ml_bytes_per_epoch(int n) {
+  return n <= 1 ? ml_single_bytes_per_epoch : ml_array_bytes_per_reading * n;
+}
+
+std::uint64_t default_ml_max_samples(int n) {
+  return static_cast<std::uint64_t>(ml_memory_budget / ml_bytes_per_epoch(n));
+}
+
 namespace {
 
-/// LS, AKF and consistent: the library's batch entry point over the samples in memory,
-/// drawing the progress bar over all its passes.
+/// LS, AKF and consistent: the library's batch entry point over the stored epochs (one
+/// pass of the store per pass of calibrate()), drawing the progress bar over all passes.
 FitResult fit_library(Method m, const FitInput& in) {
   FitResult r;
   magarray::CalibrateOptions<double> o = in.options;
@@ -60,20 +110,25 @@ FitResult fit_library(Method m, const FitInput& in) {
   r.solver = m == Method::ls
                  ? "the least-squares fit"
                  : (m == Method::akf ? "the adaptive Kalman filter" : "the consistent estimator");
-  const std::size_t n = in.samples.size();
+  EpochStore& store = in.epochs;
+  const std::uint64_t n = store.size();
   const double total = static_cast<double>(n) * o.passes();
-  std::size_t k = 0, before = 0;  // position in this pass; samples of the passes before
+  std::uint64_t k = 0, before = 0;  // position in this pass; samples of the passes before
+  store.rewind();
   auto source = magarray::rewindable_source(
       [&](Eigen::Vector3d& sample) {
-        if (k == n) return false;
+        const double* rec = store.next();
+        if (!rec) return false;
         if (in.progress && (k & 4095u) == 0)
           in.progress->update(static_cast<double>(before + k) / total);
-        sample = in.samples[k++];
+        ++k;
+        sample = EpochStore::sample(rec);
         return true;
       },
       [&] {
-        before += n;
+        before += k;
         k = 0;
+        store.rewind();
       });
   (void)magarray::calibrate(o, source, &r.summary);
   return r;
@@ -83,8 +138,40 @@ FitResult fit_library(Method m, const FitInput& in) {
 /// ML: the solver needs every sample in memory, so it runs beside calibrate() with the same
 /// steps: the provisional F and the excitation threshold before, the rescaling and the
 /// second pass with its limits after.
-FitResult fit_ml(const FitInput& in) {
+FitResult fit_ml(const FitInput& fin) {
   FitResult r;
+  // The solver holds every epoch it fits: the store, thinned evenly to max_samples.
+  struct InMemory {
+    std::vector<Eigen::Vector3d> samples;
+    std::vector<std::vector<Eigen::Vector3d>> sensor_readings;
+    const std::vector<std::vector<Eigen::Vector3d>>* sensors = nullptr;
+    std::vector<Eigen::Matrix3d> mounting;
+    magarray::CalibrateOptions<double> options;
+    Progress* progress = nullptr;
+  } in;
+  {
+    EpochStore& store = fin.epochs;
+    const std::uint64_t total = store.size();
+    const std::uint64_t cap = fin.max_samples > 0 ? fin.max_samples : total;
+    r.stride = total > cap ? (total + cap - 1) / cap : 1;
+    store.rewind();
+    std::uint64_t k = 0;
+    while (const double* rec = store.next()) {
+      if (k++ % r.stride != 0) continue;
+      in.samples.push_back(EpochStore::sample(rec));
+      if (store.kept_sensors() > 0) {
+        std::vector<Eigen::Vector3d> e(static_cast<std::size_t>(store.kept_sensors()));
+        for (int i = 0; i < store.kept_sensors(); ++i)
+          e[static_cast<std::size_t>(i)] = store.sensor(rec, i);
+        in.sensor_readings.push_back(std::move(e));
+      }
+    }
+    if (r.stride > 1) r.fitted = in.samples.size();
+    in.sensors = store.kept_sensors() > 0 ? &in.sensor_readings : nullptr;
+    in.mounting = fin.mounting;
+    in.options = fin.options;
+    in.progress = fin.progress;
+  }
   magarray::CalibrateSummary<double>& s = r.summary;
   const magarray::CalibrateOptions<double>& o = in.options;
   const bool array = in.sensors && !in.sensors->empty() && in.sensors->front().size() > 1;
@@ -147,7 +234,8 @@ FitResult fit_ml(const FitInput& in) {
     if (s.status == Status::ok) s.status = Status::not_positive_definite;
     return r;
   }
-  s.calibration = given ? *cal : cal->with_unit_determinant();
+  if (!given && (s.status = cal->with_unit_determinant(*cal)) != Status::ok) return r;
+  s.calibration = *cal;
   s.quality =
       calibration_quality(s.calibration, in.samples.begin(), in.samples.end(), o.sensor_range);
   s.assessed = true;

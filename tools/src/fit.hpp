@@ -2,7 +2,9 @@
 #pragma once
 
 #include "json_io.hpp"
+#include "log.hpp"
 #include "progress.hpp"
+#include "spool.hpp"
 
 #include <magarray/calibrate.hpp>
 
@@ -24,16 +26,40 @@ bool method_available(Method m);
 /// Throws InputError, naming the methods this build has, when `m` is not available.
 void require_available(Method m);
 
+/// The epochs of a log, kept in a Spool for the passes of a fit (constant memory): each
+/// record is the sample (the unified average of an array), then ax,ay,az when the log has
+/// them, then every sensor's own reading when kept (joint solvers).
+class EpochStore {
+ public:
+  EpochStore(bool with_acc, int kept_sensors);
+  void append(const Epoch& e);
+  std::uint64_t size() const { return spool_.size(); }
+  int kept_sensors() const { return kept_; }
+  bool has_acc() const { return acc_; }
+  void rewind() { spool_.rewind(); }
+  /// The next record, or nullptr after the last; sample(), acc(), sensor() read it.
+  const double* next() { return spool_.next(); }
+  static Eigen::Vector3d sample(const double* r) { return {r[0], r[1], r[2]}; }
+  Eigen::Vector3d acc(const double* r) const;  ///< NaN without ax,ay,az
+  Eigen::Vector3d sensor(const double* r, int i) const;
+
+ private:
+  bool acc_;
+  int kept_;
+  Spool spool_;
+  std::vector<double> rec_;
+};
+
 struct FitInput {
-  explicit FitInput(const std::vector<Eigen::Vector3d>& s) : samples(s) {}
-  const std::vector<Eigen::Vector3d>& samples;  ///< the samples fitted (array: unified average)
-  /// Every sensor's own reading per sample (sensor frame), for joint solvers; may be null.
-  const std::vector<std::vector<Eigen::Vector3d>>* sensors = nullptr;
+  explicit FitInput(EpochStore& s) : epochs(s) {}
+  EpochStore& epochs;  ///< the samples fitted (array: unified average), rewound per pass
   /// Nominal mounting rotations C_b^{b_i} of those sensors (empty: identity).
   std::vector<Eigen::Matrix3d> mounting;
   /// The library's options: F (0: unknown), σ² of `samples` when the user gave σ, and the
   /// library's defaults for the rest. fit() sets the method.
   magarray::CalibrateOptions<double> options;
+  /// ML: the most epochs it fits (the store is thinned evenly to that many).
+  std::uint64_t max_samples = 0;
   Progress* progress = nullptr;
 };
 
@@ -43,8 +69,16 @@ struct FitResult {
   magarray::CalibrateSummary<double> summary;
   std::string solver;  ///< what ran, for messages ("the consistent estimator")
   std::vector<SensorCalibration>
-      per_sensor;  ///< joint solution of an array (ML), at the solver's F
+      per_sensor;            ///< joint solution of an array (ML), at the solver's F
+  std::uint64_t fitted = 0;  ///< ML: epochs fitted after thinning (0: not thinned)
+  std::uint64_t stride = 1;  ///< ML: every stride-th epoch was fitted
 };
+
+/// ML's memory per fitted epoch (bytes) of an array of n sensors (1: a single sensor),
+/// measured with the solver's problem built (docs/cli.md).
+double ml_bytes_per_epoch(int n);
+/// The default of --max-samples: the epochs that keep an ML solve of n sensors under 1 GB.
+std::uint64_t default_ml_max_samples(int n);
 
 /// Runs `m` on the samples (require_available(m) first).
 FitResult fit(Method m, const FitInput& in);

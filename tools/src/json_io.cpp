@@ -3,6 +3,8 @@
 
 #include "errors.hpp"
 
+#include <sys/stat.h>
+
 #include <cmath>
 #include <cstdint>
 #include <fstream>
@@ -81,11 +83,20 @@ Calibration<double> calibration_at(const Json& j, const std::string& path, const
   c.b = json_vector3(j["b"], path, at + "/b");
   c.R = json_matrix3(j["R"], path, at + "/R");
   c.Cinv = json_matrix3(j["Cinv"], path, at + "/Cinv");
-  // apply() uses Cinv; R must be the same calibration (R = Cinvᵀ Cinv).
-  const Eigen::Matrix3d R2 = c.Cinv.transpose() * c.Cinv;
-  if ((R2 - c.R).norm() > 1e-6 * c.R.norm())
+  // apply() uses Cinv; R must be the same calibration (R = Cinvᵀ Cinv). Compared at the
+  // scale of Cinv's largest entry, so that no product overflows (1e200 squared is inf, and
+  // inf compares equal to inf).
+  const double s = c.Cinv.cwiseAbs().maxCoeff();
+  if (!(s > 0)) bad(path, at + "/Cinv", "must have a positive determinant");
+  const Eigen::Matrix3d Cn = c.Cinv / s;
+  const Eigen::Matrix3d Rn = (c.R / s) / s;
+  if (!Rn.allFinite() || (Cn.transpose() * Cn - Rn).norm() > 1e-6 * Rn.norm())
     bad(path, at + "/Cinv", "does not match R (R must equal Cinvᵀ Cinv)");
-  if (!(c.Cinv.determinant() > 0)) bad(path, at + "/Cinv", "must have a positive determinant");
+  if (!(Cn.determinant() > 0)) bad(path, at + "/Cinv", "must have a positive determinant");
+  // R itself must be representable: apply() and the exports use it and F with it.
+  if (!(c.R.cwiseAbs().maxCoeff() < std::numeric_limits<double>::max()) ||
+      !std::isfinite(c.field_norm * s))
+    bad(path, at + "/R", "values beyond double precision's range");
   return c;
 }
 
@@ -158,14 +169,75 @@ std::string pretty_json(const Json& j) {
   return out + "\n";
 }
 
-Json parse_json_file(const std::string& path) {
+namespace {
+
+/// "LINE:COL" of byte `stop` in text (1-based).
+std::string position(const std::string& text, std::size_t stop) {
+  std::size_t line = 1, col = 1;
+  for (std::size_t i = 0; i < stop && i < text.size(); ++i) {
+    if (text[i] == '\n') {
+      ++line;
+      col = 1;
+    } else {
+      ++col;
+    }
+  }
+  return std::to_string(line) + ":" + std::to_string(col);
+}
+
+/// Byte offset of the first bracket that opens level max_json_depth + 1, outside strings;
+/// npos when the nesting stays within the limit. Run before parsing, so that no deep
+/// value reaches the parser or the recursive code that reads its result.
+std::size_t too_deep(const std::string& text) {
+  std::size_t depth = 0;
+  bool in_string = false, escape = false;
+  for (std::size_t i = 0; i < text.size(); ++i) {
+    const char c = text[i];
+    if (in_string) {
+      if (escape)
+        escape = false;
+      else if (c == '\\')
+        escape = true;
+      else if (c == '"')
+        in_string = false;
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > max_json_depth) return i;
+    } else if ((c == ']' || c == '}') && depth > 0) {
+      --depth;
+    }
+  }
+  return std::string::npos;
+}
+
+std::string read_json_text(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) == 0 && S_ISDIR(st.st_mode))
+    throw InputError(path + ": is a directory (expected a JSON file)");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError(path + ": cannot open file for reading");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  const std::string text = ss.str();
+  std::string text;
+  char buf[1 << 16];
+  while (in.read(buf, sizeof buf) || in.gcount() > 0) {
+    text.append(buf, static_cast<std::size_t>(in.gcount()));
+    if (text.size() > max_json_bytes)
+      throw InputError(path + ": larger than " + std::to_string(max_json_bytes >> 20) +
+                       " MiB (not a magarray JSON file)");
+  }
+  if (in.bad()) throw SystemError(path + ": read error");
+  return text;
+}
+
+}  // namespace
+
+Json parse_json_file(const std::string& path) {
+  const std::string text = read_json_text(path);
   if (text.find_first_not_of(" \t\r\n") == std::string::npos)
     throw InputError(path + ": empty file (expected JSON)");
+  if (const std::size_t at = too_deep(text); at != std::string::npos)
+    throw InputError(path + ":" + position(text, at) + ": JSON nested deeper than " +
+                     std::to_string(max_json_depth) + " levels");
   try {
     return Json::parse(text);
   } catch (const nlohmann::json::out_of_range& e) {
@@ -175,23 +247,13 @@ Json parse_json_file(const std::string& path) {
     throw InputError(path + ": JSON value out of range (" + what + ")");
   } catch (const nlohmann::json::parse_error& e) {
     // e.byte is 1-based: the position where parsing stopped.
-    std::size_t line = 1, col = 1;
     const std::size_t stop = e.byte > 0 ? std::min<std::size_t>(e.byte - 1, text.size()) : 0;
-    for (std::size_t i = 0; i < stop; ++i) {
-      if (text[i] == '\n') {
-        ++line;
-        col = 1;
-      } else {
-        ++col;
-      }
-    }
     const std::size_t from = stop >= 10 ? stop - 10 : 0;
     std::string what = e.what();
     // nlohmann's message: "[json.exception.parse_error.101] parse error at line 1, column 5: ..."
     if (const auto p = what.find(": "); p != std::string::npos) what = what.substr(p + 2);
-    throw InputError(path + ":" + std::to_string(line) + ":" + std::to_string(col) +
-                     ": JSON syntax error near " + quote(text.substr(from, 20)) + " (" + what +
-                     ")");
+    throw InputError(path + ":" + position(text, stop) + ": JSON syntax error near " +
+                     quote(text.substr(from, 20)) + " (" + what + ")");
   }
 }
 

@@ -66,6 +66,10 @@ std::string pretty_json(const Json& j);
 
 /// Parses a JSON file; a syntax error throws InputError "FILE:LINE:COL: ...".
 Json parse_json_file(const std::string& path);
+/// Deepest nesting of arrays and objects parse_json_file() accepts (a calibration needs 4).
+inline constexpr std::size_t max_json_depth = 64;
+/// Largest JSON file parse_json_file() reads (a calibration of 64 sensors is about 40 KB).
+inline constexpr std::size_t max_json_bytes = std::size_t{64} << 20;
 
 /// Row-major nested arrays <-> Eigen, with errors naming the member.
 Json json_of(const Eigen::Matrix3d& M);

@@ -85,6 +85,13 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
       if (it == by_name.end())
         throw InputError(at_header + ": --columns names column " + quote(name) +
                          ", which the header does not have (header: " + header_list(header) + ")");
+      if (const auto prev = role.find(r); prev != role.end())
+        throw InputError("--columns: role " + quote(r) + " is given twice (" +
+                         quote(header[prev->second]) + " and " + quote(name) + ")");
+      for (const auto& [r2, i2] : role)
+        if (i2 == it->second)
+          throw InputError("--columns: column " + quote(name) + " is given two roles (" +
+                           quote(r2) + " and " + quote(r) + ")");
       role[r] = it->second;
       if (comma >= spec.size()) break;
     }
@@ -99,8 +106,19 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
   Layout L;
   const bool single = role.count("mx") || role.count("my") || role.count("mz");
   std::map<int, std::array<std::optional<std::size_t>, 3>> sensors;
-  for (const auto& [r, i] : role)
-    if (const auto a = array_role(r)) sensors[a->first][static_cast<std::size_t>(a->second)] = i;
+  for (const auto& [r, i] : role) {
+    const auto a = array_role(r);
+    if (!a) continue;
+    auto& slot = sensors[a->first][static_cast<std::size_t>(a->second)];
+    // m1_x and m01_x name one axis of one sensor: taking either would drop the other.
+    if (slot)
+      throw InputError(at_header + ":" + std::to_string(csv.header_column(std::max(*slot, i))) +
+                       ": columns " + quote(header[std::min(*slot, i)]) + " and " +
+                       quote(header[std::max(*slot, i)]) + " both name axis " +
+                       static_cast<char>('x' + a->second) + " of sensor " +
+                       std::to_string(a->first) + "; rename one, or choose with --columns");
+    slot = i;
+  }
 
   const std::string expect = " (expected mx,my,mz or m<i>_x,m<i>_y,m<i>_z for i = 0..N-1)";
   if (single && !sensors.empty())

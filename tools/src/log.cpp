@@ -7,17 +7,27 @@
 
 #include <magarray/array_model.hpp>
 
+#include <sys/stat.h>
+
+#include <array>
 #include <cmath>
 #include <fstream>
 #include <limits>
 
 namespace magarray::tool {
 
-std::uint64_t LogData::rejected_total() const {
+namespace {
+
+std::uint64_t total(const std::map<std::string, std::uint64_t>& by_reason) {
   std::uint64_t n = 0;
-  for (const auto& [k, v] : rejected) n += v;
+  for (const auto& [k, v] : by_reason) n += v;
   return n;
 }
+
+}  // namespace
+
+std::uint64_t LogData::rejected_total() const { return total(rejected); }
+std::uint64_t ReadCounts::rejected_total() const { return total(rejected); }
 
 namespace {
 
@@ -62,9 +72,9 @@ OpenedLog::OpenedLog(const LogInput& input)
       layout(detect_layout(csv, input.columns)),
       read(read_options(input, layout)) {}
 
-LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
-  LogData d;
-  d.layout = layout;
+ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& opt,
+                       const std::function<void(const Epoch&)>& each) {
+  ReadCounts counts;
   const int n = layout.sensors();
   if (!opt.mounting.empty() && static_cast<int>(opt.mounting.size()) != n)
     throw InputError("--mounting gives " + std::to_string(opt.mounting.size()) + " rotations for " +
@@ -78,6 +88,10 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
     Array array(mounts);
     typename Array::Readings readings;
     typename Array::Mask valid;
+    std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> sensors;
+    Epoch e;
+    e.sensors = sensors.data();
+    e.n_sensors = N;
     std::uint64_t row = 0;
     while (csv.next()) {
       ++row;
@@ -90,41 +104,49 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
         readings.col(i) = m;
         valid[static_cast<std::size_t>(i)] = ok;
       }
-      double t = nan;
+      e.t = nan;
       if (layout.t) {
         const Cell c = csv.number(*layout.t);
-        if (c.finite()) t = c.value;
+        if (c.finite()) e.t = c.value;
       }
-      Eigen::Vector3d acc = Eigen::Vector3d::Constant(nan);
+      e.acc.setConstant(nan);
       if (layout.acc) {
         for (int a = 0; a < 3; ++a) {
           const Cell c = csv.number((*layout.acc)[static_cast<std::size_t>(a)]);
-          if (c.finite()) acc(a) = c.value;
+          if (c.finite()) e.acc(a) = c.value;
         }
-        if (!acc.allFinite()) acc.setConstant(nan);
+        if (!e.acc.allFinite()) e.acc.setConstant(nan);
       }
-      Eigen::Vector3d avg;
-      const Status st = array.average(readings, valid, avg);
+      const Status st = array.average(readings, valid, e.sample);
       if (st != Status::ok) {
-        d.rejected[reason ? reason : to_string(st)]++;
+        counts.rejected[reason ? reason : to_string(st)]++;
       } else {
-        d.samples.push_back(avg);
-        d.line.push_back(csv.line());
-        d.t.push_back(t);
-        d.acc.push_back(acc);
-        if (opt.keep_sensors) {
-          std::vector<Eigen::Vector3d> s(static_cast<std::size_t>(N));
-          for (int i = 0; i < N; ++i) s[static_cast<std::size_t>(i)] = readings.col(i);
-          d.sensors.push_back(std::move(s));
-        }
+        e.line = csv.line();
+        for (int i = 0; i < N; ++i) sensors[static_cast<std::size_t>(i)] = readings.col(i);
+        each(e);
       }
       if (opt.progress && (row & 1023u) == 0)
         opt.progress->update(static_cast<double>(csv.bytes_read()) /
                              static_cast<double>(std::max<std::uint64_t>(csv.file_size(), 1)));
     }
-    d.rows = row;
+    counts.rows = row;
   });
   if (opt.progress) opt.progress->update(1.0);
+  return counts;
+}
+
+LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
+  LogData d;
+  d.layout = layout;
+  ReadCounts counts = read_epochs(csv, layout, opt, [&](const Epoch& e) {
+    d.samples.push_back(e.sample);
+    d.line.push_back(e.line);
+    d.t.push_back(e.t);
+    d.acc.push_back(e.acc);
+    if (opt.keep_sensors) d.sensors.emplace_back(e.sensors, e.sensors + e.n_sensors);
+  });
+  d.rows = counts.rows;
+  d.rejected = std::move(counts.rejected);
   return d;
 }
 
@@ -147,6 +169,9 @@ std::vector<Eigen::Matrix3d> read_mounting(const std::string& path, int sensors)
 }
 
 double estimate_rows(const std::string& path) {
+  // Only a regular file can be looked at twice: a pipe's lines would be consumed here.
+  struct stat st {};
+  if (path == "-" || ::stat(path.c_str(), &st) != 0 || !S_ISREG(st.st_mode)) return 0;
   std::ifstream in(path, std::ios::binary);
   if (!in) return 0;
   in.seekg(0, std::ios::end);

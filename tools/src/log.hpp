@@ -9,6 +9,7 @@
 #include <Eigen/Core>
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <optional>
 #include <string>
@@ -41,6 +42,23 @@ struct LogData {
   bool has_acc() const { return layout.acc.has_value(); }
 };
 
+/// One epoch that can be calibrated, as read_epochs() hands it on.
+struct Epoch {
+  Eigen::Vector3d sample;  ///< the unified average of the array (eqs. 6-10), or the reading
+  Eigen::Vector3d acc;     ///< NaN when the log has no ax,ay,az or a cell is bad
+  double t = 0;            ///< NaN when the log has no t or the cell is empty
+  std::size_t line = 0;    ///< source line
+  const Eigen::Vector3d* sensors = nullptr;  ///< every sensor's own reading (its frame)
+  int n_sensors = 0;
+};
+
+/// What read_epochs() counted: records, and refused epochs by reason.
+struct ReadCounts {
+  std::uint64_t rows = 0;  ///< data records read
+  std::map<std::string, std::uint64_t> rejected;
+  std::uint64_t rejected_total() const;
+};
+
 /// A command's log opened for reading: the reader past its header, the layout of its
 /// columns (LogInput::columns) and the read options (strict; the mounting read and checked
 /// against the sensors of the layout).
@@ -56,6 +74,12 @@ struct OpenedLog {
 /// An array epoch lacking a sensor of the set (empty or NaN cell) is refused and
 /// counted, never averaged over fewer sensors (SensorArray, docs/design.md §2).
 LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& options);
+
+/// read_log() in streaming form: each epoch that can be calibrated goes to `each`, in the
+/// log's order, and nothing is kept (ReadOptions::keep_sensors is ignored: Epoch::sensors
+/// is always set).
+ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& options,
+                       const std::function<void(const Epoch&)>& each);
 
 /// Per-sensor nominal mounting rotations from a JSON file
 /// {"mounting": [[[r00,r01,r02],[r10,..],[r20,..]], ...]} (one 3x3 per sensor, row-major).

@@ -4,6 +4,7 @@
 #include <magarray/metrics.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 
 namespace magarray::tool {
@@ -17,27 +18,51 @@ CoverageMap coverage_map(const Calibration<double>& cal, const std::vector<Eigen
   return map;
 }
 
-Quality quality_of(const CalibrationQuality<double>& lib, const Calibration<double>& cal,
-                   const std::vector<Eigen::Vector3d>& raw,
-                   const std::vector<Eigen::Vector3d>& acc) {
+namespace {
+
+/// The cosine of the angle between the calibrated field and the accelerometer vector.
+void add_field_gravity(RunningStats<double>& cosine, const Calibration<double>& cal,
+                       const Eigen::Vector3d& raw, const Eigen::Vector3d& acc) {
+  if (!acc.allFinite()) return;
+  const Eigen::Vector3d m = cal.apply(raw);
+  const double d = m.norm() * acc.norm();
+  if (d > 0 && std::isfinite(d)) cosine.add(m.dot(acc) / d);
+}
+
+Quality quality_with(const CalibrationQuality<double>& lib, const RunningStats<double>& cosine) {
   Quality q;
   q.magnitude_rel_std = lib.magnitude_rel_std;
   q.direction_coverage = lib.coverage.share();
   q.direction_bins = DirectionCoverage::bins;
   q.fit_condition = lib.fit_condition;
-  RunningStats<double> cosine;
-  for (std::size_t k = 0; k < raw.size() && k < acc.size(); ++k) {
-    if (!acc[k].allFinite()) continue;
-    const Eigen::Vector3d m = cal.apply(raw[k]);
-    const double d = m.norm() * acc[k].norm();
-    if (d > 0) cosine.add(m.dot(acc[k]) / d);
-  }
   if (cosine.count() > 0) {
     q.field_gravity_cos_mean = cosine.mean();
     q.field_gravity_cos_std = cosine.std();
     q.field_gravity_samples = cosine.count();
   }
   return q;
+}
+
+}  // namespace
+
+Quality quality_of(const CalibrationQuality<double>& lib, const Calibration<double>& cal,
+                   const std::vector<Eigen::Vector3d>& raw,
+                   const std::vector<Eigen::Vector3d>& acc) {
+  RunningStats<double> cosine;
+  for (std::size_t k = 0; k < raw.size() && k < acc.size(); ++k)
+    add_field_gravity(cosine, cal, raw[k], acc[k]);
+  return quality_with(lib, cosine);
+}
+
+Quality quality_of(const CalibrationQuality<double>& lib, const Calibration<double>& cal,
+                   EpochStore& epochs) {
+  RunningStats<double> cosine;
+  if (epochs.has_acc()) {
+    epochs.rewind();
+    while (const double* r = epochs.next())
+      add_field_gravity(cosine, cal, EpochStore::sample(r), epochs.acc(r));
+  }
+  return quality_with(lib, cosine);
 }
 
 Quality compute_quality(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& raw,
@@ -102,6 +127,12 @@ std::string refusal_message(const std::string& solver, const magarray::Calibrate
            percent(s.quality.magnitude_rel_std) + " (limit " + percent(o.max_magnitude_spread) +
            "), as when the board does not move; rotate the board about the x, y and z axes";
   }
+  // No ellipsoid at all: with F unknown a ball of noise (a board that never moved) has as
+  // much spread relative to its own RMS radius as a sphere of motion, and only the fit tells.
+  if (s.status == Status::not_positive_definite || s.status == Status::singular)
+    return "cannot calibrate: " + solver + " found no valid ellipsoid (" + to_string(s.status) +
+           "): the samples lie on no ellipsoid, as when the board does not move; " +
+           missing_rotation_advice(e);
   return "cannot calibrate: " + solver + " found no valid ellipsoid (" + to_string(s.status) +
          "); " + missing_rotation_advice(e);
 }

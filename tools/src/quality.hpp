@@ -1,6 +1,7 @@
 // Quality figures of a calibration as the program writes them, and the messages of a refusal.
 #pragma once
 
+#include "fit.hpp"
 #include "json_io.hpp"
 
 #include <magarray/calibrate.hpp>
@@ -25,6 +26,9 @@ CoverageMap coverage_map(const Calibration<double>& cal, const std::vector<Eigen
 Quality quality_of(const CalibrationQuality<double>& q, const Calibration<double>& cal,
                    const std::vector<Eigen::Vector3d>& raw,
                    const std::vector<Eigen::Vector3d>& acc);
+/// quality_of() with the field/gravity figures from one pass over the stored epochs.
+Quality quality_of(const CalibrationQuality<double>& q, const Calibration<double>& cal,
+                   EpochStore& epochs);
 /// quality_of() of the library's second pass of `cal` over `raw`.
 Quality compute_quality(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& raw,
                         const std::vector<Eigen::Vector3d>& acc);

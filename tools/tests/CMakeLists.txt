@@ -10,10 +10,19 @@ target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:mag
 add_dependencies(test_cli magarray_cli)
 
 # Hostile and damaged input, and outputs that must not be clobbered (also under the sanitizers).
+# An I/O error injected into the program's reads (LD_PRELOAD), never built with sanitizers.
+add_library(magarray_fail_read MODULE fail_read.cpp)
+target_link_libraries(magarray_fail_read PRIVATE ${CMAKE_DL_LIBS})
 magarray_add_test(NAME test_hostile_cli SOURCES test_hostile_input.cpp test_hostile_output.cpp
-  LIBS magarray_tool LABELS "cli;hostile" TIMEOUT 900)
-target_compile_definitions(test_hostile_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>")
-add_dependencies(test_hostile_cli magarray_cli)
+  LIBS magarray_tool LABELS "cli;hostile" TIMEOUT 900 ARGS --gtest_filter=-HostileLong.*)
+target_compile_definitions(test_hostile_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"
+  MAGARRAY_FAIL_READ_PATH="$<TARGET_FILE:magarray_fail_read>")
+add_dependencies(test_hostile_cli magarray_cli magarray_fail_read)
+# The 10^7-row runs (memory and time): release only.
+if(NOT MAGARRAY_SANITIZE)
+  add_test(NAME test_hostile_long COMMAND test_hostile_cli --gtest_brief=1 --gtest_filter=HostileLong.*)
+  set_tests_properties(test_hostile_long PROPERTIES LABELS "unit;cli;hostile;long" TIMEOUT 1800)
+endif()
 
 magarray_add_test(NAME test_cli_accuracy SOURCES test_cli_accuracy.cpp LIBS magarray_tool LABELS "cli;long" TIMEOUT 1800)
 if(TARGET test_cli_accuracy)  # `long` tests are not built in the sanitizer pass

@@ -131,8 +131,31 @@ TEST_F(CsvTest, ErrorsNameFileLineColumnAndText) {
             p + ":2:4: header is not valid UTF-8 at 'mx,\\xfe\\xff'");
   EXPECT_EQ(error_of([&] { CsvReader r(file("mx,,mz\n")); }),
             p + ":1:4: empty column name in header 'mx,,mz'");
-  EXPECT_EQ(error_of([&] { CsvReader r((dir / "none.csv").string()); }),
-            (dir / "none.csv").string() + ": cannot open file for reading");
+  EXPECT_EQ(
+      error_of([&] { CsvReader r((dir / "none.csv").string()); }),
+      (dir / "none.csv").string() + ": cannot open file for reading: No such file or directory");
+  // Standard input is named so in messages; a directory says what it is.
+  EXPECT_EQ(error_of([&] { CsvReader r(dir.path().string()); }),
+            dir.path().string() + ": is a directory (expected a CSV log)");
+}
+
+TEST(Csv, ParseDoubleTakesOneSignAndCallsRangeErrorsSo) {
+  double v = 0;
+  NumberError why = NumberError::none;
+  EXPECT_TRUE(parse_double("+5", v, &why));
+  EXPECT_EQ(v, 5.0);
+  EXPECT_EQ(why, NumberError::none);
+  for (const char* s : {"+-5", "++5", "-+5", "+", "5x", ""}) {
+    v = 7;
+    EXPECT_FALSE(parse_double(s, v, &why)) << s;
+    EXPECT_EQ(why, NumberError::malformed) << s;
+    EXPECT_EQ(v, 7.0) << s << ": the output is left alone";
+  }
+  for (const char* s : {"1e400", "-1e400", "1e-400"}) {
+    EXPECT_FALSE(parse_double(s, v, &why)) << s;
+    EXPECT_EQ(why, NumberError::out_of_range) << s;
+  }
+  EXPECT_TRUE(parse_double("1e-310", v, &why)) << "a subnormal is a number of double";
 }
 
 TEST_F(CsvTest, LayoutSingleArrayAndExtras) {

@@ -6,6 +6,7 @@
 
 #include <gtest/gtest.h>
 
+#include <limits>
 #include <sstream>
 
 namespace magarray::tool {
@@ -121,7 +122,9 @@ TEST(Export, FormatsAndUnits) {
   const std::string px = format_px4(to_px4(cal, 1e-3), 0, "c");
   EXPECT_NE(px.find("param set CAL_MAG0_ZOFF 0.003\n"), std::string::npos) << px;
   const std::string h = format_c_header(cal, "imu", "c");
-  EXPECT_NE(h.find("static const float imu_b[3] = {1f, 2f, 3f};"), std::string::npos) << h;
+  // Whole numbers too are float literals ("1f" is not C).
+  EXPECT_NE(h.find("static const float imu_b[3] = {1.0f, 2.0f, 3.0f};"), std::string::npos) << h;
+  EXPECT_NE(h.find("imu_field_norm = 500.0f;"), std::string::npos) << h;
   EXPECT_NE(h.find("static inline void imu_apply(const float raw[3], float out[3])"),
             std::string::npos)
       << h;
@@ -146,6 +149,67 @@ TEST(Export, WarningsForValuesTheAutopilotRefuses) {
   q.scale = {1, 1, 1};
   q.odiag = {0, 0, 0};
   EXPECT_EQ(px4_warnings(q).size(), 2u);  // tiny offset ignored + CAL_MAGn_ID note
+}
+
+TEST(Export, CommentTextIsOnePrintableLineThatCannotEndAComment) {
+  EXPECT_EQ(comment_text("consistent"), "consistent");
+  EXPECT_EQ(comment_text("/data/run 1/calib.json"), "/data/run 1/calib.json");
+  EXPECT_EQ(comment_text("x */ int evil = 42; /*"), "x * / int evil = 42; / *");
+  EXPECT_EQ(comment_text("a\nb\r\nc\td"), "a?b??c?d");
+  EXPECT_EQ(comment_text("C:\\logs\\a.json"), "C:/logs/a.json");
+  // A backslash that would become '/' after a '*' cannot close the comment either.
+  EXPECT_EQ(comment_text("*\\"), "* /");
+  EXPECT_EQ(comment_text("/*/"), "/ * /");
+  EXPECT_EQ(comment_text("\xc2\xb5T\x01"), "??T?");
+  EXPECT_EQ(comment_text(std::string(300, 'a'), 8), "aaaaaaaa...");
+  // The formats clean every comment line too, whoever calls them.
+  const std::string ap =
+      format_ardupilot(ArduPilotParams{Eigen::Vector3d::Zero(), Eigen::Vector3d::Ones(),
+                                       Eigen::Vector3d::Zero(), 1.0},
+                       1, "one\rCOMPASS_OFS_X,999\ntwo */");
+  EXPECT_EQ(ap.substr(0, ap.find("COMPASS_OFS_X,0")), "# one?COMPASS_OFS_X,999\n# two * /\n");
+  Calibration<double> cal;
+  cal.Cinv = cal.R = Eigen::Matrix3d::Identity();
+  cal.b = Eigen::Vector3d::Zero();
+  cal.field_norm = 1;
+  const std::string h = format_c_header(cal, "m", "x */ int evil; /*");
+  EXPECT_EQ(h.substr(0, h.find('\n', 3)), "/*\n * x * / int evil; / *");
+}
+
+TEST(Export, FloatProblemAtTheEdgesOfTheFloatRange) {
+  const double fmax = std::numeric_limits<float>::max(), fmin = std::numeric_limits<float>::min();
+  for (double ok : {0.0, -0.0, 1.0, -490.5, fmax, -fmax, fmin, -fmin, 1e-30, 3.4e38})
+    EXPECT_EQ(float_problem(ok), "") << ok;
+  EXPECT_EQ(float_problem(1e39), "is outside the range of a float (|x| <= 3.40282347e+38)");
+  EXPECT_EQ(float_problem(-3.5e38), "is outside the range of a float (|x| <= 3.40282347e+38)");
+  EXPECT_EQ(float_problem(std::numeric_limits<double>::infinity()),
+            "is outside the range of a float (|x| <= 3.40282347e+38)");
+  EXPECT_NE(float_problem(std::numeric_limits<double>::quiet_NaN()), "");
+  EXPECT_EQ(float_problem(1e-300),
+            "is below the smallest normal float (1.17549435e-38): it would be stored as 0");
+  EXPECT_EQ(float_problem(-1e-40),
+            "is below the smallest normal float (1.17549435e-38): it would be stored as a "
+            "denormal");
+  // Named by the exported name and the calibration member it comes from.
+  ArduPilotParams p{Eigen::Vector3d(0, 0, -2e39), Eigen::Vector3d::Ones(), Eigen::Vector3d::Zero(),
+                    1.0};
+  EXPECT_EQ(unrepresentable_value(ardupilot_values(p, 2)),
+            "/b/2: COMPASS_OFS2_Z = -2e+39 is outside the range of a float (|x| <= "
+            "3.40282347e+38)");
+  p.ofs.setZero();
+  EXPECT_EQ(unrepresentable_value(ardupilot_values(p, 1)), "");
+  Calibration<double> cal;
+  cal.Cinv = cal.R = Eigen::Matrix3d::Identity();
+  cal.Cinv(2, 1) = 1e-45;
+  cal.b = Eigen::Vector3d::Zero();
+  cal.field_norm = 1;
+  EXPECT_EQ(unrepresentable_value(c_header_values(cal, "imu")),
+            "/Cinv/2/1: imu_cinv[2][1] = 1e-45 is below the smallest normal "
+            "float (1.17549435e-38): it would be stored as a denormal");
+  const auto px = px4_values(to_px4(cal, 1.0), 3);
+  ASSERT_EQ(px.size(), 9u);
+  EXPECT_EQ(px[8].name, "CAL_MAG3_ZODIAG");
+  EXPECT_EQ(px[8].member, "/Cinv/1/2");
 }
 
 }  // namespace

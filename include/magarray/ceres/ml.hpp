@@ -344,6 +344,7 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
     init = Calibration<double>::from_ellipsoid(start->R, start->b, start->field_norm);
     if (!init) return fail(Status::invalid_argument);
     init = init->with_field_norm(F);
+    if (!init) return fail(Status::invalid_argument);
   } else {
     init = ml_start(m, F, options.start);
     if (!init) return fail(Status::weak_excitation);

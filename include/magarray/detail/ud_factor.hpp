@@ -52,15 +52,16 @@ struct UdFactor {
   MAGARRAY_ALWAYS_INLINE S update(const Vector& f, const Vector& v, S r, S discount, UdFactor& out,
                                   Vector& k, Vector& probe) const {
     // α_j and α_{j−1} for all j first (a prefix sum), so that the N divisions are
-    // independent of one another and of the column updates.
-    Vector alpha, alpha_prev;
+    // independent of one another and of the column updates. Each 1/α_j is taken as soon as
+    // α_j is known, in a register: a vector division of the stored α reads back pairs of
+    // scalar stores, which the CPU cannot forward (measured: add() 7% slower in double).
+    Vector alpha_prev, inv;
     S acc = r;
     for (int j = 0; j < N; ++j) {
       alpha_prev(j) = acc;
       acc += v(j) * f(j);
-      alpha(j) = acc;
+      inv(j) = S(1) / acc;
     }
-    const Vector inv = alpha.cwiseInverse();
     out.D = (discount * D).cwiseProduct(alpha_prev).cwiseProduct(inv);
     // k accumulates U D f; its rows ≥ j are still 0 when column j is updated, so the
     // diagonal and lower part of U stay exact.
@@ -71,7 +72,7 @@ struct UdFactor {
       k += U.col(j) * v(j);
       probe += out.U.col(j) * S(0);
     }
-    probe(0) += alpha(N - 1) * S(0);
+    probe(0) += acc * S(0);  // α_N = h P hᵀ + r
     return inv(N - 1);
   }
 };

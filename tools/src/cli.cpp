@@ -1,0 +1,232 @@
+// The command line of `magarray` (see cli.hpp).
+#include "cli.hpp"
+
+#include "csv.hpp"
+#include "errors.hpp"
+#include "layout.hpp"
+
+#include <magarray/config.hpp>
+
+#include <CLI/CLI.hpp>
+
+#include <charconv>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <sstream>
+
+namespace magarray::tool {
+
+namespace {
+
+std::string range_text(double lo, bool lo_open, double hi, bool hi_open) {
+  const bool no_hi = hi == std::numeric_limits<double>::infinity();
+  if (no_hi) return std::string(lo_open ? "> " : ">= ") + number_text(lo);
+  return std::string(lo_open ? "(" : "[") + number_text(lo) + ", " + number_text(hi) +
+         (hi_open ? ")" : "]");
+}
+
+/// A real number in a range (an open end excludes the bound; hi = ∞: no upper bound).
+CLI::Validator real(double lo, bool lo_open, double hi = std::numeric_limits<double>::infinity(),
+                    bool hi_open = true) {
+  const std::string range = range_text(lo, lo_open, hi, hi_open);
+  return CLI::Validator(
+      [=](std::string& text) -> std::string {
+        double v = 0;
+        NumberError why = NumberError::none;
+        if (!parse_double(text, v, &why))
+          return quote(text) + (text.empty()                       ? " is empty: a number is needed"
+                                : why == NumberError::out_of_range ? " is out of range"
+                                                                   : " is not a number");
+        if (!std::isfinite(v)) return quote(text) + " is not a finite number";
+        const bool ok = (lo_open ? v > lo : v >= lo) && (hi_open ? v < hi : v <= hi);
+        if (!ok) return quote(text) + " is outside " + range;
+        return std::string();
+      },
+      "NUMBER " + range);
+}
+
+/// A whole number in [lo, hi], written in decimal digits (an optional '-' when lo < 0).
+CLI::Validator integer(long long lo, unsigned long long hi) {
+  const std::string range = "[" + std::to_string(lo) + ", " + std::to_string(hi) + "]";
+  return CLI::Validator(
+      [=](std::string& text) -> std::string {
+        if (text.empty()) return "'' is empty: a whole number is needed";
+        const char* first = text.data();
+        const char* last = text.data() + text.size();
+        if (*first == '-') {
+          long long v = 0;
+          const auto r = std::from_chars(first, last, v);
+          if (r.ptr != last || r.ec != std::errc()) return quote(text) + " is not a whole number";
+          if (v < lo) return quote(text) + " is outside " + range;
+          return std::string();
+        }
+        if (*first == '+') ++first;
+        unsigned long long v = 0;
+        const auto r = std::from_chars(first, last, v);
+        if (first == last || r.ptr != last) return quote(text) + " is not a whole number";
+        if (r.ec != std::errc() || v > hi || (lo > 0 && v < static_cast<unsigned long long>(lo)))
+          return quote(text) + " is outside " + range;
+        return std::string();
+      },
+      "INTEGER " + range);
+}
+
+/// A file name: not empty ("-" names standard input or output where the option says so).
+const CLI::Validator path_name(
+    [](std::string& text) -> std::string {
+      return text.empty() ? "'' is empty: a file name is needed" : std::string();
+    },
+    "PATH");
+
+/// The log positional argument and the options that say how to read it (LogInput),
+/// registered alike on calibrate, apply and report.
+void add_log_input(CLI::App* command, LogInput& in) {
+  command
+      ->add_option("log", in.log,
+                   "CSV log, or - for standard input (header mx,my,mz or m<i>_x,m<i>_y,m<i>_z; "
+                   "optional t, ax,ay,az)")
+      ->required()
+      ->check(path_name);
+  command->add_option("--columns", in.columns,
+                      "explicit columns, role=name,... (roles mx my mz t ax ay az m<i>_x ...)");
+  command
+      ->add_option("--mounting", in.mounting,
+                   "JSON with each array sensor's nominal mounting rotation")
+      ->check(path_name);
+  command->add_flag("--strict", in.strict,
+                    "NaN/Inf/empty magnetometer cells are errors instead of skipped");
+}
+
+/// A log and the calibration to use on it (apply, report).
+void add_calibrated_log(CLI::App* command, LogInput& in, std::string& calibration) {
+  add_log_input(command, in);
+  command->add_option("-c,--calibration", calibration, "calibration JSON")
+      ->required()
+      ->check(path_name);
+}
+
+}  // namespace
+
+int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::string& message,
+                       bool& to_stdout) {
+  CLI::App app{"magarray " MAGARRAY_VERSION_STRING
+               ": calibrate MEMS magnetometers and magnetometer arrays"};
+  app.set_version_flag("--version", MAGARRAY_VERSION_STRING);
+  app.require_subcommand(1);
+
+  CalibrateOptions& co = cl.calibrate;
+  auto* cal =
+      app.add_subcommand("calibrate", "Fit a calibration to a CSV log and write it as JSON");
+  add_log_input(cal, co.input);
+  cal->add_option("-o,--output", co.output, "calibration JSON to write (- for stdout)")->required();
+  cal->add_option("--method", co.method,
+                  "estimator: consistent (default), akf, ml, or ls (plain least squares)");
+  cal->add_option("--field-norm", co.field_norm,
+                  "field norm F in the data's units (default: keep the raw scale, det(Cinv) = 1)")
+      ->check(real(0, true));
+  cal->add_option("--noise-sigma", co.noise_sigma,
+                  "per-axis noise sigma of each sensor, data units (default: estimated)")
+      ->check(real(0, false));
+  cal->add_option("--sensor-range", co.sensor_range,
+                  "full scale of the sensor, data units: a reading with any |component| at or "
+                  "beyond it is refused as saturated (default: no limit)")
+      ->check(real(0, true));
+  cal->add_option("--max-samples", co.max_samples,
+                  "ml only: fit at most this many samples (epochs), evenly thinned "
+                  "(default: what keeps the solve under 1 GB)")
+      ->check(integer(20, std::numeric_limits<std::uint32_t>::max()));
+  cal->add_option("--unit", co.unit, "unit label carried into the output (e.g. G, mG, uT)");
+  cal->add_flag("-q,--quiet", co.quiet, "no summary on stderr");
+
+  ApplyOptions& ao = cl.apply;
+  auto* apply = app.add_subcommand("apply", "Append calibrated columns cal_x,cal_y,cal_z to a log");
+  add_calibrated_log(apply, ao.input, ao.calibration);
+  apply->add_option("-o,--output", ao.output, "CSV to write (- for stdout)")
+      ->required()
+      ->check(path_name);
+
+  SimulateOptions& so = cl.simulate;
+  auto* simc = app.add_subcommand(
+      "simulate", "Write the paper's scenario (or full-sphere motion) as a CSV log");
+  simc->add_option("--scenario", so.scenario, "paper (eq. 31, +-20 deg tilt) or full-sphere");
+  simc->add_option("--sensors", so.sensors, "number of sensors N (1..64)")
+      ->check(integer(1, static_cast<unsigned long long>(max_sensors)));
+  simc->add_option("--samples", so.samples, "number of epochs M")
+      ->check(integer(1, 1000000000000ULL));
+  simc->add_option("--seed", so.seed, "random seed")
+      ->check(integer(0, std::numeric_limits<std::uint64_t>::max()));
+  simc->add_option("--noise-sigma", so.noise_sigma, "per-axis noise sigma, mG")
+      ->check(real(0, false));
+  simc->add_option("--bias-std", so.bias_std, "per-axis std of each sensor's bias, mG")
+      ->check(real(0, false));
+  simc->add_option("--field-norm", so.field_norm, "field norm F, mG")->check(real(0, true));
+  simc->add_option("--tilt-amplitude", so.tilt_amplitude_deg,
+                   "tilt amplitude of the paper's motion, degrees (0..90)")
+      ->check(real(0, false, 90, false));
+  simc->add_option("--mounting-std", so.mounting_std_deg,
+                   "std of each mounting Euler angle, degrees (0..90)")
+      ->check(real(0, false, 90, false));
+  simc->add_option("--soft-iron-std", so.soft_iron_std,
+                   "per-entry std of each C_i around eq. (30) (0..1)")
+      ->check(real(0, false, 1, false));
+  simc->add_option("--rate", so.rate_hz, "sampling rate, Hz")->check(real(0, true, 1e9, false));
+  simc->add_flag("--accelerometer", so.accelerometer, "add ax,ay,az (specific force at rest, g)");
+  simc->add_option("-o,--output", so.output, "CSV to write (- for stdout)")
+      ->required()
+      ->check(path_name);
+  simc->add_option("--truth", so.truth, "truth JSON to write (calibration layout)")
+      ->check(path_name);
+
+  ReportOptions& ro = cl.report;
+  auto* rep = app.add_subcommand(
+      "report", "Plot raw vs calibrated samples, magnitude and coverage (gnuplot)");
+  add_calibrated_log(rep, ro.input, ro.calibration);
+  rep->add_option("-o,--output", ro.output_dir, "directory to write (created)")
+      ->required()
+      ->check(path_name);
+  rep->add_option("--format", ro.format, "png (default) or svg");
+  rep->add_option("--max-points", ro.max_points, "points per scatter plot (1..10^7)")
+      ->check(integer(1, 10000000));
+
+  ExportOptions& eo = cl.export_;
+  auto* exp = app.add_subcommand(
+      "export", "Print a calibration as ArduPilot or PX4 parameters or a C header");
+  exp->add_option("-c,--calibration", eo.calibration, "calibration JSON")
+      ->required()
+      ->check(path_name);
+  exp->add_option("--format", eo.format, "ardupilot, px4 or c-header")->required();
+  exp->add_option("-o,--output", eo.output, "file to write (default, or -: stdout)")
+      ->check(path_name);
+  exp->add_option("--gauss-per-unit", eo.gauss_per_unit,
+                  "gauss per data unit when the unit label is not known")
+      ->check(real(0, true));
+  exp->add_option("--instance", eo.instance,
+                  "compass index: ArduPilot 1..3 (default 1), PX4 0..3 (default 0)")
+      ->check(integer(0, 3));
+  exp->add_option("--name", eo.name, "C identifier prefix for c-header (default magarray)");
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    std::ostringstream out, err;
+    const int code = app.exit(e, out, err);
+    if (e.get_exit_code() == 0) {
+      message = out.str();
+      to_stdout = true;
+      return code;
+    }
+    message = std::string("magarray: error: ") + e.what() + "\nRun 'magarray --help' for usage.\n";
+    to_stdout = false;
+    return exit_bad_input;
+  }
+  cl.command = *cal     ? Command::calibrate
+               : *apply ? Command::apply
+               : *simc  ? Command::simulate
+               : *rep   ? Command::report
+               : *exp   ? Command::export_
+                        : Command::none;
+  return -1;
+}
+
+}  // namespace magarray::tool
