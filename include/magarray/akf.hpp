@@ -752,9 +752,9 @@ class AdaptiveKalmanFilter {
   Options opt_;
   Status opt_status_;
   // The current state and factor, and the spares an update writes into: switching to them
-  // is the commit, so the next update reads nothing the last one has just stored (a copy of
-  // the state into place at the end of an update cost add() 14% in double, its loads
-  // waiting for the stores before them).
+  // is the commit, so the next update reads nothing the last one has just stored (copying
+  // the state into place at the end of an update cost add() up to 15% in double, as the
+  // next update's loads of it waited for those stores, depending on code layout).
   State st_[2];
   Factor fac_[2];
   unsigned char cur_ = 0;  ///< index of the current state and factor

@@ -42,8 +42,8 @@ std::optional<Vector3<S>> unified_average(const Eigen::Matrix<S, 3, N>& readings
   static_assert(N >= 1, "unified_average needs a fixed number N >= 1 of sensors");
   // A NaN or Inf reading makes its row's sum NaN or Inf, so a finite sum proves every
   // reading finite; the readings are checked one by one only when it is not (a bad reading,
-  // or finite ones whose sum overflows). One test per entry up front was a branch per entry
-  // and cost more than the sum (3x in float, with the speed at the mercy of code alignment).
+  // or finite ones whose sum overflows). One test per entry up front, a branch each, took
+  // three quarters of the time, and its speed in float was at the mercy of code alignment.
   const Vector3<S> sum = readings.rowwise().sum();
   if (!detail::all_finite(sum) && !detail::all_finite(readings)) return std::nullopt;
   return Vector3<S>(sum / S(N));
