@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <charconv>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -102,6 +103,15 @@ inline RunResult run_magarray(const std::vector<std::string>& args,
   return r;
 }
 #endif
+
+/// Shortest text that reads back as the same double (as the program writes numbers).
+inline std::string num(double v) {
+  char buf[64];
+  return std::string(buf, std::to_chars(buf, buf + sizeof buf, v).ptr);
+}
+
+/// The text before the first line break (a message's first line).
+inline std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
 
 inline bool contains(const std::string& hay, const std::string& needle) {
   return hay.find(needle) != std::string::npos;

@@ -16,11 +16,6 @@ namespace {
 
 constexpr const char* sentinel = "previous calibration: must survive a failed run\n";
 
-std::string num(double v) {
-  char buf[64];
-  return std::string(buf, std::to_chars(buf, buf + sizeof buf, v).ptr);
-}
-
 /// A single-sensor full-sphere log (identity-free C of eq. 30, paper bias), in-process.
 std::string sphere_log(std::size_t samples, std::uint64_t seed, bool accel = false) {
   sim::ScenarioParams p = sim::full_sphere_params(samples, seed);

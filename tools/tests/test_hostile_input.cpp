@@ -15,13 +15,6 @@ namespace {
 
 constexpr const char* sentinel = "previous output: must survive a failed run\n";
 
-std::string num(double v) {
-  char buf[64];
-  return std::string(buf, std::to_chars(buf, buf + sizeof buf, v).ptr);
-}
-
-std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
-
 /// Runs `script` with bash; stdout and stderr captured (stdin as the script sets it).
 RunResult run_shell(const std::string& script, const std::string& scratch) {
   const std::string out = scratch + "/.out", err = scratch + "/.err";

@@ -29,13 +29,6 @@ namespace {
 
 constexpr const char* sentinel = "a previous file: must survive\n";
 
-std::string num(double v) {
-  char buf[64];
-  return std::string(buf, std::to_chars(buf, buf + sizeof buf, v).ptr);
-}
-
-std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
-
 /// A single-sensor full-sphere log, in-process.
 std::string sphere_log(std::size_t samples, std::uint64_t seed) {
   sim::Scenario<double, 1> sc(sim::full_sphere_params(samples, seed));
