@@ -1,5 +1,7 @@
 // Tests of the array health bank: per-sensor fits, the fault named for each injected fault,
-// refusals, and the unified calibration over the sensors kept (the paper's scenario).
+// refusals, and the unified calibration over the sensors kept (the paper's scenario); and what
+// the estimator contract asks beyond tests/test_conformance.cpp: the summary and the consensus
+// calibration, weak motion, mountings, saturation, save/restore across both passes.
 //
 // Heap use is checked as in test_akf_heap: Eigen's runtime no-malloc check routed to a counter
 // (before Eigen is included) and a global operator new that counts while asked to.
@@ -16,7 +18,9 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 namespace magarray {
@@ -120,11 +124,18 @@ HealthOptions<S> health_options() {
   return o;
 }
 
+/// solve() into a summary of its own; its status.
+template <class S, int N>
+Status solve(SensorBank<S, N>& bank) {
+  typename SensorBank<S, N>::Summary summary;
+  return bank.solve(summary);
+}
+
 /// Both passes: add every epoch, solve, check every epoch, evaluate.
 template <class S, int N>
 HealthReport<S, N> judge(SensorBank<S, N>& bank, const std::vector<Eigen::Matrix<S, 3, N>>& r) {
   for (const auto& e : r) EXPECT_EQ(bank.add(e), Status::ok);
-  EXPECT_EQ(bank.solve(), Status::ok);
+  EXPECT_EQ(solve(bank), Status::ok);
   for (const auto& e : r) EXPECT_EQ(bank.check(e), Status::ok);
   return bank.evaluate();
 }
@@ -290,20 +301,27 @@ TYPED_TEST(ArrayHealthTest, SmallDisturbanceIsStillNamed) {
               static_cast<double>(rep.sensors[kFaulty].disturbance));
 }
 
+/// Sensor 2 soldered turned 90° about z, sensor 5 upside down; the readings of `d` (board
+/// frame) rotated into each sensor's own frame, m̃ = C_b^{b_i} m̃'.
+template <class S>
+typename SensorBank<S, kN>::Mountings turn_sensors(sim::Dataset<double, kN>& d) {
+  typename SensorBank<S, kN>::Mountings mount;
+  mount.fill(Matrix3<S>::Identity());
+  mount[2] = sim::rot_z(0.5 * kPi).template cast<S>();
+  mount[5] = sim::rot_x(kPi).template cast<S>();
+  for (auto& r : d.readings)
+    for (int i = 0; i < kN; ++i)
+      r.col(i) = mount[static_cast<std::size_t>(i)].template cast<double>() * r.col(i);
+  return mount;
+}
+
 TYPED_TEST(ArrayHealthTest, DifferentSensorsAndMountingsAreNotFaults) {
   // Each sensor its own soft iron (per-entry std 0.2 around eq. 30) and gauge; sensor 2
   // soldered turned 90° about z, sensor 5 upside down. The gauge alignment Q̂_i must bring
   // every calibrated reading into one frame, and the nominal mountings must be undone.
   using S = TypeParam;
   auto d = dataset<kN>(5, 3000, 0.2);
-  typename SensorBank<S, kN>::Mountings mount;
-  mount.fill(Matrix3<S>::Identity());
-  mount[2] = sim::rot_z(0.5 * kPi).template cast<S>();
-  mount[5] = sim::rot_x(kPi).template cast<S>();
-  // The board-frame reading of the scenario seen in each sensor's own frame: m̃ = C_b^{b_i} m̃'.
-  for (auto& r : d.readings)
-    for (int i = 0; i < kN; ++i)
-      r.col(i) = mount[static_cast<std::size_t>(i)].template cast<double>() * r.col(i);
+  const auto mount = turn_sensors<S>(d);
   {
     SensorBank<S, kN> bank(health_options<S>(), mount);
     const auto rep = judge(bank, readings_as<S>(d));
@@ -338,32 +356,42 @@ TEST(ArrayHealthHeap, CountersCatchAllocations) {
 
 TYPED_TEST(ArrayHealthTest, NoHeapInAddSolveCheckEvaluate) {
   using S = TypeParam;
+  using Bank = SensorBank<S, kN>;
   auto d = dataset<kN>(7);
   inject(d, kFaulty, Inject::disturbed, 7);
   const auto r = readings_as<S>(d);
-  typename SensorBank<S, kN>::Readings nan = r[0];
+  typename Bank::Readings nan = r[0];
   nan(0, 0) = std::numeric_limits<S>::quiet_NaN();
-  SensorBank<S, kN> bank(health_options<S>());
+  Bank bank(health_options<S>()), copy(health_options<S>());
+  std::vector<std::uint8_t> blob(Bank::state_bytes);  // outside the window
   typename ConsistentEstimator<S>::Summary sol;
-  Fault named = Fault::ok;
+  Fault named = Fault::ok, restored = Fault::ok;
   Status unified = Status::ok;
+  bool calibrated = false;
   {
     heap_test::NoHeapWindow w;
     int failures = 0;
     for (const auto& e : r) failures += bank.add(e) != Status::ok;
     failures += bank.add(nan) == Status::ok;
-    failures += bank.solve() != Status::ok;
+    typename Bank::Summary summary;
+    failures += bank.solve(summary) != Status::ok;
+    calibrated = bank.calibration().has_value();
     for (const auto& e : r) failures += bank.check(e) != Status::ok;
     failures += bank.check(nan) == Status::ok;
     const auto rep = bank.evaluate();
     named = rep.sensors[kFaulty].fault;
     unified = bank.unified_calibration(r, rep.kept(), sol);
+    failures += bank.save(blob.data(), blob.size()) != Status::ok;
+    failures += copy.restore(blob.data(), blob.size()) != Status::ok;
+    restored = copy.evaluate().sensors[kFaulty].fault;
     w.stop();
     EXPECT_EQ(failures, 0);
     EXPECT_EQ(w.allocations(), 0);
     EXPECT_EQ(w.eigen_mallocs(), 0);
   }
   EXPECT_EQ(named, Fault::disturbed);  // the work really ran
+  EXPECT_EQ(restored, Fault::disturbed);
+  EXPECT_TRUE(calibrated);
   EXPECT_EQ(unified, Status::ok);
 }
 
@@ -408,8 +436,10 @@ TYPED_TEST(ArrayHealthTest, RefusedEpochsLeaveTheStateUnchanged) {
       EXPECT_EQ(b.add(nan), Status::non_finite_sample);
       EXPECT_EQ(b.add(inf), Status::non_finite_sample);
       EXPECT_EQ(b.add(big), Status::out_of_range);
-      EXPECT_EQ(b.refused(), 3u);
-      EXPECT_EQ(b.epochs(), a.epochs());
+      EXPECT_EQ(b.rejections().non_finite, 2u);
+      EXPECT_EQ(b.rejections().out_of_range, 1u);
+      EXPECT_EQ(b.rejections().total(), 3u);
+      EXPECT_EQ(b.count(), a.count());
       for (int i = 0; i < kN; ++i) {
         const auto ma = a.estimator(i).moments(), mb = b.estimator(i).moments();
         EXPECT_EQ(ma.count, mb.count);
@@ -418,8 +448,8 @@ TYPED_TEST(ArrayHealthTest, RefusedEpochsLeaveTheStateUnchanged) {
       }
     }
   }
-  ASSERT_EQ(a.solve(), Status::ok);
-  ASSERT_EQ(b.solve(), Status::ok);
+  ASSERT_EQ(solve(a), Status::ok);
+  ASSERT_EQ(solve(b), Status::ok);
   expect_same_report(a.evaluate(), b.evaluate());
   for (std::size_t k = 0; k < r.size(); ++k) {
     ASSERT_EQ(a.check(r[k]), Status::ok);
@@ -444,12 +474,12 @@ TYPED_TEST(ArrayHealthTest, NotEnoughDataAndOrder) {
   EXPECT_EQ(bank.check_refused(), 1u);
   for (const auto& h : bank.evaluate().sensors) EXPECT_EQ(h.fault, Fault::not_enough_data);
   for (int k = 0; k < 50; ++k) ASSERT_EQ(bank.add(r[static_cast<std::size_t>(k)]), Status::ok);
-  EXPECT_EQ(bank.solve(), Status::too_few_samples);  // min_samples = 100
+  EXPECT_EQ(solve(bank), Status::too_few_samples);  // min_samples = 100
   EXPECT_FALSE(bank.solved());
   EXPECT_EQ(bank.check(r[0]), Status::too_few_samples);
   for (const auto& h : bank.evaluate().sensors) EXPECT_EQ(h.fault, Fault::not_enough_data);
   for (std::size_t k = 50; k < r.size(); ++k) ASSERT_EQ(bank.add(r[k]), Status::ok);
-  ASSERT_EQ(bank.solve(), Status::ok);
+  ASSERT_EQ(solve(bank), Status::ok);
   // Solved, but the consensus check has not judged yet: nobody is kept.
   auto rep = bank.evaluate();
   EXPECT_TRUE(rep.kept().none());
@@ -466,7 +496,7 @@ TYPED_TEST(ArrayHealthTest, NotEnoughDataAndOrder) {
   EXPECT_EQ(rep.windows, 12u);
   EXPECT_TRUE(rep.kept().all());
   // A new solve() starts the check over.
-  ASSERT_EQ(bank.solve(), Status::ok);
+  ASSERT_EQ(solve(bank), Status::ok);
   EXPECT_EQ(bank.check_epochs(), 0u);
   EXPECT_TRUE(bank.evaluate().kept().none());
   // A pass-1 fault is reported even before the check runs.
@@ -474,7 +504,7 @@ TYPED_TEST(ArrayHealthTest, NotEnoughDataAndOrder) {
   inject(d, kFaulty, Inject::dead_zero, 1);
   SensorBank<S, kN> bank2(health_options<S>());
   for (const auto& e : readings_as<S>(d)) ASSERT_EQ(bank2.add(e), Status::ok);
-  ASSERT_EQ(bank2.solve(), Status::ok);
+  ASSERT_EQ(solve(bank2), Status::ok);
   EXPECT_EQ(bank2.evaluate().sensors[kFaulty].fault, Fault::dead);
   EXPECT_EQ(bank2.evaluate().flagged(), only<kN>(kFaulty));
 }
@@ -485,9 +515,10 @@ TYPED_TEST(ArrayHealthTest, OptionsAreValidated) {
   auto try_options = [&](HealthOptions<S> o) {
     SensorBank<S, kN> bank(o);
     const Status refusal = bank.options_status();
+    EXPECT_EQ(refusal, o.validate());
     for (const auto& e : r) EXPECT_EQ(bank.add(e), refusal);  // unusable options: every epoch
-    EXPECT_EQ(bank.epochs(), 0u);
-    const Status st = bank.solve();
+    EXPECT_EQ(bank.count(), 0u);
+    const Status st = solve(bank);
     EXPECT_EQ(st, refusal);
     EXPECT_FALSE(bank.solved());
     EXPECT_EQ(bank.check(r[0]), Status::too_few_samples);
@@ -510,6 +541,18 @@ TYPED_TEST(ArrayHealthTest, OptionsAreValidated) {
   o = health_options<S>();
   o.disturbed_ratio = -S(1);
   EXPECT_EQ(try_options(o), Status::invalid_argument);
+  o = health_options<S>();
+  o.constant_ratio = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_EQ(try_options(o), Status::invalid_argument);
+  o = health_options<S>();
+  o.sensor_range = -S(1);
+  EXPECT_EQ(try_options(o), Status::invalid_argument);
+  o.sensor_range = std::numeric_limits<S>::infinity();
+  EXPECT_EQ(try_options(o), Status::invalid_argument);
+  o = health_options<S>();
+  o.excitation.min_least_spread = -S(0.1);
+  EXPECT_EQ(try_options(o), Status::invalid_argument);
+  EXPECT_EQ(health_options<S>().validate(), Status::ok);
 }
 
 TYPED_TEST(ArrayHealthTest, TooFewHealthySensorsForAConsensus) {
@@ -520,7 +563,7 @@ TYPED_TEST(ArrayHealthTest, TooFewHealthySensorsForAConsensus) {
   inject(d, 2, Inject::dead_constant, 1);
   SensorBank<S, 3> bank(health_options<S>());
   for (const auto& e : readings_as<S>(d)) ASSERT_EQ(bank.add(e), Status::ok);
-  EXPECT_EQ(bank.solve(), Status::too_few_samples);
+  EXPECT_EQ(solve(bank), Status::too_few_samples);
   const auto rep = bank.evaluate();
   EXPECT_EQ(rep.sensors[0].fault, Fault::dead);
   EXPECT_EQ(rep.sensors[1].fault, Fault::not_enough_data);
@@ -563,6 +606,324 @@ TYPED_TEST(ArrayHealthTest, UnifiedCalibrationBelongsToTheSensorsKept) {
   EXPECT_LT(e.e_R, 0.02);
   EXPECT_LT(e.e_b, 0.005);
   EXPECT_GT(e_b_all, 20 * e.e_b);
+}
+
+// --- The estimator contract (docs/design.md §8) beyond the conformance suite ------------
+
+/// A bank's whole state as bytes (its save()), to compare states bit for bit.
+template <class Bank>
+std::vector<std::uint8_t> blob_of(const Bank& bank) {
+  std::vector<std::uint8_t> blob(Bank::state_bytes);
+  EXPECT_EQ(bank.save(blob.data(), blob.size()), Status::ok);
+  return blob;
+}
+
+TYPED_TEST(ArrayHealthTest, SolveFixesEachSensorAndGivesTheConsensusCalibration) {
+  // Unequal soft iron (per-entry std 0.2) and two sensors turned: the consensus calibration
+  // comes from pass 1 alone, so it matches the truth of the consensus sensors only if the
+  // gauge alignment brings every sensor into one frame. The noisy sensor is judged (and
+  // checked later) but left out of it.
+  using S = TypeParam;
+  using Bank = SensorBank<S, kN>;
+  auto d = dataset<kN>(5, 3000, 0.2);
+  inject(d, kFaulty, Inject::noisy, 5);
+  const auto mount = turn_sensors<S>(d);
+  const auto r = readings_as<S>(d);
+  Bank bank(health_options<S>(), mount);
+  for (const auto& e : r) ASSERT_EQ(bank.add(e), Status::ok);
+  typename Bank::Summary s;
+  ASSERT_EQ(bank.solve(s), Status::ok);
+  EXPECT_EQ(s.status, Status::ok);
+  EXPECT_TRUE(bank.solved());
+  EXPECT_EQ(s.count, 3000u);
+  EXPECT_EQ(s.rejections.total(), 0u);
+  // The motion figure is the best-moved sensor's.
+  S best = S(0);
+  for (int i = 0; i < kN; ++i) best = std::max(best, bank.estimator(i).excitation().least_spread());
+  EXPECT_EQ(s.excitation.least_spread(), best);
+  EXPECT_EQ(s.excitation.samples, 3000u);
+  EXPECT_GT(best, S(0.05));
+  // Per sensor: what evaluate() and calibration(i) report afterwards.
+  const auto rep = bank.evaluate();
+  EXPECT_EQ(s.median_noise_std, rep.median_noise_std);
+  EXPECT_EQ(s.consensus, all_but<kN>(kFaulty));
+  for (int i = 0; i < kN; ++i) {
+    SCOPED_TRACE(i);
+    const std::size_t k = static_cast<std::size_t>(i);
+    EXPECT_EQ(s.fit[k], Status::ok);
+    EXPECT_EQ(s.fit[k], rep.sensors[k].fit);
+    EXPECT_EQ(s.noise_std[k], rep.sensors[k].noise_std);
+    EXPECT_EQ(s.fault[k], i == kFaulty ? Fault::noisy : Fault::ok);
+    const auto cal = bank.calibration(i);
+    ASSERT_TRUE(cal.has_value());
+    EXPECT_EQ(cal->R, s.sensor_calibration[k].R);
+    EXPECT_EQ(cal->b, s.sensor_calibration[k].b);
+  }
+  // The consensus calibration against its truth, and against the fit of the consensus's
+  // average (unified_calibration: a second pass over the epochs).
+  Eigen::Matrix3d R;
+  Eigen::Vector3d b;
+  kept_truth(d.truth, s.consensus, R, b);
+  const double e_R = error_R(Eigen::Matrix3d(s.calibration.R.template cast<double>()), R);
+  const double e_b = error_b(Eigen::Vector3d(s.calibration.b.template cast<double>()), b, kF);
+  const auto u = unified_errors(bank, r, s.consensus, d.truth);
+  std::printf("consensus calibration: e_R %.3g, e_b %.3g; unified fit: e_R %.3g, e_b %.3g\n", e_R,
+              e_b, u.e_R, u.e_b);
+  EXPECT_LT(e_R, 0.02);
+  EXPECT_LT(e_b, 0.005);
+  // Cov(b̄) = Σ Cov(b̂_i)/n² over the consensus; b̄ lies within 5 of its standard deviations.
+  Eigen::Matrix3d cov_b = Eigen::Matrix3d::Zero();
+  Eigen::Matrix<double, 9, 9> cov_R = Eigen::Matrix<double, 9, 9>::Zero();
+  for (int i = 0; i < kN; ++i) {
+    if (!s.consensus[static_cast<std::size_t>(i)]) continue;
+    typename ConsistentEstimator<S>::Summary sol;
+    ASSERT_EQ(bank.estimator(i).solve(sol), Status::ok);
+    cov_b += sol.covariance_b.template cast<double>();
+    cov_R += sol.covariance_R.template cast<double>();
+  }
+  const double n2 = static_cast<double>((kN - 1) * (kN - 1));
+  EXPECT_LT(test::rel_err(s.covariance_b.template cast<double>(), cov_b / n2), test::Tol<S>::rel);
+  EXPECT_LT(test::rel_err(s.covariance_R.template cast<double>(), cov_R / n2), test::Tol<S>::rel);
+  for (int a = 0; a < 3; ++a) {
+    const double sd = std::sqrt(static_cast<double>(s.covariance_b(a, a)));
+    EXPECT_GT(sd, 0.0);
+    EXPECT_LT(std::abs(static_cast<double>(s.calibration.b(a)) - b(a)), 5 * sd) << a;
+  }
+  // calibration() is the optional form: the same calibration, and the bank unchanged.
+  const auto before = blob_of(bank);
+  const auto cal = bank.calibration();
+  ASSERT_TRUE(cal.has_value());
+  EXPECT_EQ(std::memcmp(cal->R.data(), s.calibration.R.data(), 9 * sizeof(S)), 0);
+  EXPECT_EQ(std::memcmp(cal->b.data(), s.calibration.b.data(), 3 * sizeof(S)), 0);
+  EXPECT_EQ(blob_of(bank), before);
+}
+
+TYPED_TEST(ArrayHealthTest, WeakMotionIsRefusedAndNobodyIsJudged) {
+  using S = TypeParam;
+  using Bank = SensorBank<S, kN>;
+  sim::ScenarioParams p;
+  p.samples = 3000;
+  p.seed = 8;
+  p.tilt_amplitude_deg = 0;  // flat on a table, one turn of yaw
+  auto flat = sim::generate<double, kN>(p);
+  inject(flat, kFaulty, Inject::dead_zero, 8);
+  const auto r = readings_as<S>(flat);
+  Bank bank(health_options<S>());
+  for (const auto& e : r) ASSERT_EQ(bank.add(e), Status::ok);
+  typename Bank::Summary s;
+  EXPECT_EQ(bank.solve(s), Status::weak_excitation);
+  EXPECT_EQ(s.status, Status::weak_excitation);
+  EXPECT_FALSE(bank.solved());
+  EXPECT_FALSE(bank.calibration().has_value());
+  EXPECT_EQ(s.count, 3000u);
+  EXPECT_LT(s.excitation.least_spread(), S(0.05));
+  const auto rep = bank.evaluate();
+  EXPECT_TRUE(rep.kept().none());
+  EXPECT_TRUE(rep.flagged().none());
+  for (int i = 0; i < kN; ++i) {
+    const std::size_t k = static_cast<std::size_t>(i);
+    EXPECT_EQ(s.fault[k], Fault::not_enough_data) << i;
+    EXPECT_EQ(rep.sensors[k].fault, Fault::not_enough_data) << i;
+    // Each live sensor's own fit refuses the motion too.
+    if (i != kFaulty) {
+      EXPECT_EQ(s.fit[k], Status::weak_excitation) << i;
+    }
+  }
+  EXPECT_EQ(bank.check(r[0]), Status::too_few_samples);
+  // A dead sensor sees no motion at all, yet does not hide the others' (the figure is the
+  // best-moved sensor's): with the paper's tilt the bank solves and names it.
+  auto tilt = dataset<kN>(8);
+  inject(tilt, kFaulty, Inject::dead_zero, 8);
+  Bank moved(health_options<S>());
+  for (const auto& e : readings_as<S>(tilt)) ASSERT_EQ(moved.add(e), Status::ok);
+  ASSERT_EQ(moved.solve(s), Status::ok);
+  EXPECT_GT(s.excitation.least_spread(), S(0.1));
+  EXPECT_EQ(moved.estimator(kFaulty).excitation().least_spread(), S(0));
+  EXPECT_EQ(s.fault[kFaulty], Fault::dead);
+  EXPECT_NE(s.fit[kFaulty], Status::ok);
+  EXPECT_EQ(s.consensus, all_but<kN>(kFaulty));
+}
+
+TYPED_TEST(ArrayHealthTest, MountingsMustBeRotations) {
+  using S = TypeParam;
+  using Bank = SensorBank<S, kN>;
+  using Mountings = typename Bank::Mountings;
+  const auto r = readings_as<S>(dataset<kN>(1, 300));
+  auto refused = [&](const HealthOptions<S>& o, const Mountings& m, Status expected) {
+    Bank bank(o, m);
+    EXPECT_EQ(bank.options_status(), expected);
+    for (const auto& e : r) EXPECT_EQ(bank.add(e), expected);
+    EXPECT_EQ(bank.count(), 0u);
+    EXPECT_EQ(bank.rejections().total(), 0u);
+    typename Bank::Summary s;
+    EXPECT_EQ(bank.solve(s), expected);
+    EXPECT_EQ(s.status, expected);
+    EXPECT_FALSE(bank.solved());
+    EXPECT_FALSE(bank.calibration().has_value());
+    typename ConsistentEstimator<S>::Summary sol;
+    EXPECT_EQ(bank.unified_calibration(r, typename Bank::Mask().set(), sol), expected);
+  };
+  Mountings good;
+  good.fill(Matrix3<S>::Identity());
+  good[2] = sim::rot_z(0.5 * kPi).template cast<S>();
+  good[5] = sim::rot_x(kPi).template cast<S>();
+  // A rotation written with four decimals is a rotation.
+  const Eigen::Matrix3d turned =
+      Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
+  good[4] = ((turned * 1e4).array().round() / 1e4).matrix().template cast<S>();
+  EXPECT_EQ(Bank(health_options<S>(), good).options_status(), Status::ok);
+  Mountings bad = good;
+  bad[6] *= S(1.01);  // a scale
+  refused(health_options<S>(), bad, Status::invalid_argument);
+  bad = good;
+  bad[0](2, 2) = S(-1);  // a reflection: det −1
+  refused(health_options<S>(), bad, Status::invalid_argument);
+  bad = good;
+  bad[7](0, 1) = S(0.01);  // a shear
+  refused(health_options<S>(), bad, Status::invalid_argument);
+  bad = good;
+  bad[1](1, 0) = std::numeric_limits<S>::quiet_NaN();
+  refused(health_options<S>(), bad, Status::invalid_argument);
+  // The options come first.
+  HealthOptions<S> o = health_options<S>();
+  o.field_norm = S(0);
+  refused(o, bad, Status::invalid_field_norm);
+}
+
+TYPED_TEST(ArrayHealthTest, SaturatedEpochsAreRefusedInBothPasses) {
+  using S = TypeParam;
+  using Bank = SensorBank<S, kN>;
+  const auto r = readings_as<S>(dataset<kN>(2, 1000));
+  S peak = S(0);
+  for (const auto& e : r) peak = std::max(peak, e.cwiseAbs().maxCoeff());
+  HealthOptions<S> o = health_options<S>();
+  o.sensor_range = std::ceil(peak) + S(1);
+  const S range = o.sensor_range;
+  Bank a(o), clean(o);
+  typename Bank::Readings high = r[400], low = r[400], inside = r[400];
+  high(2, 5) = range;  // at the rail
+  low(0, 1) = -range;
+  inside(2, 5) = S(0.999) * range;
+  for (std::size_t k = 0; k < r.size(); ++k) {
+    ASSERT_EQ(a.add(r[k]), Status::ok);
+    ASSERT_EQ(clean.add(r[k]), Status::ok);
+    if (k == 400) {
+      const auto blob = blob_of(a);
+      EXPECT_EQ(a.add(high), Status::out_of_range);
+      EXPECT_EQ(a.add(low), Status::out_of_range);
+      EXPECT_EQ(blob_of(a), blob);
+    }
+  }
+  EXPECT_EQ(a.rejections().out_of_range, 2u);
+  EXPECT_EQ(a.rejections().total(), 2u);
+  EXPECT_EQ(a.count(), r.size());
+  EXPECT_EQ(blob_of(a), blob_of(clean));
+  ASSERT_EQ(solve(a), Status::ok);
+  ASSERT_EQ(solve(clean), Status::ok);
+  for (std::size_t k = 0; k < r.size(); ++k) {
+    ASSERT_EQ(a.check(r[k]), Status::ok);
+    ASSERT_EQ(clean.check(r[k]), Status::ok);
+    if (k == 220) {
+      EXPECT_EQ(a.check(high), Status::out_of_range);
+    }
+  }
+  EXPECT_EQ(a.check_refused(), 1u);
+  expect_same_report(a.evaluate(), clean.evaluate());
+  EXPECT_EQ(blob_of(a), blob_of(clean));
+  // Just inside the range is a reading.
+  Bank b(o);
+  EXPECT_EQ(b.add(inside), Status::ok);
+  EXPECT_EQ(b.rejections().total(), 0u);
+  // Without a sensor range: every sensor's estimator takes a reading at reading_limit, and
+  // beyond it the epoch is refused.
+  Bank c(health_options<S>());
+  ASSERT_EQ(c.add(r[0]), Status::ok);
+  typename Bank::Readings big = r[1];
+  big(1, 2) = Bank::reading_limit;
+  EXPECT_EQ(c.add(big), Status::ok);
+  big(1, 2) = S(2) * Bank::reading_limit;
+  EXPECT_EQ(c.add(big), Status::out_of_range);
+  EXPECT_EQ(c.count(), 2u);
+  for (int i = 0; i < kN; ++i) EXPECT_EQ(c.estimator(i).count(), 2u) << i;
+}
+
+TYPED_TEST(ArrayHealthTest, SaveRestoreAcrossBothPasses) {
+  using S = TypeParam;
+  using Bank = SensorBank<S, kN>;
+  using Other = std::conditional_t<std::is_same_v<S, float>, double, float>;
+  auto d = dataset<kN>(3, 1000);
+  inject(d, kFaulty, Inject::disturbed, 3);
+  const auto r = readings_as<S>(d);
+  HealthOptions<S> other = health_options<S>();
+  other.field_norm *= S(2);
+  other.window = 10;
+  other.sensor_range = S(5000);
+  // Pass 1, half way; the refusal is counted, not saved.
+  Bank a(health_options<S>());
+  for (std::size_t k = 0; k < 600; ++k) ASSERT_EQ(a.add(r[k]), Status::ok);
+  typename Bank::Readings nan = r[600];
+  nan(1, 1) = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_EQ(a.add(nan), Status::non_finite_sample);
+  auto blob = blob_of(a);
+  Bank b(other);
+  ASSERT_EQ(b.restore(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(blob_of(b), blob);
+  EXPECT_EQ(b.count(), 600u);
+  EXPECT_EQ(b.options().window, 50u);
+  EXPECT_EQ(b.options().field_norm, a.options().field_norm);
+  EXPECT_EQ(b.rejections().total(), 0u);
+  EXPECT_EQ(a.rejections().total(), 1u);
+  for (std::size_t k = 600; k < r.size(); ++k) {
+    ASSERT_EQ(a.add(r[k]), Status::ok);
+    ASSERT_EQ(b.add(r[k]), Status::ok);
+  }
+  typename Bank::Summary sa, sb;
+  ASSERT_EQ(a.solve(sa), Status::ok);
+  ASSERT_EQ(b.solve(sb), Status::ok);
+  EXPECT_EQ(std::memcmp(sa.calibration.R.data(), sb.calibration.R.data(), 9 * sizeof(S)), 0);
+  EXPECT_EQ(std::memcmp(sa.calibration.b.data(), sb.calibration.b.data(), 3 * sizeof(S)), 0);
+  EXPECT_EQ(sa.fault, sb.fault);
+  EXPECT_EQ(blob_of(b), blob_of(a));
+  // Pass 2, stopped mid-window: a bank with invalid options takes the whole state.
+  for (std::size_t k = 0; k < 333; ++k) ASSERT_EQ(a.check(r[k]), Status::ok);
+  blob = blob_of(a);
+  Bank c;
+  EXPECT_EQ(c.options_status(), Status::invalid_field_norm);
+  ASSERT_EQ(c.restore(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(c.options_status(), Status::ok);
+  EXPECT_TRUE(c.solved());
+  EXPECT_EQ(c.check_epochs(), 333u);
+  expect_same_report(c.evaluate(), a.evaluate());
+  for (std::size_t k = 333; k < r.size(); ++k) {
+    ASSERT_EQ(a.check(r[k]), Status::ok);
+    ASSERT_EQ(c.check(r[k]), Status::ok);
+  }
+  const auto rep = c.evaluate();
+  expect_same_report(rep, a.evaluate());
+  EXPECT_EQ(rep.sensors[kFaulty].fault, Fault::disturbed);
+  EXPECT_EQ(blob_of(c), blob_of(a));
+  // Refused, the bank untouched: damage, truncation, a bank of another N or scalar type.
+  Bank e(other);
+  const auto untouched = blob_of(e);
+  for (const std::size_t at : {std::size_t{20}, blob.size() / 2, blob.size() - 10}) {
+    auto bad = blob;
+    bad[at] ^= 0x04;
+    EXPECT_EQ(e.restore(bad.data(), bad.size()), Status::corrupt_state) << at;
+  }
+  EXPECT_EQ(e.restore(blob.data(), blob.size() - 1), Status::corrupt_state);
+  SensorBank<S, 4> four(health_options<S>());
+  for (std::size_t k = 0; k < 200; ++k)
+    ASSERT_EQ(four.add(Eigen::Matrix<S, 3, 4>(r[k].template leftCols<4>())), Status::ok);
+  auto foreign = blob_of(four);
+  foreign.resize(blob.size());
+  EXPECT_EQ(e.restore(foreign.data(), foreign.size()), Status::corrupt_state);
+  SensorBank<Other, kN> wide(health_options<Other>());
+  for (std::size_t k = 0; k < 200; ++k)
+    ASSERT_EQ(wide.add(r[k].template cast<Other>()), Status::ok);
+  foreign = blob_of(wide);
+  foreign.resize(std::max(foreign.size(), blob.size()));
+  EXPECT_EQ(e.restore(foreign.data(), foreign.size()), Status::version_mismatch);
+  EXPECT_EQ(blob_of(e), untouched);
 }
 
 // --- The paper's scenario: 32 sensors, each fault in sensor 7, seeds 1..K ----------------

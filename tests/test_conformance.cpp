@@ -1,11 +1,13 @@
 // The promises every streaming estimator makes (docs/design.md §8), checked for each one.
 //
-// A new estimator joins by one line in `Cases` below (and an EstimatorCase of its own when
-// its options need more than F and the sensor range). This executable replaces the global
-// operator new (to count allocations), so heap_counter.hpp comes first.
+// A new estimator joins by one line in `Cases` below (and a case of its own when its options
+// need more than F and the sensor range, or its sample is not one raw 3-vector). This
+// executable replaces the global operator new (to count allocations), so heap_counter.hpp
+// comes first.
 #include "heap_counter.hpp"  // first: before Eigen
 
 #include <magarray/akf.hpp>
+#include <magarray/array_health.hpp>
 #include <magarray/consistent.hpp>
 
 #include "akf_test_util.hpp"
@@ -23,26 +25,75 @@ namespace {
 
 using test::Source;
 
-/// How the suite builds an estimator: options for field norm F and sensor range.
+template <class S>
+using OtherScalar = std::conditional_t<std::is_same_v<S, float>, double, float>;
+
+/// An estimator in the other scalar type: a blob of it is another format.
+template <class E>
+struct Rebound;
+template <class S>
+struct Rebound<AdaptiveKalmanFilter<S>> {
+  using type = AdaptiveKalmanFilter<OtherScalar<S>>;
+};
+template <class S>
+struct Rebound<ConsistentEstimator<S>> {
+  using type = ConsistentEstimator<OtherScalar<S>>;
+};
+template <class S, int N>
+struct Rebound<SensorBank<S, N>> {
+  using type = SensorBank<OtherScalar<S>, N>;
+};
+
+/// How the suite builds and feeds an estimator: options for field norm F and sensor range,
+/// and the estimator's sample for one raw 3-vector of the scenario (here the vector itself).
+/// `Other` is the same case in the other scalar type.
 template <class E>
 struct EstimatorCase {
   using Estimator = E;
   using Scalar = typename E::Scalar;
+  using Other = EstimatorCase<typename Rebound<E>::type>;
   static typename E::Options options(double F, double sensor_range = 0) {
     typename E::Options o;
     o.field_norm = static_cast<Scalar>(F);
     o.sensor_range = static_cast<Scalar>(sensor_range);
     return o;
   }
+  static Vector3<Scalar> sample(const Vector3<Scalar>& m) { return m; }
+};
+
+/// An array bank: every sensor reads the raw 3-vector, sensor i with a hard-iron offset of
+/// i·(0.25, −0.25, 0.125) raw units, so that the sensors differ (sensor 0 reads the vector
+/// itself: the saturation tests put it at the rail; the others stay within 1 unit of it).
+template <class E>
+struct BankCase : EstimatorCase<E> {
+  using Scalar = typename E::Scalar;
+  using Other = BankCase<typename Rebound<E>::type>;
+  static typename E::Readings sample(const Vector3<Scalar>& m) {
+    typename E::Readings r;
+    const Vector3<Scalar> step(Scalar(0.25), Scalar(-0.25), Scalar(0.125));
+    for (Eigen::Index i = 0; i < r.cols(); ++i) r.col(i) = m + static_cast<Scalar>(i) * step;
+    return r;
+  }
 };
 
 using Cases = ::testing::Types<
     EstimatorCase<AdaptiveKalmanFilter<float>>, EstimatorCase<AdaptiveKalmanFilter<double>>,
-    EstimatorCase<ConsistentEstimator<float>>, EstimatorCase<ConsistentEstimator<double>>>;
+    EstimatorCase<ConsistentEstimator<float>>, EstimatorCase<ConsistentEstimator<double>>,
+    BankCase<SensorBank<float, 3>>, BankCase<SensorBank<double, 4>>>;
 
 template <class C>
 class Conformance : public ::testing::Test {};
 TYPED_TEST_SUITE(Conformance, Cases);
+
+/// Feeds every sample as the case makes it; the first refusal, or ok.
+template <class C, class S>
+Status feed(typename C::Estimator& e, const std::vector<Vector3<S>>& samples) {
+  for (const auto& m : samples) {
+    const Status s = e.add(C::sample(m));
+    if (s != Status::ok) return s;
+  }
+  return Status::ok;
+}
 
 /// Smallest principal spread of the samples over F, computed directly in double.
 template <class S>
@@ -68,7 +119,7 @@ TYPED_TEST(Conformance, InvalidOptionsRefuseEverything) {
     EXPECT_EQ(o.validate(), Status::invalid_field_norm) << F;
     E e(o);
     EXPECT_EQ(e.options_status(), Status::invalid_field_norm);
-    EXPECT_EQ(e.add(Vector3<S>(S(1), S(2), S(3))), Status::invalid_field_norm);
+    EXPECT_EQ(e.add(TypeParam::sample(Vector3<S>(S(1), S(2), S(3)))), Status::invalid_field_norm);
     EXPECT_EQ(e.count(), 0u);
     typename E::Summary summary;
     EXPECT_EQ(e.solve(summary), Status::invalid_field_norm);
@@ -96,17 +147,18 @@ TYPED_TEST(Conformance, RefusedSamplesLeaveTheStateBitIdenticalAndAreCounted) {
   const S inf = std::numeric_limits<S>::infinity(), nan = std::numeric_limits<S>::quiet_NaN();
   std::uint64_t non_finite = 0, saturated = 0;
   for (std::size_t k = 0; k < run.samples.size(); ++k) {
-    ASSERT_EQ(clean.add(run.samples[k]), Status::ok);
-    ASSERT_EQ(e.add(run.samples[k]), Status::ok);
+    ASSERT_EQ(clean.add(TypeParam::sample(run.samples[k])), Status::ok);
+    ASSERT_EQ(e.add(TypeParam::sample(run.samples[k])), Status::ok);
     if (k % 97 == 0) {  // from the first sample on: a refused first sample changes nothing
       const auto blob = test::state_blob(e);
       Vector3<S> bad = run.samples[k];
       bad(static_cast<Eigen::Index>(k % 3)) = k % 2 ? nan : -inf;
-      EXPECT_EQ(e.add(bad), Status::non_finite_sample) << k;
+      EXPECT_EQ(e.add(TypeParam::sample(bad)), Status::non_finite_sample) << k;
       ++non_finite;
       bad = run.samples[k];
       bad(static_cast<Eigen::Index>(k % 3)) = (k % 2 ? S(-1) : S(1)) * static_cast<S>(range);
-      EXPECT_EQ(e.add(bad), Status::out_of_range) << k;  // at the rail: saturated
+      // At the rail: saturated.
+      EXPECT_EQ(e.add(TypeParam::sample(bad)), Status::out_of_range) << k;
       ++saturated;
       bad(static_cast<Eigen::Index>(k % 3)) *= S(0.999);  // just inside the range: fine
       EXPECT_EQ(test::state_blob(e), blob) << k;
@@ -129,7 +181,7 @@ TYPED_TEST(Conformance, RefusedSamplesLeaveTheStateBitIdenticalAndAreCounted) {
   // A sample just inside the range is accepted.
   Vector3<S> inside = run.samples[0];
   inside(0) = S(0.999) * static_cast<S>(range);
-  EXPECT_NE(e.add(inside), Status::out_of_range);
+  EXPECT_NE(e.add(TypeParam::sample(inside)), Status::out_of_range);
   e.reset();
   EXPECT_EQ(e.rejections().total(), 0u);
   EXPECT_EQ(e.count(), 0u);
@@ -145,7 +197,7 @@ TYPED_TEST(Conformance, WeakMotionIsRefusedThePaperScenarioIsNot) {
   for (std::uint64_t seed : {1u, 2u, 3u}) {
     const auto paper = test::motion_run<S>(20, 1, seed);
     E e(TypeParam::options(paper.F));
-    ASSERT_EQ(test::feed(e, paper.samples), Status::ok);
+    ASSERT_EQ(feed<TypeParam>(e, paper.samples), Status::ok);
     typename E::Summary summary;
     EXPECT_EQ(e.solve(summary), Status::ok) << seed;
     EXPECT_EQ(summary.status, Status::ok);
@@ -164,7 +216,7 @@ TYPED_TEST(Conformance, WeakMotionIsRefusedThePaperScenarioIsNot) {
                         Case{"small cap: +-20 deg tilt, 18 deg of yaw", 20, 0.05}}) {
     const auto run = test::motion_run<S>(c.tilt, c.yaw);
     E e(TypeParam::options(run.F));
-    ASSERT_EQ(test::feed(e, run.samples), Status::ok);
+    ASSERT_EQ(feed<TypeParam>(e, run.samples), Status::ok);
     typename E::Summary summary;
     EXPECT_EQ(e.solve(summary), Status::weak_excitation) << c.name;
     EXPECT_EQ(summary.status, Status::weak_excitation) << c.name;
@@ -177,7 +229,7 @@ TYPED_TEST(Conformance, WeakMotionIsRefusedThePaperScenarioIsNot) {
   auto o = TypeParam::options(flat.F);
   o.excitation.min_least_spread = S(0);
   E e(o);
-  ASSERT_EQ(test::feed(e, flat.samples), Status::ok);
+  ASSERT_EQ(feed<TypeParam>(e, flat.samples), Status::ok);
   typename E::Summary summary;
   EXPECT_NE(e.solve(summary), Status::weak_excitation);
 }
@@ -190,7 +242,8 @@ TYPED_TEST(Conformance, SaveRestoreRoundTrip) {
   using S = typename TypeParam::Scalar;
   const auto run = test::paper_run<S>(5, 2000, Source::array);
   E a(TypeParam::options(run.F));
-  for (std::size_t k = 0; k < 1003; ++k) ASSERT_EQ(a.add(run.samples[k]), Status::ok);
+  for (std::size_t k = 0; k < 1003; ++k)
+    ASSERT_EQ(a.add(TypeParam::sample(run.samples[k])), Status::ok);
   std::vector<std::uint8_t> blob(E::state_bytes + 7);
   EXPECT_EQ(a.save(blob.data(), E::state_bytes - 1), Status::size_mismatch);
   ASSERT_EQ(a.save(blob.data(), blob.size()), Status::ok);
@@ -202,8 +255,8 @@ TYPED_TEST(Conformance, SaveRestoreRoundTrip) {
   EXPECT_EQ(static_cast<double>(b.options().field_norm),
             static_cast<double>(a.options().field_norm));
   for (std::size_t k = 1003; k < run.samples.size(); ++k) {
-    ASSERT_EQ(a.add(run.samples[k]), Status::ok);
-    ASSERT_EQ(b.add(run.samples[k]), Status::ok);
+    ASSERT_EQ(a.add(TypeParam::sample(run.samples[k])), Status::ok);
+    ASSERT_EQ(b.add(TypeParam::sample(run.samples[k])), Status::ok);
   }
   EXPECT_EQ(test::state_blob(b), test::state_blob(a));
   const auto ca = a.calibration(), cb = b.calibration();
@@ -228,14 +281,11 @@ TYPED_TEST(Conformance, SaveRestoreRoundTrip) {
   }
   EXPECT_EQ(test::state_blob(c), untouched);
   // A blob of the other scalar type is another format.
-  using Other = std::conditional_t<std::is_same_v<S, float>, double, float>;
-  using OtherE = std::conditional_t<std::is_same_v<E, AdaptiveKalmanFilter<S>>,
-                                    AdaptiveKalmanFilter<Other>, ConsistentEstimator<Other>>;
-  typename OtherE::Options oo;
-  oo.field_norm = static_cast<Other>(run.F);
-  OtherE other(oo);
+  using Other = typename TypeParam::Other;
+  using OtherS = typename Other::Scalar;
+  typename Other::Estimator other(Other::options(run.F));
   for (std::size_t k = 0; k < 100; ++k)
-    ASSERT_EQ(other.add(run.samples[k].template cast<Other>()), Status::ok);
+    ASSERT_EQ(other.add(Other::sample(run.samples[k].template cast<OtherS>())), Status::ok);
   const auto foreign = test::state_blob(other);
   std::vector<std::uint8_t> padded(std::max(foreign.size(), good.size()));
   std::memcpy(padded.data(), foreign.data(), foreign.size());
@@ -250,12 +300,12 @@ TYPED_TEST(Conformance, NoHeapInAddSolveSaveRestore) {
   const auto run = test::paper_run<S>(1, 3000, Source::array);
   E e(TypeParam::options(run.F, 5000)), f(TypeParam::options(run.F));
   std::uint8_t blob[E::state_bytes];
-  const Vector3<S> bad(std::numeric_limits<S>::quiet_NaN(), S(0), S(0));
+  const auto bad = TypeParam::sample(Vector3<S>(std::numeric_limits<S>::quiet_NaN(), S(0), S(0)));
   int failures = 0, calibrations = 0;
   double sink = 0;  // keeps the work observable
   heap_test::NoHeapWindow w;
   for (std::size_t k = 0; k < run.samples.size(); ++k) {
-    if (e.add(run.samples[k]) != Status::ok) ++failures;
+    if (e.add(TypeParam::sample(run.samples[k])) != Status::ok) ++failures;
     if (e.add(bad) != Status::non_finite_sample) ++failures;
     if (k % 300 == 299) {
       typename E::Summary summary;

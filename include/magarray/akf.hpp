@@ -271,9 +271,10 @@ class AdaptiveKalmanFilter {
     summary.lambda = lambda();
     summary.status = calibrate(summary.calibration);
     if (summary.status == Status::ok) {
-      Eigen::Matrix<S, 3, 9> Jb;
-      Matrix9<S> JR;
-      jacobians(Jb, JR);
+      Eigen::Matrix<S, 3, 9> Jb = Eigen::Matrix<S, 3, 9>::Zero();
+      Matrix9<S> JR = Matrix9<S>::Zero();
+      // x̂ decoded in calibrate(), so it decodes here too.
+      if (!jacobians(Jb, JR)) return summary.status = Status::not_positive_definite;
       const Matrix9<S> P = normalized_P();
       summary.covariance_b = detail::symmetrized(sandwich(Jb, P));
       summary.covariance_R = detail::symmetrized(sandwich(JR, P));
@@ -543,12 +544,15 @@ class AdaptiveKalmanFilter {
     if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
     const State& s = state();
     Ellipsoid<S> e;
-    const Status st = ellipsoid_from_parameters(normalized_x(), opt_.field_norm / s.scale, e);
+    Matrix3<S> root;  // √R from the decomposition the decoding makes: one, not two
+    const Status st =
+        ellipsoid_from_parameters(normalized_x(), opt_.field_norm / s.scale, e, &root);
     if (st != Status::ok) return st;
-    auto cal =
-        Calibration<S>::from_ellipsoid(e.R, Vector3<S>(s.centre + s.scale * e.b), opt_.field_norm);
-    if (!cal) return Status::not_positive_definite;
-    out = *cal;
+    Calibration<S> cal;
+    if (Calibration<S>::from_ellipsoid_and_root(e.R, Vector3<S>(s.centre + s.scale * e.b), root,
+                                                opt_.field_norm, cal) != Status::ok)
+      return Status::not_positive_definite;
+    out = cal;
     return Status::ok;
   }
 

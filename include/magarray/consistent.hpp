@@ -770,8 +770,8 @@ class ConsistentEstimator {
     cov_x = detail::symmetrized(cov_x);
     Eigen::Matrix<T, 3, 9> Jb;
     Matrix9T JR;
-    if (ellipsoid_jacobians(x, Fu, Jb, JR) != Status::ok) return Status::not_positive_definite;
-    Jb *= s;  // b = c + s b'
+    ellipsoid_jacobians(x, Fu, e, Jb, JR);  // e decoded from x above
+    Jb *= s;                                // b = c + s b'
     const T r11 = e.R(0, 0);
     // lazyProduct: coefficient-wise products, cheaper to compile than GEMM at these sizes.
     const Matrix3<T> cov_b = Jb.lazyProduct(cov_x).lazyProduct(Jb.transpose());

@@ -71,12 +71,16 @@ Matrix3<S> shape_from_parameters(const Vector9<S>& x) {
 /// Status::non_finite_sample when x holds NaN/Inf,
 /// Status::out_of_range when x is finite but b, bᵀAb, r11 or R is not a number of S
 /// (overflow, or r11 below the smallest normal). `out` is written only on Status::ok.
+/// When `root` is not null it receives the symmetric root of R (eq. 29), from the
+/// eigen-decomposition of A the SPD test made anyway: R = r11 A, so √R = √r11 √A.
 template <class S>
-Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>& out) {
+Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>& out,
+                                 Matrix3<S>* root = nullptr) {
   if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
   if (!detail::all_finite(x)) return Status::non_finite_sample;
   const Matrix3<S> A = shape_from_parameters(x);
-  if (!spd_eigen(A)) return Status::not_positive_definite;
+  const auto eig_A = spd_eigen(A);
+  if (!eig_A) return Status::not_positive_definite;
   const Eigen::LLT<Matrix3<S>> llt(A);
   if (llt.info() != Eigen::Success) return Status::not_positive_definite;
   const Vector3<S> b = llt.solve(x.template segment<3>(2));
@@ -90,6 +94,7 @@ Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>
   if (!detail::all_finite(R)) return Status::out_of_range;
   out.R = R;
   out.b = b;
+  if (root) *root = std::sqrt(r11) * detail::root_from_eigen(*eig_A);
   return Status::ok;
 }
 
@@ -97,13 +102,11 @@ Status ellipsoid_from_parameters(const Vector9<S>& x, S field_norm, Ellipsoid<S>
 /// JR = ∂vec R/∂x (9x9, vec column-major). With b = A⁻¹g, d = gᵀb − x9, r11 = F²/d,
 /// R = r11 A, and A, g, x9 affine in x:
 ///   db = A⁻¹(dg − dA b),   dd = 2 dgᵀb − bᵀ dA b − dx9,   dR = −(r11/d) dd A + r11 dA.
-/// Status as ellipsoid_from_parameters; Jb and JR are written only on Status::ok.
+/// `e` must be what ellipsoid_from_parameters(x, F) gave with Status::ok: it is not decoded
+/// again (that costs an eigen-decomposition).
 template <class S>
-Status ellipsoid_jacobians(const Vector9<S>& x, S field_norm, Eigen::Matrix<S, 3, 9>& Jb,
-                           Matrix9<S>& JR) {
-  Ellipsoid<S> e;
-  const Status st = ellipsoid_from_parameters(x, field_norm, e);
-  if (st != Status::ok) return st;
+void ellipsoid_jacobians(const Vector9<S>& x, S field_norm, const Ellipsoid<S>& e,
+                         Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) {
   const Matrix3<S> A = shape_from_parameters(x);
   const Eigen::LLT<Matrix3<S>> llt(A);
   const Vector3<S>& b = e.b;
@@ -119,6 +122,17 @@ Status ellipsoid_jacobians(const Vector9<S>& x, S field_norm, Eigen::Matrix<S, 3
     const Matrix3<S> dR = (-(r11 / d) * dd) * A + r11 * dA;
     JR.col(i) = Eigen::Map<const Vector9<S>>(dR.data());
   }
+}
+
+/// The Jacobians at x, decoding x first: Status as ellipsoid_from_parameters; Jb and JR are
+/// written only on Status::ok.
+template <class S>
+Status ellipsoid_jacobians(const Vector9<S>& x, S field_norm, Eigen::Matrix<S, 3, 9>& Jb,
+                           Matrix9<S>& JR) {
+  Ellipsoid<S> e;
+  const Status st = ellipsoid_from_parameters(x, field_norm, e);
+  if (st != Status::ok) return st;
+  ellipsoid_jacobians(x, field_norm, e, Jb, JR);
   return Status::ok;
 }
 
@@ -132,42 +146,76 @@ std::optional<Ellipsoid<S>> ellipsoid_from_parameters(const Vector9<S>& x, S fie
 
 namespace detail {
 
-/// ∛det M without overflow or underflow of det M itself: M is first scaled by the power
-/// of two s with s ≤ max|M_ij| < 2s (exactly, with ldexp), so det(M/s) is of order 1,
-/// and ∛det M = s ∛det(M/s). False when M is not finite, zero, or det M ≤ 0. `out` may
-/// be Inf or below the smallest normal when ∛det M itself is not a number of S.
+/// det M = d·2^(3k) without overflow or underflow of det M itself: M is scaled by the power
+/// of two 2^-k, k = e − 1 for max|M_ij| = f·2^e (f in [0.5, 1)), so that max|M_ij/2^k| is in
+/// [1, 2) and d = det(M/2^k) is of order 1 for any M that is not nearly singular. Scaling by a
+/// power of two is exact, so d is the determinant the unscaled M would give without over- or
+/// underflow. False when M is not finite or is zero (d and k are then not written).
 template <class S>
-bool cbrt_determinant(const Matrix3<S>& M, S& out) {
+bool scaled_determinant(const Matrix3<S>& M, S& d, int& k) {
   if (!all_finite(M)) return false;
   const S m = M.cwiseAbs().maxCoeff();
   if (!(m > S(0))) return false;
   int e = 0;
   (void)std::frexp(m, &e);  // m = f·2^e, f in [0.5, 1)
-  const Matrix3<S> Ms = M.unaryExpr([e](S v) { return std::ldexp(v, 1 - e); });
-  const S d = Ms.determinant();
-  if (!(d > S(0))) return false;
-  out = std::ldexp(std::cbrt(d), e - 1);
+  k = e - 1;
+  // One multiplication by 2^-k when that power is a number of S (it is even as a subnormal:
+  // the product is then rounded exactly as ldexp rounds it); per entry only for a subnormal m.
+  const S f = std::ldexp(S(1), -k);
+  const Matrix3<S> Ms = std::isfinite(f)
+                            ? Matrix3<S>(M * f)
+                            : Matrix3<S>(M.unaryExpr([k](S v) { return std::ldexp(v, -k); }));
+  d = Ms.determinant();
   return true;
 }
 
-/// Whether a calibration (R, b, C̄⁻¹, F) holds only numbers of S (docs/design.md §1):
-/// R, b and C̄⁻¹ finite, det C̄⁻¹ a finite normal number (so det C̄⁻¹ and det C̄ can be
-/// formed and with_unit_determinant() is exact to rounding), F·C̄⁻¹ finite, and the 9
-/// parameters x of eq. (18) finite (so F², bᵀRb and the squared calibrated magnitude
-/// are numbers too). Status::out_of_range otherwise, or not_positive_definite for a
-/// hand-made R with R11 ≤ 0. F > 0 finite is the caller's to check first.
+/// ∛det M without overflow or underflow of det M itself (see scaled_determinant):
+/// ∛det M = 2^k ∛d. False when M is not finite, zero, or det M ≤ 0. `out` may be Inf or
+/// below the smallest normal when ∛det M itself is not a number of S.
 template <class S>
-Status calibration_representable(const Matrix3<S>& R, const Vector3<S>& b, const Matrix3<S>& Cinv,
-                                 S field_norm) {
-  if (!all_finite(R) || !all_finite(b) || !all_finite(Cinv)) return Status::out_of_range;
-  S c = S(0);
-  if (!cbrt_determinant(Cinv, c)) return Status::out_of_range;
-  const S det = c * c * c;
-  if (!(std::isfinite(det) && det >= std::numeric_limits<S>::min())) return Status::out_of_range;
+bool cbrt_determinant(const Matrix3<S>& M, S& out) {
+  S d = S(0);
+  int k = 0;
+  if (!scaled_determinant(M, d, k) || !(d > S(0))) return false;
+  out = std::ldexp(std::cbrt(d), k);
+  return true;
+}
+
+/// Whether det M = d·2^(3k) > 0 is a finite normal number of S, judged from d's exponent, so
+/// that neither det M nor its cube root need be formed.
+template <class S>
+bool determinant_is_normal(const Matrix3<S>& M) {
+  S d = S(0);
+  int k = 0;
+  if (!scaled_determinant(M, d, k) || !(d > S(0))) return false;
+  int e = 0;
+  (void)std::frexp(d, &e);  // d = f·2^e, f in [0.5, 1): det M = f·2^(e + 3k)
+  const int E = e + 3 * k;
+  return E > std::numeric_limits<S>::min_exponent - 1 && E <= std::numeric_limits<S>::max_exponent;
+}
+
+/// Whether a calibration (R, b, C̄⁻¹, F) of finite numbers holds only numbers of S
+/// (docs/design.md §1): det C̄⁻¹ a finite normal number (so det C̄⁻¹ and det C̄ can be formed
+/// and with_unit_determinant() is exact to rounding), F·C̄⁻¹ finite, and the 9 parameters x of
+/// eq. (18) finite (so F², bᵀRb and the squared calibrated magnitude are numbers too).
+/// Status::out_of_range otherwise, or not_positive_definite for a hand-made R with R11 ≤ 0.
+/// R, b and C̄⁻¹ finite and F > 0 finite are the caller's to check first.
+template <class S>
+Status finite_calibration_representable(const Matrix3<S>& R, const Vector3<S>& b,
+                                        const Matrix3<S>& Cinv, S field_norm) {
+  if (!determinant_is_normal(Cinv)) return Status::out_of_range;
   if (!all_finite(Matrix3<S>(field_norm * Cinv))) return Status::out_of_range;
   if (!(R(0, 0) > S(0))) return Status::not_positive_definite;  // ellipsoid_parameters' premise
   if (!all_finite(ellipsoid_parameters(R, b, field_norm))) return Status::out_of_range;
   return Status::ok;
+}
+
+/// finite_calibration_representable for any (R, b, C̄⁻¹): out_of_range when one is not finite.
+template <class S>
+Status calibration_representable(const Matrix3<S>& R, const Vector3<S>& b, const Matrix3<S>& Cinv,
+                                 S field_norm) {
+  if (!all_finite(R) || !all_finite(b) || !all_finite(Cinv)) return Status::out_of_range;
+  return finite_calibration_representable(R, b, Cinv, field_norm);
 }
 
 }  // namespace detail
@@ -207,8 +255,20 @@ struct Calibration {
     if (R.cwiseAbs().maxCoeff() > std::numeric_limits<S>::max() / S(2)) return Status::out_of_range;
     const auto root = symmetric_root(R);
     if (!root) return Status::not_positive_definite;
-    const Calibration c{detail::symmetrized(R), b, *root, field_norm};
-    const Status st = detail::calibration_representable(c.R, c.b, c.Cinv, c.field_norm);
+    return from_ellipsoid_and_root(R, b, *root, field_norm, out);
+  }
+
+  /// from_ellipsoid for a caller that has the symmetric root of R already (as
+  /// ellipsoid_from_parameters gives it): `root` must be symmetric_root(R), up to rounding,
+  /// for an R that from_ellipsoid's tests accept; only the representability checks run.
+  static Status from_ellipsoid_and_root(const Matrix3<S>& R, const Vector3<S>& b,
+                                        const Matrix3<S>& root, S field_norm, Calibration& out) {
+    if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
+    if (!detail::all_finite(b) || !detail::all_finite(R)) return Status::non_finite_sample;
+    if (R.cwiseAbs().maxCoeff() > std::numeric_limits<S>::max() / S(2)) return Status::out_of_range;
+    if (!detail::all_finite(root)) return Status::out_of_range;
+    const Calibration c{detail::symmetrized(R), b, root, field_norm};
+    const Status st = detail::finite_calibration_representable(c.R, c.b, c.Cinv, c.field_norm);
     if (st != Status::ok) return st;
     out = c;
     return Status::ok;

@@ -38,6 +38,17 @@ std::optional<Eigen::SelfAdjointEigenSolver<Matrix3<S>>> spd_eigen(const Matrix3
   return es;
 }
 
+namespace detail {
+
+/// U √Q Uᵀ from the decomposition R = U Q Uᵀ that spd_eigen(R) accepted (eq. 29).
+template <class S>
+Matrix3<S> root_from_eigen(const Eigen::SelfAdjointEigenSolver<Matrix3<S>>& es) {
+  const Matrix3<S>& U = es.eigenvectors();
+  return symmetrized(Matrix3<S>(U * es.eigenvalues().cwiseSqrt().asDiagonal() * U.transpose()));
+}
+
+}  // namespace detail
+
 /// The symmetric root C̄⁻¹ = U √Q Uᵀ of R (eq. 29), so that C̄⁻ᵀ C̄⁻¹ = R and
 /// C̄⁻¹ = C̄⁻ᵀ. Empty when R is not symmetric positive definite. This is the
 /// default gauge: any Q_o C̄⁻¹ with Q_o orthogonal fits the data equally well.
@@ -45,9 +56,7 @@ template <class S>
 std::optional<Matrix3<S>> symmetric_root(const Matrix3<S>& R) {
   const auto es = spd_eigen(R);
   if (!es) return std::nullopt;
-  const Matrix3<S>& U = es->eigenvectors();
-  const Matrix3<S> root = U * es->eigenvalues().cwiseSqrt().asDiagonal() * U.transpose();
-  return detail::symmetrized(root);
+  return detail::root_from_eigen(*es);
 }
 
 /// Inverse of the symmetric root, C̄ = U Q^{-1/2} Uᵀ, so that (C̄ C̄ᵀ)⁻¹ = R.
