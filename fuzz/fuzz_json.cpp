@@ -68,12 +68,13 @@ void exports(const CalibrationFile& c) {
   (void)format_c_header(cal, "magarray", comment);
   if (!symmetric_cinv(cal)) return;
   const double g = gauss_per_unit(c.unit).value_or(1.0);
-  const ArduPilotParams ap = to_ardupilot(cal, 1000.0 * g);
+  const ArduPilotParams ap = to_ardupilot(cal, 1000.0 * g, field_norm_known(c.field_norm_source));
   (void)format_ardupilot(ap, 1, comment);
   (void)ardupilot_warnings(ap, 1000.0 * g * cal.field_norm);
   (void)ardupilot_correct(ap, Eigen::Vector3f(100.0f, -200.0f, 300.0f));
   const Px4Params px = to_px4(cal, g);
   (void)format_px4(px, 0, comment);
+  (void)format_qgc(px, 0, comment);
   (void)px4_warnings(px);
   (void)px4_correct(px, Eigen::Vector3f(0.1f, -0.2f, 0.3f));
 }

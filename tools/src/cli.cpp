@@ -191,18 +191,24 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
 
   ExportOptions& eo = cl.export_;
   auto* exp = app.add_subcommand(
-      "export", "Print a calibration as ArduPilot or PX4 parameters or a C header");
+      "export",
+      "Print a calibration as ArduPilot or PX4 parameters (nsh lines or a QGroundControl "
+      ".params file) or a C header");
   exp->add_option("-c,--calibration", eo.calibration, "calibration JSON")
       ->required()
       ->check(path_name);
-  exp->add_option("--format", eo.format, "ardupilot, px4 or c-header")->required();
+  exp->add_option("--format", eo.format,
+                  "ardupilot (.param), px4 (nsh 'param set' lines), qgc (PX4 parameters as a "
+                  "QGroundControl .params file) or c-header")
+      ->required();
   exp->add_option("-o,--output", eo.output, "file to write (default, or -: stdout)")
       ->check(path_name);
   exp->add_option("--gauss-per-unit", eo.gauss_per_unit,
                   "gauss per data unit when the unit label is not known")
       ->check(real(0, true));
   exp->add_option("--instance", eo.instance,
-                  "compass index: ArduPilot 1..3 (default 1), PX4 0..3 (default 0)")
+                  "compass index: ArduPilot 1..3, the COMPASS_DEV_ID slot (default 1); PX4 and "
+                  "qgc 0..3, CAL_MAGn (default 0)")
       ->check(integer(0, 3));
   exp->add_option("--name", eo.name, "C identifier prefix for c-header (default magarray)");
 

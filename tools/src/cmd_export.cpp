@@ -1,4 +1,5 @@
-// `magarray export`: a calibration in ArduPilot's, PX4's or a C header's convention.
+// `magarray export`: a calibration in ArduPilot's, PX4's (nsh or QGroundControl file) or a C
+// header's convention.
 #include "atomic_file.hpp"
 #include "commands.hpp"
 #include "errors.hpp"
@@ -34,7 +35,7 @@ void run_export(const ExportOptions& o) {
     if (!ident) throw InputError("--name: " + quote(o.name) + " is not a C identifier");
     refuse_unrepresentable(c_header_values(cal, o.name));
     text = format_c_header(cal, o.name, comment);
-  } else if (o.format == "ardupilot" || o.format == "px4") {
+  } else if (o.format == "ardupilot" || o.format == "px4" || o.format == "qgc") {
     if (!symmetric_cinv(cal))
       throw InputError(o.calibration + ": /Cinv is not symmetric; " + o.format +
                        " stores a symmetric correction matrix (export the symmetric-root gauge)");
@@ -52,13 +53,16 @@ void run_export(const ExportOptions& o) {
     if (o.format == "ardupilot") {
       const int inst = o.instance < 0 ? 1 : o.instance;
       if (inst < 1 || inst > 3) throw InputError("--instance: ArduPilot compasses are 1..3");
-      const ArduPilotParams p = to_ardupilot(cal, 1000.0 * g);
+      // The data are in `unit` (g gauss each): k = 1000 g milligauss per data unit.
+      const ArduPilotParams p =
+          to_ardupilot(cal, 1000.0 * g, field_norm_known(calib.field_norm_source));
       comment +=
           "\nArduPilot: corrected = M (COMPASS_SCALE (raw_mG + COMPASS_OFS)), M from DIA (diagonal), "
-          "ODI (xy, xz, yz)\nraw in milligauss, in the frame ArduPilot corrects (after COMPASS_ORIENT)";
+          "ODI (xy, xz, yz), the scale only if 1/1.5..1.5\nraw in milligauss, in the frame "
+          "ArduPilot corrects (after COMPASS_ORIENT)";
       refuse_unrepresentable(ardupilot_values(p, inst));
       text = format_ardupilot(p, inst, comment);
-      warnings = ardupilot_warnings(p, 1000.0 * g * cal.field_norm);
+      warnings = ardupilot_warnings(p, 1000.0 * g * cal.field_norm, inst);
     } else {
       const int inst = o.instance < 0 ? 0 : o.instance;
       if (inst < 0 || inst > 3)
@@ -68,11 +72,11 @@ void run_export(const ExportOptions& o) {
           "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
           "sensor frame";
       refuse_unrepresentable(px4_values(p, inst));
-      text = format_px4(p, inst, comment);
-      warnings = px4_warnings(p);
+      text = o.format == "qgc" ? format_qgc(p, inst, comment) : format_px4(p, inst, comment);
+      warnings = px4_warnings(p, inst);
     }
   } else {
-    throw InputError("--format: " + quote(o.format) + " is not ardupilot, px4 or c-header");
+    throw InputError("--format: " + quote(o.format) + " is not ardupilot, px4, qgc or c-header");
   }
   write_file_atomic(output, text);  // "-" (the default): standard output, write errors checked
   // After the output, so that a failed write is the first thing said.

@@ -25,21 +25,27 @@ bool symmetric_cinv(const Calibration<double>& cal) {
   return (cal.Cinv - cal.Cinv.transpose()).norm() <= 1e-9 * cal.Cinv.norm();
 }
 
-ArduPilotParams to_ardupilot(const Calibration<double>& cal, double k) {
+bool field_norm_known(const std::string& field_norm_source) { return field_norm_source == "given"; }
+
+ArduPilotParams to_ardupilot(const Calibration<double>& cal, double k, bool field_norm_known) {
   ArduPilotParams p;
   p.ofs = -k * cal.b;
   p.dia = cal.Cinv.diagonal();
   p.odi = Eigen::Vector3d(cal.Cinv(0, 1), cal.Cinv(0, 2), cal.Cinv(1, 2));
-  p.scale = 1.0;
+  // With F the raw scale (det C̄⁻¹ = 1) a scale factor of 1 would claim a true field strength.
+  p.scale = field_norm_known ? 1.0 : 0.0;
   return p;
 }
 
 Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3f& raw) {
   // Parameters are float in ArduPilot; the arithmetic is float too.
-  const Eigen::Vector3f ofs = p.ofs.cast<float>(), dia = p.dia.cast<float>(),
-                        odi = p.odi.cast<float>();
+  const Eigen::Vector3f ofs = p.ofs.cast<float>(), odi = p.odi.cast<float>();
+  Eigen::Vector3f dia = p.dia.cast<float>();
+  // correct_field resets an all-zero DIA (AP_Math's is_zero: below FLT_EPSILON) to ones.
+  if ((dia.array().abs() < std::numeric_limits<float>::epsilon()).all()) dia.setOnes();
   Eigen::Vector3f mag = raw + ofs;
-  mag *= static_cast<float>(p.scale);
+  const float s = static_cast<float>(p.scale);
+  if (s >= ardupilot_min_scale && s <= ardupilot_max_scale) mag *= s;  // have_scale_factor
   Eigen::Matrix3f mat;
   mat << dia.x(), odi.x(), odi.y(), odi.x(), dia.y(), odi.z(), odi.y(), odi.z(), dia.z();
   return mat * mag;
@@ -164,7 +170,25 @@ std::vector<ExportedValue> c_header_values(const Calibration<double>& cal,
 }
 
 std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment) {
-  std::string out = comment_lines(comment, "# ");
+  const std::string n = instance <= 1 ? "" : std::to_string(instance);
+  // Slot i's calibration (AP_Compass var_info: OFS, DIA, ODI, SCALE of _priv_instance[i])
+  // applies to the compass whose id is slot i's DEV_ID, whatever the COMPASS_PRIOn_ID order.
+  std::string notes =
+      "ArduPilot's calibration slots: COMPASS_OFS_*, DIA_*, ODI_*, SCALE belong to the compass "
+      "whose id is COMPASS_DEV_ID; OFS2_* ... SCALE2 to COMPASS_DEV_ID2; OFS3_* ... SCALE3 to "
+      "COMPASS_DEV_ID3 (slot order, not the COMPASS_PRIOn_ID order)\n"
+      "This file writes slot " +
+      std::to_string(instance) + " (--instance " + std::to_string(instance) + "): COMPASS_OFS" + n +
+      "_*, COMPASS_DIA" + n + "_*, COMPASS_ODI" + n + "_*, COMPASS_SCALE" + n +
+      ", for the compass whose id is COMPASS_DEV_ID" + n + "\n";
+  notes += p.scale == 0
+               ? "COMPASS_SCALE" + n +
+                     " = 0: the calibration's field norm F is not a known field strength (it "
+                     "keeps the raw scale; calibrate with --field-norm to give it), and 0 tells "
+                     "ArduPilot to apply no scale factor"
+               : "COMPASS_SCALE" + n + " = " + float_text(p.scale) +
+                     ": F is the field strength given at calibration time";
+  std::string out = comment_lines(comment, "# ") + comment_lines(notes, "# ");
   for (const auto& v : ardupilot_values(p, instance))
     out += v.name + "," + float_text(v.value) + "\n";
   return out;
@@ -174,6 +198,24 @@ std::string format_px4(const Px4Params& p, int instance, const std::string& comm
   std::string out = comment_lines(comment, "# ");
   for (const auto& v : px4_values(p, instance))
     out += "param set " + v.name + " " + float_text(v.value) + "\n";
+  return out;
+}
+
+std::string format_qgc(const Px4Params& p, int instance, const std::string& comment) {
+  // The header QGroundControl writes; its reader skips '#' lines and takes a line of exactly
+  // five tab-separated fields, refusing the whole file if the vehicle id is not the vehicle's.
+  const std::string id = std::to_string(qgc_vehicle_id);
+  std::string out = "# Onboard parameters for Vehicle " + id + "\n#\n# Stack: PX4 Pro\n" +
+                    comment_lines(comment, "# ") +
+                    comment_lines(
+                        "QGroundControl loads this file only into the vehicle whose "
+                        "MAV_SYS_ID is " +
+                            id + " (the first column)",
+                        "# ") +
+                    "#\n# Vehicle-Id Component-Id Name Value Type\n";
+  for (const auto& v : px4_values(p, instance))
+    out += id + "\t" + std::to_string(qgc_component_id) + "\t" + v.name + "\t" +
+           float_text(v.value) + "\t" + std::to_string(qgc_float_type) + "\n";
   return out;
 }
 
@@ -214,42 +256,57 @@ std::string format_c_header(const Calibration<double>& cal, const std::string& p
   return out;
 }
 
-std::vector<std::string> ardupilot_warnings(const ArduPilotParams& p, double field_mgauss) {
-  // ArduPilot's own calibrator accepts (CompassCalibrator::fit_acceptable): field
-  // 150..950 mG, diagonals 0.2..5, |off-diagonals| < 1, |offsets| < COMPASS_OFFS_MAX.
+std::vector<std::string> ardupilot_warnings(const ArduPilotParams& p, double field_mgauss,
+                                            int instance) {
+  const std::string n = instance <= 1 ? "" : std::to_string(instance);
   std::vector<std::string> w;
-  if (!(field_mgauss > 150 && field_mgauss < 950))
-    w.push_back(
-        "the calibrated field is " + float_text(field_mgauss) +
-        " mG; ArduPilot expects an Earth field of 150..950 mG (give --field-norm or check the unit)");
+  // AP_Arming::compass_checks: the corrected field's length within 185..875 mG, and the
+  // offsets' length (not each axis) at most COMPASS_OFFS_MAX.
+  if (!(field_mgauss >= ardupilot_field_min && field_mgauss <= ardupilot_field_max))
+    w.push_back("the corrected field is " + float_text(field_mgauss) +
+                " mG; ArduPilot's pre-arm check wants 185..875 mG (give --field-norm at "
+                "calibrate time, or check the unit)");
+  if (!(p.ofs.norm() <= ardupilot_offsets_max))
+    w.push_back("|COMPASS_OFS" + n + "| = " + float_text(p.ofs.norm()) +
+                " mG exceeds 1800, COMPASS_OFFS_MAX's default: ArduPilot's pre-arm check "
+                "fails unless COMPASS_OFFS_MAX is raised");
+  // CompassCalibrator::fit_acceptable: what ArduPilot's own calibrator would not accept.
   for (int i = 0; i < 3; ++i) {
+    const std::string a(1, static_cast<char>('X' + i));
     if (!(p.dia(i) > 0.2 && p.dia(i) < 5.0))
-      w.push_back("COMPASS_DIA_" + std::string(1, static_cast<char>('X' + i)) + " = " +
-                  float_text(p.dia(i)) + " is outside ArduPilot's accepted 0.2..5");
+      w.push_back("COMPASS_DIA" + n + "_" + a + " = " + float_text(p.dia(i)) +
+                  " is outside 0.2..5, what ArduPilot's own calibrator accepts");
     if (!(std::abs(p.odi(i)) < 1.0))
-      w.push_back("COMPASS_ODI_" + std::string(1, static_cast<char>('X' + i)) + " = " +
-                  float_text(p.odi(i)) + " is outside ArduPilot's accepted -1..1");
+      w.push_back("COMPASS_ODI" + n + "_" + a + " = " + float_text(p.odi(i)) +
+                  " is outside -1..1, what ArduPilot's own calibrator accepts");
   }
-  if (p.ofs.cwiseAbs().maxCoeff() >= 1800)
-    w.push_back("an offset exceeds 1800 mG: raise COMPASS_OFFS_MAX or ArduPilot will flag it");
   return w;
 }
 
-std::vector<std::string> px4_warnings(const Px4Params& p) {
-  // Magnetometer::set_offset/set_scale/set_offdiagonal ignore a change of 0.01 or
-  // less from the reset values (offset 0, scale identity) when loading parameters.
+std::vector<std::string> px4_warnings(const Px4Params& p, int instance) {
+  const std::string n = "CAL_MAG" + std::to_string(instance) + "_";
+  const std::string limit = float_text(px4_ignored_change);
   std::vector<std::string> w;
-  if (p.off.norm() > 0 && p.off.norm() <= 0.01)
-    w.push_back("PX4 ignores an offset vector of 0.01 G or less (|OFF| = " +
-                float_text(p.off.norm()) + ")");
-  if ((p.scale - Eigen::Vector3d::Ones()).norm() > 0 &&
-      (p.scale - Eigen::Vector3d::Ones()).norm() <= 0.01)
-    w.push_back("PX4 ignores SCALE values within 0.01 of 1");
-  if (p.odiag.norm() > 0 && p.odiag.norm() <= 0.01)
-    w.push_back(
-        "PX4 ignores ODIAG values within 0.01 of 0 (|ODIAG| = " + float_text(p.odiag.norm()) + ")");
-  w.push_back(
-      "PX4 applies CAL_MAGn_* only to the sensor whose device id is CAL_MAGn_ID; set it too");
+  // Magnetometer::set_offset/set_scale/set_offdiagonal take a value only when it differs
+  // from the one in use by more than 0.01 (vector norm); at boot that one is the reset value.
+  w.push_back("PX4 ignores a change to " + n + "{X,Y,Z}OFF, " + n + "{X,Y,Z}SCALE or " + n +
+              "{X,Y,Z}ODIAG whose norm is " + limit +
+              " or less relative to the value in use, not only near the reset values; reboot "
+              "after loading these so that every value is taken");
+  const auto reset_kept = [&](double change, const std::string& what, const std::string& kept) {
+    if (change > 0 && change <= px4_ignored_change)
+      w.push_back("even after a reboot PX4 keeps " + kept + ": |" + what +
+                  "| = " + float_text(change) + " is " + limit + " or less");
+  };
+  reset_kept(p.off.norm(), n + "{X,Y,Z}OFF", "offset 0");
+  reset_kept((p.scale - Eigen::Vector3d::Ones()).norm(), n + "{X,Y,Z}SCALE - 1", "scale 1");
+  reset_kept(p.odiag.norm(), n + "{X,Y,Z}ODIAG", "off-diagonals 0");
+  if (!(p.scale.minCoeff() > 0))
+    w.push_back("PX4 refuses " + n +
+                "{X,Y,Z}SCALE unless all three are positive; the scale in "
+                "use stays");
+  w.push_back("PX4 applies " + n + "* only to the sensor whose device id is " + n +
+              "ID; set it too");
   return w;
 }
 

@@ -18,16 +18,28 @@ std::optional<double> gauss_per_unit(const std::string& unit);
 /// ArduPilot (AP_Compass_Backend::correct_field): with raw field r in milligauss,
 ///   corrected = M · (s · (r + OFS)),  M = [[DIA.x ODI.x ODI.y] [ODI.x DIA.y ODI.z] [ODI.y ODI.z
 ///   DIA.z]],
-/// s = COMPASS_SCALE (1). magarray's m = C̄⁻¹(m̃ − b) maps onto it with k = mG per data unit:
+/// where s = COMPASS_SCALE is applied only within 1/1.5..1.5 (Compass::have_scale_factor): 0
+/// means no scale factor. magarray's m = C̄⁻¹(m̃ − b) maps onto it with k = mG per data unit:
 ///   OFS = −k b,  DIA = diag C̄⁻¹,  ODI = (C̄⁻¹₀₁, C̄⁻¹₀₂, C̄⁻¹₁₂),  corrected = k m.
 /// C̄⁻¹ must be symmetric (the default gauge) since M is.
 struct ArduPilotParams {
   Eigen::Vector3d ofs, dia, odi;
   double scale = 1.0;
 };
-ArduPilotParams to_ardupilot(const Calibration<double>& cal, double mgauss_per_unit);
-/// ArduPilot's correction, as its source applies it, in float (its parameter type).
+/// COMPASS_SCALE is 1 when F is a real field strength (`field_norm_known`), else 0: ArduPilot
+/// then applies no scale factor and EKF3 does not take the field strength from its world
+/// magnetic model (what CompassCalibrator::fix_radius writes without a location).
+ArduPilotParams to_ardupilot(const Calibration<double>& cal, double mgauss_per_unit,
+                             bool field_norm_known = false);
+/// ArduPilot's correction, as its source applies it, in float (its parameter type): DIA all
+/// zero counts as the identity, and the scale only within have_scale_factor's range.
 Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3f& raw_mgauss);
+/// COMPASS_SCALE values ArduPilot applies (COMPASS_MIN/MAX_SCALE_FACTOR, inclusive).
+inline constexpr double ardupilot_min_scale = 1.0 / 1.5, ardupilot_max_scale = 1.5;
+/// True when the calibration's F is a field strength and not the raw scale: its
+/// field_norm_source is "given" (calibrate --field-norm, simulate's truth). Anything else, an
+/// absent member included (files written before it existed), counts as not known.
+bool field_norm_known(const std::string& field_norm_source);
 
 /// PX4 (calibration::Magnetometer::Correct): with raw field r in gauss,
 ///   corrected = S · (r − OFF),  S = [[XSCALE XODIAG YODIAG] [XODIAG YSCALE ZODIAG] [YODIAG ZODIAG
@@ -44,19 +56,40 @@ Eigen::Vector3f px4_correct(const Px4Params& p, const Eigen::Vector3f& raw_gauss
 bool symmetric_cinv(const Calibration<double>& cal);
 
 /// Parameter files. ArduPilot: "NAME,VALUE" lines (Mission Planner / MAVProxy
-/// .param); compass instance 1..3 (COMPASS_OFS_X, COMPASS_OFS2_X, ...). PX4: "param set
-/// NAME VALUE" lines (nsh / MAVLink shell); instance 0..3 (CAL_MAG0_XOFF ...).
+/// .param); compass instance 1..3 (COMPASS_OFS_X, COMPASS_OFS2_X, ...), with comment lines
+/// naming the COMPASS_DEV_ID slot written and why COMPASS_SCALE is 0 when it is. PX4: "param
+/// set NAME VALUE" lines (nsh / MAVLink shell); instance 0..3 (CAL_MAG0_XOFF ...). QGC: the
+/// same PX4 parameters as a QGroundControl .params file (ParameterManager::
+/// writeParametersToStream): '#' header lines, then "1<TAB>1<TAB>NAME<TAB>VALUE<TAB>9" (vehicle
+/// id, component id, name, value, MAV_PARAM_TYPE_REAL32).
 /// Values printed with 9 significant digits (exact for float parameters).
 std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment);
 std::string format_px4(const Px4Params& p, int instance, const std::string& comment);
+std::string format_qgc(const Px4Params& p, int instance, const std::string& comment);
+/// The vehicle id (MAV_SYS_ID) and component id (MAV_COMP_ID_AUTOPILOT1) format_qgc writes.
+inline constexpr int qgc_vehicle_id = 1, qgc_component_id = 1;
+/// MAV_PARAM_TYPE_REAL32, the type of every CAL_MAGn_* parameter.
+inline constexpr int qgc_float_type = 9;
 /// A C header with b, C̄⁻¹, F as float constants and an inline apply() (eq. 11),
 /// in the data's own units. `prefix` must be a C identifier.
 std::string format_c_header(const Calibration<double>& cal, const std::string& prefix,
                             const std::string& comment);
 
-/// Warnings about values the autopilot would refuse or treat specially.
-std::vector<std::string> ardupilot_warnings(const ArduPilotParams& p, double field_mgauss);
-std::vector<std::string> px4_warnings(const Px4Params& p);
+/// Warnings about values the autopilot would refuse or treat specially. ArduPilot: its pre-arm
+/// checks (AP_Arming::compass_checks: |OFS| above COMPASS_OFFS_MAX, default 1800 mG; a
+/// corrected field outside 185..875 mG) and what its own calibrator would not accept
+/// (CompassCalibrator::fit_acceptable: DIA outside 0.2..5, |ODI| >= 1). PX4: the 0.01 rule of
+/// Magnetometer::set_offset/set_scale/set_offdiagonal, a SCALE it refuses, CAL_MAGn_ID.
+std::vector<std::string> ardupilot_warnings(const ArduPilotParams& p, double field_mgauss,
+                                            int instance = 1);
+std::vector<std::string> px4_warnings(const Px4Params& p, int instance = 0);
+/// COMPASS_OFFS_MAX's default (AP_COMPASS_OFFSETS_MAX_DEFAULT) and the pre-arm field range
+/// (AP_ARMING_COMPASS_MAGFIELD_MIN/MAX), milligauss.
+inline constexpr double ardupilot_offsets_max = 1800, ardupilot_field_min = 185,
+                        ardupilot_field_max = 875;
+/// PX4 ignores a change of a calibration vector whose norm is at most this (relative to the
+/// value in use).
+inline constexpr double px4_ignored_change = 0.01;
 
 /// Number with 9 significant digits (round-trips a float).
 std::string float_text(double v);

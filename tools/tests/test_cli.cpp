@@ -612,6 +612,7 @@ TEST_F(Cli, ExportArduPilotAndPx4ReproduceApply) {
   ASSERT_EQ(a.size(), 10u) << ap.out;
   ASSERT_EQ(p.size(), 9u) << px.out;
   ASSERT_TRUE(p.count("CAL_MAG1_XOFF")) << px.out;
+  EXPECT_EQ(a["COMPASS_SCALE"], 0.0f) << "F was not given: " << ap.out;
   // Apply them the way each autopilot does (float parameters and arithmetic).
   std::istringstream in(read_text(dir / "a.csv"));
   std::string line;
@@ -627,7 +628,9 @@ TEST_F(Cli, ExportArduPilotAndPx4ReproduceApply) {
     Eigen::Vector3f mag =
         raw.cast<float>() +
         Eigen::Vector3f(a["COMPASS_OFS_X"], a["COMPASS_OFS_Y"], a["COMPASS_OFS_Z"]);
-    mag *= a["COMPASS_SCALE"];
+    // ArduPilot applies COMPASS_SCALE only within 1/1.5..1.5 (Compass::have_scale_factor);
+    // without --field-norm it is 0, no scale factor.
+    if (!(a["COMPASS_SCALE"] < 1.0 / 1.5 || a["COMPASS_SCALE"] > 1.5)) mag *= a["COMPASS_SCALE"];
     Eigen::Matrix3f M;
     M << a["COMPASS_DIA_X"], a["COMPASS_ODI_X"], a["COMPASS_ODI_Y"], a["COMPASS_ODI_X"],
         a["COMPASS_DIA_Y"], a["COMPASS_ODI_Z"], a["COMPASS_ODI_Y"], a["COMPASS_ODI_Z"],

@@ -1,11 +1,18 @@
 // Unit tests of the export math: ArduPilot's and PX4's corrections applied to the
-// exported parameters reproduce Calibration::apply to 1e-6 of the field norm.
+// exported parameters reproduce Calibration::apply (what `magarray apply` writes) to 1e-6 of
+// the field norm; the files say what each autopilot needs to know, and the warnings follow
+// the autopilots' own checks.
 #include "export.hpp"
+#include "json_io.hpp"
 
 #include <magarray/sim/random.hpp>
 
 #include <gtest/gtest.h>
+#include <Eigen/Geometry>
 
+#include <cfloat>
+#include <cmath>
+#include <cstdio>
 #include <limits>
 #include <sstream>
 
@@ -20,13 +27,29 @@ Calibration<double> random_calibration(sim::NormalSampler& rng, double F) {
   return *Calibration<double>::from_ellipsoid(R, Eigen::Vector3d(rng(), rng(), rng()) * 0.8 * F, F);
 }
 
-/// The printed text read back as the autopilot stores it (float parameters).
+float f32(double v) { return static_cast<float>(v); }
+
+/// The five tab-separated fields of a QGroundControl .params line (ParameterManager::
+/// readParametersFromStream takes a line that is not a '#' line and has exactly five).
+std::vector<std::string> tab_fields(const std::string& line) {
+  std::vector<std::string> f;
+  std::size_t pos = 0;
+  for (std::size_t tab; (tab = line.find('\t', pos)) != std::string::npos; pos = tab + 1)
+    f.push_back(line.substr(pos, tab - pos));
+  f.push_back(line.substr(pos));
+  return f;
+}
+
+/// The printed text read back as the autopilot stores it (float parameters): "NAME,VALUE",
+/// "param set NAME VALUE" or a QGroundControl line.
 std::map<std::string, double> read_back(const std::string& text) {
   std::map<std::string, double> p;
   std::istringstream in(text);
   for (std::string l; std::getline(in, l);) {
     if (l.empty() || l[0] == '#') continue;
-    if (l.rfind("param set ", 0) == 0) {
+    if (const auto f = tab_fields(l); f.size() == 5) {
+      p[f[2]] = static_cast<double>(std::stof(f[3]));
+    } else if (l.rfind("param set ", 0) == 0) {
       std::istringstream ls(l.substr(10));
       std::string name, value;
       ls >> name >> value;
@@ -39,13 +62,61 @@ std::map<std::string, double> read_back(const std::string& text) {
   return p;
 }
 
+/// ArduPilot's AP_Compass_Backend::correct_field, step by step, on the parameters of slot
+/// `n` ("", "2", "3") as read back, raw in milligauss: an all-zero DIA is the identity;
+/// mag += offsets; mag *= scale only if Compass::have_scale_factor (1/1.5..1.5); mag = M mag.
+Eigen::Vector3f ardupilot_as_its_source(const std::map<std::string, double>& v,
+                                        const std::string& n, Eigen::Vector3f mag) {
+  const auto f = [&](const std::string& name) { return static_cast<float>(v.at(name)); };
+  const auto vec = [&](const std::string& stem) {
+    return Eigen::Vector3f(f(stem + n + "_X"), f(stem + n + "_Y"), f(stem + n + "_Z"));
+  };
+  Eigen::Vector3f dia = vec("COMPASS_DIA");
+  const Eigen::Vector3f odi = vec("COMPASS_ODI");
+  if (dia.cwiseAbs().maxCoeff() < FLT_EPSILON) dia.setOnes();
+  mag += vec("COMPASS_OFS");
+  const float scale = f("COMPASS_SCALE" + n);
+  if (!(scale < 1.0 / 1.5 || scale > 1.5)) mag *= scale;
+  Eigen::Matrix3f mat;
+  mat << dia.x(), odi.x(), odi.y(), odi.x(), dia.y(), odi.z(), odi.y(), odi.z(), dia.z();
+  return mat * mag;
+}
+
+/// PX4's calibration::Magnetometer of instance `n` after a boot, raw in gauss: Reset()
+/// (offset 0, scale identity), then ParametersUpdate()'s set_offset, set_scale and
+/// set_offdiagonal, each taking its vector only when it differs from the one in use by more
+/// than 0.01 (set_scale also wants three positive values); Correct() before the rotation.
+struct Px4Magnetometer {
+  Eigen::Vector3f offset = Eigen::Vector3f::Zero();
+  Eigen::Matrix3f scale = Eigen::Matrix3f::Identity();
+
+  void load(const std::map<std::string, double>& v, int instance) {
+    const std::string n = "CAL_MAG" + std::to_string(instance) + "_";
+    const auto vec = [&](const std::string& what) {
+      return Eigen::Vector3f(static_cast<float>(v.at(n + "X" + what)),
+                             static_cast<float>(v.at(n + "Y" + what)),
+                             static_cast<float>(v.at(n + "Z" + what)));
+    };
+    const Eigen::Vector3f off = vec("OFF"), sc = vec("SCALE"), od = vec("ODIAG");
+    if ((offset - off).norm() > 0.01f) offset = off;
+    if ((scale.diagonal() - sc).norm() > 0.01f && sc.minCoeff() > 0.f) scale.diagonal() = sc;
+    if ((Eigen::Vector3f(scale(0, 1), scale(0, 2), scale(1, 2)) - od).norm() > 0.01f) {
+      scale(0, 1) = scale(1, 0) = od(0);
+      scale(0, 2) = scale(2, 0) = od(1);
+      scale(1, 2) = scale(2, 1) = od(2);
+    }
+  }
+  Eigen::Vector3f correct(const Eigen::Vector3f& raw) const { return scale * (raw - offset); }
+};
+
 TEST(Export, ArduPilotCorrectionReproducesApply) {
   sim::NormalSampler rng(21);
   for (int trial = 0; trial < 50; ++trial) {
     const double F = 0.5;  // gauss
     const Calibration<double> cal = random_calibration(rng, F);
     const double k = 1000.0;  // mG per G
-    const ArduPilotParams p = to_ardupilot(cal, k);
+    // COMPASS_SCALE 0 (F unknown: no scale factor) and 1 (F given) correct alike.
+    const ArduPilotParams p = to_ardupilot(cal, k, trial % 2 == 1);
     // From the printed file, as ArduPilot loads it.
     const auto v = read_back(format_ardupilot(p, 1, "test"));
     ArduPilotParams q;
@@ -59,6 +130,8 @@ TEST(Export, ArduPilotCorrectionReproducesApply) {
       const Eigen::Vector3d m = cal.apply(raw);
       const Eigen::Vector3f ap = ardupilot_correct(q, (k * raw).cast<float>());
       EXPECT_LE((ap.cast<double>() / k - m).norm(), 1e-6 * F) << "trial " << trial;
+      const Eigen::Vector3f src = ardupilot_as_its_source(v, "", (k * raw).cast<float>());
+      EXPECT_LE((src.cast<double>() / k - m).norm(), 1e-6 * F) << "trial " << trial;
     }
   }
 }
@@ -70,6 +143,8 @@ TEST(Export, Px4CorrectionReproducesApply) {
     const Calibration<double> cal = random_calibration(rng, F);
     const double g = 0.01;  // G per µT
     const auto v = read_back(format_px4(to_px4(cal, g), 2, "test"));
+    // The QGroundControl file holds the very same values.
+    EXPECT_EQ(read_back(format_qgc(to_px4(cal, g), 2, "test")), v) << "trial " << trial;
     Px4Params q;
     q.off = {v.at("CAL_MAG2_XOFF"), v.at("CAL_MAG2_YOFF"), v.at("CAL_MAG2_ZOFF")};
     q.scale = {v.at("CAL_MAG2_XSCALE"), v.at("CAL_MAG2_YSCALE"), v.at("CAL_MAG2_ZSCALE")};
@@ -114,7 +189,7 @@ TEST(Export, FormatsAndUnits) {
   cal.R = Eigen::Matrix3d::Identity();
   cal.b = Eigen::Vector3d(1, 2, 3);
   cal.field_norm = 500;
-  const std::string ap = format_ardupilot(to_ardupilot(cal, 1.0), 3, "line one\nline two");
+  const std::string ap = format_ardupilot(to_ardupilot(cal, 1.0, true), 3, "line one\nline two");
   EXPECT_NE(ap.find("# line one\n# line two\n"), std::string::npos) << ap;
   EXPECT_NE(ap.find("COMPASS_OFS3_Y,-2\n"), std::string::npos) << ap;
   EXPECT_NE(ap.find("COMPASS_DIA3_Z,1\n"), std::string::npos) << ap;
@@ -142,13 +217,315 @@ TEST(Export, WarningsForValuesTheAutopilotRefuses) {
   p.ofs = {2000, 0, 0};
   p.dia = {0.1, 1, 1};
   p.odi = {0, 1.5, 0};
-  const auto w = ardupilot_warnings(p, 50.0);
-  EXPECT_EQ(w.size(), 4u);
+  const auto w = ardupilot_warnings(p, 50.0, 2);
+  ASSERT_EQ(w.size(), 4u);
+  EXPECT_EQ(w[0],
+            "the corrected field is 50 mG; ArduPilot's pre-arm check wants 185..875 mG (give "
+            "--field-norm at calibrate time, or check the unit)");
+  EXPECT_EQ(w[1],
+            "|COMPASS_OFS2| = 2000 mG exceeds 1800, COMPASS_OFFS_MAX's default: ArduPilot's "
+            "pre-arm check fails unless COMPASS_OFFS_MAX is raised");
+  EXPECT_EQ(w[2],
+            "COMPASS_DIA2_X = 0.1 is outside 0.2..5, what ArduPilot's own calibrator "
+            "accepts");
+  EXPECT_EQ(w[3], "COMPASS_ODI2_Y = 1.5 is outside -1..1, what ArduPilot's own calibrator accepts");
   Px4Params q;
   q.off = {0.001, 0, 0};
   q.scale = {1, 1, 1};
   q.odiag = {0, 0, 0};
-  EXPECT_EQ(px4_warnings(q).size(), 2u);  // tiny offset ignored + CAL_MAGn_ID note
+  // The 0.01 rule, a tiny offset kept at 0 even after a reboot, the CAL_MAGn_ID note.
+  EXPECT_EQ(px4_warnings(q).size(), 3u);
+}
+
+TEST(Export, ScaleIsOneOnlyWhenTheFieldNormIsAField) {
+  // Where F came from, as the calibration file records it.
+  EXPECT_TRUE(field_norm_known("given"));
+  for (const char* s : {"unit determinant", "", "Given", "location?"})
+    EXPECT_FALSE(field_norm_known(s)) << s;
+  CalibrationFile c;
+  c.method = "ls";
+  c.unit = "mG";
+  c.cal.Cinv << 1.1, 0.02, -0.03, 0.02, 0.9, 0.04, -0.03, 0.04, 1.0;
+  c.cal.R = c.cal.Cinv.transpose() * c.cal.Cinv;
+  c.cal.b = Eigen::Vector3d(10, -20, 30);
+  c.cal.field_norm = 480;
+  // The chain `magarray export --format ardupilot` runs on a file: read, k, to_ardupilot.
+  const auto exported = [](const Json& j) {
+    const CalibrationFile f = calibration_from_json(j, "c.json");
+    const double k = 1000.0 * *gauss_per_unit(f.unit);
+    return to_ardupilot(f.cal, k, field_norm_known(f.field_norm_source));
+  };
+  c.field_norm_source = "given";
+  const ArduPilotParams given = exported(to_json(c));
+  EXPECT_EQ(given.scale, 1.0);
+  const std::string text = format_ardupilot(given, 1, "c");
+  EXPECT_NE(text.find("\nCOMPASS_SCALE,1\n"), std::string::npos) << text;
+  EXPECT_NE(text.find("# COMPASS_SCALE = 1: F is the field strength given at calibration time\n"),
+            std::string::npos)
+      << text;
+  c.field_norm_source = "unit determinant";
+  const ArduPilotParams raw_scale = exported(to_json(c));
+  EXPECT_EQ(raw_scale.scale, 0.0);
+  // A file written before the member existed: F's origin unknown, so not a known field.
+  Json old = to_json(c);
+  old.erase("field_norm_source");
+  const ArduPilotParams unknown = exported(old);
+  EXPECT_EQ(unknown.scale, 0.0);
+  const std::string t3 = format_ardupilot(unknown, 3, "c");
+  EXPECT_NE(t3.find("\nCOMPASS_SCALE3,0\n"), std::string::npos) << t3;
+  EXPECT_NE(t3.find("# COMPASS_SCALE3 = 0: the calibration's field norm F is not a known field "
+                    "strength (it keeps the raw scale; calibrate with --field-norm to give it), "
+                    "and 0 tells ArduPilot to apply no scale factor\n"),
+            std::string::npos)
+      << t3;
+  EXPECT_EQ(t3.find("= 1: F is"), std::string::npos) << t3;
+  // 0 applies no scale factor (it does not zero the field); in range the scale multiplies,
+  // beyond 1/1.5..1.5 ArduPilot ignores it.
+  const Eigen::Vector3f r(100, -200, 300);
+  ArduPilotParams s = unknown;
+  const Eigen::Vector3f none = ardupilot_correct(s, r);
+  s.scale = 1.0;
+  EXPECT_EQ(ardupilot_correct(s, r), none);
+  EXPECT_GT(none.norm(), 100.f);
+  s.scale = 1.25;
+  EXPECT_LE((ardupilot_correct(s, r) - 1.25f * none).norm(), 1e-4f * none.norm());
+  for (double out_of_range : {0.66, 1.51, -1.0}) {
+    s.scale = out_of_range;
+    EXPECT_EQ(ardupilot_correct(s, r), none) << out_of_range;
+  }
+}
+
+TEST(Export, ArduPilotWarningsFollowItsPreArmChecks) {
+  ArduPilotParams p;
+  p.dia = Eigen::Vector3d::Ones();
+  p.odi = Eigen::Vector3d::Zero();
+  const auto has = [](const std::vector<std::string>& w, const std::string& text) {
+    for (const auto& s : w)
+      if (s.find(text) != std::string::npos) return true;
+    return false;
+  };
+  // The offsets' length counts, not each axis: 1100 per axis is 1905 mG long.
+  p.ofs = {1100, 1100, -1100};
+  EXPECT_TRUE(has(ardupilot_warnings(p, 500), "|COMPASS_OFS| = 1905.25589 mG exceeds 1800"));
+  p.ofs = {1000, -1000, 1000};  // 1732 mG
+  EXPECT_TRUE(ardupilot_warnings(p, 500).empty());
+  p.ofs = {1800, 0, 0};  // the check fails above COMPASS_OFFS_MAX only
+  EXPECT_TRUE(ardupilot_warnings(p, 500).empty());
+  // AP_ARMING_COMPASS_MAGFIELD_MIN/MAX, inclusive.
+  p.ofs.setZero();
+  for (double ok : {185.0, 190.0, 500.0, 870.0, 875.0})
+    EXPECT_TRUE(ardupilot_warnings(p, ok).empty()) << ok;
+  for (double bad : {184.9, 150.0, 875.1, 940.0, 0.0})
+    EXPECT_TRUE(has(ardupilot_warnings(p, bad), "ArduPilot's pre-arm check wants 185..875 mG"))
+        << bad;
+  // The field the check sees is k F in milligauss, k = 1000 x gauss per data unit: 50 uT is
+  // 500 mG, 50 mG is too weak.
+  Calibration<double> cal;
+  cal.Cinv = cal.R = Eigen::Matrix3d::Identity();
+  cal.b = Eigen::Vector3d(1, 2, 3);
+  cal.field_norm = 50;
+  for (const auto& [unit, warns] : {std::pair{"uT", false}, std::pair{"mG", true}}) {
+    const double k = 1000.0 * *gauss_per_unit(unit);
+    EXPECT_EQ(has(ardupilot_warnings(to_ardupilot(cal, k), k * cal.field_norm), "pre-arm"), warns)
+        << unit;
+  }
+}
+
+TEST(Export, ArduPilotFileNamesTheDevIdSlotItWrites) {
+  const ArduPilotParams p{Eigen::Vector3d(1, 2, 3), Eigen::Vector3d::Ones(),
+                          Eigen::Vector3d::Zero(), 1.0};
+  const std::string slots =
+      "# ArduPilot's calibration slots: COMPASS_OFS_*, DIA_*, ODI_*, SCALE belong to the compass "
+      "whose id is COMPASS_DEV_ID; OFS2_* ... SCALE2 to COMPASS_DEV_ID2; OFS3_* ... SCALE3 to "
+      "COMPASS_DEV_ID3 (slot order, not the COMPASS_PRIOn_ID order)\n";
+  const std::string one = format_ardupilot(p, 1, "c");
+  EXPECT_NE(one.find(slots), std::string::npos) << one;
+  EXPECT_NE(one.find("# This file writes slot 1 (--instance 1): COMPASS_OFS_*, COMPASS_DIA_*, "
+                     "COMPASS_ODI_*, COMPASS_SCALE, for the compass whose id is COMPASS_DEV_ID\n"),
+            std::string::npos)
+      << one;
+  const std::string two = format_ardupilot(p, 2, "c");
+  EXPECT_NE(two.find(slots), std::string::npos) << two;
+  EXPECT_NE(two.find("# This file writes slot 2 (--instance 2): COMPASS_OFS2_*, COMPASS_DIA2_*, "
+                     "COMPASS_ODI2_*, COMPASS_SCALE2, for the compass whose id is "
+                     "COMPASS_DEV_ID2\n"),
+            std::string::npos)
+      << two;
+  // The notes are comments: the parameters are still exactly slot 2's.
+  const auto v = read_back(two);
+  ASSERT_EQ(v.size(), 10u) << two;
+  for (const auto& [name, value] : v) EXPECT_NE(name.find('2'), std::string::npos) << name;
+}
+
+TEST(Export, QgcParamsFileAsQGroundControlReadsIt) {
+  Px4Params p;
+  p.off = {0.125, -0.25, 1.5e-5};
+  p.scale = {1.1, 0.9, 1.0};
+  p.odiag = {0.02, -0.03, 0.04};
+  const std::string text = format_qgc(p, 2, "magarray ls calibration\nPX4: corrected = ...");
+  // QGroundControl's header (ParameterManager::writeParametersToStream), our comments in it.
+  EXPECT_EQ(text.rfind("# Onboard parameters for Vehicle 1\n#\n# Stack: PX4 Pro\n"
+                       "# magarray ls calibration\n# PX4: corrected = ...\n",
+                       0),
+            0u)
+      << text;
+  const std::string columns = "#\n# Vehicle-Id Component-Id Name Value Type\n";
+  ASSERT_NE(text.find(columns), std::string::npos) << text;
+  EXPECT_NE(text.find("# QGroundControl loads this file only into the vehicle whose MAV_SYS_ID "
+                      "is 1 (the first column)\n"),
+            std::string::npos)
+      << text;
+  // readParametersFromStream: every line not starting with '#' is vehicle id, component id,
+  // name, value, MAV_PARAM_TYPE (9: REAL32), tab-separated; nothing else is in the file.
+  const auto values = px4_values(p, 2);
+  std::istringstream in(text.substr(text.find(columns) + columns.size()));
+  std::size_t i = 0;
+  for (std::string l; std::getline(in, l); ++i) {
+    ASSERT_LT(i, values.size()) << l;
+    const auto f = tab_fields(l);
+    ASSERT_EQ(f.size(), 5u) << l;
+    EXPECT_EQ(f[0], "1");
+    EXPECT_EQ(f[1], "1");
+    EXPECT_EQ(f[2], values[i].name);
+    EXPECT_EQ(std::stof(f[3]), static_cast<float>(values[i].value)) << l;
+    EXPECT_EQ(f[4], "9");
+  }
+  EXPECT_EQ(i, 9u);
+  EXPECT_EQ(values[0].name, "CAL_MAG2_XOFF");
+  EXPECT_NE(text.find("1\t1\tCAL_MAG2_ZOFF\t1.5e-05\t9\n"), std::string::npos) << text;
+  EXPECT_EQ(text.find('\r'), std::string::npos);
+  for (char c : text) {
+    const auto u = static_cast<unsigned char>(c);
+    EXPECT_TRUE(c == '\n' || c == '\t' || (u >= 0x20 && u < 0x7f)) << int(u);
+  }
+}
+
+TEST(Export, Px4WarnsThatSmallChangesAreIgnoredAndAsksForAReboot) {
+  const std::string rule =
+      "PX4 ignores a change to CAL_MAG1_{X,Y,Z}OFF, CAL_MAG1_{X,Y,Z}SCALE or "
+      "CAL_MAG1_{X,Y,Z}ODIAG whose norm is 0.01 or less relative to the value in use, not only "
+      "near the reset values; reboot after loading these so that every value is taken";
+  const std::string id =
+      "PX4 applies CAL_MAG1_* only to the sensor whose device id is CAL_MAG1_ID; "
+      "set it too";
+  Px4Params p;
+  p.off = {0.3, -0.1, 0.2};
+  p.scale = {1.2, 0.9, 1.05};
+  p.odiag = {0.05, -0.02, 0.03};
+  // Said for every export: the vehicle's values in use are not known here.
+  EXPECT_EQ(px4_warnings(p, 1), (std::vector<std::string>{rule, id}));
+  // Values within 0.01 of the reset values stay at them even after a reboot: named.
+  struct Case {
+    Eigen::Vector3d off, scale, odiag;
+    std::vector<std::string> extra;
+  };
+  const std::vector<Case> cases{
+      {{0.006, 0, -0.007},
+       p.scale,
+       p.odiag,
+       {"even after a reboot PX4 keeps offset 0: |CAL_MAG1_{X,Y,Z}OFF| = 0.00921954446 is "
+        "0.01 or less"}},
+      {p.off,
+       {1.005, 0.995, 1},
+       p.odiag,
+       {"even after a reboot PX4 keeps scale 1: |CAL_MAG1_{X,Y,Z}SCALE - 1| = 0.00707106781 is "
+        "0.01 or less"}},
+      {p.off,
+       p.scale,
+       {0, 0.004, 0},
+       {"even after a reboot PX4 keeps off-diagonals 0: |CAL_MAG1_{X,Y,Z}ODIAG| = 0.004 is 0.01 "
+        "or less"}},
+      {p.off,
+       {1.2, -0.9, 1.05},
+       p.odiag,
+       {"PX4 refuses CAL_MAG1_{X,Y,Z}SCALE unless all three are positive; the scale in use "
+        "stays"}},
+      {Eigen::Vector3d::Zero(), Eigen::Vector3d::Ones(), Eigen::Vector3d::Zero(), {}},
+  };
+  for (const auto& c : cases) {
+    const Px4Params q{c.off, c.scale, c.odiag};
+    std::vector<std::string> expect{rule};
+    expect.insert(expect.end(), c.extra.begin(), c.extra.end());
+    expect.push_back(id);
+    EXPECT_EQ(px4_warnings(q, 1), expect) << c.off.transpose() << " / " << c.scale.transpose();
+    // The warnings agree with PX4's loading after a boot: a value it leaves at the reset
+    // value (or refuses) is named, one it takes is not.
+    Px4Magnetometer mag;
+    mag.load(read_back(format_px4(q, 1, "")), 1);
+    const bool off_kept = mag.offset.isZero(0) && !c.off.isZero(0);
+    const bool scale_kept =
+        mag.scale.diagonal() == Eigen::Vector3f::Ones() && c.scale != Eigen::Vector3d::Ones();
+    const bool odiag_kept =
+        Eigen::Vector3f(mag.scale(0, 1), mag.scale(0, 2), mag.scale(1, 2)).isZero(0) &&
+        !c.odiag.isZero(0);
+    EXPECT_EQ(off_kept + scale_kept + odiag_kept, static_cast<int>(c.extra.size()))
+        << c.off.transpose() << " / " << c.scale.transpose();
+  }
+}
+
+TEST(Export, KnownRotationSoftIronThroughBothAutopilots) {
+  // Soft iron with principal axes turned 35 degrees about (1, 2, -0.5): C = Q D Qᵀ. The
+  // symmetric-root gauge recovers it exactly, Cinv = Q D⁻¹ Qᵀ, with large off-diagonals.
+  const Eigen::Matrix3d Q =
+      Eigen::AngleAxisd(35.0 * std::acos(-1.0) / 180.0, Eigen::Vector3d(1, 2, -0.5).normalized())
+          .toRotationMatrix();
+  const Eigen::Vector3d d(1.3, 0.75, 1.1);
+  const Eigen::Matrix3d C = Q * d.asDiagonal() * Q.transpose();
+  const Eigen::Matrix3d Cinv_expected = Q * d.cwiseInverse().asDiagonal() * Q.transpose();
+  const Eigen::Vector3d b(120, -340, 75);  // mG
+  const double F = 480;                    // mG, given at calibration time
+  const auto made = Calibration<double>::from_ellipsoid((C * C.transpose()).inverse(), b, F);
+  ASSERT_TRUE(made);
+  const Calibration<double>& cal = *made;
+  EXPECT_LE((cal.Cinv - Cinv_expected).norm(), 1e-12);
+  for (const auto& [r, c] : {std::pair{0, 1}, std::pair{0, 2}, std::pair{1, 2}})
+    EXPECT_GT(std::abs(Cinv_expected(r, c)), 0.05) << r << c;
+  // The files, read back as each autopilot stores them (unit mG: k = 1 mG, g = 1e-3 G).
+  const ArduPilotParams ap = to_ardupilot(cal, 1.0, true);
+  const auto a = read_back(format_ardupilot(ap, 2, "rotated"));
+  const Px4Params px = to_px4(cal, 1e-3);
+  const auto nsh = read_back(format_px4(px, 1, "rotated"));
+  const auto qgc = read_back(format_qgc(px, 1, "rotated"));
+  EXPECT_EQ(qgc, nsh);
+  const char* const ax = "XYZ";
+  for (int i = 0; i < 3; ++i) {
+    const std::string x(1, ax[i]);
+    EXPECT_FLOAT_EQ(f32(a.at("COMPASS_OFS2_" + x)), f32(-b(i)));
+    EXPECT_FLOAT_EQ(f32(a.at("COMPASS_DIA2_" + x)), f32(Cinv_expected(i, i)));
+    EXPECT_FLOAT_EQ(f32(nsh.at("CAL_MAG1_" + x + "OFF")), f32(1e-3 * b(i)));
+    EXPECT_FLOAT_EQ(f32(nsh.at("CAL_MAG1_" + x + "SCALE")), f32(Cinv_expected(i, i)));
+  }
+  EXPECT_FLOAT_EQ(f32(a.at("COMPASS_ODI2_X")), f32(Cinv_expected(0, 1)));
+  EXPECT_FLOAT_EQ(f32(a.at("COMPASS_ODI2_Y")), f32(Cinv_expected(0, 2)));
+  EXPECT_FLOAT_EQ(f32(a.at("COMPASS_ODI2_Z")), f32(Cinv_expected(1, 2)));
+  EXPECT_FLOAT_EQ(f32(nsh.at("CAL_MAG1_XODIAG")), f32(Cinv_expected(0, 1)));
+  EXPECT_FLOAT_EQ(f32(nsh.at("CAL_MAG1_YODIAG")), f32(Cinv_expected(0, 2)));
+  EXPECT_FLOAT_EQ(f32(nsh.at("CAL_MAG1_ZODIAG")), f32(Cinv_expected(1, 2)));
+  EXPECT_EQ(a.at("COMPASS_SCALE2"), 1.0);
+  EXPECT_TRUE(ardupilot_warnings(ap, F, 2).empty());
+  EXPECT_EQ(px4_warnings(px, 1).size(), 2u);  // the 0.01 rule and CAL_MAG1_ID only
+  Px4Magnetometer mag;
+  mag.load(nsh, 1);
+  // Each sample of a known field h: raw = C h + b. apply() gives h back; so must the autopilots.
+  sim::NormalSampler rng(31);
+  double worst_ap = 0, worst_px = 0;
+  for (int s = 0; s < 500; ++s) {
+    const Eigen::Vector3d h = F * Eigen::Vector3d(rng(), rng(), rng()).normalized();
+    const Eigen::Vector3d raw = C * h + b;
+    const Eigen::Vector3d m = cal.apply(raw);
+    ASSERT_LE((m - h).norm(), 1e-9 * F);
+    const Eigen::Vector3f in_ap = ardupilot_as_its_source(a, "2", raw.cast<float>());
+    const Eigen::Vector3f in_px = mag.correct((1e-3 * raw).cast<float>());
+    worst_ap = std::max(worst_ap, (in_ap.cast<double>() - m).norm() / F);
+    worst_px = std::max(worst_px, (1e3 * in_px.cast<double>() - m).norm() / F);
+    // export.hpp's own models of the two corrections agree.
+    EXPECT_LE((ardupilot_correct(ap, raw.cast<float>()) - in_ap).norm(), 1e-6 * F);
+    EXPECT_LE((1e3f * (px4_correct(px, (1e-3 * raw).cast<float>()) - in_px)).norm(), 1e-6 * F);
+  }
+  EXPECT_LE(worst_ap, 1e-6);
+  EXPECT_LE(worst_px, 1e-6);
+  std::printf("known rotation, worst |autopilot - apply| / F: ardupilot %.2e, px4 %.2e\n", worst_ap,
+              worst_px);
 }
 
 TEST(Export, CommentTextIsOnePrintableLineThatCannotEndAComment) {
@@ -167,7 +544,9 @@ TEST(Export, CommentTextIsOnePrintableLineThatCannotEndAComment) {
       format_ardupilot(ArduPilotParams{Eigen::Vector3d::Zero(), Eigen::Vector3d::Ones(),
                                        Eigen::Vector3d::Zero(), 1.0},
                        1, "one\rCOMPASS_OFS_X,999\ntwo */");
-  EXPECT_EQ(ap.substr(0, ap.find("COMPASS_OFS_X,0")), "# one?COMPASS_OFS_X,999\n# two * /\n");
+  EXPECT_EQ(ap.substr(0, ap.find("# ArduPilot's calibration slots")),
+            "# one?COMPASS_OFS_X,999\n# two * /\n");
+  EXPECT_NE(ap.find("\nCOMPASS_OFS_X,0\n"), std::string::npos) << ap;
   Calibration<double> cal;
   cal.Cinv = cal.R = Eigen::Matrix3d::Identity();
   cal.b = Eigen::Vector3d::Zero();
