@@ -7,7 +7,7 @@ find_package(Threads REQUIRED)
 
 # Speed: AKF update (beside the plain reference AKF), consistent add, calibration(),
 # unified average of 32 sensors; float and double.
-add_executable(bench_speed bench_speed.cpp)
+add_executable(bench_speed bench_speed.cpp bench_reference.cpp)
 target_link_libraries(bench_speed PRIVATE magarray::magarray magarray_dev_options
   benchmark::benchmark)
 

@@ -1,5 +1,6 @@
-// Google Benchmark speed suite: AKF update beside a plain reference AKF, consistent add,
-// calibration(), and the 32-sensor unified average; float and double.
+// Google Benchmark speed suite: AKF update (beside the plain reference AKF of
+// bench_reference.cpp), consistent add, calibration(), and the 32-sensor unified average;
+// float and double.
 //
 // Every streaming benchmark cycles over one paper-scenario run of kRun samples and
 // restarts its estimator at the end of each cycle (amortized over kRun updates), so
@@ -8,47 +9,21 @@
 // report compares medians measured side by side in the same run.
 #include <magarray/akf.hpp>
 #include <magarray/array_model.hpp>
-#include <magarray/sim/dataset.hpp>
-
-#if __has_include(<magarray/consistent.hpp>)
 #include <magarray/consistent.hpp>
-#define MAGARRAY_BENCH_HAVE_CONSISTENT 1
-#endif
 
 #include <benchmark/benchmark.h>
 
 #include <cstddef>
 #include <vector>
 
-#include "reference_akf.hpp"
+#include "bench_data.hpp"
 
 namespace {
 
 using namespace magarray;
-
-constexpr double kF = 491.682;
-constexpr std::uint64_t kRun = 3000;  // the paper's M: one cycle of the streaming benchmarks
-
-// One paper-scenario run (32-sensor average), reused cyclically by every benchmark.
-template <class S>
-const std::vector<Vector3<S>>& samples() {
-  static const std::vector<Vector3<S>> s = [] {
-    sim::ScenarioParams p;
-    p.samples = kRun;
-    return sim::generate<S, 32>(p).average();
-  }();
-  return s;
-}
-
-template <class S>
-const std::vector<Eigen::Matrix<S, 3, 32>>& epochs() {
-  static const std::vector<Eigen::Matrix<S, 3, 32>> e = [] {
-    sim::ScenarioParams p;
-    p.samples = 1024;
-    return sim::generate<S, 32>(p).readings;
-  }();
-  return e;
-}
+using bench::epochs;
+using bench::kF;
+using bench::samples;
 
 template <class S>
 typename AdaptiveKalmanFilter<S>::Options akf_options() {
@@ -77,26 +52,6 @@ void BM_AkfUpdate(benchmark::State& state) {
   state.counters["refused"] = static_cast<double>(refused);
 }
 
-// The plain transcription of eqs. 20-24, same data, same restarts.
-template <class S>
-void BM_ReferenceAkfUpdate(benchmark::State& state) {
-  const auto& s = samples<S>();
-  bench::ReferenceAkf<S> akf;
-  std::size_t k = 0;
-  for (auto _ : state) {
-    akf.update(s[k]);
-    benchmark::DoNotOptimize(akf.x().data());
-    if (++k == s.size()) {
-      k = 0;
-      akf = bench::ReferenceAkf<S>();
-    }
-  }
-  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
-  // Whether the plain filter still holds finite numbers at the end (NaN arithmetic
-  // would make its timing meaningless).
-  state.counters["finite"] = detail::all_finite(akf.x()) ? 1.0 : 0.0;
-}
-
 template <class S>
 void BM_AkfCalibration(benchmark::State& state) {
   AdaptiveKalmanFilter<S> akf(akf_options<S>());
@@ -107,7 +62,6 @@ void BM_AkfCalibration(benchmark::State& state) {
   }
 }
 
-#ifdef MAGARRAY_BENCH_HAVE_CONSISTENT
 template <class S>
 typename ConsistentEstimator<S>::Options consistent_options(bool least_squares) {
   typename ConsistentEstimator<S>::Options o;
@@ -155,7 +109,6 @@ void BM_LeastSquaresCalibration(benchmark::State& state) {
     benchmark::DoNotOptimize(cal);
   }
 }
-#endif
 
 // unified_average: identity mounting, all sensors valid (ns per epoch of 32 sensors).
 template <class S>
@@ -186,18 +139,14 @@ void BM_SensorArrayAverage32(benchmark::State& state) {
 
 BENCHMARK_TEMPLATE(BM_AkfUpdate, float);
 BENCHMARK_TEMPLATE(BM_AkfUpdate, double);
-BENCHMARK_TEMPLATE(BM_ReferenceAkfUpdate, float);
-BENCHMARK_TEMPLATE(BM_ReferenceAkfUpdate, double);
 BENCHMARK_TEMPLATE(BM_AkfCalibration, float);
 BENCHMARK_TEMPLATE(BM_AkfCalibration, double);
-#ifdef MAGARRAY_BENCH_HAVE_CONSISTENT
 BENCHMARK_TEMPLATE(BM_ConsistentAdd, float);
 BENCHMARK_TEMPLATE(BM_ConsistentAdd, double);
 BENCHMARK_TEMPLATE(BM_ConsistentCalibration, float);
 BENCHMARK_TEMPLATE(BM_ConsistentCalibration, double);
 BENCHMARK_TEMPLATE(BM_LeastSquaresCalibration, float);
 BENCHMARK_TEMPLATE(BM_LeastSquaresCalibration, double);
-#endif
 BENCHMARK_TEMPLATE(BM_UnifiedAverage32, float);
 BENCHMARK_TEMPLATE(BM_UnifiedAverage32, double);
 BENCHMARK_TEMPLATE(BM_SensorArrayAverage32, float);
