@@ -84,12 +84,15 @@ const CLI::Validator path_name(
 void add_log_input(CLI::App* command, LogInput& in) {
   command
       ->add_option("log", in.log,
-                   "CSV log, or - for standard input (header mx,my,mz or m<i>_x,m<i>_y,m<i>_z; "
-                   "optional t, ax,ay,az)")
+                   "CSV log (comma, tab, semicolon or space separated), or - for standard input "
+                   "(header mx,my,mz or m<i>_x,m<i>_y,m<i>_z; optional t, ax,ay,az; no header "
+                   "with a positional --columns)")
       ->required()
       ->check(path_name);
   command->add_option("--columns", in.columns,
-                      "explicit columns, role=name,... (roles mx my mz t ax ay az m<i>_x ...)");
+                      "explicit columns, role=name,... (roles mx my mz t ax ay az m<i>_x ...), "
+                      "or 1-based positions for a file with no header: 2,3,4 (mx,my,mz) or "
+                      "mx=2,my=3,mz=4,t=1");
   command
       ->add_option("--mounting", in.mounting,
                    "JSON with each array sensor's nominal mounting rotation")

@@ -34,23 +34,30 @@ void run_apply(const ApplyOptions& o) {
 
   AtomicFile out(o.output);
   std::string line;
-  {
+  // The output keeps the log's delimiter, and a headerless log stays headerless, so that
+  // the same --columns reads it.
+  const std::string sep(1, csv.delimiter());
+  // Runs of spaces are one delimiter: an empty cell cannot be written there.
+  const std::string none = csv.delimiter() == ' ' ? sep + "nan" : sep;
+  const std::string no_reading = none + none + none;
+  if (!csv.headerless()) {
     std::string h;
     for (std::size_t i = 0; i < csv.header().size(); ++i) {
       const std::string& name = csv.header()[i];
-      const bool needs_quotes = name.find_first_of(",\"") != std::string::npos;
+      // Any delimiter in a name is quoted: unquoted, it would change what is detected.
+      const bool needs_quotes = name.find_first_of(sep + ",;\t\"") != std::string::npos;
       std::string q = name;
       if (needs_quotes) {
         q = "\"";
         for (char c : name) q += c == '"' ? std::string("\"\"") : std::string(1, c);
         q += "\"";
       }
-      h += (i ? "," : "") + q;
+      h += (i ? sep : "") + q;
     }
-    h += ",cal_x,cal_y,cal_z";
+    for (char a : {'x', 'y', 'z'}) h += sep + "cal_" + a;
     if (per_sensor)
       for (int i = 0; i < layout.sensors(); ++i)
-        for (char a : {'x', 'y', 'z'}) h += ",m" + std::to_string(i) + "_cal_" + a;
+        for (char a : {'x', 'y', 'z'}) h += sep + "m" + std::to_string(i) + "_cal_" + a;
     out.write(h + "\n");
   }
   const double nan = std::numeric_limits<double>::quiet_NaN();
@@ -86,9 +93,9 @@ void run_apply(const ApplyOptions& o) {
       Eigen::Vector3d avg;
       if (array.average(readings, valid, avg) == Status::ok) {
         const Eigen::Vector3d m = calib.cal.apply(avg);
-        for (int a = 0; a < 3; ++a) line += "," + number_text(m(a));
+        for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
       } else {
-        line += ",,,";
+        line += no_reading;
       }
       if (per_sensor) {
         for (int i = 0; i < N; ++i) {
@@ -96,9 +103,9 @@ void run_apply(const ApplyOptions& o) {
             // Sensor i's own calibration maps its raw reading into the common frame.
             const Eigen::Vector3d m =
                 calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(readings.col(i));
-            for (int a = 0; a < 3; ++a) line += "," + number_text(m(a));
+            for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
           } else {
-            line += ",,,";
+            line += no_reading;
           }
         }
       }

@@ -124,7 +124,34 @@ bool is_non_finite_word(std::string_view s) {
 
 }  // namespace
 
-CsvReader::CsvReader(std::string path) : path_(std::move(path)), name_(display_name(path_)) {
+char detect_delimiter(std::string_view line) {
+  bool comma = false, tab = false, semicolon = false, space = false, quoted = false;
+  for (std::size_t i = 0; i < line.size(); ++i) {
+    const char c = line[i];
+    if (c == '"') quoted = !quoted;  // a doubled quote toggles twice
+    if (quoted) continue;
+    if (c == ',') comma = true;
+    if (c == '\t') tab = true;
+    if (c == ';') semicolon = true;
+    // A space between two fields, not padding at either end of the line.
+    if (c == ' ' && i > 0 && line[i - 1] != ' ' && line[i - 1] != '\t') {
+      const std::size_t next = line.find_first_not_of(" \t", i);
+      if (next != std::string_view::npos) space = true;
+    }
+  }
+  return comma ? ',' : tab ? '\t' : semicolon ? ';' : space ? ' ' : ',';
+}
+
+std::string delimiter_name(char delimiter) {
+  switch (delimiter) {
+    case '\t': return "tab";
+    case ' ': return "space";
+    default: return std::string("'") + delimiter + "'";
+  }
+}
+
+CsvReader::CsvReader(std::string path, bool headerless)
+    : path_(std::move(path)), name_(display_name(path_)), headerless_(headerless) {
   if (path_ == "-") {
     fd_.fd = STDIN_FILENO;
   } else {
@@ -140,7 +167,7 @@ CsvReader::CsvReader(std::string path) : path_(std::move(path)), name_(display_n
   }
   buf_.resize(std::size_t{1} << 16);
 
-  // The header is the first non-blank line.
+  // The header (headerless: the first record) is the first non-blank line.
   bool got = false;
   while (read_line()) {
     if (physical_line_ == 1 && line_buf_.compare(0, 3, "\xEF\xBB\xBF") == 0) line_buf_.erase(0, 3);
@@ -150,31 +177,74 @@ CsvReader::CsvReader(std::string path) : path_(std::move(path)), name_(display_n
     }
   }
   if (!got)
-    throw InputError(name_ +
-                     ": empty file: no header and no data (expected a header such as mx,my,mz)");
+    throw InputError(name_ + (headerless_ ? ": empty file: no data"
+                                          : ": empty file: no header and no data (expected a "
+                                            "header such as mx,my,mz)"));
   header_line_ = physical_line_;
+  const std::string at = name_ + ":" + std::to_string(header_line_) + ":";
+  delim_ = detect_delimiter(line_buf_);
+  if (headerless_) {
+    line_ = header_line_;
+    text_.swap(line_buf_);
+    split(text_, line_, fields_, cols_);
+    check_mixed(text_, line_, fields_, cols_, delim_ != ' ');
+    bool any_number = false;
+    for (const auto& f : fields_) {
+      double v;
+      if (f.empty() || parse_double(f, v) || is_non_finite_word(f)) any_number = true;
+    }
+    if (!any_number)
+      throw InputError(at + "1: the first line " + quote(text_, 60) +
+                       " looks like a header, but a positional --columns map means the file "
+                       "has none: map the columns by name instead (e.g. --columns mx=MagX,...)");
+    header_cols_ = cols_;
+    for (std::size_t i = 0; i < fields_.size(); ++i) header_.push_back(std::to_string(i + 1));
+    pending_ = true;
+    return;
+  }
   std::size_t bad = 0;
   if (!valid_utf8(line_buf_, bad)) {
     const std::size_t from = bad >= 8 ? bad - 8 : 0;
-    throw InputError(name_ + ":" + std::to_string(header_line_) + ":" + std::to_string(bad + 1) +
-                     ": header is not valid UTF-8 at " +
+    throw InputError(at + std::to_string(bad + 1) + ": header is not valid UTF-8 at " +
                      quote(line_buf_.substr(from, bad - from + 8)));
   }
   split(line_buf_, header_line_, header_, header_cols_);
+  check_mixed(line_buf_, header_line_, header_, header_cols_, false);
   bool all_numbers = true;
   for (const auto& h : header_) {
     double v;
     if (!(parse_double(h, v) || is_non_finite_word(h))) all_numbers = false;
   }
   if (all_numbers)
-    throw InputError(name_ + ":" + std::to_string(header_line_) +
-                     ":1: missing header: the first line " + quote(line_buf_) +
-                     " holds numbers; it must name the columns (e.g. mx,my,mz)");
+    throw InputError(at + "1: missing header: the first line " + quote(line_buf_) +
+                     " holds numbers; it must name the columns (e.g. mx,my,mz), or give their "
+                     "positions with --columns (e.g. --columns 1,2,3)");
   for (std::size_t i = 0; i < header_.size(); ++i)
     if (header_[i].empty())
-      throw InputError(name_ + ":" + std::to_string(header_line_) + ":" +
-                       std::to_string(header_cols_[i]) + ": empty column name in header " +
+      throw InputError(at + std::to_string(header_cols_[i]) + ": empty column name in header " +
                        quote(line_buf_));
+}
+
+void CsvReader::check_mixed(std::string_view s, std::size_t line,
+                            const std::vector<std::string>& fields,
+                            const std::vector<std::size_t>& cols, bool spaces) const {
+  for (std::size_t i = 0; i < fields.size(); ++i) {
+    const std::size_t start = cols[i] - 1;
+    if (start < s.size() && s[start] == '"') continue;  // quoted: any text is data
+    const std::string& f = fields[i];
+    for (std::size_t k = 0; k < f.size(); ++k) {
+      const char c = f[k];
+      const bool other = c != delim_ && (c == ',' || c == ';' || c == '\t' || (spaces && c == ' '));
+      if (!other) continue;
+      const bool first = line == header_line_;
+      throw InputError(name_ + ":" + std::to_string(line) + ":" + std::to_string(cols[i] + k) +
+                       ": mixed delimiters: " + delimiter_name(c) +
+                       " in a line of fields split by " + delimiter_name(delim_) +
+                       (first ? " (the first line's delimiter)"
+                              : " (the delimiter of line " + std::to_string(header_line_) + ")") +
+                       ": " + quote(std::string(s), 60));
+    }
+  }
 }
 
 CsvReader::Fd::~Fd() {
@@ -239,8 +309,11 @@ void CsvReader::split(std::string_view s, std::size_t line, std::vector<std::str
   cols.clear();
   std::size_t i = 0;
   const std::size_t n = s.size();
+  // Spaces and tabs around a field are padding, except the delimiter itself (two tabs in a
+  // row delimit an empty field).
+  const char tab = delim_ == '\t' ? ' ' : '\t';
   while (true) {
-    while (i < n && (s[i] == ' ' || s[i] == '\t')) ++i;
+    while (i < n && (s[i] == ' ' || s[i] == tab)) ++i;
     if (k == out.size()) out.emplace_back();
     std::string& field = out[k++];
     field.clear();
@@ -266,31 +339,46 @@ void CsvReader::split(std::string_view s, std::size_t line, std::vector<std::str
       if (!closed)
         throw InputError(name_ + ":" + std::to_string(line) + ":" + std::to_string(open + 1) +
                          ": unterminated quoted field " + quote(std::string(s.substr(open))));
-      while (i < n && (s[i] == ' ' || s[i] == '\t')) ++i;
-      if (i < n && s[i] != ',')
+      const std::size_t after = i;
+      while (i < n && (s[i] == ' ' || s[i] == tab)) ++i;
+      if (i < n && s[i] != delim_ && !(delim_ == ' ' && i > after))
         throw InputError(name_ + ":" + std::to_string(line) + ":" + std::to_string(i + 1) +
                          ": text after a closing quote " + quote(std::string(s.substr(open))));
     } else {
       const std::size_t start = i;
-      const void* comma = std::memchr(s.data() + i, ',', n - i);
-      i = comma ? static_cast<std::size_t>(static_cast<const char*>(comma) - s.data()) : n;
+      const void* d = std::memchr(s.data() + i, delim_, n - i);
+      i = d ? static_cast<std::size_t>(static_cast<const char*>(d) - s.data()) : n;
       std::size_t end = i;
-      while (end > start && (s[end - 1] == ' ' || s[end - 1] == '\t')) --end;
+      while (end > start && (s[end - 1] == ' ' || s[end - 1] == tab)) --end;
       field.assign(s.data() + start, end - start);
     }
+    if (delim_ == ' ') {
+      // A run of spaces is one delimiter, and spaces that end the line delimit nothing.
+      while (i < n && (s[i] == ' ' || s[i] == tab)) ++i;
+      if (i >= n) break;
+      continue;
+    }
     if (i >= n) break;
-    ++i;  // the comma
+    ++i;  // the delimiter
   }
   out.resize(k);
 }
 
 bool CsvReader::next() {
+  if (pending_) {
+    pending_ = false;
+    return true;
+  }
   while (read_line()) {
     if (blank(line_buf_)) continue;
     line_ = physical_line_;
     text_.swap(line_buf_);  // no copy: read_line() refills line_buf_
     split(text_, line_, fields_, cols_);
     if (fields_.size() != header_.size()) {
+      // Another delimiter is named only when the line reads as split by it: a space in a
+      // text cell of a comma log is not why its count is wrong.
+      if (const char d = detect_delimiter(text_); d != delim_)
+        check_mixed(text_, line_, fields_, cols_, d == ' ');
       const std::size_t col =
           fields_.size() > header_.size() ? cols_[header_.size()] : text_.size() + 1;
       throw InputError(name_ + ":" + std::to_string(line_) + ":" + std::to_string(col) +
@@ -322,6 +410,10 @@ Cell CsvReader::number(std::size_t i) const {
     c.kind = Cell::non_finite;
     return c;
   }
+  if (delim_ == ';' && s.find(',') != std::string::npos && text_[cols_[i] - 1] != '"')
+    throw InputError(where(i) + "malformed number " + quote(s) + " in column " + quote(header_[i]) +
+                     ": decimal commas are not read (write 1.5, not 1,5)");
+  check_mixed(text_, line_, fields_, cols_, false);
   if (why == NumberError::out_of_range)
     throw InputError(where(i) + "number out of range " + quote(s) + " in column " +
                      quote(header_[i]) + " (beyond double precision's range)");

@@ -24,8 +24,18 @@ inline constexpr std::size_t max_line_bytes = std::size_t{1} << 20;
 /// The name messages give a path: "<stdin>" for "-".
 std::string display_name(const std::string& path);
 
-/// Reads a CSV file whose first non-blank line is a header of column names.
-/// Fields are separated by ','; a field may be quoted ("a,b", "" for a quote);
+/// The delimiter of a line, as CsvReader detects it from a log's first line: ',' when the
+/// line has a comma outside quotes, else a tab, else ';', else ' ' when spaces separate
+/// two fields; ',' when the line is one field (comma is the default when nothing decides).
+char detect_delimiter(std::string_view line);
+
+/// How messages name a delimiter: "','", "tab", "';'", "space".
+std::string delimiter_name(char delimiter);
+
+/// Reads a CSV file whose first non-blank line is a header of column names (or, headerless,
+/// the first record). Fields are separated by the delimiter of that line (detect_delimiter:
+/// comma, tab, semicolon, or runs of spaces, which count as one); a line that uses another
+/// of them is an error ("mixed delimiters"). A field may be quoted ("a,b", "" for a quote);
 /// spaces around a field are ignored; CRLF and a UTF-8 byte-order mark are accepted;
 /// blank lines are skipped. Quoted fields may not span lines (a log never needs it).
 /// The file is read front to back once: a pipe, a FIFO or standard input ("-") will do.
@@ -36,7 +46,10 @@ class CsvReader {
   /// Opens the file ("-": standard input) and reads the header. Throws InputError when
   /// the file cannot be opened, is a directory, is empty, has no header (first line all
   /// numbers) or a header that is not valid UTF-8.
-  explicit CsvReader(std::string path);
+  /// `headerless`: the file has no header (a positional column map); the first non-blank
+  /// line is the first record, and header() names the fields by position "1", "2", ...
+  /// Throws InputError when that line is all words (it looks like a header).
+  explicit CsvReader(std::string path, bool headerless = false);
   CsvReader(const CsvReader&) = delete;
   CsvReader& operator=(const CsvReader&) = delete;
 
@@ -46,6 +59,10 @@ class CsvReader {
   /// 1-based character column where header field i starts (line header_line()).
   std::size_t header_column(std::size_t i) const { return header_cols_[i]; }
   std::size_t header_line() const { return header_line_; }
+  /// True when the file was opened headerless: header_line() is then the first record's.
+  bool headerless() const { return headerless_; }
+  /// The fields' delimiter: ',', '\t', ';' or ' ' (runs of spaces).
+  char delimiter() const { return delim_; }
 
   /// Reads the next record. False at end of file. Throws InputError when the
   /// record's field count differs from the header's.
@@ -81,6 +98,10 @@ class CsvReader {
   bool fill();       // more bytes into buf_ (false at EOF); throws SystemError on a read error
   void split(std::string_view s, std::size_t line, std::vector<std::string>& out,
              std::vector<std::size_t>& cols) const;
+  // Throws "mixed delimiters" when an unquoted field of line `s` holds another delimiter
+  // (with `spaces`, also a space inside a field). Only on error paths and the first line.
+  void check_mixed(std::string_view s, std::size_t line, const std::vector<std::string>& fields,
+                   const std::vector<std::size_t>& cols, bool spaces) const;
 
   std::string path_;
   std::string name_;  // path_ as messages give it
@@ -103,6 +124,9 @@ class CsvReader {
   std::vector<std::string> header_;
   std::vector<std::size_t> header_cols_;
   std::size_t header_line_ = 0;
+  bool headerless_ = false;
+  char delim_ = ',';
+  bool pending_ = false;  // headerless: the first record is read and not yet handed out
 
   std::string text_;
   std::vector<std::string> fields_;

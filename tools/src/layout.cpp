@@ -5,6 +5,9 @@
 
 #include <algorithm>
 #include <cctype>
+#include <charconv>
+#include <cstdio>
+#include <limits>
 #include <map>
 
 namespace magarray::tool {
@@ -37,7 +40,116 @@ std::string header_list(const std::vector<std::string>& h) {
   return quote(s, 80);
 }
 
+bool known_role(const std::string& r) {
+  return r == "mx" || r == "my" || r == "mz" || r == "t" || r == "ax" || r == "ay" || r == "az" ||
+         array_role(r).has_value();
+}
+
+bool all_digits(const std::string& s) {
+  return !s.empty() && std::all_of(s.begin(), s.end(), [](char c) {
+    return std::isdigit(static_cast<unsigned char>(c)) != 0;
+  });
+}
+
 }  // namespace
+
+ColumnMap parse_column_map(const std::string& spec) {
+  ColumnMap map;
+  std::string named_item, positional_item;  // the first of each, for the mixing message
+  std::size_t bare = 0;
+  std::size_t pos = 0;
+  while (pos <= spec.size()) {
+    const std::size_t comma = std::min(spec.find(',', pos), spec.size());
+    const std::string item = spec.substr(pos, comma - pos);
+    pos = comma + 1;
+    if (item.empty()) {
+      if (comma >= spec.size()) break;
+      continue;
+    }
+    const auto eq = item.find('=');
+    std::string r, value;
+    if (eq == std::string::npos) {
+      // A bare position list is mx,my,mz in order, as `cut -f 2,3,4` would list them.
+      if (!all_digits(item))
+        throw InputError("--columns: " + quote(item) +
+                         " is not role=column (e.g. mx=MagX) nor a position (e.g. 2,3,4)");
+      static const char* const axes[3] = {"mx", "my", "mz"};
+      if (bare == 3)
+        throw InputError("--columns: more than 3 bare positions in " + quote(spec) +
+                         " (a bare list gives mx,my,mz; name other roles, e.g. t=1,ax=5)");
+      r = axes[bare++];
+      value = item;
+    } else {
+      r = lower(item.substr(0, eq));
+      value = item.substr(eq + 1);
+      if (!known_role(r))
+        throw InputError("--columns: unknown role " + quote(r) +
+                         " (roles: mx my mz t ax ay az m<i>_x m<i>_y m<i>_z)");
+    }
+    ColumnMap::Item it{r, value, 0};
+    if (all_digits(value)) {
+      if (positional_item.empty()) positional_item = item;
+      unsigned long long p = 0;
+      const auto res = std::from_chars(value.data(), value.data() + value.size(), p);
+      it.position = res.ec == std::errc() && p < (1ULL << 32)
+                        ? static_cast<std::size_t>(p)
+                        : std::numeric_limits<std::size_t>::max();
+      if (it.position == 0)
+        throw InputError("--columns: position 0 in " + quote(item) +
+                         ": positions count from 1, as in cut and awk");
+    } else if (named_item.empty()) {
+      named_item = item;
+    }
+    if (!named_item.empty() && !positional_item.empty())
+      throw InputError("--columns: " + quote(spec) + " mixes column names (" + quote(named_item) +
+                       ") and positions (" + quote(positional_item) +
+                       "); positions (e.g. 2,3,4 or mx=2,my=3,mz=4) are for a file with no header");
+    for (const auto& prev : map.items)
+      if (prev.role == r)
+        throw InputError("--columns: role " + quote(r) + " is given twice (" + quote(prev.name) +
+                         " and " + quote(value) + ")");
+    map.items.push_back(it);
+    if (comma >= spec.size()) break;
+  }
+  map.positional = !positional_item.empty();
+  if (map.positional && bare != 0 && bare != 3)
+    throw InputError("--columns: a bare position list gives mx,my,mz: 3 positions, not " +
+                     std::to_string(bare) + " (e.g. --columns 2,3,4)");
+  return map;
+}
+
+bool positional_columns(const std::optional<std::string>& columns) {
+  return columns && parse_column_map(*columns).positional;
+}
+
+std::optional<std::string> calibrated_export_warning(const CsvReader& csv) {
+  if (csv.headerless()) return std::nullopt;
+  const auto& header = csv.header();
+  bool ofs = false;  // ArduPilot's MAG message logs OfsX beside MagX
+  for (const auto& h : header)
+    if (lower(h) == "ofsx" || lower(h).find(".ofsx") != std::string::npos) ofs = true;
+  for (std::size_t i = 0; i < header.size(); ++i) {
+    const std::string n = lower(header[i]);
+    const char* what = nullptr;
+    // MAG.MagX, MAG2.MagX, MAG[0].MagX, MAG_MagX; a bare MagX only beside OfsX.
+    if (n.size() >= 4 && n.compare(n.size() - 4, 3, "mag") == 0 &&
+        (n.back() == 'x' || n.back() == 'y' || n.back() == 'z')) {
+      const std::string prefix = n.substr(0, n.size() - 4);
+      const bool message = prefix.size() >= 4 && prefix.compare(0, 3, "mag") == 0 &&
+                           (prefix.back() == '.' || prefix.back() == '_');
+      if (message || (prefix.empty() && ofs)) what = "ArduPilot's MAG.MagX";
+    }
+    // vehicle_magnetometer's (and the older sensor_combined's) magnetometer_ga[0..2].
+    if (n.find("magnetometer_ga") != std::string::npos) what = "PX4's magnetometer_ga";
+    if (!what) continue;
+    return csv.path() + ":" + std::to_string(csv.header_line()) + ":" +
+           std::to_string(csv.header_column(i)) + ": column " + quote(header[i]) + " looks like " +
+           what +
+           ", which the autopilot has already calibrated; calibration needs raw sensor "
+           "values, e.g. ArduPilot's MAG.MagX minus its offsets, or PX4's sensor_mag";
+  }
+  return std::nullopt;
+}
 
 std::string Layout::describe(const std::vector<std::string>& header) const {
   if (!array) return header[mag[0][0]] + "," + header[mag[0][1]] + "," + header[mag[0][2]];
@@ -47,6 +159,8 @@ std::string Layout::describe(const std::vector<std::string>& header) const {
 
 Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& columns) {
   const auto& header = csv.header();
+  if (const auto w = calibrated_export_warning(csv))
+    std::fprintf(stderr, "magarray: warning: %s\n", w->c_str());
   const std::string at_header = csv.path() + ":" + std::to_string(csv.header_line());
   // role name -> field index
   std::map<std::string, std::size_t> role;
@@ -61,39 +175,34 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
 
   if (columns) {
     // Explicit mapping: every role named, nothing detected.
-    std::string spec = *columns;
-    std::size_t pos = 0;
-    while (pos <= spec.size()) {
-      const std::size_t comma = std::min(spec.find(',', pos), spec.size());
-      const std::string item = spec.substr(pos, comma - pos);
-      pos = comma + 1;
-      if (item.empty()) {
-        if (comma >= spec.size()) break;
-        continue;
+    const ColumnMap map = parse_column_map(*columns);
+    if (map.positional != csv.headerless())
+      throw InputError("--columns: a " + std::string(map.positional ? "positional" : "named") +
+                       " map needs a file opened " +
+                       (map.positional ? "without a header" : "with a header"));
+    for (const auto& [r, name, position] : map.items) {
+      std::size_t field = 0;
+      if (map.positional) {
+        if (position > header.size())
+          throw InputError(at_header + ":" + std::to_string(csv.text().size() + 1) +
+                           ": --columns gives " + r + " position " + std::to_string(position) +
+                           ", beyond the " + std::to_string(header.size()) +
+                           " fields of the first line " + quote(std::string(csv.text()), 60));
+        field = position - 1;
+      } else {
+        const auto it = by_name.find(lower(name));
+        if (it == by_name.end())
+          throw InputError(at_header + ": --columns names column " + quote(name) +
+                           ", which the header does not have (header: " + header_list(header) +
+                           ")");
+        field = it->second;
       }
-      const auto eq = item.find('=');
-      if (eq == std::string::npos)
-        throw InputError("--columns: " + quote(item) + " is not role=column (e.g. mx=MagX)");
-      const std::string r = lower(item.substr(0, eq));
-      const std::string name = item.substr(eq + 1);
-      const bool known = r == "mx" || r == "my" || r == "mz" || r == "t" || r == "ax" ||
-                         r == "ay" || r == "az" || array_role(r).has_value();
-      if (!known)
-        throw InputError("--columns: unknown role " + quote(r) +
-                         " (roles: mx my mz t ax ay az m<i>_x m<i>_y m<i>_z)");
-      const auto it = by_name.find(lower(name));
-      if (it == by_name.end())
-        throw InputError(at_header + ": --columns names column " + quote(name) +
-                         ", which the header does not have (header: " + header_list(header) + ")");
-      if (const auto prev = role.find(r); prev != role.end())
-        throw InputError("--columns: role " + quote(r) + " is given twice (" +
-                         quote(header[prev->second]) + " and " + quote(name) + ")");
       for (const auto& [r2, i2] : role)
-        if (i2 == it->second)
-          throw InputError("--columns: column " + quote(name) + " is given two roles (" +
-                           quote(r2) + " and " + quote(r) + ")");
-      role[r] = it->second;
-      if (comma >= spec.size()) break;
+        if (i2 == field)
+          throw InputError("--columns: column " +
+                           quote(map.positional ? std::to_string(position) : name) +
+                           " is given two roles (" + quote(r2) + " and " + quote(r) + ")");
+      role[r] = field;
     }
   } else {
     for (const auto& [n, i] : by_name) {

@@ -25,10 +25,37 @@ struct Layout {
   std::string describe(const std::vector<std::string>& header) const;
 };
 
+/// The --columns option parsed: each role with a column name or a 1-based position.
+struct ColumnMap {
+  struct Item {
+    std::string role;      ///< lower case: mx my mz t ax ay az m<i>_x ...
+    std::string name;      ///< the column's name, or the position as written
+    std::size_t position;  ///< 1-based position; 0 for a name
+  };
+  std::vector<Item> items;
+  bool positional = false;  ///< positions: the file has no header
+};
+
+/// Parses --columns: "role=name,..." (a header's names) or positions, 1-based as in cut and
+/// awk: "2,3,4" (mx,my,mz) or "mx=2,my=3,mz=4,t=1" (any role, m<i>_x ... for an array).
+/// Throws InputError for an unknown role, a role given twice, position 0, names mixed with
+/// positions, or a bare list of other than 3 positions.
+ColumnMap parse_column_map(const std::string& spec);
+
+/// True when --columns maps positions: the log is then read headerless.
+bool positional_columns(const std::optional<std::string>& columns);
+
+/// A warning when the header looks like an autopilot's export of values it has already
+/// calibrated (ArduPilot's MAG.MagX, PX4's magnetometer_ga); "FILE:LINE:COL: ..." naming the
+/// first such column.
+std::optional<std::string> calibrated_export_warning(const CsvReader& csv);
+
 /// Detects the layout from the header (names are matched case-insensitively):
 /// `mx,my,mz` (one sensor) or `m<i>_x,m<i>_y,m<i>_z` for i = 0..N−1 (an array),
 /// optional `t`, optional `ax,ay,az`. `columns` (the --columns option,
-/// "role=name,...", roles mx my mz t ax ay az m<i>_x ...) overrides detection.
+/// "role=name,...", roles mx my mz t ax ay az m<i>_x ..., or positions, parse_column_map)
+/// overrides detection; positions need `csv` opened headerless (positional_columns). It
+/// prints calibrated_export_warning() on stderr.
 /// Throws InputError naming the file, line and column of the problem.
 Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& columns);
 

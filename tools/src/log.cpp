@@ -68,7 +68,7 @@ ReadOptions read_options(const LogInput& input, const Layout& layout) {
 }  // namespace
 
 OpenedLog::OpenedLog(const LogInput& input)
-    : csv(input.log),
+    : csv(input.log, positional_columns(input.columns)),
       layout(detect_layout(csv, input.columns)),
       read(read_options(input, layout)) {}
 

@@ -9,6 +9,7 @@
 #include <charconv>
 #include <cmath>
 #include <random>
+#include <sstream>
 
 namespace magarray::tool::test {
 namespace {
@@ -494,6 +495,173 @@ TEST(HostileLong, CalibrateOf10MillionRowsStaysUnder64MB) {
   std::printf("calibrate - (a pipe) of 10^7 rows: peak RSS %.1f MiB\n",
               static_cast<double>(rss) / (1 << 20));
   EXPECT_EQ(parse_json_file(out)["b"], parse_json_file((dir / "consistent.json").string())["b"]);
+}
+
+// ---- delimiters, positional columns, calibrated exports --------------------------------
+
+/// The lines of `text`, without their line breaks.
+std::vector<std::string> lines_of(const std::string& text) {
+  std::vector<std::string> out;
+  std::istringstream in(text);
+  for (std::string line; std::getline(in, line);) out.push_back(line);
+  return out;
+}
+
+/// `line` with every ',' replaced by `with`.
+std::string replace_commas(const std::string& line, const std::string& with) {
+  std::string s;
+  for (char c : line) s += c == ',' ? with : std::string(1, c);
+  return s;
+}
+
+TEST_F(Hostile, TabSemicolonSpaceAndHeaderlessLogsCalibrateAsTheCommaLog) {
+  const std::vector<std::string> lines = lines_of(read_text(good_log()));
+  ASSERT_EQ(lines.front(), "mx,my,mz");
+  struct Variant {
+    std::string name, text;
+    std::vector<std::string> columns;
+    std::string described;
+  };
+  std::vector<Variant> variants(5);
+  variants[0] = {"tab.tsv", "", {}, "mx,my,mz"};
+  variants[1] = {"semicolon.csv", "", {}, "mx,my,mz"};
+  variants[2] = {"space.txt", "", {}, "mx,my,mz"};
+  variants[3] = {"headerless.csv", "", {"--columns", "2,3,4"}, "2,3,4"};
+  variants[4] = {"headerless.tsv", "", {"--columns", "mx=2,my=3,mz=4,t=1"}, "2,3,4"};
+  for (std::size_t k = 0; k < lines.size(); ++k) {
+    const std::string& l = lines[k];
+    variants[0].text += replace_commas(l, "\t") + "\n";
+    variants[1].text += replace_commas(l, ";") + "\r\n";
+    variants[2].text += "  " + replace_commas(l, k % 2 ? "   " : " ") + " \n";
+    if (k == 0) continue;  // Magneto-style files have no header: the first line is data
+    variants[3].text += std::to_string(k) + "," + l + "\n";
+    variants[4].text += num(0.02 * static_cast<double>(k)) + "\t" + replace_commas(l, "\t") + "\n";
+  }
+  const std::string ref_out = p("comma.json");
+  const RunResult ref = run_magarray({"calibrate", good_log(), "-q", "-o", ref_out});
+  ASSERT_EQ(ref.code, 0) << ref.err;
+  Json want = parse_json_file(ref_out);
+  for (const Variant& v : variants) {
+    SCOPED_TRACE(v.name);
+    write_text(p(v.name), v.text);
+    const std::string out = p(v.name + ".json");
+    std::vector<std::string> args = {"calibrate", p(v.name), "-q", "-o", out};
+    args.insert(args.end(), v.columns.begin(), v.columns.end());
+    const RunResult r = run_magarray(args);
+    ASSERT_EQ(r.code, 0) << r.err;
+    EXPECT_EQ(r.err, "");
+    Json got = parse_json_file(out);
+    // The same numbers read from any layout give the same calibration, to the bit.
+    for (const char* key : {"b", "R", "Cinv", "field_norm", "noise_sigma", "samples", "quality"})
+      EXPECT_EQ(got[key], want[key]) << key;
+    EXPECT_EQ(got["input"]["columns"], v.described);
+  }
+
+  // apply keeps the log's delimiter, and a headerless log stays headerless.
+  const std::string calib = ref_out;
+  const RunResult comma = run_magarray({"apply", good_log(), "-c", calib, "-o", p("comma.out")});
+  ASSERT_EQ(comma.code, 0) << comma.err;
+  const RunResult tab = run_magarray({"apply", p("tab.tsv"), "-c", calib, "-o", p("tab.out")});
+  ASSERT_EQ(tab.code, 0) << tab.err;
+  const RunResult bare = run_magarray(
+      {"apply", p("headerless.csv"), "-c", calib, "--columns", "2,3,4", "-o", p("bare.out")});
+  ASSERT_EQ(bare.code, 0) << bare.err;
+  const std::vector<std::string> c = lines_of(read_text(p("comma.out")));
+  const std::vector<std::string> t = lines_of(read_text(p("tab.out")));
+  const std::vector<std::string> h = lines_of(read_text(p("bare.out")));
+  ASSERT_EQ(c.size(), lines.size());
+  ASSERT_EQ(t.size(), lines.size());
+  ASSERT_EQ(h.size(), lines.size() - 1);
+  EXPECT_EQ(t[0], "mx\tmy\tmz\tcal_x\tcal_y\tcal_z");
+  for (std::size_t k = 1; k < lines.size(); ++k) {
+    EXPECT_EQ(t[k], replace_commas(c[k], "\t")) << k;
+    EXPECT_EQ(h[k - 1], std::to_string(k) + "," + c[k]) << k;
+  }
+}
+
+TEST_F(Hostile, MixedDelimitersAndBadPositionsAreRefusedWithTheirPlace) {
+  const std::string out = p("out");
+  write_text(out, sentinel);
+  std::vector<std::string> lines = lines_of(read_text(good_log()));
+  std::string tsv;
+  for (std::size_t k = 0; k < lines.size(); ++k)
+    tsv += (k == 4 ? lines[k] : replace_commas(lines[k], "\t")) + "\n";  // line 5 has commas
+  write_text(p("mixed.tsv"), tsv);
+  const std::size_t comma_col = lines[4].find(',') + 1;
+  const RunResult mixed = run_magarray({"calibrate", p("mixed.tsv"), "-o", out});
+  EXPECT_EQ(mixed.code, 2) << mixed.err;
+  EXPECT_TRUE(contains(first_line(mixed.err), "magarray: error: " + p("mixed.tsv") +
+                                                  ":5:" + std::to_string(comma_col) +
+                                                  ": mixed delimiters: ',' in a line of fields "
+                                                  "split by tab (the delimiter of line 1)"))
+      << mixed.err;
+  expect_untouched(out);
+
+  std::string bare;
+  for (std::size_t k = 1; k < lines.size(); ++k) bare += "7," + lines[k] + "\n";
+  write_text(p("bare.csv"), bare);
+  const std::string first = "7," + lines[1];
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"2,3,9", p("bare.csv") + ":1:" + std::to_string(first.size() + 1) +
+                    ": --columns gives mz position 9, beyond the 4 fields of the first line"},
+      {"0,2,3", "--columns: position 0 in '0': positions count from 1, as in cut and awk"},
+      {"mx=2,my=b,mz=4", "--columns: 'mx=2,my=b,mz=4' mixes column names ('my=b') and positions"},
+      {"2,2,4", "--columns: column '2' is given two roles ('mx' and 'my')"},
+      {"2,3", "--columns: a bare position list gives mx,my,mz: 3 positions, not 2"}};
+  for (const auto& [spec, what] : cases) {
+    const RunResult r = run_magarray({"calibrate", p("bare.csv"), "--columns", spec, "-o", out});
+    EXPECT_EQ(r.code, 2) << spec << ": " << r.err;
+    EXPECT_EQ(first_line(r.err).rfind("magarray: error: " + what, 0), 0u) << spec << ": " << r.err;
+    expect_untouched(out);
+  }
+  // Positions on a file that has a header: the header is not data.
+  const RunResult header = run_magarray({"calibrate", good_log(), "--columns", "1,2,3", "-o", out});
+  EXPECT_EQ(header.code, 2) << header.err;
+  EXPECT_EQ(first_line(header.err),
+            "magarray: error: " + good_log() +
+                ":1:1: the first line 'mx,my,mz' looks like a header, but a positional --columns "
+                "map means the file has none: map the columns by name instead (e.g. --columns "
+                "mx=MagX,...)");
+  // A headerless file without positions still says how to give them.
+  const RunResult none = run_magarray({"calibrate", p("bare.csv"), "-o", out});
+  EXPECT_EQ(none.code, 2) << none.err;
+  EXPECT_TRUE(contains(first_line(none.err), "or give their positions with --columns")) << none.err;
+  expect_untouched(out);
+}
+
+TEST_F(Hostile, CalibratedAutopilotExportsAreWarnedOf) {
+  const std::vector<std::string> lines = lines_of(read_text(good_log()));
+  const std::string tail =
+      ", which the autopilot has already calibrated; calibration needs raw sensor values, e.g. "
+      "ArduPilot's MAG.MagX minus its offsets, or PX4's sensor_mag";
+  std::string ap = "TimeUS,MAG.MagX,MAG.MagY,MAG.MagZ\n";
+  std::string px4 = "timestamp,magnetometer_ga[0],magnetometer_ga[1],magnetometer_ga[2]\n";
+  for (std::size_t k = 1; k < lines.size(); ++k) {
+    ap += std::to_string(20000 * k) + "," + lines[k] + "\n";
+    px4 += std::to_string(20000 * k) + "," + lines[k] + "\n";
+  }
+  write_text(p("ap.csv"), ap);
+  write_text(p("px4.csv"), px4);
+  // Mapped with --columns, it still calibrates, after the warning.
+  const RunResult a = run_magarray({"calibrate", p("ap.csv"), "-q", "-o", p("ap.json"), "--columns",
+                                    "mx=MAG.MagX,my=MAG.MagY,mz=MAG.MagZ"});
+  EXPECT_EQ(a.code, 0) << a.err;
+  EXPECT_EQ(first_line(a.err), "magarray: warning: " + p("ap.csv") +
+                                   ":1:8: column 'MAG.MagX' looks like ArduPilot's MAG.MagX" +
+                                   tail);
+  EXPECT_TRUE(fs::exists(p("ap.json")));
+  // Unmapped, the warning comes before the refusal.
+  const RunResult x = run_magarray({"calibrate", p("px4.csv"), "-o", p("px4.json")});
+  EXPECT_EQ(x.code, 2) << x.err;
+  EXPECT_EQ(first_line(x.err),
+            "magarray: warning: " + p("px4.csv") +
+                ":1:11: column 'magnetometer_ga[0]' looks like PX4's magnetometer_ga" + tail);
+  EXPECT_TRUE(contains(x.err, "no complete magnetometer triple")) << x.err;
+  EXPECT_FALSE(fs::exists(p("px4.json")));
+  // A raw log is not warned of.
+  const RunResult raw = run_magarray({"calibrate", good_log(), "-q", "-o", p("raw.json")});
+  EXPECT_EQ(raw.code, 0) << raw.err;
+  EXPECT_EQ(raw.err, "");
 }
 
 }  // namespace
