@@ -465,6 +465,39 @@ TYPED_TEST(CalibrateTest, QualityFiguresOfTheSecondPass) {
   EXPECT_GT(st.excitation(F).least_spread(), S(0.3));
 }
 
+TYPED_TEST(CalibrateTest, TheMagnitudeRmsErrorIsTheRmsOfTheResidualAboutF) {
+  using S = TypeParam;
+  const S F = S(491.682);
+  const auto samples = sphere<S>(3000, 4);
+  CalibrateSummary<S> s;
+  ASSERT_EQ(calibrate(options(Method::consistent, F), samples.begin(), samples.end(), &s),
+            Status::ok);
+  // By hand, in double: √((1/n) Σ (|m| − F)²), for the fit's F and for an F 2% off, where the
+  // offset of the magnitude adds to its spread (the figure is about F, not about mean |m|).
+  for (const S k : {S(1), S(1.02)}) {
+    Calibration<S> cal = s.calibration;
+    cal.field_norm *= k;
+    double sum = 0;
+    for (const auto& m : samples) {
+      const double r =
+          static_cast<double>(cal.apply(m).norm()) - static_cast<double>(cal.field_norm);
+      sum += r * r;
+    }
+    const double rms = std::sqrt(sum / static_cast<double>(samples.size()));
+    const CalibrationQuality<S> q = calibration_quality(cal, samples.begin(), samples.end());
+    EXPECT_NEAR(static_cast<double>(q.magnitude_rms_error), rms, 10 * Tol<S>::loose * rms) << k;
+    if (k == S(1)) {
+      EXPECT_EQ(q.magnitude_rms_error, s.quality.magnitude_rms_error);
+      // The fit's F is the magnitude's mean within the noise: the figure is its spread.
+      EXPECT_LT(q.magnitude_rms_error, S(1.01) * q.magnitude_rel_std * q.magnitude_mean);
+    } else {
+      EXPECT_GT(q.magnitude_rms_error, S(0.019) * F);  // the 2% offset
+    }
+  }
+  const Samples<S> none;
+  EXPECT_EQ(calibration_quality(s.calibration, none.begin(), none.end()).magnitude_rms_error, S(0));
+}
+
 TYPED_TEST(CalibrateTest, NoHeapInAnyPass) {
   using S = TypeParam;
   auto samples = paper_sensor1<S>(1000);

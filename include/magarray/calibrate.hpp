@@ -75,6 +75,10 @@ struct CalibrationQuality {
   /// The |m| spread: population std of |m| over its mean. About σ/F for a good fit; noise
   /// alone, on the paper's scenario, gives 0.2%.
   S magnitude_rel_std = S(0);
+  /// RMS of |m| − F, raw units: √(std|m|² + (mean|m| − F)²), the spread and the offset of the
+  /// magnitude together (docs/design.md §8). In milligauss it is the "fitness" ArduPilot's
+  /// compass calibrator reports and accepts up to COMPASS_CAL_FIT (RMS of its radius residual).
+  S magnitude_rms_error = S(0);
   DirectionCoverage coverage;  ///< directions of m visited (288 equal-area bins)
   /// Condition number λmax/λmin of the normal matrix (1/n) Σ hᵀh of eq. (16) at the
   /// calibrated samples on the unit sphere, z = m/F: it measures the motion, not the

@@ -23,7 +23,7 @@ namespace magarray::tool {
 
 namespace {
 
-constexpr int temp_slots = 16;
+constexpr int temp_slots = 32;
 // Slot states: free, being filled (not yet visible to the handler), live.
 enum : int { slot_free = 0, slot_filling = 1, slot_live = 2 };
 std::array<std::atomic<int>, temp_slots> slot_state{};
@@ -55,11 +55,17 @@ class SignalsBlocked {
   sigset_t old_;
 };
 
-// Only async-signal-safe calls: unlink, sigaction, raise.
+// Only async-signal-safe calls: unlink, rmdir, sigaction, raise. Files first, then the
+// directories (make_temporary_directory), the last registered first, so that a directory
+// made inside another goes before it; unlink fails on a directory and rmdir on a file,
+// harmlessly.
 void remove_temporaries_and_die(int sig) {
   const int saved = errno;
   for (int i = 0; i < temp_slots; ++i)
     if (slot_state[static_cast<std::size_t>(i)].load() == slot_live) ::unlink(slot_path[i]);
+  for (int pass = 0; pass < 2; ++pass)  // a directory registered before its parent: once more
+    for (int i = temp_slots - 1; i >= 0; --i)
+      if (slot_state[static_cast<std::size_t>(i)].load() == slot_live) ::rmdir(slot_path[i]);
   struct sigaction dfl {};
   dfl.sa_handler = SIG_DFL;
   sigemptyset(&dfl.sa_mask);
@@ -118,8 +124,22 @@ void TemporaryPath::release() noexcept {
 
 void TemporaryPath::remove() noexcept {
   if (slot_ < 0) return;
-  ::unlink(path_.c_str());  // first: a signal in between finds the file gone, not unregistered
+  // First: a signal in between finds the file gone, not unregistered. A directory is
+  // removed when empty.
+  if (::unlink(path_.c_str()) != 0 && errno == EISDIR) ::rmdir(path_.c_str());
   release();
+}
+
+std::unique_ptr<TemporaryPath> make_temporary_directory(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) == 0) {
+    if (!S_ISDIR(st.st_mode)) throw SystemError(path + ": not a directory");
+    return nullptr;  // there already: not ours to remove
+  }
+  SignalsBlocked blocked;  // registered the moment it exists
+  if (::mkdir(path.c_str(), 0777) != 0)
+    throw SystemError(path + ": cannot create directory: " + std::strerror(errno));
+  return std::make_unique<TemporaryPath>(path);
 }
 
 // ---- output targets ------------------------------------------------------------------

@@ -5,6 +5,7 @@
 #include <sys/types.h>
 
 #include <cstdio>
+#include <memory>
 #include <optional>
 #include <string>
 #include <string_view>
@@ -101,13 +102,14 @@ void install_signal_cleanup();
 /// Registers a temporary file this process created, to be removed on a fatal signal.
 /// Returns its slot for unregister_temporary(). A relative path is made absolute (the
 /// handler must not depend on the working directory). Throws SystemError when all slots
-/// (16) are taken or the path is longer than PATH_MAX.
+/// (32) are taken or the path is longer than PATH_MAX.
 int register_temporary(const std::string& path);
 /// Forgets a slot (a negative slot is ignored). Does not remove the file.
 void unregister_temporary(int slot) noexcept;
 
-/// A registered temporary file: removed on a fatal signal and when the object is destroyed,
-/// unless released (after the file was renamed into place or is to be kept).
+/// A registered temporary file (or directory, removed when empty): removed on a fatal
+/// signal and when the object is destroyed, unless released (after the file was renamed
+/// into place or is to be kept).
 class TemporaryPath {
  public:
   explicit TemporaryPath(std::string path) : path_(std::move(path)) {
@@ -126,6 +128,12 @@ class TemporaryPath {
   std::string path_;
   int slot_ = -1;
 };
+
+/// Makes the directory `path` for outputs when it does not exist, and returns it as a
+/// TemporaryPath: removed again (when empty) on a fatal signal and when destroyed, unless
+/// released, so that a failed run leaves none behind. nullptr when it existed already (it is
+/// never removed then). SystemError when it cannot be made or is something else.
+std::unique_ptr<TemporaryPath> make_temporary_directory(const std::string& path);
 
 /// Flushes standard output and closes it. Returns the reason when anything written to it
 /// was lost (a full disk, a closed pipe with SIGPIPE ignored), for main's last word; nullopt

@@ -139,7 +139,13 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "ml only: fit at most this many samples (epochs), evenly thinned "
                   "(default: what keeps the solve under 1 GB)")
       ->check(integer(20, std::numeric_limits<std::uint32_t>::max()));
-  cal->add_option("--unit", co.unit, "unit label carried into the output (e.g. G, mG, uT)");
+  cal->add_option("--unit", co.unit,
+                  "unit of the data, carried into the output: G, mG, uT, nT, mT, T or their "
+                  "names (default: none; export then needs --gauss-per-unit)");
+  cal->add_option("--min-coverage", co.min_coverage,
+                  "warn when the calibrated field visits less than this share of the directions "
+                  "(0..1, default 0.4)")
+      ->check(real(0, false, 1, false));
   cal->add_flag("-q,--quiet", co.quiet, "no summary on stderr");
 
   ApplyOptions& ao = cl.apply;
@@ -183,8 +189,13 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
 
   ReportOptions& ro = cl.report;
   auto* rep = app.add_subcommand(
-      "report", "Plot raw vs calibrated samples, magnitude and coverage (gnuplot)");
-  add_calibrated_log(rep, ro.input, ro.calibration);
+      "report",
+      "Plot raw vs calibrated samples, magnitude and coverage (gnuplot); without -c, the "
+      "coverage of the log alone, to check the motion before calibrating");
+  add_log_input(rep, ro.input);
+  rep->add_option("-c,--calibration", ro.calibration,
+                  "calibration JSON (optional: without it, the coverage only)")
+      ->check(path_name);
   rep->add_option("-o,--output", ro.output_dir, "directory to write (created)")
       ->required()
       ->check(path_name);

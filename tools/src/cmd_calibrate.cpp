@@ -3,6 +3,7 @@
 #include "commands.hpp"
 #include "csv.hpp"
 #include "errors.hpp"
+#include "export.hpp"
 #include "fit.hpp"
 #include "json_io.hpp"
 #include "layout.hpp"
@@ -60,6 +61,10 @@ void run_calibrate(const CalibrateOptions& o) {
     throw InputError("--field-norm must be a positive number");
   if (o.noise_sigma && !(std::isfinite(*o.noise_sigma) && *o.noise_sigma >= 0))
     throw InputError("--noise-sigma must be a non-negative number");
+  // Checked here, not at export: a typo would otherwise surface only when the file is used.
+  if (!o.unit.empty() && !gauss_per_unit(o.unit))
+    throw InputError("--unit: " + quote(o.unit) + " is not a known magnetic unit; accepted: " +
+                     known_units() + " (or leave it out and give --gauss-per-unit at export)");
 
   check_outputs({log, o.input.mounting.value_or("")}, {o.output});
 
@@ -107,6 +112,10 @@ void run_calibrate(const CalibrateOptions& o) {
     out.per_sensor.push_back({sc.index, *cal});
   }
   out.quality = quality_of(fs.quality, out.cal, epochs);
+  const Fitness fitness = fitness_of(fs.quality, out.cal.field_norm, o.unit);
+  out.quality->fitness = fitness.value;
+  out.quality->fitness_unit = fitness.unit;
+  const std::string coverage = coverage_warning(o.min_coverage, fs.quality, fs.excitation);
   if (o.noise_sigma) {
     out.noise_sigma = *o.noise_sigma;
     out.noise_sigma_source = "given";
@@ -164,18 +173,36 @@ void run_calibrate(const CalibrateOptions& o) {
     std::fprintf(stderr, "  b = %s%s, F = %.6g%s (%s)\n", vec_text(out.cal.b).c_str(), u.c_str(),
                  out.cal.field_norm, u.c_str(), out.field_norm_source.c_str());
     const Quality& q = *out.quality;
-    std::fprintf(
-        stderr,
-        "  |m| relative std %.3f%%, direction coverage %.1f%% of %d bins, fit condition %.3g\n",
-        100 * q.magnitude_rel_std, 100 * q.direction_coverage, q.direction_bins, q.fit_condition);
+    std::fprintf(stderr, "  fitness: %.3g %s (RMS of |m| - F; |m| relative std %.3f%%): %s\n",
+                 fitness.value, fitness.unit.empty() ? "data units" : fitness.unit.c_str(),
+                 100 * q.magnitude_rel_std, fitness_verdict(fitness).c_str());
+    std::fprintf(stderr,
+                 "  direction coverage %.1f%% of %d bins; fit condition %.3g (how firmly the "
+                 "motion fixes the ellipsoid: 37 for a full sphere, refused above %.3g)\n",
+                 100 * q.direction_coverage, q.direction_bins, q.fit_condition,
+                 fin.options.max_fit_condition);
     std::fprintf(stderr, "  noise sigma %.4g%s per sensor (%s)\n", *out.noise_sigma, u.c_str(),
                  out.noise_sigma_source.c_str());
-    if (q.field_gravity_cos_std)
-      std::fprintf(stderr, "  field/gravity angle: cos mean %.5f, std %.5f over %llu samples\n",
-                   *q.field_gravity_cos_mean, *q.field_gravity_cos_std,
+    if (q.field_gravity_cos_std) {
+      // The accelerometer reads the specific force, up at rest: cos(field, up) = −sin I.
+      const double pi = 3.14159265358979323846;
+      const double dip = std::asin(std::clamp(-*q.field_gravity_cos_mean, -1.0, 1.0)) * 180 / pi;
+      std::fprintf(stderr,
+                   "  dip angle %.2f deg (inclination, positive below the horizontal as WMM's "
+                   "I); cos(field, accelerometer) std %.5f over %llu samples\n",
+                   dip, *q.field_gravity_cos_std,
                    static_cast<unsigned long long>(q.field_gravity_samples));
+    }
+    if (o.unit.empty())
+      std::fprintf(stderr,
+                   "  unit: none given; export will need one (--unit at calibrate or "
+                   "--gauss-per-unit at export)\n");
+    if (!coverage.empty())
+      std::fprintf(stderr, "magarray calibrate: warning: %s\n", coverage.c_str());
     std::fprintf(stderr, "  wrote %s\n",
                  is_standard_output(o.output) ? "standard output" : o.output.c_str());
+  } else if (!coverage.empty()) {
+    std::fprintf(stderr, "magarray calibrate: warning: %s\n", coverage.c_str());
   }
 }
 

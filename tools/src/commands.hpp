@@ -22,6 +22,8 @@ struct CalibrateOptions {
   std::optional<double> sensor_range;  ///< full scale, data units (refuses saturated readings)
   std::optional<std::uint64_t> max_samples;  ///< ml: thin to at most this many epochs
   std::string unit;
+  /// Direction coverage below which the summary warns (docs/cli.md, "Coverage"); 0..1.
+  double min_coverage = 0.4;
   bool quiet = false;
 };
 

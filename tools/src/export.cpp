@@ -6,19 +6,32 @@
 #include <cstdio>
 #include <cstdlib>
 #include <limits>
+#include <utility>
 
 namespace magarray::tool {
 
+namespace {
+
+/// Each known label and its gauss per unit (µT with the micro sign and with Greek mu).
+constexpr std::pair<const char*, double> units[] = {
+    {"G", 1.0},           {"Gs", 1.0},   {"gauss", 1.0},      {"Gauss", 1.0},
+    {"mG", 1e-3},         {"mGs", 1e-3}, {"mgauss", 1e-3},    {"milligauss", 1e-3},
+    {"mGauss", 1e-3},     {"uT", 1e-2},  {"\xC2\xB5T", 1e-2}, {"\xCE\xBCT", 1e-2},
+    {"microtesla", 1e-2}, {"nT", 1e-5},  {"nanotesla", 1e-5}, {"mT", 10.0},
+    {"millitesla", 10.0}, {"T", 1e4},    {"tesla", 1e4}};
+
+}  // namespace
+
 std::optional<double> gauss_per_unit(const std::string& unit) {
-  if (unit == "G" || unit == "Gs" || unit == "gauss" || unit == "Gauss") return 1.0;
-  if (unit == "mG" || unit == "mGs" || unit == "mgauss" || unit == "milligauss" || unit == "mGauss")
-    return 1e-3;
-  if (unit == "uT" || unit == "\xC2\xB5T" || unit == "\xCE\xBCT" || unit == "microtesla")
-    return 1e-2;
-  if (unit == "nT" || unit == "nanotesla") return 1e-5;
-  if (unit == "mT" || unit == "millitesla") return 10.0;
-  if (unit == "T" || unit == "tesla") return 1e4;
+  for (const auto& [name, g] : units)
+    if (unit == name) return g;
   return std::nullopt;
+}
+
+std::string known_units() {
+  std::string s;
+  for (const auto& u : units) s += (s.empty() ? "" : ", ") + std::string(u.first);
+  return s;
 }
 
 bool symmetric_cinv(const Calibration<double>& cal) {

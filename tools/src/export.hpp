@@ -14,6 +14,8 @@ namespace magarray::tool {
 
 /// Gauss per data unit for a known unit label ("G", "gauss", "mG", "uT", "nT", "T", ...).
 std::optional<double> gauss_per_unit(const std::string& unit);
+/// The labels gauss_per_unit() knows, comma-separated, for messages.
+std::string known_units();
 
 /// ArduPilot (AP_Compass_Backend::correct_field): with raw field r in milligauss,
 ///   corrected = M · (s · (r + OFS)),  M = [[DIA.x ODI.x ODI.y] [ODI.x DIA.y ODI.z] [ODI.y ODI.z

@@ -283,6 +283,10 @@ Json to_json(const CalibrationFile& c) {
     const Quality& q = *c.quality;
     Json jq;
     jq["magnitude_rel_std"] = q.magnitude_rel_std;
+    if (q.fitness) {
+      jq["fitness"] = *q.fitness;
+      jq["fitness_unit"] = q.fitness_unit;
+    }
     jq["direction_coverage"] = q.direction_coverage;
     jq["direction_bins"] = q.direction_bins;
     jq["fit_condition"] = q.fit_condition;
@@ -351,6 +355,13 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     Quality Q;
     if (q.contains("magnitude_rel_std"))
       Q.magnitude_rel_std = number_at(q["magnitude_rel_std"], path, "/quality/magnitude_rel_std");
+    if (q.contains("fitness")) {
+      Q.fitness = number_at(q["fitness"], path, "/quality/fitness");
+      if (q.contains("fitness_unit")) {
+        if (!q["fitness_unit"].is_string()) bad(path, "/quality/fitness_unit", "expected a string");
+        Q.fitness_unit = q["fitness_unit"].get<std::string>();
+      }
+    }
     if (q.contains("direction_coverage"))
       Q.direction_coverage =
           number_at(q["direction_coverage"], path, "/quality/direction_coverage");

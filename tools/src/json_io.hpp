@@ -20,7 +20,11 @@ inline constexpr const char* calibration_format_name = "magarray-calibration";
 
 /// Quality figures of a calibration on the samples it was fitted to.
 struct Quality {
-  double magnitude_rel_std = 0;   ///< std(|m|) / mean(|m|) of the calibrated samples
+  double magnitude_rel_std = 0;  ///< std(|m|) / mean(|m|) of the calibrated samples
+  /// RMS of |m| − F over the calibrated samples, in `fitness_unit`: "mG" when the data unit is
+  /// known, "" (the data's own unit) otherwise. Absent in files written before it existed.
+  std::optional<double> fitness;
+  std::string fitness_unit;
   double direction_coverage = 0;  ///< share of equal-area direction bins visited
   int direction_bins = 0;         ///< number of bins (12 z-bands x 24 sectors)
   double fit_condition = 0;       ///< condition number of the normal matrix of eq. (16)

@@ -1,6 +1,8 @@
 // Quality figures and refusal messages (see quality.hpp).
 #include "quality.hpp"
 
+#include "export.hpp"
+
 #include <magarray/metrics.hpp>
 
 #include <algorithm>
@@ -96,6 +98,101 @@ std::string missing_rotation_advice(const Excitation<double>& e) {
 }
 
 }  // namespace
+
+Fitness fitness_of(const CalibrationQuality<double>& q, double field_norm,
+                   const std::string& unit) {
+  Fitness f;
+  f.relative = field_norm > 0 ? q.magnitude_rms_error / field_norm : 0;
+  if (const auto g = gauss_per_unit(unit)) {
+    f.value = q.magnitude_rms_error * 1000 * *g;
+    f.unit = "mG";
+    f.level = f.value <= fitness_pass_mgauss   ? Fitness::Level::pass
+              : f.value <= fitness_warn_mgauss ? Fitness::Level::warn
+                                               : Fitness::Level::fail;
+  } else {
+    f.value = q.magnitude_rms_error;
+    const double pass = fitness_pass_mgauss / fitness_reference_field_mgauss;
+    const double warn = fitness_warn_mgauss / fitness_reference_field_mgauss;
+    f.level = f.relative <= pass   ? Fitness::Level::pass
+              : f.relative <= warn ? Fitness::Level::warn
+                                   : Fitness::Level::fail;
+  }
+  return f;
+}
+
+std::string fitness_verdict(const Fitness& f) {
+  const std::string pass = format("%g", fitness_pass_mgauss),
+                    warn = format("%g", fitness_warn_mgauss);
+  if (f.unit == "mG") {
+    if (f.level == Fitness::Level::pass)
+      return "pass, within ArduPilot's default COMPASS_CAL_FIT of " + pass + " mG";
+    if (f.level == Fitness::Level::warn)
+      return "warn, above ArduPilot's default COMPASS_CAL_FIT of " + pass + " mG, within " + warn +
+             " mG";
+    return "fail, above " + warn + " mG, the most relaxed COMPASS_CAL_FIT";
+  }
+  const std::string rel = percent(f.relative) + " of F";
+  const double ref = fitness_reference_field_mgauss;
+  if (f.level == Fitness::Level::pass)
+    return "pass, " + rel + ", within " + percent(fitness_pass_mgauss / ref);
+  if (f.level == Fitness::Level::warn)
+    return "warn, " + rel + ", above " + percent(fitness_pass_mgauss / ref) + ", within " +
+           percent(fitness_warn_mgauss / ref);
+  return "fail, " + rel + ", above " + percent(fitness_warn_mgauss / ref);
+}
+
+std::string coverage_warning(double min_coverage, const CalibrationQuality<double>& q,
+                             const Excitation<double>& e) {
+  const DirectionCoverage& c = q.coverage;
+  if (!(c.share() < min_coverage)) return "";
+  // Each bin of the library's coverage belongs to the side (±x, ±y, ±z) its centre lies
+  // nearest to; a side with under a quarter of its bins visited was never seen.
+  constexpr int bands = DirectionCoverage::bands, sectors = DirectionCoverage::sectors;
+  const double pi = 3.14159265358979323846;
+  int visited[3][2] = {}, total[3][2] = {};
+  for (int b = 0; b < bands; ++b)
+    for (int s = 0; s < sectors; ++s) {
+      const double z = -1.0 + (b + 0.5) * 2.0 / bands, r = std::sqrt(1 - z * z);
+      const double az = -pi + (s + 0.5) * 2 * pi / sectors;
+      const Eigen::Vector3d d(r * std::cos(az), r * std::sin(az), z);
+      int a = 0;
+      d.cwiseAbs().maxCoeff(&a);
+      const int side = d(a) > 0 ? 0 : 1;
+      ++total[a][side];
+      if (c.visited(b * sectors + s)) ++visited[a][side];
+    }
+  // A side unseen opposite a seen one takes a half turn; the rotations that reach sides unseen
+  // on both ends are those a refusal names (missing_rotation_advice).
+  const char* axis[3] = {"x", "y", "z"};
+  std::vector<std::string> sides;
+  bool flip[3] = {};  // the axis was seen from one end only
+  for (int a = 0; a < 3; ++a) {
+    bool unseen[2];
+    for (int side = 0; side < 2; ++side) {
+      unseen[side] = 4 * visited[a][side] < total[a][side];
+      if (unseen[side]) sides.push_back(std::string(side == 0 ? "+" : "-") + axis[a]);
+    }
+    flip[a] = unseen[0] != unseen[1];
+  }
+  std::string moves = flip[2] ? "turn the board upside down" : "";
+  if (flip[0] || flip[1])
+    moves += std::string(moves.empty() ? "turn the board" : ", and") + " so that its " +
+             (flip[0] && flip[1] ? "x and y axes point"
+              : flip[0]          ? "x axis points"
+                                 : "y axis points") +
+             " the other way";
+  std::string w = "direction coverage " + format("%.1f%%", 100 * c.share()) + " of " +
+                  std::to_string(DirectionCoverage::bins) + " bins is below --min-coverage " +
+                  format("%g%%", 100 * min_coverage) + ": ";
+  if (!sides.empty()) {
+    w += "the calibrated field never came from the sensor's ";
+    for (std::size_t k = 0; k < sides.size(); ++k)
+      w += (k == 0 ? "" : k + 1 == sides.size() ? " or " : ", ") + sides[k];
+    w += sides.size() > 1 ? " sides, and " : " side, and ";
+  }
+  w += "the offset along the directions missing is poorly determined; ";
+  return w + (moves.empty() ? "" : moves + "; ") + missing_rotation_advice(e);
+}
 
 std::string refusal_message(const std::string& solver, const magarray::CalibrateOptions<double>& o,
                             const magarray::CalibrateSummary<double>& s) {

@@ -6,7 +6,8 @@ magarray_add_test(NAME test_tool_json SOURCES test_json.cpp LIBS magarray_tool L
 magarray_add_test(NAME test_tool_export SOURCES test_export.cpp LIBS magarray_tool LABELS cli)
 
 magarray_add_test(NAME test_cli SOURCES test_cli.cpp LIBS magarray_tool LABELS cli TIMEOUT 900)
-target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>")
+target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"
+  MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
 add_dependencies(test_cli magarray_cli)
 
 # Hostile and damaged input, and outputs that must not be clobbered (also under the sanitizers).

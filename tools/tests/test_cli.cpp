@@ -16,9 +16,8 @@ namespace {
 
 constexpr const char* sentinel = "previous calibration: must survive a failed run\n";
 
-/// A single-sensor full-sphere log (identity-free C of eq. 30, paper bias), in-process.
-std::string sphere_log(std::size_t samples, std::uint64_t seed, bool accel = false) {
-  sim::ScenarioParams p = sim::full_sphere_params(samples, seed);
+/// A single-sensor log of the scenario `p`, with the specific force at rest (up) as ax,ay,az.
+std::string scenario_log(const sim::ScenarioParams& p, bool accel) {
   sim::Scenario<double, 1> sc(p);
   std::string s = accel ? "t,mx,my,mz,ax,ay,az\n" : "t,mx,my,mz\n";
   sim::Epoch<double, 1> e;
@@ -32,6 +31,45 @@ std::string sphere_log(std::size_t samples, std::uint64_t seed, bool accel = fal
     s += "\n";
   }
   return s;
+}
+
+/// A single-sensor full-sphere log (identity-free C of eq. 30, paper bias), in-process.
+std::string sphere_log(std::size_t samples, std::uint64_t seed, bool accel = false) {
+  return scenario_log(sim::full_sphere_params(samples, seed), accel);
+}
+
+/// The shipped real recording (header ax,ay,az,mx,my,mz; gauss).
+std::string shipped_log() {
+  return std::string(MAGARRAY_DATA_DIR) + "/ckexplorer-accmag/acc_mag_log.csv";
+}
+
+/// The raw magnetometer samples of a log with mx,my,mz in columns `first`..`first + 2`.
+std::vector<Eigen::Vector3d> raw_samples(const std::string& csv, int first) {
+  std::vector<Eigen::Vector3d> out;
+  std::istringstream in(csv);
+  std::string line;
+  std::getline(in, line);  // the header
+  while (std::getline(in, line)) {
+    std::vector<double> v;
+    std::istringstream cells(line);
+    for (std::string cell; std::getline(cells, cell, ',');) v.push_back(std::stod(cell));
+    out.emplace_back(v.at(first), v.at(first + 1), v.at(first + 2));
+  }
+  return out;
+}
+
+/// The line of `text` that starts with `prefix` (empty when none does).
+std::string line_starting(const std::string& text, const std::string& prefix) {
+  std::istringstream in(text);
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind(prefix, 0) == 0) return line;
+  return "";
+}
+
+std::string printed(const char* format, double v) {
+  char buf[128];
+  std::snprintf(buf, sizeof buf, format, v);
+  return buf;
 }
 
 class Cli : public ::testing::Test {
@@ -768,6 +806,200 @@ TEST_F(Cli, AkfCalibrates) {
   sim::Scenario<double, 1> sc(sim::full_sphere_params(2000, 6));
   EXPECT_LE(error_R(read_calibration((dir / "c.json").string()).cal.R, sc.truth().R_sensor(0)),
             0.02);
+}
+
+// ---- the calibrate summary: fitness, coverage, unit, dip --------------------
+
+/// RMS of |m| − F over `raw` under the calibration in `json`, computed here from b, Cinv, F.
+double rms_residual(const std::string& json, const std::vector<Eigen::Vector3d>& raw) {
+  const CalibrationFile c = read_calibration(json);
+  double sum = 0;
+  for (const auto& m : raw) {
+    const double r = (c.cal.Cinv * (m - c.cal.b)).norm() - c.cal.field_norm;
+    sum += r * r;
+  }
+  return std::sqrt(sum / static_cast<double>(raw.size()));
+}
+
+TEST_F(Cli, FitnessIsTheRmsOfTheMagnitudeResidualInMilligauss) {
+  const std::string log = shipped_log();
+  const fs::path out = dir / "c.json";
+  const RunResult r = run_magarray({"calibrate", log, "-o", out.string(), "--unit", "G"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const CalibrationFile c = read_calibration(out.string());
+  const std::vector<Eigen::Vector3d> raw = raw_samples(read_text(log), 3);
+  ASSERT_EQ(c.used, raw.size()) << "the independent figure needs every sample used";
+  const double fitness = 1000 * rms_residual(out.string(), raw);  // G -> mG
+  ASSERT_TRUE(c.quality && c.quality->fitness);
+  EXPECT_NEAR(*c.quality->fitness, fitness, 1e-9 * fitness);
+  EXPECT_EQ(c.quality->fitness_unit, "mG");
+  const Json j = parse_json_file(out.string());
+  EXPECT_TRUE(j["quality"].contains("fitness"));
+  EXPECT_EQ(j["quality"]["fitness_unit"], "mG");
+  // The documented format and level: within 16 mG (ArduPilot's default COMPASS_CAL_FIT) passes.
+  ASSERT_LE(fitness, 16.0);
+  EXPECT_EQ(line_starting(r.err, "  fitness: "),
+            "  fitness: " + printed("%.3g", fitness) + " mG (RMS of |m| - F; |m| relative std " +
+                printed("%.3f", 100 * c.quality->magnitude_rel_std) +
+                "%): pass, within ArduPilot's default COMPASS_CAL_FIT of 16 mG")
+      << r.err;
+  // A unit is given: no word about a missing one.
+  EXPECT_FALSE(contains(r.err, "unit: none given")) << r.err;
+}
+
+TEST_F(Cli, FitnessLevelsInMilligaussAndRelativeToFWithoutAUnit) {
+  // σ per axis on a sphere of F = 491.682 mG: |m| - F has an RMS of about σ times the gain of
+  // C̄⁻¹ (eq. 30's C is no rotation), so the three σ's land in the three levels.
+  const struct {
+    double sigma;
+    const char* level;
+  } cases[] = {{8, "pass"}, {25, "warn"}, {60, "fail"}};
+  for (const auto& k : cases) {
+    sim::ScenarioParams p = sim::full_sphere_params(3000, 8);
+    p.noise_std = k.sigma;
+    const std::string csv = scenario_log(p, false);
+    write_text(dir / "n.csv", csv);
+    const fs::path out = dir / "n.json";
+    const RunResult r = run_magarray({"calibrate", (dir / "n.csv").string(), "-o", out.string(),
+                                      "--unit", "mG", "--field-norm", "491.682"});
+    ASSERT_EQ(r.code, 0) << r.err;
+    const CalibrationFile c = read_calibration(out.string());
+    ASSERT_EQ(c.used, 3000u) << r.err;
+    const double fitness = rms_residual(out.string(), raw_samples(csv, 1));
+    ASSERT_TRUE(c.quality && c.quality->fitness);
+    EXPECT_NEAR(*c.quality->fitness, fitness, 1e-9 * fitness);
+    const std::string level = fitness <= 16 ? "pass" : fitness <= 32 ? "warn" : "fail";
+    EXPECT_EQ(level, k.level) << "sigma " << k.sigma << " gives " << fitness << " mG";
+    const std::string line = line_starting(r.err, "  fitness: ");
+    EXPECT_EQ(line.substr(0, line.find(" (")), "  fitness: " + printed("%.3g", fitness) + " mG")
+        << r.err;
+    EXPECT_TRUE(contains(line, "): " + level + ", ")) << k.sigma << ": " << line;
+  }
+
+  // Without --unit: the data's own unit, the level relative to F (16 mG of a 500 mG field,
+  // 3.2%), and the summary says that export will need a unit.
+  const std::string csv = sphere_log(2000, 5);
+  write_text(dir / "a.csv", csv);
+  const fs::path out = dir / "a.json";
+  const RunResult r = run_magarray({"calibrate", (dir / "a.csv").string(), "-o", out.string()});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const CalibrationFile c = read_calibration(out.string());
+  const double fitness = rms_residual(out.string(), raw_samples(csv, 1));
+  ASSERT_TRUE(c.quality && c.quality->fitness);
+  EXPECT_NEAR(*c.quality->fitness, fitness, 1e-9 * fitness);
+  EXPECT_EQ(c.quality->fitness_unit, "");
+  const double rel = fitness / c.cal.field_norm;
+  ASSERT_LE(rel, 0.032);
+  EXPECT_EQ(line_starting(r.err, "  fitness: "),
+            "  fitness: " + printed("%.3g", fitness) +
+                " data units (RMS of |m| - F; |m| relative std " +
+                printed("%.3f", 100 * c.quality->magnitude_rel_std) + "%): pass, " +
+                printed("%.3g", 100 * rel) + "% of F, within 3.2%")
+      << r.err;
+  EXPECT_EQ(line_starting(r.err, "  unit: "),
+            "  unit: none given; export will need one (--unit at calibrate or --gauss-per-unit at "
+            "export)")
+      << r.err;
+}
+
+TEST_F(Cli, PartialCoverageWarnsWithTheMissingDirections) {
+  // The shipped recording with only the samples of raw z > 0.1 G: one cap of the sphere.
+  const std::string full = read_text(shipped_log());
+  std::istringstream in(full);
+  std::string line, part;
+  std::getline(in, line);
+  part = line + "\n";
+  while (std::getline(in, line))
+    if (std::stod(line.substr(line.rfind(',') + 1)) > 0.1) part += line + "\n";
+  write_text(dir / "part.csv", part);
+  const fs::path out = dir / "part.json";
+  const RunResult r =
+      run_magarray({"calibrate", (dir / "part.csv").string(), "-o", out.string(), "--unit", "G"});
+  ASSERT_EQ(r.code, 0) << r.err;  // a warning, not a refusal
+  const CalibrationFile c = read_calibration(out.string());
+  ASSERT_TRUE(c.quality);
+  ASSERT_LT(c.quality->direction_coverage, 0.4);
+  const std::string warning = line_starting(r.err, "magarray calibrate: warning: ");
+  EXPECT_EQ(warning.substr(0, warning.find(':', 30)),
+            "magarray calibrate: warning: direction coverage " +
+                printed("%.1f", 100 * c.quality->direction_coverage) +
+                "% of 288 bins is below --min-coverage 40%")
+      << r.err;
+  // The field never came from below the cap: the board must be turned over, and turned
+  // about the axes the cap lacks.
+  EXPECT_TRUE(contains(warning, "never came from the sensor's")) << warning;
+  EXPECT_TRUE(contains(warning, "-z")) << warning;
+  EXPECT_TRUE(contains(warning, "turn the board upside down")) << warning;
+  EXPECT_TRUE(contains(warning, "rotate about the x axis")) << warning;
+  // -q drops the summary, not the warning; a lower --min-coverage drops the warning.
+  const RunResult q = run_magarray(
+      {"calibrate", (dir / "part.csv").string(), "-o", out.string(), "--unit", "G", "-q"});
+  EXPECT_EQ(q.code, 0);
+  EXPECT_EQ(q.err, warning + "\n");
+  const RunResult low = run_magarray({"calibrate", (dir / "part.csv").string(), "-o", out.string(),
+                                      "--unit", "G", "--min-coverage", "0.2"});
+  EXPECT_EQ(low.code, 0);
+  EXPECT_FALSE(contains(low.err, "warning")) << low.err;
+
+  // The whole recording covers enough of the sphere: no warning at the default.
+  const RunResult f = run_magarray({"calibrate", shipped_log(), "-o", out.string(), "--unit", "G"});
+  ASSERT_EQ(f.code, 0) << f.err;
+  EXPECT_GE(read_calibration(out.string()).quality->direction_coverage, 0.4);
+  EXPECT_FALSE(contains(f.err, "warning")) << f.err;
+  // The option's range is checked before anything is read.
+  for (const char* bad : {"1.5", "-0.1", "nan"}) {
+    const RunResult b = run_magarray(
+        {"calibrate", shipped_log(), "-o", (dir / "x.json").string(), "--min-coverage", bad});
+    EXPECT_EQ(b.code, 2) << bad;
+    EXPECT_TRUE(contains(b.err, "--min-coverage")) << b.err;
+    EXPECT_FALSE(fs::exists(dir / "x.json"));
+  }
+}
+
+TEST_F(Cli, UnknownUnitIsRefusedListingTheKnownOnes) {
+  const fs::path out = dir / "c.json";
+  write_text(out, sentinel);
+  const RunResult r =
+      run_magarray({"calibrate", good().string(), "-o", out.string(), "--unit", "furlong"});
+  EXPECT_EQ(r.code, 2) << r.err;
+  EXPECT_TRUE(
+      contains(r.err, "--unit: 'furlong' is not a known magnetic unit; accepted: " + known_units()))
+      << r.err;
+  for (const char* u : {"G", "mG", "uT", "nT", "mT", "T"}) {
+    EXPECT_TRUE(gauss_per_unit(u)) << u;
+    EXPECT_TRUE(contains(", " + known_units() + ",", std::string(", ") + u + ",")) << u;
+  }
+  EXPECT_EQ(read_text(out), sentinel);
+  EXPECT_TRUE(dir.temporaries().empty());
+  const RunResult ok =
+      run_magarray({"calibrate", good().string(), "-o", out.string(), "--unit", "uT"});
+  EXPECT_EQ(ok.code, 0) << ok.err;
+  EXPECT_EQ(read_calibration(out.string()).unit, "uT");
+}
+
+TEST_F(Cli, DipAngleIsTheInclinationPositiveBelowTheHorizontal) {
+  // C = I: the calibration's gauge is the truth's, so the calibrated field keeps its angle to
+  // the accelerometer (the specific force, up at rest) and the dip is the scenario's I.
+  for (const double inclination : {47.5, -30.0}) {
+    sim::ScenarioParams p = sim::full_sphere_params(2000, 9);
+    p.C = Eigen::Matrix3d::Identity();
+    p.inclination_deg = inclination;
+    write_text(dir / "d.csv", scenario_log(p, true));
+    const fs::path out = dir / "d.json";
+    const RunResult r = run_magarray({"calibrate", (dir / "d.csv").string(), "-o", out.string(),
+                                      "--unit", "mG", "--field-norm", "491.682"});
+    ASSERT_EQ(r.code, 0) << r.err;
+    const CalibrationFile c = read_calibration(out.string());
+    ASSERT_TRUE(c.quality && c.quality->field_gravity_cos_mean);
+    const double dip = std::asin(-*c.quality->field_gravity_cos_mean) * 180 / M_PI;
+    EXPECT_NEAR(dip, inclination, 0.2);
+    const std::string line = line_starting(r.err, "  dip angle ");
+    EXPECT_EQ(line.substr(0, line.find(';')),
+              "  dip angle " + printed("%.2f", dip) +
+                  " deg (inclination, positive below the horizontal as WMM's I)")
+        << r.err;
+    EXPECT_FALSE(contains(r.err, "cos mean")) << r.err;
+  }
 }
 
 }  // namespace

@@ -19,7 +19,9 @@
 #include <cerrno>
 #include <charconv>
 #include <chrono>
+#include <cstdlib>
 #include <cstring>
+#include <sstream>
 #include <thread>
 
 extern char** environ;
@@ -720,6 +722,124 @@ TEST_F(HostileOutput, ExportRefusesValuesAFloatCannotHold) {
     EXPECT_EQ(snapshot(), before);
     EXPECT_EQ(read_text(out), sentinel);
   }
+}
+
+// ---- report: all or nothing ------------------------------------------------------------
+
+/// PATH with `bin` first, for the scope: a stand-in gnuplot there is the one report runs.
+class PathFirst {
+ public:
+  explicit PathFirst(const fs::path& bin) {
+    const char* old = std::getenv("PATH");
+    old_ = old ? old : "";
+    ::setenv("PATH", (bin.string() + ":" + old_).c_str(), 1);
+  }
+  PathFirst(const PathFirst&) = delete;
+  PathFirst& operator=(const PathFirst&) = delete;
+  ~PathFirst() { ::setenv("PATH", old_.c_str(), 1); }
+
+ private:
+  std::string old_;
+};
+
+/// An executable `gnuplot` in `bin` running `body` (sh).
+void fake_gnuplot(const fs::path& bin, const std::string& body) {
+  fs::create_directories(bin);
+  write_text(bin / "gnuplot", "#!/bin/sh\n" + body + "\n");
+  fs::permissions(bin / "gnuplot", fs::perms::owner_all);
+}
+
+TEST_F(HostileOutput, FailedReportLeavesNoDirectoryAndChangesNoFile) {
+  // gnuplot fails after every data file is written: a new output directory is removed again,
+  // and an existing one keeps exactly what it held.
+  fake_gnuplot(dir / "bin", "echo 'line 1: fake failure' >&2; exit 1");
+  const PathFirst path(dir / "bin");
+  for (const bool calibrated : {true, false}) {
+    std::vector<std::string> args = {"report", log().string(), "-o", (dir / "rep").string()};
+    if (calibrated) args.insert(args.end(), {"-c", calibration().string()});
+    const auto before = snapshot();
+    const Outcome r = run(dir.path(), args);
+    EXPECT_TRUE(r.exited && r.code == 1) << joined(args) << ": " << r.code << " " << r.err;
+    EXPECT_EQ(first_line(r.err), "magarray: failure: gnuplot failed:") << r.err;
+    EXPECT_TRUE(contains(r.err, "line 1: fake failure")) << r.err;
+    EXPECT_FALSE(fs::exists(dir / "rep")) << joined(args);
+    EXPECT_EQ(snapshot(), before) << joined(args);
+    EXPECT_TRUE(dir.temporaries().empty());
+  }
+  fs::create_directories(dir / "old" / "plot-data");
+  write_text(dir / "old" / "index.md", sentinel);
+  write_text(dir / "old" / "plot-data" / "samples.dat", sentinel);
+  const auto before = snapshot();
+  const Outcome r = run(dir.path(), {"report", log().string(), "-c", calibration().string(), "-o",
+                                     (dir / "old").string()});
+  EXPECT_TRUE(r.exited && r.code == 1) << r.err;
+  EXPECT_EQ(snapshot(), before);
+  EXPECT_TRUE(dir.temporaries().empty());
+}
+
+TEST_F(HostileOutput, InterruptedReportLeavesNoDirectory) {
+  // Killed while gnuplot runs (every data file written then): the signal handler removes the
+  // temporaries and then the directories the run made.
+  fake_gnuplot(dir / "bin", "touch " + (dir / "gnuplot-started").string() + "; sleep 3");
+  const PathFirst path(dir / "bin");
+  for (int sig : {SIGINT, SIGTERM}) {
+    fs::remove(dir / "gnuplot-started");
+    const auto before = snapshot();
+    Child c(dir.path(),
+            {"report", log().string(), "-c", calibration().string(), "-o", (dir / "rep").string()});
+    ASSERT_TRUE(c.running());
+    const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    while (!fs::exists(dir / "gnuplot-started") && std::chrono::steady_clock::now() < until)
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    ASSERT_TRUE(fs::exists(dir / "gnuplot-started"));
+    fs::remove(dir / "gnuplot-started");
+    EXPECT_TRUE(fs::exists(dir / "rep" / "plot-data")) << "the run had not made its directory";
+    ASSERT_EQ(::kill(c.pid(), sig), 0);
+    const Outcome r = c.wait(std::chrono::seconds(60));
+    EXPECT_FALSE(r.exited) << "exit code " << r.code << ": " << r.err;
+    EXPECT_EQ(r.signal, sig);
+    EXPECT_FALSE(fs::exists(dir / "rep")) << strsignal(sig);
+    EXPECT_EQ(snapshot(), before) << strsignal(sig);
+    EXPECT_TRUE(dir.temporaries().empty());
+  }
+}
+
+TEST_F(HostileOutput, ReportWithoutCalibrationShowsTheCoverageOnly) {
+  // The motion checked before calibrating: the coverage plot and its data, no calibration.
+  const fs::path out = dir / "motion";
+  const Outcome r = run(dir.path(), {"report", log().string(), "-o", out.string()});
+  ASSERT_TRUE(r.exited && r.code == 0) << r.err;
+  for (const char* f : {"index.md", "coverage.png", "plot-data/coverage.dat", "plot-data/plots.gp",
+                        "plot-data/gnuplot.log"})
+    EXPECT_TRUE(fs::exists(out / f)) << f;
+  for (const char* f : {"projections.png", "magnitude.png", "plot-data/samples.dat"})
+    EXPECT_FALSE(fs::exists(out / f)) << f;
+  EXPECT_EQ(read_text(out / "coverage.png").substr(0, 8), std::string("\x89PNG\r\n\x1a\n", 8));
+  // The percentage index.md gives is that of the bins coverage.dat holds samples in, and
+  // a bin of one sample is told apart from one of none and one of more.
+  std::istringstream in(read_text(out / "plot-data" / "coverage.dat"));
+  int bins = 0, visited = 0, bad = 0;
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream ls(line);
+    double az = 0, z = 0;
+    int category = -1;
+    long count = -1;
+    ls >> az >> z >> category >> count;
+    ++bins;
+    visited += count > 0;
+    bad += category != (count == 0 ? 0 : count == 1 ? 1 : 2);
+  }
+  EXPECT_EQ(bins, 288);
+  EXPECT_EQ(bad, 0);
+  EXPECT_GT(visited, 100);  // the sphere log tumbles over the whole sphere
+  char pct[32];
+  std::snprintf(pct, sizeof pct, "%.1f %%", 100.0 * visited / 288);
+  const std::string md = read_text(out / "index.md");
+  EXPECT_TRUE(contains(md, std::string("| direction coverage | ") + pct + " of 288 bins |")) << md;
+  EXPECT_TRUE(contains(md, "No calibration given")) << md;
+  EXPECT_FALSE(contains(md, "projections")) << md;
+  EXPECT_TRUE(dir.temporaries().empty());
 }
 
 }  // namespace

@@ -316,6 +316,9 @@ Quality quality_pass(const Calibration<S>& cal, Source& source, Keep keep) {
   q.count = mag.count();
   q.magnitude_mean = mag.mean();
   q.magnitude_rel_std = mag.mean() > S(0) ? mag.std() / mag.mean() : S(0);
+  // From the running mean and variance: no sum of squares about F to cancel.
+  const S offset = mag.mean() - cal.field_norm;
+  q.magnitude_rms_error = q.count > 0 ? std::sqrt(mag.variance() + offset * offset) : S(0);
   q.fit_condition = condition_of_sums(upper, q.count);
   q.residual_sigma =
       q.count > 0 && gain > S(0) ? mag.std() / std::sqrt(gain / static_cast<S>(q.count)) : S(0);
