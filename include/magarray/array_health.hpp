@@ -543,19 +543,27 @@ class SensorBank {
                                              mounting_bytes + NN * Estimator::state_bytes +
                                              counter_bytes + scalar_count * sizeof(S) + 4;
 
+  /// Every option the blob holds, in its order, for save() (write) and restore() (read).
+  template <class O, class F>
+  static void visit_options(O& o, F&& f) {
+    f(o.field_norm);
+    f(o.constant_ratio);
+    f(o.noisy_ratio);
+    f(o.disturbed_ratio);
+    f(o.sensor_range);
+    f(o.excitation.min_least_spread);
+    f(o.min_samples);
+    f(o.window);
+    f(o.min_windows);
+  }
+
   /// Writes the whole bank (options, mountings, both passes and what solve() fixed; not the
   /// rejection counts) into out[0, state_bytes); nothing else is touched.
   /// Status::size_mismatch when capacity < state_bytes. Native byte order.
   Status save(std::uint8_t* out, std::size_t capacity) const {
     detail::ByteWriter w;
     if (const Status st = blob_format().begin(out, capacity, w); st != Status::ok) return st;
-    for (S v :
-         {options_.field_norm, options_.constant_ratio, options_.noisy_ratio,
-          options_.disturbed_ratio, options_.sensor_range, options_.excitation.min_least_spread})
-      w.put(v);
-    w.put(options_.min_samples);
-    w.put(options_.window);
-    w.put(options_.min_windows);
+    visit_options(options_, [&w](const auto& v) { w.put(v); });
     for (const auto& M : mounting_)
       for (Eigen::Index k = 0; k < 9; ++k) w.put(M(k));
     for (const auto& e : est_) {
@@ -587,15 +595,7 @@ class SensorBank {
     detail::ByteReader r;
     if (const Status st = blob_format().open(in, size, r); st != Status::ok) return st;
     Options o;
-    o.field_norm = r.get<S>();
-    o.constant_ratio = r.get<S>();
-    o.noisy_ratio = r.get<S>();
-    o.disturbed_ratio = r.get<S>();
-    o.sensor_range = r.get<S>();
-    o.excitation.min_least_spread = r.get<S>();
-    o.min_samples = r.get<std::uint64_t>();
-    o.window = r.get<std::uint32_t>();
-    o.min_windows = r.get<std::uint32_t>();
+    visit_options(o, [&r](auto& v) { v = r.template get<std::decay_t<decltype(v)>>(); });
     Mountings mount;
     for (auto& M : mount)
       for (Eigen::Index k = 0; k < 9; ++k) M(k) = r.get<S>();
