@@ -30,6 +30,7 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(!o.noise_sigma || non_negative(*o.noise_sigma));
       MAGARRAY_FUZZ_CHECK(!o.sensor_range || positive(*o.sensor_range));
       MAGARRAY_FUZZ_CHECK(!o.max_samples || *o.max_samples >= 20);
+      MAGARRAY_FUZZ_CHECK(o.min_coverage >= 0 && o.min_coverage <= 1);
       MAGARRAY_FUZZ_CHECK(!o.input.log.empty() && !o.output.empty());
       break;
     }
@@ -47,7 +48,8 @@ void check_accepted(const CommandLine& cl) {
     }
     case Command::report:
       MAGARRAY_FUZZ_CHECK(cl.report.max_points >= 1);
-      MAGARRAY_FUZZ_CHECK(!cl.report.output_dir.empty() && !cl.report.calibration.empty());
+      // The calibration is optional (coverage only without it); a given one has a name.
+      MAGARRAY_FUZZ_CHECK(!cl.report.output_dir.empty() && !cl.report.input.log.empty());
       break;
     case Command::export_:
       MAGARRAY_FUZZ_CHECK(!cl.export_.gauss_per_unit || positive(*cl.export_.gauss_per_unit));
