@@ -117,6 +117,8 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                ": calibrate MEMS magnetometers and magnetometer arrays"};
   app.set_version_flag("--version", MAGARRAY_VERSION_STRING);
   app.require_subcommand(1);
+  // --help shows every option's default value (the subcommands inherit this).
+  app.option_defaults()->always_capture_default();
 
   CalibrateOptions& co = cl.calibrate;
   auto* cal =
@@ -223,7 +225,8 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   exp->add_option("--instance", eo.instance,
                   "compass index: ArduPilot 1..3, the COMPASS_DEV_ID slot (default 1); PX4 and "
                   "qgc 0..3, CAL_MAGn (default 0)")
-      ->check(integer(0, 3));
+      ->check(integer(0, 3))
+      ->default_str("");  // -1 is "the format's first", which the text gives
   exp->add_option("--name", eo.name, "C identifier prefix for c-header (default magarray)");
 
   try {

@@ -582,6 +582,26 @@ TEST_F(Cli, ApplyAppendsCalibratedColumns) {
   EXPECT_FALSE(fs::exists(dir / "o2.csv"));
 }
 
+TEST_F(Cli, HelpShowsEveryDefault) {
+  // Each option with a default shows it after '=' (CLI11's form), from the options structs.
+  const std::vector<std::pair<std::string, std::vector<std::string>>> cases = {
+      {"calibrate", {"--method TEXT=consistent", "--min-coverage FLOAT:NUMBER [0, 1]=0.4"}},
+      {"simulate",
+       {"--scenario TEXT=paper", "--sensors INT:INTEGER [1, 64]=32",
+        "--samples UINT:INTEGER [1, 1000000000000]=3000", "=491.682", "[0, 90]=20"}},
+      {"report", {"--format TEXT=png", "--max-points UINT:INTEGER [1, 10000000]=4000"}},
+      {"export", {"--name TEXT=magarray"}}};
+  for (const auto& [command, shown] : cases) {
+    const RunResult r = run_magarray({command, "--help"});
+    ASSERT_EQ(r.code, 0) << command << ": " << r.err;
+    for (const auto& s : shown)
+      EXPECT_TRUE(contains(r.out, s)) << command << ": " << s << "\n" << r.out;
+  }
+  // --instance's internal "first of the format" (-1) is not shown as a value.
+  const RunResult e = run_magarray({"export", "--help"});
+  EXPECT_FALSE(contains(e.out, "=-1")) << e.out;
+}
+
 // ---- report ----------------------------------------------------------------
 
 TEST_F(Cli, ReportWritesPlotsAndIndex) {
