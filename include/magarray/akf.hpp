@@ -274,7 +274,7 @@ class AdaptiveKalmanFilter {
       Eigen::Matrix<S, 3, 9> Jb = Eigen::Matrix<S, 3, 9>::Zero();
       Matrix9<S> JR = Matrix9<S>::Zero();
       // x̂ decoded in calibrate(), so it decodes here too.
-      if (!jacobians(Jb, JR)) return summary.status = Status::not_positive_definite;
+      if (!frame_jacobians(Jb, JR)) return summary.status = Status::not_positive_definite;
       const Matrix9<S> P = normalized_P();
       summary.covariance_b = detail::symmetrized(sandwich(Jb, P));
       summary.covariance_R = detail::symmetrized(sandwich(JR, P));
@@ -331,12 +331,7 @@ class AdaptiveKalmanFilter {
   /// ∂b/∂x' (raw units) and ∂vec R/∂x' at x̂' (normalized coordinates), for the delta
   /// method; false when calibration() is empty.
   bool jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
-    if (!calibration()) return false;
-    // b = c + s b': ∂b/∂x' is s times the Jacobian in the frame.
-    if (ellipsoid_jacobians(normalized_x(), opt_.field_norm / state().scale, Jb, JR) != Status::ok)
-      return false;
-    Jb *= state().scale;
-    return true;
+    return calibration() && frame_jacobians(Jb, JR);
   }
 
   // --- Save / restore ---------------------------------------------------------------
@@ -554,6 +549,15 @@ class AdaptiveKalmanFilter {
       return Status::not_positive_definite;
     out = cal;
     return Status::ok;
+  }
+
+  /// jacobians() without its calibration() test, for solve(), which has made it already.
+  bool frame_jacobians(Eigen::Matrix<S, 3, 9>& Jb, Matrix9<S>& JR) const {
+    // b = c + s b': ∂b/∂x' is s times the Jacobian in the frame.
+    if (ellipsoid_jacobians(normalized_x(), opt_.field_norm / state().scale, Jb, JR) != Status::ok)
+      return false;
+    Jb *= state().scale;
+    return true;
   }
 
   /// P = p_scale · U D Uᵀ: Λ for the default recursion (P = Λ P̃), 1 for eq. (21).
