@@ -55,6 +55,12 @@ void check_calibration_file(const Json& j, const CalibrationFile& c) {
   }
   MAGARRAY_FUZZ_CHECK(bit_equal(d.cal, c.cal));
   MAGARRAY_FUZZ_CHECK(d.method == c.method && d.unit == c.unit && d.sensors == c.sensors);
+  MAGARRAY_FUZZ_CHECK(d.log_axes.has_value() == c.log_axes.has_value());
+  if (d.log_axes) {
+    MAGARRAY_FUZZ_CHECK(d.log_axes->map == c.log_axes->map && d.log_axes->name == c.log_axes->name);
+    // A log_axes read is a signed permutation: matrix() is orthogonal, with an inverse.
+    MAGARRAY_FUZZ_CHECK(d.log_axes->map.after(d.log_axes->map.inverse()).is_identity());
+  }
   MAGARRAY_FUZZ_CHECK(d.per_sensor.size() == c.per_sensor.size());
   for (std::size_t i = 0; i < d.per_sensor.size(); ++i)
     MAGARRAY_FUZZ_CHECK(bit_equal(d.per_sensor[i].cal, c.per_sensor[i].cal));
@@ -63,7 +69,14 @@ void check_calibration_file(const Json& j, const CalibrationFile& c) {
 
 /// The exports of `magarray export` (without printing their warnings).
 void exports(const CalibrationFile& c) {
-  const Calibration<double>& cal = c.cal;
+  Calibration<double> cal = c.cal;
+  if (c.log_axes) {
+    // export's default for ArduPilot: the board frame turned into FRD. A change of axes only
+    // moves entries, so a readable calibration stays representable.
+    const Status st =
+        c.cal.in_frame(AxisMap::of(AxisConvention::frd).inverse().matrix<double>(), cal);
+    MAGARRAY_FUZZ_CHECK(st == Status::ok);
+  }
   const std::string comment = "magarray " + c.method + " calibration (unit " + c.unit + ")";
   (void)format_c_header(cal, "magarray", comment);
   if (!symmetric_cinv(cal)) return;

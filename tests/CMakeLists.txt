@@ -21,6 +21,7 @@ function(magarray_add_test)
 endfunction()
 
 magarray_add_test(NAME test_ellipsoid SOURCES test_ellipsoid.cpp)
+magarray_add_test(NAME test_axes SOURCES test_axes.cpp)
 magarray_add_test(NAME test_array_model SOURCES test_array_model.cpp)
 magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
 magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)

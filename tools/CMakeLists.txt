@@ -5,6 +5,7 @@ find_package(CLI11 2.1 REQUIRED)
 
 add_library(magarray_tool STATIC
   src/atomic_file.cpp
+  src/axes_text.cpp
   src/cli.cpp
   src/cmd_apply.cpp
   src/cmd_calibrate.cpp

@@ -341,6 +341,33 @@ struct Calibration {
     return c;
   }
 
+  /// The same calibration in a frame B with v_B = Q v_A, this one's frame being A, into `out`
+  /// (which may be *this), written only on Status::ok:
+  ///   R' = Q R Qᵀ,  b' = Q b,  C̄⁻¹' = Q C̄⁻¹ Qᵀ,  F' = F,
+  /// so that apply'(Q m̃) = Q apply(m̃) and C̄⁻¹' is still the symmetric root of R'. Q is a
+  /// change of axes (an AxisMap's matrix(), or a rotation): Status::invalid_argument when it is
+  /// not orthogonal to within 64ε per entry of QᵀQ − I or holds NaN/Inf; out_of_range when
+  /// the result is not representable in S (see from_ellipsoid).
+  Status in_frame(const Matrix3<S>& Q, Calibration& out) const {
+    if (!detail::all_finite(Q)) return Status::invalid_argument;
+    const S tolerance = S(64) * std::numeric_limits<S>::epsilon();
+    if (!((Q.transpose() * Q - Matrix3<S>::Identity()).cwiseAbs().maxCoeff() <= tolerance))
+      return Status::invalid_argument;
+    const Calibration c{detail::symmetrized(Matrix3<S>(Q * R * Q.transpose())), Vector3<S>(Q * b),
+                        detail::symmetrized(Matrix3<S>(Q * Cinv * Q.transpose())), field_norm};
+    const Status st = detail::calibration_representable(c.R, c.b, c.Cinv, c.field_norm);
+    if (st != Status::ok) return st;
+    out = c;
+    return Status::ok;
+  }
+
+  /// Optional-returning form of in_frame: empty when refused.
+  std::optional<Calibration> in_frame(const Matrix3<S>& Q) const {
+    Calibration c{};
+    if (in_frame(Q, c) != Status::ok) return std::nullopt;
+    return c;
+  }
+
   /// The calibration in another scalar type, unchecked: a narrowing cast of one that T
   /// cannot hold gives Inf or zeros; pass the cast R, b, F to from_ellipsoid to check it.
   template <class T>

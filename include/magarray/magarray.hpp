@@ -4,6 +4,7 @@
 #include <magarray/akf.hpp>
 #include <magarray/array_health.hpp>
 #include <magarray/array_model.hpp>
+#include <magarray/axes.hpp>
 #include <magarray/calibrate.hpp>
 #include <magarray/config.hpp>
 #include <magarray/consistent.hpp>

@@ -79,6 +79,20 @@ const CLI::Validator path_name(
     },
     "PATH");
 
+/// --frame NAME and --axes MAP (one or the other) for the axes described by `what`.
+void add_axes_options(CLI::App* command, std::optional<std::string>& frame,
+                      std::optional<std::string>& axes, const std::string& what) {
+  auto* f = command->add_option("--frame", frame,
+                                what +
+                                    ", by name: RFU (magarray's board frame), ENU, FRD (x "
+                                    "forward, y right, z down), NED, FLU (default: none)");
+  auto* a = command->add_option("--axes", axes,
+                                what +
+                                    ", as the log's axis giving the board's x, y, z: "
+                                    "y,x,-z is FRD (default: none)");
+  f->excludes(a);
+}
+
 /// The log positional argument and the options that say how to read it (LogInput),
 /// registered alike on calibrate, apply and report.
 void add_log_input(CLI::App* command, LogInput& in) {
@@ -97,6 +111,9 @@ void add_log_input(CLI::App* command, LogInput& in) {
       ->add_option("--mounting", in.mounting,
                    "JSON with each array sensor's nominal mounting rotation")
       ->check(path_name);
+  add_axes_options(command, in.frame, in.axes,
+                   "the log's axes, turned into the board frame (x right, y forward, z up) as "
+                   "they are read");
   command->add_flag("--strict", in.strict,
                     "NaN/Inf/empty magnetometer cells are errors instead of skipped");
 }
@@ -227,6 +244,9 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "qgc 0..3, CAL_MAGn (default 0)")
       ->check(integer(0, 3))
       ->default_str("");  // -1 is "the format's first", which the text gives
+  add_axes_options(exp, eo.frame, eo.axes,
+                   "the axes to export in, turned from the calibration's board frame "
+                   "(default: FRD for ardupilot, the log's own axes otherwise)");
   exp->add_option("--name", eo.name, "C identifier prefix for c-header (default magarray)");
 
   try {

@@ -25,6 +25,11 @@ void run_apply(const ApplyOptions& o) {
                      " sensor(s) but " + o.calibration + " calibrates the average of " +
                      std::to_string(calib.sensors) +
                      " (the unified calibration belongs to its sensor set)");
+  // With axes, the readings turn into the board frame, where the calibration is, and the
+  // calibrated field turns back into the log's axes: cal_x is the calibrated mx.
+  axes_with_calibration(in.read, calib, o.calibration);
+  const Eigen::Matrix3d A =
+      in.read.axes ? in.read.axes->map.matrix<double>() : Eigen::Matrix3d::Identity();
   const std::vector<Eigen::Matrix3d>& mounting = in.read.mounting;
   const bool per_sensor = !calib.per_sensor.empty();
   if (per_sensor && static_cast<int>(calib.per_sensor.size()) != layout.sensors())
@@ -90,9 +95,10 @@ void run_apply(const ApplyOptions& o) {
         valid[static_cast<std::size_t>(i)] = ok;
       }
       line.assign(csv.text());
+      if (in.read.axes) readings = A * readings;
       Eigen::Vector3d avg;
       if (array.average(readings, valid, avg) == Status::ok) {
-        const Eigen::Vector3d m = calib.cal.apply(avg);
+        const Eigen::Vector3d m = A.transpose() * calib.cal.apply(avg);
         for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
       } else {
         line += no_reading;
@@ -102,6 +108,7 @@ void run_apply(const ApplyOptions& o) {
           if (valid[static_cast<std::size_t>(i)]) {
             // Sensor i's own calibration maps its raw reading into the common frame.
             const Eigen::Vector3d m =
+                A.transpose() *
                 calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(readings.col(i));
             for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
           } else {

@@ -103,6 +103,7 @@ void run_calibrate(const CalibrateOptions& o) {
   out.method = method_name(*method);
   out.unit = o.unit;
   out.cal = fs.calibration;
+  out.log_axes = in.read.axes;
   out.field_norm_source = o.field_norm ? "given" : "unit determinant";
   for (auto& sc : fr.per_sensor) {
     const auto cal = sc.cal.with_field_norm(out.cal.field_norm);
@@ -149,6 +150,8 @@ void run_calibrate(const CalibrateOptions& o) {
 
   write_file_atomic(o.output, pretty_json(to_json(out)));
 
+  const std::string mirror = in.read.axes ? mirror_warning(*in.read.axes) : std::string();
+  if (!mirror.empty()) std::fprintf(stderr, "magarray calibrate: warning: %s\n", mirror.c_str());
   if (!o.quiet) {
     const std::string u = o.unit.empty() ? "" : " " + o.unit;
     std::fprintf(
@@ -156,6 +159,11 @@ void run_calibrate(const CalibrateOptions& o) {
         log.c_str(), static_cast<unsigned long long>(out.rows),
         static_cast<unsigned long long>(out.used), static_cast<unsigned long long>(out.rejected),
         out.method.c_str(), layout.describe(in.csv.header()).c_str());
+    if (in.read.axes)
+      std::fprintf(stderr,
+                   "  axes: the log's %s, turned into the board frame (x right, y forward, z "
+                   "up); the figures below are in it\n",
+                   describe(*in.read.axes).c_str());
     for (const auto& [k, v] : out.rejected_by_reason)
       std::fprintf(stderr, "  rejected: %llu %s\n", static_cast<unsigned long long>(v), k.c_str());
     for (int a = 0; a < 3; ++a) {

@@ -1,6 +1,7 @@
 // `magarray export`: a calibration in ArduPilot's, PX4's (nsh or QGroundControl file) or a C
 // header's convention.
 #include "atomic_file.hpp"
+#include "axes_text.hpp"
 #include "commands.hpp"
 #include "errors.hpp"
 #include "export.hpp"
@@ -15,12 +16,33 @@ void run_export(const ExportOptions& o) {
   const std::string output = o.output.value_or("-");
   check_outputs({o.calibration}, {output});
   const CalibrationFile calib = read_calibration(o.calibration);
-  const Calibration<double>& cal = calib.cal;
+  // The axes to export in: --frame/--axes, else FRD for ArduPilot (its body frame, where it
+  // corrects) and the log's own axes otherwise. Only a calibration in the board frame (one
+  // with log_axes) can be turned; one without is exported in its log's axes as it is.
+  const std::optional<Axes> given = axes_of(o.frame, o.axes);
+  if (given && !calib.log_axes)
+    throw InputError(o.calibration +
+                     " has no log_axes: it is in the axes of the log it was fitted to, which "
+                     "--frame and --axes cannot name; calibrate with --frame or --axes first");
+  std::optional<Axes> target;
+  if (calib.log_axes)
+    target = given                     ? *given
+             : o.format == "ardupilot" ? Axes{AxisMap::of(AxisConvention::frd), "FRD"}
+                                       : *calib.log_axes;
+  Calibration<double> cal = calib.cal;
+  if (target && calib.cal.in_frame(target->map.inverse().matrix<double>(), cal) != Status::ok)
+    throw InputError(o.calibration + ": the calibration cannot be turned into the axes " +
+                     describe(*target) + " (not representable)");
   // Text from the file and the command line goes into generated code and parameter files:
   // one printable line each, unable to end the comment it stands in (comment_text).
   std::string comment = "magarray " + comment_text(calib.method) + " calibration from " +
                         comment_text(o.calibration) +
                         (calib.unit.empty() ? "" : " (unit " + comment_text(calib.unit) + ")");
+  comment += target ? "\naxes: " + describe(*target) +
+                          ", turned from the calibration's board frame (x right, y forward, z "
+                          "up); the log's axes were " +
+                          describe(*calib.log_axes)
+                    : std::string("\naxes: those of the log the calibration was fitted to");
   // Every exported number is a float in the firmware: one it cannot hold is refused.
   const auto refuse_unrepresentable = [&](const std::vector<ExportedValue>& values) {
     const std::string why = unrepresentable_value(values);
@@ -70,13 +92,17 @@ void run_export(const ExportOptions& o) {
       const Px4Params p = to_px4(cal, g);
       comment +=
           "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
-          "sensor frame";
+          "the sensor's own axes (before CAL_MAGn_ROT)";
       refuse_unrepresentable(px4_values(p, inst));
       text = o.format == "qgc" ? format_qgc(p, inst, comment) : format_px4(p, inst, comment);
       warnings = px4_warnings(p, inst);
     }
   } else {
     throw InputError("--format: " + quote(o.format) + " is not ardupilot, px4, qgc or c-header");
+  }
+  if (target) {
+    const std::string mirror = mirror_warning(*target);
+    if (!mirror.empty()) warnings.push_back(mirror);
   }
   write_file_atomic(output, text);  // "-" (the default): standard output, write errors checked
   // After the output, so that a failed write is the first thing said.

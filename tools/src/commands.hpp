@@ -11,6 +11,8 @@ namespace magarray::tool {
 struct LogInput {
   std::string log;
   std::optional<std::string> columns, mounting;
+  /// The log's axes: a named convention (--frame) or an axis map (--axes), at most one.
+  std::optional<std::string> frame, axes;
   bool strict = false;
 };
 
@@ -55,6 +57,9 @@ struct ExportOptions {
   std::optional<std::string> output;
   std::optional<double> gauss_per_unit;
   int instance = -1;  ///< -1: the format's first instance
+  /// The axes to export in (--frame, --axes): by default FRD for ArduPilot, the log's own
+  /// axes otherwise (docs/cli.md, "Frames and axes").
+  std::optional<std::string> frame, axes;
   std::string name = "magarray";
 };
 

@@ -268,6 +268,10 @@ Json to_json(const CalibrationFile& c) {
   j["b"] = json_of(c.cal.b);
   j["R"] = json_of(c.cal.R);
   j["Cinv"] = json_of(c.cal.Cinv);
+  if (c.log_axes) {
+    j["log_axes"] = axes_text(c.log_axes->map);
+    if (!c.log_axes->name.empty()) j["log_frame"] = c.log_axes->name;
+  }
   j["noise_sigma"] = c.noise_sigma ? Json(*c.noise_sigma) : Json(nullptr);
   j["noise_sigma_source"] = c.noise_sigma_source;
   j["sensors"] = c.sensors;
@@ -335,6 +339,21 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
   if (j.contains("field_norm_source") && j["field_norm_source"].is_string())
     c.field_norm_source = j["field_norm_source"].get<std::string>();
   c.cal = calibration_at(j, path, "");
+  if (j.contains("log_axes")) {
+    if (!j["log_axes"].is_string()) bad(path, "/log_axes", "expected a string such as \"y,x,-z\"");
+    Axes a{parse_axes(j["log_axes"].get<std::string>(), path + ": /log_axes"), ""};
+    if (j.contains("log_frame")) {
+      if (!j["log_frame"].is_string()) bad(path, "/log_frame", "expected a string such as \"FRD\"");
+      const Axes named = parse_frame(j["log_frame"].get<std::string>(), path + ": /log_frame");
+      if (named.map != a.map)
+        bad(path, "/log_frame",
+            named.name + " is " + axes_text(named.map) + ", not /log_axes " + axes_text(a.map));
+      a.name = named.name;
+    }
+    c.log_axes = a;
+  } else if (j.contains("log_frame")) {
+    bad(path, "/log_frame", "given without /log_axes");
+  }
   if (j.contains("noise_sigma") && !j["noise_sigma"].is_null())
     c.noise_sigma = number_at(j["noise_sigma"], path, "/noise_sigma");
   if (j.contains("noise_sigma_source") && j["noise_sigma_source"].is_string())
@@ -402,7 +421,7 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
   static const char* known[] = {
       "format",  "version", "method",     "unit",        "field_norm",         "field_norm_source",
       "b",       "R",       "Cinv",       "noise_sigma", "noise_sigma_source", "sensors",
-      "samples", "quality", "per_sensor", "input"};
+      "samples", "quality", "per_sensor", "input",       "log_axes",           "log_frame"};
   for (auto& [k, v] : j.items()) {
     bool is_known = false;
     for (const char* n : known) is_known = is_known || k == n;

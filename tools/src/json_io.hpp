@@ -1,6 +1,8 @@
 // The calibration JSON format (version 1) and JSON file helpers with line:column errors.
 #pragma once
 
+#include "axes_text.hpp"
+
 #include <magarray/ellipsoid.hpp>
 
 #include <nlohmann/json.hpp>
@@ -48,6 +50,10 @@ struct CalibrationFile {
   std::string unit;
   std::string field_norm_source;  ///< "given" or "unit determinant" (det Cinv = 1)
   Calibration<double> cal{};
+  /// Set when the log's axes were given (--frame, --axes): `cal` is then in the board frame
+  /// (x right, y forward, z up) and this is the map from the log's axes. Unset: `cal` is in
+  /// the log's own axes, whatever they are.
+  std::optional<Axes> log_axes;
   std::optional<double> noise_sigma;  ///< per-sensor σ, data units
   std::string noise_sigma_source;     ///< "given", "estimated" or "residual"
   int sensors = 1;                    ///< sensors averaged into each sample

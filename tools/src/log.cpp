@@ -62,10 +62,27 @@ ReadOptions read_options(const LogInput& input, const Layout& layout) {
   ReadOptions ro;
   ro.strict = input.strict;
   if (input.mounting) ro.mounting = read_mounting(*input.mounting, layout.sensors());
+  if (const auto axes = axes_of(input.frame, input.axes)) set_axes(ro, *axes);
   return ro;
 }
 
 }  // namespace
+
+void set_axes(ReadOptions& options, const Axes& axes) {
+  const Eigen::Matrix3d A = axes.map.matrix<double>();
+  for (Eigen::Matrix3d& C : options.mounting) C = A * C * A.transpose();
+  options.axes = axes;
+}
+
+void axes_with_calibration(ReadOptions& options, const CalibrationFile& calib,
+                           const std::string& calibration_path) {
+  if (options.axes && !calib.log_axes)
+    throw InputError(calibration_path +
+                     " has no log_axes: it is in the axes of the log it was fitted to, which "
+                     "--frame and --axes cannot name; calibrate with --frame or --axes, or "
+                     "leave them out here");
+  if (!options.axes && calib.log_axes) set_axes(options, *calib.log_axes);
+}
 
 OpenedLog::OpenedLog(const LogInput& input)
     : csv(input.log, positional_columns(input.columns)),
@@ -89,6 +106,8 @@ ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& 
     typename Array::Readings readings;
     typename Array::Mask valid;
     std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> sensors;
+    const Eigen::Matrix3d A =
+        opt.axes ? opt.axes->map.matrix<double>() : Eigen::Matrix3d::Identity();
     Epoch e;
     e.sensors = sensors.data();
     e.n_sensors = N;
@@ -101,7 +120,7 @@ ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& 
         Eigen::Vector3d m = Eigen::Vector3d::Constant(nan);
         const bool ok =
             read_triple(csv, layout.mag[static_cast<std::size_t>(i)], opt.strict, m, reason);
-        readings.col(i) = m;
+        readings.col(i) = opt.axes ? Eigen::Vector3d(A * m) : m;
         valid[static_cast<std::size_t>(i)] = ok;
       }
       e.t = nan;
@@ -116,6 +135,7 @@ ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& 
           if (c.finite()) e.acc(a) = c.value;
         }
         if (!e.acc.allFinite()) e.acc.setConstant(nan);
+        if (opt.axes) e.acc = A * e.acc;
       }
       const Status st = array.average(readings, valid, e.sample);
       if (st != Status::ok) {

@@ -1,8 +1,10 @@
 // Reading a magnetometer log (one sensor or an array) into samples for the estimators.
 #pragma once
 
+#include "axes_text.hpp"
 #include "commands.hpp"
 #include "csv.hpp"
+#include "json_io.hpp"
 #include "layout.hpp"
 #include "progress.hpp"
 
@@ -21,6 +23,9 @@ struct ReadOptions {
   bool strict = false;  ///< NaN/Inf or empty magnetometer cells are errors, not skipped
   /// Nominal mounting rotations C_b^{b_i} of an array (identity when empty).
   std::vector<Eigen::Matrix3d> mounting;
+  /// The log's axes (--frame, --axes): each reading and the accelerometer are turned into the
+  /// board frame as they are read, and `mounting` is expressed in the board frame too.
+  std::optional<Axes> axes;
   bool keep_sensors = false;  ///< also keep every sensor's reading (joint solvers)
   Progress* progress = nullptr;
 };
@@ -68,6 +73,17 @@ struct OpenedLog {
   Layout layout;
   ReadOptions read;
 };
+
+/// Sets `options.axes` to `axes` and turns its mounting rotations into the board frame:
+/// C' = A C Aᵀ for the map A, so that the unified average of the turned readings is the turned
+/// average. Call it once, with the mountings read.
+void set_axes(ReadOptions& options, const Axes& axes);
+
+/// The axes of a log read with a calibration: the command line's (already in `options`), else
+/// the calibration's own log axes, which are then set. Throws InputError when the command line
+/// gives axes for a calibration that has none: it is in the axes of some log, which no map names.
+void axes_with_calibration(ReadOptions& options, const CalibrationFile& calib,
+                           const std::string& calibration_path);
 
 /// Reads every record of `csv` with `layout`. Malformed numbers (and, with
 /// strict, NaN/Inf/empty magnetometer cells) throw InputError naming the place.

@@ -5,7 +5,7 @@ magarray_add_test(NAME test_tool_csv SOURCES test_csv.cpp LIBS magarray_tool LAB
 magarray_add_test(NAME test_tool_json SOURCES test_json.cpp LIBS magarray_tool LABELS cli)
 magarray_add_test(NAME test_tool_export SOURCES test_export.cpp LIBS magarray_tool LABELS cli)
 
-magarray_add_test(NAME test_cli SOURCES test_cli.cpp LIBS magarray_tool LABELS cli TIMEOUT 900)
+magarray_add_test(NAME test_cli SOURCES test_cli.cpp test_frames.cpp LIBS magarray_tool LABELS cli TIMEOUT 900)
 target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"
   MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
 add_dependencies(test_cli magarray_cli)

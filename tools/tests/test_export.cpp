@@ -2,6 +2,7 @@
 // exported parameters reproduce Calibration::apply (what `magarray apply` writes) to 1e-6 of
 // the field norm; the files say what each autopilot needs to know, and the warnings follow
 // the autopilots' own checks.
+#include "autopilot_formulas.hpp"
 #include "export.hpp"
 #include "json_io.hpp"
 
@@ -19,6 +20,11 @@
 namespace magarray::tool {
 namespace {
 
+using test::ardupilot_as_its_source;
+using test::Px4Magnetometer;
+using test::read_back;
+using test::tab_fields;
+
 Calibration<double> random_calibration(sim::NormalSampler& rng, double F) {
   // A magnetometer-like distortion: near-unit scale factors, modest cross terms.
   Eigen::Matrix3d C = Eigen::Matrix3d::Identity();
@@ -28,86 +34,6 @@ Calibration<double> random_calibration(sim::NormalSampler& rng, double F) {
 }
 
 float f32(double v) { return static_cast<float>(v); }
-
-/// The five tab-separated fields of a QGroundControl .params line (ParameterManager::
-/// readParametersFromStream takes a line that is not a '#' line and has exactly five).
-std::vector<std::string> tab_fields(const std::string& line) {
-  std::vector<std::string> f;
-  std::size_t pos = 0;
-  for (std::size_t tab; (tab = line.find('\t', pos)) != std::string::npos; pos = tab + 1)
-    f.push_back(line.substr(pos, tab - pos));
-  f.push_back(line.substr(pos));
-  return f;
-}
-
-/// The printed text read back as the autopilot stores it (float parameters): "NAME,VALUE",
-/// "param set NAME VALUE" or a QGroundControl line.
-std::map<std::string, double> read_back(const std::string& text) {
-  std::map<std::string, double> p;
-  std::istringstream in(text);
-  for (std::string l; std::getline(in, l);) {
-    if (l.empty() || l[0] == '#') continue;
-    if (const auto f = tab_fields(l); f.size() == 5) {
-      p[f[2]] = static_cast<double>(std::stof(f[3]));
-    } else if (l.rfind("param set ", 0) == 0) {
-      std::istringstream ls(l.substr(10));
-      std::string name, value;
-      ls >> name >> value;
-      p[name] = static_cast<double>(std::stof(value));
-    } else {
-      const auto c = l.find(',');
-      p[l.substr(0, c)] = static_cast<double>(std::stof(l.substr(c + 1)));
-    }
-  }
-  return p;
-}
-
-/// ArduPilot's AP_Compass_Backend::correct_field, step by step, on the parameters of slot
-/// `n` ("", "2", "3") as read back, raw in milligauss: an all-zero DIA is the identity;
-/// mag += offsets; mag *= scale only if Compass::have_scale_factor (1/1.5..1.5); mag = M mag.
-Eigen::Vector3f ardupilot_as_its_source(const std::map<std::string, double>& v,
-                                        const std::string& n, Eigen::Vector3f mag) {
-  const auto f = [&](const std::string& name) { return static_cast<float>(v.at(name)); };
-  const auto vec = [&](const std::string& stem) {
-    return Eigen::Vector3f(f(stem + n + "_X"), f(stem + n + "_Y"), f(stem + n + "_Z"));
-  };
-  Eigen::Vector3f dia = vec("COMPASS_DIA");
-  const Eigen::Vector3f odi = vec("COMPASS_ODI");
-  if (dia.cwiseAbs().maxCoeff() < FLT_EPSILON) dia.setOnes();
-  mag += vec("COMPASS_OFS");
-  const float scale = f("COMPASS_SCALE" + n);
-  if (!(scale < 1.0 / 1.5 || scale > 1.5)) mag *= scale;
-  Eigen::Matrix3f mat;
-  mat << dia.x(), odi.x(), odi.y(), odi.x(), dia.y(), odi.z(), odi.y(), odi.z(), dia.z();
-  return mat * mag;
-}
-
-/// PX4's calibration::Magnetometer of instance `n` after a boot, raw in gauss: Reset()
-/// (offset 0, scale identity), then ParametersUpdate()'s set_offset, set_scale and
-/// set_offdiagonal, each taking its vector only when it differs from the one in use by more
-/// than 0.01 (set_scale also wants three positive values); Correct() before the rotation.
-struct Px4Magnetometer {
-  Eigen::Vector3f offset = Eigen::Vector3f::Zero();
-  Eigen::Matrix3f scale = Eigen::Matrix3f::Identity();
-
-  void load(const std::map<std::string, double>& v, int instance) {
-    const std::string n = "CAL_MAG" + std::to_string(instance) + "_";
-    const auto vec = [&](const std::string& what) {
-      return Eigen::Vector3f(static_cast<float>(v.at(n + "X" + what)),
-                             static_cast<float>(v.at(n + "Y" + what)),
-                             static_cast<float>(v.at(n + "Z" + what)));
-    };
-    const Eigen::Vector3f off = vec("OFF"), sc = vec("SCALE"), od = vec("ODIAG");
-    if ((offset - off).norm() > 0.01f) offset = off;
-    if ((scale.diagonal() - sc).norm() > 0.01f && sc.minCoeff() > 0.f) scale.diagonal() = sc;
-    if ((Eigen::Vector3f(scale(0, 1), scale(0, 2), scale(1, 2)) - od).norm() > 0.01f) {
-      scale(0, 1) = scale(1, 0) = od(0);
-      scale(0, 2) = scale(2, 0) = od(1);
-      scale(1, 2) = scale(2, 1) = od(2);
-    }
-  }
-  Eigen::Vector3f correct(const Eigen::Vector3f& raw) const { return scale * (raw - offset); }
-};
 
 TEST(Export, ArduPilotCorrectionReproducesApply) {
   sim::NormalSampler rng(21);
