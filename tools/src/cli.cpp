@@ -244,6 +244,10 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "qgc 0..3, CAL_MAGn (default 0)")
       ->check(integer(0, 3))
       ->default_str("");  // -1 is "the format's first", which the text gives
+  exp->add_option("--system-id", eo.system_id,
+                  "qgc only: the MAV_SYS_ID of the vehicle the file is for, 1..255 "
+                  "(QGroundControl refuses a file of another vehicle; default 1)")
+      ->check(integer(1, 255));
   add_axes_options(exp, eo.frame, eo.axes,
                    "the axes to export in, turned from the calibration's board frame "
                    "(default: FRD for ardupilot, the log's own axes otherwise)");

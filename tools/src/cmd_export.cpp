@@ -48,6 +48,8 @@ void run_export(const ExportOptions& o) {
     const std::string why = unrepresentable_value(values);
     if (!why.empty()) throw InputError(o.calibration + ": " + why + "; not exported");
   };
+  if (o.system_id && o.format != "qgc")
+    throw InputError("--system-id: only a QGroundControl file (--format qgc) names the vehicle");
   std::string text;
   std::vector<std::string> warnings;
   if (o.format == "c-header") {
@@ -94,7 +96,8 @@ void run_export(const ExportOptions& o) {
           "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
           "the sensor's own axes (before CAL_MAGn_ROT)";
       refuse_unrepresentable(px4_values(p, inst));
-      text = o.format == "qgc" ? format_qgc(p, inst, comment) : format_px4(p, inst, comment);
+      text = o.format == "qgc" ? format_qgc(p, inst, comment, o.system_id.value_or(qgc_vehicle_id))
+                               : format_px4(p, inst, comment);
       warnings = px4_warnings(p, inst);
     }
   } else {

@@ -56,7 +56,8 @@ struct ExportOptions {
   std::string calibration, format;
   std::optional<std::string> output;
   std::optional<double> gauss_per_unit;
-  int instance = -1;  ///< -1: the format's first instance
+  int instance = -1;             ///< -1: the format's first instance
+  std::optional<int> system_id;  ///< qgc: the vehicle's MAV_SYS_ID (default 1)
   /// The axes to export in (--frame, --axes): by default FRD for ArduPilot, the log's own
   /// axes otherwise (docs/cli.md, "Frames and axes").
   std::optional<std::string> frame, axes;

@@ -214,10 +214,11 @@ std::string format_px4(const Px4Params& p, int instance, const std::string& comm
   return out;
 }
 
-std::string format_qgc(const Px4Params& p, int instance, const std::string& comment) {
+std::string format_qgc(const Px4Params& p, int instance, const std::string& comment,
+                       int vehicle_id) {
   // The header QGroundControl writes; its reader skips '#' lines and takes a line of exactly
   // five tab-separated fields, refusing the whole file if the vehicle id is not the vehicle's.
-  const std::string id = std::to_string(qgc_vehicle_id);
+  const std::string id = std::to_string(vehicle_id);
   std::string out = "# Onboard parameters for Vehicle " + id + "\n#\n# Stack: PX4 Pro\n" +
                     comment_lines(comment, "# ") +
                     comment_lines(

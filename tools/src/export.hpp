@@ -67,9 +67,12 @@ bool symmetric_cinv(const Calibration<double>& cal);
 /// Values printed with 9 significant digits (exact for float parameters).
 std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment);
 std::string format_px4(const Px4Params& p, int instance, const std::string& comment);
-std::string format_qgc(const Px4Params& p, int instance, const std::string& comment);
-/// The vehicle id (MAV_SYS_ID) and component id (MAV_COMP_ID_AUTOPILOT1) format_qgc writes.
+/// The vehicle id (MAV_SYS_ID) format_qgc writes by default, and the component id
+/// (MAV_COMP_ID_AUTOPILOT1) it always writes.
 inline constexpr int qgc_vehicle_id = 1, qgc_component_id = 1;
+/// `vehicle_id`: the MAV_SYS_ID of the vehicle the file is for (1..255).
+std::string format_qgc(const Px4Params& p, int instance, const std::string& comment,
+                       int vehicle_id = qgc_vehicle_id);
 /// MAV_PARAM_TYPE_REAL32, the type of every CAL_MAGn_* parameter.
 inline constexpr int qgc_float_type = 9;
 /// A C header with b, C̄⁻¹, F as float constants and an inline apply() (eq. 11),

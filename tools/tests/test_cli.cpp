@@ -1022,5 +1022,29 @@ TEST_F(Cli, DipAngleIsTheInclinationPositiveBelowTheHorizontal) {
   }
 }
 
+TEST_F(Cli, QgcExportIsForTheVehicleGiven) {
+  const fs::path cal = dir / "c.json";
+  ASSERT_EQ(
+      run_magarray({"calibrate", good().string(), "-o", cal.string(), "--unit", "mG", "-q"}).code,
+      0);
+  const RunResult r =
+      run_magarray({"export", "-c", cal.string(), "--format", "qgc", "--system-id", "7"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_TRUE(contains(r.out, "# Onboard parameters for Vehicle 7\n")) << r.out;
+  EXPECT_TRUE(contains(r.out, "\n7\t1\tCAL_MAG0_XOFF\t")) << r.out;
+  // Out of MAVLink's range, or for a format that names no vehicle: exit 2, nothing written.
+  for (const auto& extra :
+       std::vector<std::vector<std::string>>{{"--format", "qgc", "--system-id", "0"},
+                                             {"--format", "qgc", "--system-id", "256"},
+                                             {"--format", "px4", "--system-id", "7"}}) {
+    std::vector<std::string> args{"export", "-c", cal.string(), "-o", (dir / "p").string()};
+    args.insert(args.end(), extra.begin(), extra.end());
+    const RunResult b = run_magarray(args);
+    EXPECT_EQ(b.code, 2) << b.err;
+    EXPECT_TRUE(contains(b.err, "--system-id")) << b.err;
+    EXPECT_FALSE(fs::exists(dir / "p"));
+  }
+}
+
 }  // namespace
 }  // namespace magarray::tool::test

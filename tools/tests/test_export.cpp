@@ -319,6 +319,19 @@ TEST(Export, QgcParamsFileAsQGroundControlReadsIt) {
   EXPECT_EQ(i, 9u);
   EXPECT_EQ(values[0].name, "CAL_MAG2_XOFF");
   EXPECT_NE(text.find("1\t1\tCAL_MAG2_ZOFF\t1.5e-05\t9\n"), std::string::npos) << text;
+  // For another vehicle: its MAV_SYS_ID in the header, the note and every line's first field.
+  const std::string other = format_qgc(p, 2, "c", 42);
+  EXPECT_EQ(other.rfind("# Onboard parameters for Vehicle 42\n", 0), 0u) << other;
+  EXPECT_NE(other.find("whose MAV_SYS_ID is 42 (the first column)"), std::string::npos) << other;
+  std::istringstream lines(other.substr(other.find(columns) + columns.size()));
+  std::size_t n = 0;
+  for (std::string l; std::getline(lines, l); ++n) {
+    const auto f = tab_fields(l);
+    ASSERT_EQ(f.size(), 5u) << l;
+    EXPECT_EQ(f[0], "42") << l;
+    EXPECT_EQ(f[1], "1") << l;
+  }
+  EXPECT_EQ(n, 9u);
   EXPECT_EQ(text.find('\r'), std::string::npos);
   for (char c : text) {
     const auto u = static_cast<unsigned char>(c);
