@@ -20,7 +20,8 @@ add_library(magarray_tool STATIC
   src/log.cpp
   src/progress.cpp
   src/spool.cpp
-  src/quality.cpp)
+  src/quality.cpp
+  src/report_html.cpp)
 target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(magarray_tool
   PUBLIC magarray::magarray nlohmann_json::nlohmann_json

@@ -192,9 +192,7 @@ void run_calibrate(const CalibrateOptions& o) {
     std::fprintf(stderr, "  noise sigma %.4g%s per sensor (%s)\n", *out.noise_sigma, u.c_str(),
                  out.noise_sigma_source.c_str());
     if (q.field_gravity_cos_std) {
-      // The accelerometer reads the specific force, up at rest: cos(field, up) = −sin I.
-      const double pi = 3.14159265358979323846;
-      const double dip = std::asin(std::clamp(-*q.field_gravity_cos_mean, -1.0, 1.0)) * 180 / pi;
+      const double dip = dip_angle_deg(*q.field_gravity_cos_mean);
       std::fprintf(stderr,
                    "  dip angle %.2f deg (inclination, positive below the horizontal as WMM's "
                    "I); cos(field, accelerometer) std %.5f over %llu samples\n",

@@ -1,5 +1,5 @@
-// `magarray report`: plots (gnuplot) and an index.md for a log and a calibration, or the
-// coverage of a log alone.
+// `magarray report`: plots (gnuplot), an index.md and an interactive index.html for a log and a
+// calibration, or the coverage of a log alone.
 #include "atomic_file.hpp"
 #include "commands.hpp"
 #include "csv.hpp"
@@ -8,6 +8,7 @@
 #include "layout.hpp"
 #include "log.hpp"
 #include "quality.hpp"
+#include "report_html.hpp"
 
 #include <magarray/calibrate.hpp>
 #include <magarray/metrics.hpp>
@@ -42,6 +43,14 @@ std::string gp_quote(const std::string& s) {
   std::string out = "'";
   for (char c : s) out += c == '\'' ? std::string("''") : std::string(1, c);
   return out + "'";
+}
+
+/// A label from the files (the unit) as a gnuplot string: gp_quote() with control characters
+/// made '?', so that it can neither end the string nor the script's line.
+std::string gp_text(std::string s) {
+  for (char& c : s)
+    if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) c = '?';
+  return gp_quote(s);
 }
 
 std::string fmt(const char* f, double v) {
@@ -96,7 +105,7 @@ void run_gnuplot(const std::string& log, const std::string& script) {
 /// a calibration only the coverage plot and its data.
 std::vector<std::string> report_files(const std::string& dir, const std::string& ext,
                                       bool calibrated) {
-  std::vector<std::string> f{dir + "/index.md"};
+  std::vector<std::string> f{dir + "/index.md", dir + "/index.html"};
   for (const char* name : {"projections", "magnitude", "coverage"})
     if (calibrated || std::string(name) == "coverage") f.push_back(dir + "/" + name + "." + ext);
   for (const char* name :
@@ -149,7 +158,7 @@ class ReportOutputs {
     return plots_.back()->path();
   }
 
-  /// A file committed last of all (index.md, plots.gp, gnuplot.log).
+  /// A file committed last of all (index.md, index.html, plots.gp, gnuplot.log).
   void text(const std::string& path, const std::string& content) {
     last_.push_back(std::make_unique<AtomicFile>(path));
     last_.back()->write(content);
@@ -215,8 +224,7 @@ Calibration<double> provisional_calibration(const std::vector<Eigen::Vector3d>& 
   return Calibration<double>{Eigen::Matrix3d::Identity(), c, Eigen::Matrix3d::Identity(), r};
 }
 
-std::string coverage_data(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& s) {
-  const CoverageMap map = coverage_map(cal, s);
+std::string coverage_data(const CoverageMap& map) {
   std::string m = "# azimuth_deg z category count (category 0: never, 1: one sample, 2: more)\n";
   constexpr int bands = DirectionCoverage::bands, sectors = DirectionCoverage::sectors;
   for (int b = 0; b < bands; ++b) {
@@ -261,8 +269,8 @@ std::string plot_script(bool calibrated, const std::string& ext, const std::stri
       const int i = pairs[p][0], j = pairs[p][1];
       gp += "set xrange [raw_lo" + std::to_string(i) + ":raw_hi" + std::to_string(i) +
             "]\nset yrange [raw_lo" + std::to_string(j) + ":raw_hi" + std::to_string(j) + "]\n";
-      gp += "set xlabel 'raw " + std::string(ax[i]) + " (" + unit + ")'\nset ylabel 'raw " + ax[j] +
-            " (" + unit + ")'\n";
+      gp += "set xlabel " + gp_text("raw " + std::string(ax[i]) + " (" + unit + ")") +
+            "\nset ylabel " + gp_text("raw " + std::string(ax[j]) + " (" + unit + ")") + "\n";
       gp += "plot " + gp_quote(file("samples.dat")) + " using " + std::to_string(i + 1) + ":" +
             std::to_string(j + 1) + " with points pt 7 ps 0.25 lc rgb '#1f77b4', " +
             gp_quote(file(std::string("ellipse_") + names[p] + ".dat")) +
@@ -307,6 +315,81 @@ std::string plot_script(bool calibrated, const std::string& ext, const std::stri
   return gp;
 }
 
+/// The page's summary table: the figures index.md gives, the fitness with its verdict and the
+/// coverage warning as calibrate states them, the calibration's own members.
+std::vector<HtmlReport::Row> summary_rows(const ReportOptions& o, const std::string& columns,
+                                          const LogData& data,
+                                          const std::optional<CalibrationFile>& calib,
+                                          const Calibration<double>& cal,
+                                          const CalibrationQuality<double>& lib, const Quality& q,
+                                          const RunningStats<double>& raw_radius,
+                                          std::size_t stride) {
+  std::vector<HtmlReport::Row> rows;
+  const std::string u = calib && !calib->unit.empty() ? " " + calib->unit : "";
+  auto vec = [](const Eigen::Vector3d& v) {
+    return "[" + fmt("%.6g", v(0)) + ", " + fmt("%.6g", v(1)) + ", " + fmt("%.6g", v(2)) + "]";
+  };
+  const std::size_t n = data.samples.size();
+  rows.push_back({"samples",
+                  std::to_string(n) + " used of " + std::to_string(data.rows) + " rows, " +
+                      std::to_string(data.rejected_total()) + " rejected",
+                  ""});
+  rows.push_back({"columns", columns, ""});
+  if (calib) {
+    rows.push_back({"method", calib->method, ""});
+    rows.push_back({"unit", calib->unit.empty() ? "not given" : calib->unit, ""});
+    const Fitness f = fitness_of(lib, cal.field_norm, calib->unit);
+    rows.push_back({"fitness (RMS of |m| − F)",
+                    fmt("%.3g", f.value) + " " + (f.unit.empty() ? "data units" : f.unit) + ": " +
+                        fitness_verdict(f),
+                    f.level == Fitness::Level::pass   ? "pass"
+                    : f.level == Fitness::Level::warn ? "warn"
+                                                      : "fail"});
+    rows.push_back({"|m| relative std", fmt("%.3f", 100 * q.magnitude_rel_std) + " %", ""});
+    rows.push_back({"raw |m̃ − b| relative std",
+                    fmt("%.3f", 100 * raw_radius.std() / raw_radius.mean()) + " %", ""});
+  }
+  const std::string warning =
+      coverage_warning(default_min_coverage, lib,
+                       magarray::sample_statistics(data.samples.begin(), data.samples.end())
+                           .excitation(cal.field_norm));
+  rows.push_back({"direction coverage",
+                  fmt("%.1f", 100 * q.direction_coverage) + " % of " +
+                      std::to_string(DirectionCoverage::bins) + " bins" +
+                      (warning.empty() ? "" : "\nwarning: " + warning),
+                  warning.empty() ? "" : "warn"});
+  if (calib) {
+    rows.push_back({"fit condition", fmt("%.3g", q.fit_condition), ""});
+    if (q.field_gravity_cos_mean)
+      rows.push_back({"dip angle",
+                      fmt("%.2f", dip_angle_deg(*q.field_gravity_cos_mean)) +
+                          "° (cos(field, accelerometer) std " +
+                          fmt("%.5f", *q.field_gravity_cos_std) + " over " +
+                          std::to_string(q.field_gravity_samples) + " samples)",
+                      ""});
+    if (calib->noise_sigma)
+      rows.push_back({"noise σ per sensor",
+                      fmt("%.4g", *calib->noise_sigma) + u + " (" + calib->noise_sigma_source + ")",
+                      ""});
+    rows.push_back(
+        {"F (field norm)",
+         fmt("%.6g", cal.field_norm) + u +
+             (calib->field_norm_source.empty() ? "" : " (" + calib->field_norm_source + ")"),
+         ""});
+    rows.push_back({"b", vec(cal.b) + u, "mono"});
+    std::string c;
+    for (int r = 0; r < 3; ++r)
+      c += (r ? "\n" : "") + vec(Eigen::Vector3d(cal.Cinv.row(r).transpose()));
+    rows.push_back({"Cinv", c, "mono"});
+  }
+  rows.push_back({"shown",
+                  std::to_string((n + stride - 1) / stride) + " of " + std::to_string(n) +
+                      " samples" + (stride > 1 ? " (one in " + std::to_string(stride) + ")" : "") +
+                      ", --max-points " + std::to_string(o.max_points),
+                  ""});
+  return rows;
+}
+
 }  // namespace
 
 void run_report(const ReportOptions& o) {
@@ -326,12 +409,17 @@ void run_report(const ReportOptions& o) {
     throw InputError(o.input.log + ": the log has " + std::to_string(in.layout.sensors()) +
                      " sensor(s) but " + o.calibration + " calibrates the average of " +
                      std::to_string(calib->sensors));
+  // The log turned into the board frame, where the calibration is (docs/cli.md, "Frames").
+  if (calib) axes_with_calibration(in.read, *calib, o.calibration);
   const LogData data = read_log(in.csv, in.layout, in.read);
   if (data.samples.empty()) throw InputError(o.input.log + ": no usable samples");
   std::string provisional;
   const Calibration<double> cal =
       calib ? calib->cal : provisional_calibration(data.samples, provisional);
-  const Quality q = compute_quality(cal, data.samples, data.acc);
+  const CalibrationQuality<double> lib =
+      calibration_quality(cal, data.samples.begin(), data.samples.end());
+  const Quality q = quality_of(lib, cal, data.samples, data.acc);
+  const CoverageMap coverage = coverage_map(cal, data.samples);
 
   ReportOutputs outs(o.output_dir, ext);
   std::map<std::string, std::string> run_path;  // data file -> what gnuplot reads
@@ -341,9 +429,9 @@ void run_report(const ReportOptions& o) {
   RunningStats<double> raw_radius;
   for (const auto& m : data.samples) raw_radius.add((m - cal.b).norm());
   std::string windows;  // the raw panels' common square window, as gnuplot variables
+  // Samples: decimated for the scatter plots and the page, denser for the time series plot.
+  const std::size_t stride = std::max<std::size_t>(1, (n + o.max_points - 1) / o.max_points);
   if (calibrated) {
-    // Samples: decimated for the scatter plots, denser for the time series.
-    const std::size_t stride = std::max<std::size_t>(1, (n + o.max_points - 1) / o.max_points);
     const std::size_t stride_t = std::max<std::size_t>(1, (n + 20000 - 1) / 20000);
     double half = 0;
     for (const auto& m : data.samples) half = std::max(half, (m - cal.b).cwiseAbs().maxCoeff());
@@ -379,7 +467,7 @@ void run_report(const ReportOptions& o) {
            number_text(std::sin(2 * pi * k / 360.0)) + "\n";
     run_path["circle.dat"] = outs.data("circle.dat", c);
   }
-  run_path["coverage.dat"] = outs.data("coverage.dat", coverage_data(cal, data.samples));
+  run_path["coverage.dat"] = outs.data("coverage.dat", coverage_data(coverage));
 
   const std::string u =
       calib ? (calib->unit.empty() ? "raw units" : calib->unit) : std::string("raw units");
@@ -455,6 +543,38 @@ void run_report(const ReportOptions& o) {
   md += "![coverage](coverage." + ext + ")\n\n";
   md += "Plot data and the gnuplot script are in `plot-data/`.\n";
   outs.text(o.output_dir + "/index.md", md);
+
+  HtmlReport page;
+  page.log = o.input.log;
+  page.calibration = o.calibration;
+  if (calib) {
+    page.method = calib->method;
+    page.unit = calib->unit;
+  } else {
+    page.note = "The field's directions are taken from " + provisional +
+                "; check the coverage before calibrating";
+  }
+  page.calibrated = calibrated;
+  page.field_norm = cal.field_norm;
+  page.b = cal.b;
+  // The ellipsoid's axes F C̄ (C̄ = C̄⁻¹⁻¹, from a factorization of the SPD C̄⁻¹).
+  page.ellipsoid = cal.field_norm * cal.Cinv.llt().solve(Eigen::Matrix3d::Identity());
+  page.samples = n;
+  page.stride = stride;
+  for (std::size_t k = 0; k < n; k += stride) {
+    page.raw.push_back(data.samples[k]);
+    if (calibrated) page.cal.push_back(cal.apply(data.samples[k]));
+    if (have_t) page.t.push_back(data.t[k]);
+  }
+  page.coverage = coverage;
+  page.coverage_share = q.direction_coverage;
+  if (calibrated) page.residual = residual_map(cal, data.samples);
+  for (const char* f : {"projections", "magnitude", "coverage"})
+    if (calibrated || std::string(f) == "coverage")
+      page.plots.push_back(std::string(f) + "." + ext);
+  page.summary = summary_rows(o, in.layout.describe(in.csv.header()), data, calib, cal, lib, q,
+                              raw_radius, stride);
+  outs.text(o.output_dir + "/index.html", html_report(page));
   outs.commit();
 }
 

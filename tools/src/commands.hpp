@@ -16,6 +16,9 @@ struct LogInput {
   bool strict = false;
 };
 
+/// calibrate's --min-coverage default (docs/cli.md, "Coverage"), also report's threshold.
+inline constexpr double default_min_coverage = 0.4;
+
 struct CalibrateOptions {
   LogInput input;
   std::string output;
@@ -25,7 +28,7 @@ struct CalibrateOptions {
   std::optional<std::uint64_t> max_samples;  ///< ml: thin to at most this many epochs
   std::string unit;
   /// Direction coverage below which the summary warns (docs/cli.md, "Coverage"); 0..1.
-  double min_coverage = 0.4;
+  double min_coverage = default_min_coverage;
   bool quiet = false;
 };
 

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 
 namespace magarray::tool {
 
@@ -18,6 +19,24 @@ CoverageMap coverage_map(const Calibration<double>& cal, const std::vector<Eigen
     if (bin >= 0) ++map[static_cast<std::size_t>(bin)];
   }
   return map;
+}
+
+ResidualMap residual_map(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& raw) {
+  std::array<RunningStats<double>, DirectionCoverage::bins> stats;
+  for (const auto& r : raw) {
+    const Eigen::Vector3d m = cal.apply(r);
+    const int bin = DirectionCoverage::bin(m);
+    if (bin >= 0) stats[static_cast<std::size_t>(bin)].add(m.norm() - cal.field_norm);
+  }
+  ResidualMap map{};
+  for (std::size_t k = 0; k < map.size(); ++k)
+    map[k] = stats[k].count() > 0 ? stats[k].mean() : std::numeric_limits<double>::quiet_NaN();
+  return map;
+}
+
+double dip_angle_deg(double field_gravity_cos_mean) {
+  const double pi = 3.14159265358979323846;
+  return std::asin(std::clamp(-field_gravity_cos_mean, -1.0, 1.0)) * 180 / pi;
 }
 
 namespace {

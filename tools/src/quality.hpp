@@ -20,6 +20,15 @@ namespace magarray::tool {
 /// band 0 is z = −1, sector 0 starts at −180°), for the report's coverage map.
 using CoverageMap = std::array<std::uint64_t, DirectionCoverage::bins>;
 CoverageMap coverage_map(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& raw);
+/// Mean of |m| − F per bin of coverage_map() (NaN where no sample fell), for the report's
+/// residual map.
+using ResidualMap = std::array<double, DirectionCoverage::bins>;
+ResidualMap residual_map(const Calibration<double>& cal, const std::vector<Eigen::Vector3d>& raw);
+
+/// The dip angle (inclination) in degrees from Quality::field_gravity_cos_mean, positive below
+/// the horizontal as WMM's I: the accelerometer reads the specific force, up at rest, so
+/// cos(field, up) = −sin I.
+double dip_angle_deg(double field_gravity_cos_mean);
 
 /// The library's figures (magarray::calibration_quality) as the calibration file holds them,
 /// with the field/gravity cosine figures where `acc` holds finite vectors.

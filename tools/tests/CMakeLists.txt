@@ -31,3 +31,11 @@ if(TARGET test_cli_accuracy)  # `long` tests are not built in the sanitizer pass
     MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
   add_dependencies(test_cli_accuracy magarray_cli)
 endif()
+
+# The report's page in Debian's headless Chromium (self-check, screenshot of every panel).
+magarray_add_test(NAME test_report_browser SOURCES test_report_browser.cpp LIBS magarray_tool
+  LABELS "cli;browser" TIMEOUT 300)
+target_compile_definitions(test_report_browser PRIVATE
+  MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"
+  MAGARRAY_PNG_REGIONS="${CMAKE_CURRENT_SOURCE_DIR}/png_regions.py")
+add_dependencies(test_report_browser magarray_cli)

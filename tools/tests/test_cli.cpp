@@ -8,6 +8,8 @@
 #include <magarray/metrics.hpp>
 #include <magarray/sim/scenario.hpp>
 
+#include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cmath>
 
@@ -604,6 +606,35 @@ TEST_F(Cli, HelpShowsEveryDefault) {
 
 // ---- report ----------------------------------------------------------------
 
+/// The data the page embeds: the text of its <script type="application/json" id="data">.
+std::string page_data_text(const std::string& html) {
+  const std::string open = "<script type=\"application/json\" id=\"data\">";
+  const auto a = html.find(open);
+  if (a == std::string::npos) return "";
+  const auto b = html.find("</script>", a);
+  return html.substr(a + open.size(), b - a - open.size());
+}
+
+/// The page needs nothing but itself: no address, no external script, style, font or image;
+/// its only links are to the plot files `links` beside it.
+void expect_self_contained(const std::string& html, const std::vector<std::string>& links) {
+  std::string low = html;
+  for (char& c : low) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  for (const char* s : {"http:", "https:", "ftp:", "//cdn", "src=", "<link", "@import",
+                        "@font-face", "fetch(", "xmlhttprequest", "<iframe", "<img", "<object"})
+    EXPECT_FALSE(contains(low, s)) << s;
+  for (std::size_t p = low.find("url("); p != std::string::npos; p = low.find("url(", p + 1))
+    EXPECT_EQ(low.substr(p, 5), "url(#") << low.substr(p, 40);  // a pattern of the page itself
+  std::size_t hrefs = 0;
+  for (std::size_t p = html.find("href=\""); p != std::string::npos;
+       p = html.find("href=\"", p + 1)) {
+    const std::string target = html.substr(p + 6, html.find('"', p + 6) - p - 6);
+    EXPECT_NE(std::find(links.begin(), links.end(), target), links.end()) << target;
+    ++hrefs;
+  }
+  EXPECT_EQ(hrefs, links.size());
+}
+
 TEST_F(Cli, ReportWritesPlotsAndIndex) {
   write_text(dir / "a.csv", sphere_log(1500, 4, true));
   ASSERT_EQ(run_magarray({"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(),
@@ -629,6 +660,118 @@ TEST_F(Cli, ReportWritesPlotsAndIndex) {
                     (dir / "rep-svg").string(), "--format", "svg"});
   ASSERT_EQ(svg.code, 0) << svg.err;
   EXPECT_TRUE(contains(read_text(dir / "rep-svg" / "coverage.svg"), "<svg"));
+  expect_self_contained(read_text(dir / "rep-svg" / "index.html"),
+                        {"projections.svg", "magnitude.svg", "coverage.svg"});
+}
+
+TEST_F(Cli, ReportPageEmbedsTheSamplesAndFigures) {
+  // DIR/index.html: the samples thinned as the plots are, the calibrated ones as apply gives
+  // them, every sample counted in the coverage, and the summary's figures as calibrate's.
+  const std::string log = sphere_log(1500, 4, true);
+  write_text(dir / "a.csv", log);
+  const RunResult cal = run_magarray(
+      {"calibrate", (dir / "a.csv").string(), "-o", (dir / "c.json").string(), "--unit", "mG"});
+  ASSERT_EQ(cal.code, 0) << cal.err;
+  const RunResult r =
+      run_magarray({"report", (dir / "a.csv").string(), "-c", (dir / "c.json").string(), "-o",
+                    (dir / "rep").string(), "--max-points", "400"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const std::string html = read_text(dir / "rep" / "index.html");
+  expect_self_contained(html, {"projections.png", "magnitude.png", "coverage.png"});
+  const auto j = nlohmann::json::parse(page_data_text(html));
+  const CalibrationFile c = read_calibration((dir / "c.json").string());
+  const std::vector<Eigen::Vector3d> raw = raw_samples(log, 1);
+  ASSERT_EQ(raw.size(), 1500u);
+  EXPECT_TRUE(j.at("calibrated").get<bool>());
+  EXPECT_EQ(j.at("samples").get<std::size_t>(), 1500u);
+  ASSERT_EQ(j.at("stride").get<std::size_t>(), 4u);  // ⌈1500 / 400⌉
+  ASSERT_EQ(j.at("raw").size(), 3u * 375);
+  ASSERT_EQ(j.at("cal").size(), 3u * 375);
+  ASSERT_EQ(j.at("t").size(), 375u);
+  double worst = 0;
+  for (std::size_t k = 0; k < 375; ++k) {
+    const Eigen::Vector3d m = c.cal.apply(raw[4 * k]);
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_EQ(j["raw"][3 * k + a].get<double>(), raw[4 * k](a)) << k;  // exact round trip
+      worst = std::max(worst, std::abs(j["cal"][3 * k + a].get<double>() - m(a)));
+    }
+  }
+  EXPECT_LE(worst, 1e-12 * c.cal.field_norm);
+  EXPECT_EQ(j.at("F").get<double>(), c.cal.field_norm);
+  // Every sample lies in one bin; the residual map's bins average to the mean of |m| - F.
+  const auto& count = j.at("coverage").at("count");
+  const auto& residual = j.at("residual");
+  ASSERT_EQ(count.size(), 288u);
+  ASSERT_EQ(residual.size(), 288u);
+  std::uint64_t total = 0, visited = 0;
+  double weighted = 0;
+  for (std::size_t k = 0; k < 288; ++k) {
+    const auto n = count[k].get<std::uint64_t>();
+    total += n;
+    visited += n > 0;
+    EXPECT_EQ(residual[k].is_null(), n == 0) << k;
+    if (n > 0) weighted += static_cast<double>(n) * residual[k].get<double>();
+  }
+  EXPECT_EQ(total, 1500u);
+  double mean = 0;
+  for (const auto& m : raw) mean += (c.cal.apply(m).norm() - c.cal.field_norm) / 1500;
+  EXPECT_NEAR(weighted / 1500, mean, 1e-9 * c.cal.field_norm);
+  EXPECT_NEAR(j.at("coverage").at("share").get<double>(), static_cast<double>(visited) / 288,
+              1e-15);
+  // The summary states the fitness and the coverage as calibrate's summary does.
+  const std::string fitness = line_starting(cal.err, "  fitness: ");
+  ASSERT_FALSE(fitness.empty()) << cal.err;
+  std::string verdict;  // as HTML text: "ArduPilot's" with its ' escaped
+  for (char ch : fitness.substr(fitness.find("): ") + 3))
+    verdict += ch == '\'' ? std::string("&#39;") : std::string(1, ch);
+  EXPECT_TRUE(contains(html, verdict)) << verdict;
+  EXPECT_TRUE(contains(
+      html, printed("%.1f", 100.0 * static_cast<double>(visited) / 288) + " % of 288 bins"));
+  EXPECT_TRUE(contains(html, "<td class=\"v pass\">")) << "the fitness's level";
+  EXPECT_TRUE(contains(html, "dip angle"));
+}
+
+TEST_F(Cli, ReportPageEscapesTextFromFiles) {
+  // A method, a unit and a file name that would end the data's <script>, open elements or
+  // break the JSON: shown as text, read back exactly from the JSON. (The log is calibrated
+  // under a plain name: the calibration file records the log's name, and JSON holds UTF-8.)
+  const std::string name = "a<b>&'\"\xff.csv";
+  write_text(dir / name, sphere_log(600, 3));
+  write_text(dir / "plain.csv", read_text(dir / name));
+  ASSERT_EQ(
+      run_magarray({"calibrate", (dir / "plain.csv").string(), "-o", (dir / "c.json").string()})
+          .code,
+      0);
+  const std::string method = "</script><script>alert(1)</script><!--";
+  // The unit is also a label of the gnuplot script: it must not end its string or its line.
+  const std::string pwned = (dir / "pwned").string();
+  const std::string unit =
+      "<img src=x onerror=alert(2)>\"\\\u2028&amp;'\nsystem 'touch " + pwned + "'\n'";
+  auto c = nlohmann::json::parse(read_text(dir / "c.json"));
+  c["method"] = method;
+  c["unit"] = unit;
+  write_text(dir / "c.json", c.dump(2));
+  const RunResult r = run_magarray({"report", (dir / name).string(), "-c",
+                                    (dir / "c.json").string(), "-o", (dir / "rep").string()});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_FALSE(fs::exists(pwned)) << "gnuplot ran a command from the unit";
+  const std::string html = read_text(dir / "rep" / "index.html");
+  for (const char* s : {"<img", "<script>alert", "<!--", "<b>"})
+    EXPECT_FALSE(contains(html, s)) << s;
+  std::size_t scripts = 0;
+  for (auto p = html.find("</script"); p != std::string::npos; p = html.find("</script", p + 1))
+    ++scripts;
+  EXPECT_EQ(scripts, 2u);  // the data's and the code's, nothing else ended one
+  EXPECT_TRUE(contains(html, "&lt;/script&gt;&lt;script&gt;alert(1)&lt;/script&gt;&lt;!--"));
+  EXPECT_TRUE(contains(html, "&lt;img src=x onerror=alert(2)&gt;&quot;"));
+  EXPECT_TRUE(contains(html, "a&lt;b&gt;&amp;&#39;&quot;"));
+  const std::string text = page_data_text(html);
+  EXPECT_FALSE(contains(text, "<")) << "a < in the data could end its script";
+  const auto j = nlohmann::json::parse(text);
+  EXPECT_EQ(j.at("method").get<std::string>(), method);
+  EXPECT_EQ(j.at("unit").get<std::string>(), unit);
+  // The byte that is not UTF-8 becomes U+FFFD; the rest of the name is kept.
+  EXPECT_EQ(j.at("log").get<std::string>(), (dir / "a<b>&'\"").string() + "\xef\xbf\xbd.csv");
 }
 
 // ---- export ----------------------------------------------------------------

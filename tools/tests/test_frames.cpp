@@ -160,6 +160,16 @@ TEST_F(Frames, AFrdLogCalibratesInTheBoardFrameAndExportsForBothAutopilots) {
               1e-9 * F)
         << k;
 
+  // report turns the log with the calibration's axes: the same figures as the board log's.
+  const auto figures = [&](const std::string& name) {
+    const RunResult r = run_magarray({"report", (dir / (name + ".csv")).string(), "-c",
+                                      (dir / (name + ".json")).string(), "-o",
+                                      (dir / (name + "-report")).string()});
+    EXPECT_EQ(r.code, 0) << r.err;
+    const std::string md = read_text(dir / (name + "-report") / "index.md");
+    return md.substr(md.find("| figure"), md.find("b = [") - md.find("| figure"));
+  };
+  EXPECT_EQ(figures("frd"), figures("board"));
   // ArduPilot (default: its body frame FRD) on the FRD readings; PX4 (default: the log's
   // axes, FRD here) on the same readings: both give apply's FRD field.
   const auto ap = exported("frd", "ardupilot");
