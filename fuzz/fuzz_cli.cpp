@@ -60,6 +60,15 @@ void check_accepted(const CommandLine& cl) {
     case Command::apply:
       MAGARRAY_FUZZ_CHECK(!cl.apply.output.empty() && !cl.apply.input.log.empty());
       break;
+    case Command::live: {
+      const LiveOptions& o = cl.live;
+      MAGARRAY_FUZZ_CHECK(!o.field_norm || positive(*o.field_norm));
+      MAGARRAY_FUZZ_CHECK(!o.max_fitness || non_negative(*o.max_fitness));
+      MAGARRAY_FUZZ_CHECK(o.min_coverage >= 0 && o.min_coverage <= 1);
+      MAGARRAY_FUZZ_CHECK(o.baud >= 50 && o.baud <= 4000000);
+      MAGARRAY_FUZZ_CHECK(!o.source.empty() && !o.output.empty());
+      break;
+    }
     case Command::none: MAGARRAY_FUZZ_CHECK(false);  // accepted, yet no command
   }
 }

@@ -10,6 +10,7 @@ add_library(magarray_tool STATIC
   src/cmd_apply.cpp
   src/cmd_calibrate.cpp
   src/cmd_export.cpp
+  src/cmd_live.cpp
   src/cmd_report.cpp
   src/cmd_simulate.cpp
   src/csv.cpp
@@ -17,9 +18,11 @@ add_library(magarray_tool STATIC
   src/fit.cpp
   src/json_io.cpp
   src/layout.cpp
+  src/live.cpp
   src/log.cpp
   src/progress.cpp
   src/spool.cpp
+  src/stream.cpp
   src/quality.cpp
   src/report_html.cpp)
 target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)

@@ -126,6 +126,46 @@ void add_calibrated_log(CLI::App* command, LogInput& in, std::string& calibratio
       ->check(path_name);
 }
 
+/// `live`: its options, registered in one place.
+CLI::App* add_live(CLI::App& app, LiveOptions& lo) {
+  auto* live = app.add_subcommand(
+      "live",
+      "Calibrate from a stream (standard input or a serial device: CSV or MotionCal's Raw: "
+      "lines) with a live view of the coverage, and write the calibration once it is good");
+  live->add_option("source", lo.source,
+                   "- for standard input, a serial device (set raw at --baud), a file or a FIFO")
+      ->check(path_name);
+  live->add_option("-o,--output", lo.output,
+                   "calibration JSON to write (atomically, at most once a second while the "
+                   "criteria are met)")
+      ->required()
+      ->check(path_name);
+  live->add_option("--format", lo.format,
+                   "auto (from the first line), csv (a header as calibrate reads) or motioncal "
+                   "(Raw:ax,ay,az,gx,gy,gz,mx,my,mz counts: uT = mx / 10)");
+  live->add_option("--columns", lo.columns, "CSV: explicit columns, as calibrate's --columns");
+  live->add_option("--mounting", lo.mounting, "CSV array: JSON of each sensor's mounting rotation")
+      ->check(path_name);
+  add_axes_options(live, lo.frame, lo.axes,
+                   "the stream's axes, turned into the board frame (x right, y forward, z up) as "
+                   "they are read");
+  live->add_option("--unit", lo.unit, "unit of the data, as calibrate's (motioncal: uT)");
+  live->add_option("--field-norm", lo.field_norm,
+                   "field norm F in the data's units (default: keep the raw scale, det(Cinv) = 1)")
+      ->check(real(0, true));
+  live->add_option("--min-coverage", lo.min_coverage,
+                   "criterion: the calibrated field visits at least this share of the directions "
+                   "(0..1)")
+      ->check(real(0, false, 1, false));
+  live->add_option("--max-fitness", lo.max_fitness,
+                   "criterion: fitness at most this, in its unit (mG with a known unit, else data "
+                   "units; default: the fitness level pass)")
+      ->check(real(0, false));
+  live->add_option("--baud", lo.baud, "serial speed of a terminal device")
+      ->check(integer(50, 4000000));
+  return live;
+}
+
 }  // namespace
 
 int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::string& message,
@@ -253,6 +293,8 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                    "(default: FRD for ardupilot, the log's own axes otherwise)");
   exp->add_option("--name", eo.name, "C identifier prefix for c-header (default magarray)");
 
+  auto* live = add_live(app, cl.live);
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -273,6 +315,7 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                : *rep   ? Command::report
                : *exp   ? Command::export_
                         : Command::none;
+  if (*live) cl.command = Command::live;
   return -1;
 }
 

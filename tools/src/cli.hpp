@@ -9,7 +9,7 @@
 namespace magarray::tool {
 
 /// Which command the command line names.
-enum class Command { none, calibrate, apply, simulate, report, export_ };
+enum class Command { none, calibrate, apply, simulate, report, export_, live };
 
 /// Every command's options, filled by parse_command_line().
 struct CommandLine {
@@ -19,6 +19,7 @@ struct CommandLine {
   SimulateOptions simulate;
   ReportOptions report;
   ExportOptions export_;
+  LiveOptions live;
 };
 
 /// Parses argv into `cl`. Every numeric option is checked here, before any file is

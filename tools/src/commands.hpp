@@ -1,4 +1,4 @@
-// The five commands of `magarray` and their options.
+// The commands of `magarray` and their options.
 #pragma once
 
 #include <cstdint>
@@ -67,11 +67,25 @@ struct ExportOptions {
   std::string name = "magarray";
 };
 
+struct LiveOptions {
+  std::string source = "-";  ///< "-" (standard input), a file, a FIFO or a serial device
+  std::string output;
+  std::string format = "auto";  ///< auto, csv or motioncal
+  std::optional<std::string> columns, mounting;
+  std::optional<std::string> frame, axes;  ///< the stream's axes, as LogInput's
+  std::optional<double> field_norm;
+  std::optional<double> max_fitness;  ///< in the fitness's unit; default: the pass level
+  std::string unit;
+  double min_coverage = default_min_coverage;
+  std::uint32_t baud = 115200;
+};
+
 void run_calibrate(const CalibrateOptions& o);
 void run_apply(const ApplyOptions& o);
 void run_simulate(const SimulateOptions& o);
 void run_report(const ReportOptions& o);
 void run_export(const ExportOptions& o);
+void run_live(const LiveOptions& o);
 
 /// Shortest text that reads back as the same double.
 std::string number_text(double v);

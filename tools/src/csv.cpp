@@ -180,6 +180,18 @@ CsvReader::CsvReader(std::string path, bool headerless)
     throw InputError(name_ + (headerless_ ? ": empty file: no data"
                                           : ": empty file: no header and no data (expected a "
                                             "header such as mx,my,mz)"));
+  take_first_line();
+}
+
+CsvReader::CsvReader(std::string name, std::string_view first, std::size_t line, bool headerless)
+    : path_(name), name_(std::move(name)), headerless_(headerless) {
+  line_buf_.assign(first);
+  physical_line_ = line;
+  take_first_line();
+  pending_ = false;  // parse() hands every record in, the first one too
+}
+
+void CsvReader::take_first_line() {
   header_line_ = physical_line_;
   const std::string at = name_ + ":" + std::to_string(header_line_) + ":";
   delim_ = detect_delimiter(line_buf_);
@@ -369,26 +381,37 @@ bool CsvReader::next() {
     pending_ = false;
     return true;
   }
+  if (fd_.fd < 0) return false;  // parse() hands the records in
   while (read_line()) {
     if (blank(line_buf_)) continue;
-    line_ = physical_line_;
-    text_.swap(line_buf_);  // no copy: read_line() refills line_buf_
-    split(text_, line_, fields_, cols_);
-    if (fields_.size() != header_.size()) {
-      // Another delimiter is named only when the line reads as split by it: a space in a
-      // text cell of a comma log is not why its count is wrong.
-      if (const char d = detect_delimiter(text_); d != delim_)
-        check_mixed(text_, line_, fields_, cols_, d == ' ');
-      const std::size_t col =
-          fields_.size() > header_.size() ? cols_[header_.size()] : text_.size() + 1;
-      throw InputError(name_ + ":" + std::to_string(line_) + ":" + std::to_string(col) +
-                       ": wrong column count: " + std::to_string(fields_.size()) +
-                       " fields where the header has " + std::to_string(header_.size()) + " in " +
-                       quote(text_, 60));
-    }
+    take_record();
     return true;
   }
   return false;
+}
+
+void CsvReader::parse(std::string_view text, std::size_t line) {
+  line_buf_.assign(text);
+  physical_line_ = line;
+  take_record();
+}
+
+void CsvReader::take_record() {
+  line_ = physical_line_;
+  text_.swap(line_buf_);  // no copy: read_line() refills line_buf_
+  split(text_, line_, fields_, cols_);
+  if (fields_.size() != header_.size()) {
+    // Another delimiter is named only when the line reads as split by it: a space in a
+    // text cell of a comma log is not why its count is wrong.
+    if (const char d = detect_delimiter(text_); d != delim_)
+      check_mixed(text_, line_, fields_, cols_, d == ' ');
+    const std::size_t col =
+        fields_.size() > header_.size() ? cols_[header_.size()] : text_.size() + 1;
+    throw InputError(name_ + ":" + std::to_string(line_) + ":" + std::to_string(col) +
+                     ": wrong column count: " + std::to_string(fields_.size()) +
+                     " fields where the header has " + std::to_string(header_.size()) + " in " +
+                     quote(text_, 60));
+  }
 }
 
 std::string CsvReader::where() const { return name_ + ":" + std::to_string(line_) + ": "; }

@@ -50,6 +50,11 @@ class CsvReader {
   /// line is the first record, and header() names the fields by position "1", "2", ...
   /// Throws InputError when that line is all words (it looks like a header).
   explicit CsvReader(std::string path, bool headerless = false);
+  /// A reader of lines read elsewhere (a live stream) that opens nothing: `first` is the
+  /// first non-blank line, line `line` of the stream `name`, taken as the constructor above
+  /// takes a file's (the header, or headerless the first record's fields), and the records
+  /// are handed in by parse(), the first record of a headerless stream too.
+  CsvReader(std::string name, std::string_view first, std::size_t line, bool headerless);
   CsvReader(const CsvReader&) = delete;
   CsvReader& operator=(const CsvReader&) = delete;
 
@@ -64,9 +69,12 @@ class CsvReader {
   /// The fields' delimiter: ',', '\t', ';' or ' ' (runs of spaces).
   char delimiter() const { return delim_; }
 
-  /// Reads the next record. False at end of file. Throws InputError when the
-  /// record's field count differs from the header's.
+  /// Reads the next record. False at end of file (always for a reader of lines read
+  /// elsewhere). Throws InputError when the record's field count differs from the header's.
   bool next();
+  /// Makes `text`, line `line`, the current record, split as next() splits a record of the
+  /// file; throws InputError as next() does.
+  void parse(std::string_view text, std::size_t line);
 
   /// 1-based line number of the current record.
   std::size_t line() const { return line_; }
@@ -94,8 +102,10 @@ class CsvReader {
   std::string where() const;
 
  private:
-  bool read_line();  // next physical line into line_buf_ (false at EOF)
-  bool fill();       // more bytes into buf_ (false at EOF); throws SystemError on a read error
+  bool read_line();        // next physical line into line_buf_ (false at EOF)
+  void take_first_line();  // line_buf_ (line physical_line_) as the header or first record
+  void take_record();      // line_buf_ (line physical_line_) as the current record
+  bool fill();  // more bytes into buf_ (false at EOF); throws SystemError on a read error
   void split(std::string_view s, std::size_t line, std::vector<std::string>& out,
              std::vector<std::size_t>& cols) const;
   // Throws "mixed delimiters" when an unquoted field of line `s` holds another delimiter

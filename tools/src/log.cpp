@@ -89,68 +89,107 @@ OpenedLog::OpenedLog(const LogInput& input)
       layout(detect_layout(csv, input.columns)),
       read(read_options(input, layout)) {}
 
-ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& opt,
-                       const std::function<void(const Epoch&)>& each) {
-  ReadCounts counts;
+namespace {
+
+/// EpochParser for N sensors: the SensorArray built once, its buffers reused per record.
+template <int N>
+class ArrayEpochParser final : public EpochParser::Impl {
+ public:
+  ArrayEpochParser(const Layout& layout, const ReadOptions& opt)
+      : layout_(layout),
+        strict_(opt.strict),
+        turn_(opt.axes.has_value()),
+        A_(turn_ ? opt.axes->map.matrix<double>() : Eigen::Matrix3d::Identity()),
+        array_(mountings(opt)) {
+    e_.sensors = sensors_.data();
+    e_.n_sensors = N;
+  }
+
+  const Epoch* parse(const CsvReader& csv, const char*& why) override {
+    const char* reason = nullptr;
+    valid_.reset();
+    for (int i = 0; i < N; ++i) {
+      Eigen::Vector3d m = Eigen::Vector3d::Constant(nan);
+      const bool ok =
+          read_triple(csv, layout_.mag[static_cast<std::size_t>(i)], strict_, m, reason);
+      readings_.col(i) = turn_ ? Eigen::Vector3d(A_ * m) : m;  // into the board frame
+      valid_[static_cast<std::size_t>(i)] = ok;
+    }
+    e_.t = nan;
+    if (layout_.t) {
+      const Cell c = csv.number(*layout_.t);
+      if (c.finite()) e_.t = c.value;
+    }
+    e_.acc.setConstant(nan);
+    if (layout_.acc) {
+      for (int a = 0; a < 3; ++a) {
+        const Cell c = csv.number((*layout_.acc)[static_cast<std::size_t>(a)]);
+        if (c.finite()) e_.acc(a) = c.value;
+      }
+      if (!e_.acc.allFinite()) e_.acc.setConstant(nan);
+      if (turn_) e_.acc = A_ * e_.acc;
+    }
+    const Status st = array_.average(readings_, valid_, e_.sample);
+    if (st != Status::ok) {
+      why = reason ? reason : to_string(st);
+      return nullptr;
+    }
+    e_.line = csv.line();
+    for (int i = 0; i < N; ++i) sensors_[static_cast<std::size_t>(i)] = readings_.col(i);
+    return &e_;
+  }
+
+ private:
+  using Array = SensorArray<double, N>;
+  static typename Array::Mountings mountings(const ReadOptions& opt) {
+    typename Array::Mountings mounts;
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
+      mounts[i] = opt.mounting.empty() ? Eigen::Matrix3d::Identity() : opt.mounting[i];
+    return mounts;
+  }
+
+  const Layout& layout_;
+  bool strict_;
+  bool turn_;          ///< the log's axes were given (ReadOptions::axes)
+  Eigen::Matrix3d A_;  ///< their map to the board frame
+  Array array_;
+  typename Array::Readings readings_;
+  typename Array::Mask valid_;
+  std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> sensors_;
+  Epoch e_;
+};
+
+}  // namespace
+
+EpochParser::EpochParser(const Layout& layout, const ReadOptions& opt) {
   const int n = layout.sensors();
   if (!opt.mounting.empty() && static_cast<int>(opt.mounting.size()) != n)
     throw InputError("--mounting gives " + std::to_string(opt.mounting.size()) + " rotations for " +
                      std::to_string(n) + " sensors");
   with_sensor_count(n, [&](auto N_) {
-    constexpr int N = decltype(N_)::value;
-    using Array = SensorArray<double, N>;
-    typename Array::Mountings mounts;
-    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
-      mounts[i] = opt.mounting.empty() ? Eigen::Matrix3d::Identity() : opt.mounting[i];
-    Array array(mounts);
-    typename Array::Readings readings;
-    typename Array::Mask valid;
-    std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> sensors;
-    const Eigen::Matrix3d A =
-        opt.axes ? opt.axes->map.matrix<double>() : Eigen::Matrix3d::Identity();
-    Epoch e;
-    e.sensors = sensors.data();
-    e.n_sensors = N;
-    std::uint64_t row = 0;
-    while (csv.next()) {
-      ++row;
-      const char* reason = nullptr;
-      valid.reset();
-      for (int i = 0; i < N; ++i) {
-        Eigen::Vector3d m = Eigen::Vector3d::Constant(nan);
-        const bool ok =
-            read_triple(csv, layout.mag[static_cast<std::size_t>(i)], opt.strict, m, reason);
-        readings.col(i) = opt.axes ? Eigen::Vector3d(A * m) : m;
-        valid[static_cast<std::size_t>(i)] = ok;
-      }
-      e.t = nan;
-      if (layout.t) {
-        const Cell c = csv.number(*layout.t);
-        if (c.finite()) e.t = c.value;
-      }
-      e.acc.setConstant(nan);
-      if (layout.acc) {
-        for (int a = 0; a < 3; ++a) {
-          const Cell c = csv.number((*layout.acc)[static_cast<std::size_t>(a)]);
-          if (c.finite()) e.acc(a) = c.value;
-        }
-        if (!e.acc.allFinite()) e.acc.setConstant(nan);
-        if (opt.axes) e.acc = A * e.acc;
-      }
-      const Status st = array.average(readings, valid, e.sample);
-      if (st != Status::ok) {
-        counts.rejected[reason ? reason : to_string(st)]++;
-      } else {
-        e.line = csv.line();
-        for (int i = 0; i < N; ++i) sensors[static_cast<std::size_t>(i)] = readings.col(i);
-        each(e);
-      }
-      if (opt.progress && (row & 1023u) == 0)
-        opt.progress->update(static_cast<double>(csv.bytes_read()) /
-                             static_cast<double>(std::max<std::uint64_t>(csv.file_size(), 1)));
-    }
-    counts.rows = row;
+    impl_ = std::make_unique<ArrayEpochParser<decltype(N_)::value>>(layout, opt);
   });
+}
+
+EpochParser::~EpochParser() = default;
+
+ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& opt,
+                       const std::function<void(const Epoch&)>& each) {
+  ReadCounts counts;
+  EpochParser parser(layout, opt);
+  std::uint64_t row = 0;
+  while (csv.next()) {
+    ++row;
+    const char* why = nullptr;
+    if (const Epoch* e = parser.parse(csv, why))
+      each(*e);
+    else
+      counts.rejected[why]++;
+    if (opt.progress && (row & 1023u) == 0)
+      opt.progress->update(static_cast<double>(csv.bytes_read()) /
+                           static_cast<double>(std::max<std::uint64_t>(csv.file_size(), 1)));
+  }
+  counts.rows = row;
   if (opt.progress) opt.progress->update(1.0);
   return counts;
 }

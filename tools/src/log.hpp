@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -96,6 +97,31 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& option
 /// is always set).
 ReadCounts read_epochs(CsvReader& csv, const Layout& layout, const ReadOptions& options,
                        const std::function<void(const Epoch&)>& each);
+
+/// Turns a record of a CsvReader into an Epoch as read_epochs() does (the reading of one
+/// sensor, or the unified average of an array), for a reader that gets its records one at a
+/// time (live). The layout must outlive the parser.
+class EpochParser {
+ public:
+  /// Throws InputError when `options` gives a mounting for another number of sensors.
+  EpochParser(const Layout& layout, const ReadOptions& options);
+  EpochParser(const EpochParser&) = delete;
+  EpochParser& operator=(const EpochParser&) = delete;
+  ~EpochParser();
+  /// The epoch of csv's current record (valid until the next call), or nullptr when it is
+  /// refused (an empty or NaN/Inf magnetometer cell; an array epoch lacking a sensor), with
+  /// the reason read_epochs() counts in `why`. Throws InputError for a malformed number
+  /// (and, strict, for an empty or NaN/Inf magnetometer cell).
+  const Epoch* parse(const CsvReader& csv, const char*& why) { return impl_->parse(csv, why); }
+
+  struct Impl {
+    virtual ~Impl() = default;
+    virtual const Epoch* parse(const CsvReader& csv, const char*& why) = 0;
+  };
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
 
 /// Per-sensor nominal mounting rotations from a JSON file
 /// {"mounting": [[[r00,r01,r02],[r10,..],[r20,..]], ...]} (one 3x3 per sensor, row-major).

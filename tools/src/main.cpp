@@ -1,4 +1,4 @@
-// The `magarray` command-line program: calibrate, apply, simulate, report, export.
+// The `magarray` command-line program: calibrate, apply, simulate, report, export, live.
 #include "atomic_file.hpp"
 #include "cli.hpp"
 #include "commands.hpp"
@@ -39,6 +39,7 @@ int main(int argc, char** argv) {
       case Command::simulate: run_simulate(cl.simulate); break;
       case Command::report: run_report(cl.report); break;
       case Command::export_: run_export(cl.export_); break;
+      case Command::live: run_live(cl.live); break;
       case Command::none: return exit_bad_input;
     }
     return finish(exit_ok);

@@ -10,6 +10,23 @@ target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:mag
   MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
 add_dependencies(test_cli magarray_cli)
 
+# `magarray live`: streams through standard input (test_cli_live), the terminal view through
+# tmux (test_live_tmux.py, exit code 77: skipped when tmux is missing, but under CI=true) and a
+# serial device (test_live_serial.py).
+magarray_add_test(NAME test_cli_live SOURCES test_cli_live.cpp LIBS magarray_tool LABELS cli)
+target_compile_definitions(test_cli_live PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>")
+add_dependencies(test_cli_live magarray_cli)
+find_package(Python3 COMPONENTS Interpreter)
+if(Python3_Interpreter_FOUND)
+  add_test(NAME test_live_tmux COMMAND ${Python3_EXECUTABLE}
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_live_tmux.py $<TARGET_FILE:magarray_cli>)
+  set_tests_properties(test_live_tmux PROPERTIES LABELS "cli" TIMEOUT 300 SKIP_RETURN_CODE 77)
+  # A pseudo-terminal as the serial device: raw at --baud, settings restored, the device gone.
+  add_test(NAME test_live_serial COMMAND ${Python3_EXECUTABLE}
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_live_serial.py $<TARGET_FILE:magarray_cli>)
+  set_tests_properties(test_live_serial PROPERTIES LABELS "cli" TIMEOUT 120)
+endif()
+
 # Hostile and damaged input, and outputs that must not be clobbered (also under the sanitizers).
 # An I/O error injected into the program's reads (LD_PRELOAD), never built with sanitizers.
 add_library(magarray_fail_read MODULE fail_read.cpp)
