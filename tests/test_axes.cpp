@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include <array>
+#include <vector>
 
 namespace magarray::test {
 namespace {
@@ -96,37 +97,58 @@ Calibration<S> example(sim::NormalSampler& rng) {
   return *Calibration<S>::from_ellipsoid(R.cast<S>(), b.cast<S>(), S(50));
 }
 
+/// Every signed permutation (48), then random rotations.
+template <class S>
+std::vector<Matrix3<S>> changes_of_axes(sim::NormalSampler& rng) {
+  std::vector<Matrix3<S>> out;
+  for (int a = -3; a <= 3; ++a)
+    for (int b = -3; b <= 3; ++b)
+      for (int c = -3; c <= 3; ++c) {
+        AxisMap m;
+        if (AxisMap::from_sources({{a, b, c}}, m) == Status::ok)
+          out.push_back(m.template matrix<S>());
+      }
+  for (int k = 0; k < 12; ++k) out.push_back(random_rotation(rng).cast<S>());
+  return out;
+}
+
 TYPED_TEST(InFrame, CommutesWithTheChangeOfAxes) {
   using S = TypeParam;
   sim::NormalSampler rng(7);
   const Calibration<S> cal = example<S>(rng);
-  for (int trial = 0; trial < 20; ++trial) {
-    // Every signed permutation, then general rotations.
-    Matrix3<S> Q;
-    if (trial < 8) {
-      AxisMap m;
-      ASSERT_EQ(AxisMap::from_sources({{trial % 2 ? -2 : 2, 1, trial / 2 % 2 ? -3 : 3}}, m),
-                Status::ok);
-      Q = (trial / 4 ? m.inverse() : m).template matrix<S>();
-    } else {
-      Q = random_rotation(rng).cast<S>();
+  // The same calibration in another gauge: C̄⁻¹ turned by a rotation, not symmetric.
+  Calibration<S> gauge = cal;
+  gauge.Cinv = random_rotation(rng).cast<S>() * cal.Cinv;
+  ASSERT_GT((gauge.Cinv - gauge.Cinv.transpose()).norm(), S(0.1));
+  const std::vector<Matrix3<S>> changes = changes_of_axes<S>(rng);
+  ASSERT_EQ(changes.size(), 60u);
+  for (std::size_t trial = 0; trial < changes.size(); ++trial) {
+    const Matrix3<S>& Q = changes[trial];
+    const bool permutation = trial < 48;
+    for (const Calibration<S>* c : {&cal, static_cast<const Calibration<S>*>(&gauge)}) {
+      Calibration<S> out{};
+      ASSERT_EQ(c->in_frame(Q, out), Status::ok) << trial;
+      EXPECT_EQ(out.field_norm, c->field_norm);
+      if (c == &cal) {
+        // A symmetric root stays the symmetric root of R': exactly for a permutation.
+        const S asym = (out.Cinv - out.Cinv.transpose()).cwiseAbs().maxCoeff();
+        if (permutation)
+          EXPECT_EQ(asym, S(0)) << trial;
+        else
+          EXPECT_LE(asym, Tol<S>::rel) << trial;
+        EXPECT_LE((out.Cinv * out.Cinv - out.R).norm(), Tol<S>::rel * out.R.norm());
+      }
+      for (int k = 0; k < 10; ++k) {
+        const Vector3<S> raw = (random_unit(rng) * 60.0 + Eigen::Vector3d(37, -12, 80)).cast<S>();
+        const Vector3<S> want = Q * c->apply(raw);
+        EXPECT_LE((out.apply(Q * raw) - want).norm(), Tol<S>::rel * S(50)) << trial;
+      }
+      // And back.
+      const auto back = out.in_frame(Matrix3<S>(Q.transpose()));
+      ASSERT_TRUE(back.has_value());
+      EXPECT_LE((back->Cinv - c->Cinv).norm(), Tol<S>::rel);
+      EXPECT_LE((back->b - c->b).norm(), Tol<S>::rel * c->b.norm());
     }
-    Calibration<S> out{};
-    ASSERT_EQ(cal.in_frame(Q, out), Status::ok);
-    EXPECT_EQ(out.field_norm, cal.field_norm);
-    // C̄⁻¹' stays the symmetric root of R'.
-    EXPECT_LE((out.Cinv - out.Cinv.transpose()).cwiseAbs().maxCoeff(), S(0));
-    EXPECT_LE((out.Cinv * out.Cinv - out.R).norm(), Tol<S>::rel * out.R.norm());
-    for (int k = 0; k < 10; ++k) {
-      const Vector3<S> raw = (random_unit(rng) * 60.0 + Eigen::Vector3d(37, -12, 80)).cast<S>();
-      const Vector3<S> want = Q * cal.apply(raw);
-      EXPECT_LE((out.apply(Q * raw) - want).norm(), Tol<S>::rel * S(50)) << trial;
-    }
-    // And back.
-    const auto back = out.in_frame(Matrix3<S>(Q.transpose()));
-    ASSERT_TRUE(back.has_value());
-    EXPECT_LE((back->Cinv - cal.Cinv).norm(), Tol<S>::rel);
-    EXPECT_LE((back->b - cal.b).norm(), Tol<S>::rel * cal.b.norm());
   }
 }
 

@@ -37,7 +37,9 @@ constexpr const char* name(AxisConvention c) {
 ///   v_board[k] = sign[k] · v_A[index[k]],   v_board = matrix() · v_A.
 /// It is written as the board axes' sources: "y,x,-z" (FRD) says that the board's x is A's y,
 /// its y is A's x and its z is −(A's z). A map with determinant −1 mirrors the axes, which no
-/// rotation of a right-handed sensor does (is_rotation()).
+/// rotation of a right-handed sensor does (is_rotation()). Make one with from_sources() or
+/// of(): the members are public for reading, and one set by hand to anything but a
+/// permutation of 0, 1, 2 and signs ±1 is not a map (matrix() would index out of range).
 struct AxisMap {
   std::array<std::uint8_t, 3> index{{0, 1, 2}};  ///< the axis of A each board axis comes from
   std::array<std::int8_t, 3> sign{{1, 1, 1}};    ///< +1 or −1

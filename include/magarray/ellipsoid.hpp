@@ -344,7 +344,8 @@ struct Calibration {
   /// The same calibration in a frame B with v_B = Q v_A, this one's frame being A, into `out`
   /// (which may be *this), written only on Status::ok:
   ///   R' = Q R Qᵀ,  b' = Q b,  C̄⁻¹' = Q C̄⁻¹ Qᵀ,  F' = F,
-  /// so that apply'(Q m̃) = Q apply(m̃) and C̄⁻¹' is still the symmetric root of R'. Q is a
+  /// so that apply'(Q m̃) = Q apply(m̃) for any gauge of C̄⁻¹; a symmetric root stays the
+  /// symmetric root of R' (exactly so for a signed permutation, which only moves entries). Q is a
   /// change of axes (an AxisMap's matrix(), or a rotation): Status::invalid_argument when it is
   /// not orthogonal to within 64ε per entry of QᵀQ − I or holds NaN/Inf; out_of_range when
   /// the result is not representable in S (see from_ellipsoid).
@@ -354,7 +355,7 @@ struct Calibration {
     if (!((Q.transpose() * Q - Matrix3<S>::Identity()).cwiseAbs().maxCoeff() <= tolerance))
       return Status::invalid_argument;
     const Calibration c{detail::symmetrized(Matrix3<S>(Q * R * Q.transpose())), Vector3<S>(Q * b),
-                        detail::symmetrized(Matrix3<S>(Q * Cinv * Q.transpose())), field_norm};
+                        Matrix3<S>(Q * Cinv * Q.transpose()), field_norm};
     const Status st = detail::calibration_representable(c.R, c.b, c.Cinv, c.field_norm);
     if (st != Status::ok) return st;
     out = c;

@@ -94,7 +94,7 @@ void run_export(const ExportOptions& o) {
       const Px4Params p = to_px4(cal, g);
       comment +=
           "\nPX4: corrected = S (raw_G - OFF), S from SCALE (diagonal), ODIAG (xy, xz, yz); raw in gauss, "
-          "the sensor's own axes (before CAL_MAGn_ROT)";
+          "in the sensor's own axes (PX4 corrects before CAL_MAGn_ROT): the axes above must be them";
       refuse_unrepresentable(px4_values(p, inst));
       text = o.format == "qgc" ? format_qgc(p, inst, comment, o.system_id.value_or(qgc_vehicle_id))
                                : format_px4(p, inst, comment);

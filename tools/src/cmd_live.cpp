@@ -14,6 +14,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <cerrno>
 #include <chrono>
 #include <csignal>
@@ -37,32 +38,40 @@ constexpr std::size_t view_messages = 3;
 
 volatile std::sig_atomic_t interrupted = 0;
 
-extern "C" void on_sigint(int) { interrupted = 1; }
+extern "C" void on_sigint(int sig) { interrupted = sig; }
 
-/// SIGINT sets `interrupted` (no SA_RESTART, so that a wait returns) while the object lives,
-/// unless it was ignored when the program started (nohup, a background job): it stays so.
-/// The handler it replaces (install_signal_cleanup()'s) is put back on release(), before the
-/// last write, so that a second Ctrl-C then removes the temporary file and ends the program.
+/// SIGINT, SIGTERM and SIGHUP set `interrupted` to their number (no SA_RESTART, so that a
+/// wait returns) while the object lives, so that the run ends as at the end of the stream: the
+/// final write, and a serial port's settings put back. A signal ignored when the program
+/// started (nohup, a background job) stays so. The handlers it replaces
+/// (install_signal_cleanup()'s) are put back on release(), before the last write, so that a
+/// second signal then removes the temporary file and ends the program.
 class SigintFlag {
  public:
   SigintFlag() {
-    if (::sigaction(SIGINT, nullptr, &old_) != 0 || old_.sa_handler == SIG_IGN) return;
-    struct sigaction sa {};
-    sa.sa_handler = on_sigint;
-    sigemptyset(&sa.sa_mask);
-    installed_ = ::sigaction(SIGINT, &sa, nullptr) == 0;
+    for (std::size_t i = 0; i < signals.size(); ++i) {
+      if (::sigaction(signals[i], nullptr, &old_[i]) != 0 || old_[i].sa_handler == SIG_IGN)
+        continue;
+      struct sigaction sa {};
+      sa.sa_handler = on_sigint;
+      sigemptyset(&sa.sa_mask);
+      installed_[i] = ::sigaction(signals[i], &sa, nullptr) == 0;
+    }
   }
   SigintFlag(const SigintFlag&) = delete;
   SigintFlag& operator=(const SigintFlag&) = delete;
   ~SigintFlag() { release(); }
   void release() {
-    if (installed_) ::sigaction(SIGINT, &old_, nullptr);
-    installed_ = false;
+    for (std::size_t i = 0; i < signals.size(); ++i) {
+      if (installed_[i]) ::sigaction(signals[i], &old_[i], nullptr);
+      installed_[i] = false;
+    }
   }
 
  private:
-  struct sigaction old_ {};
-  bool installed_ = false;
+  static constexpr std::array<int, 3> signals{{SIGINT, SIGTERM, SIGHUP}};
+  std::array<struct sigaction, 3> old_{};
+  std::array<bool, 3> installed_{{false, false, false}};
 };
 
 std::optional<StreamFormat> parse_format(const std::string& f) {
@@ -130,11 +139,13 @@ class Run {
       const LineStream::Result r = in.next(line, next_solve);
       if (r == LineStream::Result::line || r == LineStream::Result::overlong) {
         ++view_.counts.lines;
-        if (r == LineStream::Result::overlong)
+        if (r == LineStream::Result::overlong) {
+          ++view_.counts.records;  // a damaged record, as a malformed one is
           damaged(name_ + ":" + std::to_string(in.line_number()) + ":1: line longer than " +
                   std::to_string(max_line_bytes >> 20) + " MiB");
-        else
+        } else {
           take(decoder_.decode(line, in.line_number()));
+        }
       } else if (r == LineStream::Result::end) {
         ended = true;
         break;
@@ -280,7 +291,9 @@ class Run {
     // A Ctrl-C from here on ends the program as in every command (removing the temporary).
     sigint_.release();
     const std::string how = ended ? (ended_why_.empty() ? "end of stream" : ended_why_)
-                                  : std::string("interrupted (SIGINT)");
+                                  : std::string(interrupted == SIGTERM  ? "interrupted (SIGTERM)"
+                                                : interrupted == SIGHUP ? "interrupted (SIGHUP)"
+                                                                        : "interrupted (SIGINT)");
     view_.end = "The run has ended: " + how + ".";
     if (decoder_.format() == StreamFormat::automatic && !decoder_.undetected_error().empty())
       throw InputError(decoder_.undetected_error() +

@@ -1,5 +1,12 @@
 // `magarray report`: plots (gnuplot), an index.md and an interactive index.html for a log and a
 // calibration, or the coverage of a log alone.
+// GCC 12 at -O1 with the sanitizers and Eigen's debug checks (scripts/test's second pass) warns
+// that the AKF's State "may be used uninitialized" inside Eigen's check_for_aliasing where this
+// file instantiates magarray::calibrate; every member of State has an initializer. A false
+// positive of this compiler in this file only.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #include "atomic_file.hpp"
 #include "commands.hpp"
 #include "csv.hpp"
@@ -557,8 +564,11 @@ void run_report(const ReportOptions& o) {
   page.calibrated = calibrated;
   page.field_norm = cal.field_norm;
   page.b = cal.b;
-  // The ellipsoid's axes F C̄ (C̄ = C̄⁻¹⁻¹, from a factorization of the SPD C̄⁻¹).
-  page.ellipsoid = cal.field_norm * cal.Cinv.llt().solve(Eigen::Matrix3d::Identity());
+  // A map of the unit sphere onto the ellipsoid (m̃ − b)ᵀR(m̃ − b) = F²: L Lᵀ = F² R⁻¹, from R,
+  // whatever the gauge of C̄⁻¹ (Cholesky factors, as ellipse_outline's).
+  page.ellipsoid = Eigen::LLT<Eigen::Matrix3d>(cal.field_norm * cal.field_norm *
+                                               cal.R.llt().solve(Eigen::Matrix3d::Identity()))
+                       .matrixL();
   page.samples = n;
   page.stride = stride;
   for (std::size_t k = 0; k < n; k += stride) {

@@ -111,7 +111,7 @@ class LineDecoder {
 /// provisional one: the samples' mean as the offset). A full bin keeps a uniform random choice
 /// of the samples that fell in it (reservoir sampling). Each bin also counts the samples that
 /// fell in it (its weight); rebin() moves the kept samples, with their share of the weights,
-/// to the bins of a new calibration. capacity samples at most (55 KB), whatever the stream's
+/// to the bins of a new calibration. capacity samples at most (108 KiB), whatever the stream's
 /// length.
 class Reservoir {
  public:

@@ -37,7 +37,7 @@ struct HtmlReport {
   bool calibrated = false;
   double field_norm = 0;                                ///< F (with a calibration)
   Eigen::Vector3d b = Eigen::Vector3d::Zero();          ///< the ellipsoid's centre
-  Eigen::Matrix3d ellipsoid = Eigen::Matrix3d::Zero();  ///< F·Cinv⁻¹: the unit sphere → raw
+  Eigen::Matrix3d ellipsoid = Eigen::Matrix3d::Zero();  ///< L, L Lᵀ = F² R⁻¹: unit sphere → raw
   std::size_t samples = 0, stride = 1;    ///< samples used, every stride-th of them shown
   std::vector<double> t;                  ///< the shown samples' t (NaN: none), or empty
   std::vector<Eigen::Vector3d> raw, cal;  ///< the shown samples, raw and calibrated (cal: -c)

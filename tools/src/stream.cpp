@@ -77,11 +77,12 @@ LineStream::LineStream(const std::string& source, std::uint32_t baud,
   raw.c_cc[VMIN] = 1;
   raw.c_cc[VTIME] = 0;
   if (::cfsetispeed(&raw, speed->code) != 0 || ::cfsetospeed(&raw, speed->code) != 0 ||
-      ::tcsetattr(fd_, TCSANOW, &raw) != 0)
+      ::tcsetattr(fd_, TCSAFLUSH, &raw) != 0)
     throw InputError(name_ + ": cannot set the serial port to " + std::to_string(baud) +
                      " baud, raw: " + std::strerror(errno));
+  // TCSAFLUSH drops the bytes from before the run (likely half a line) as the port turns raw,
+  // not after: what comes once it is raw is kept.
   serial_ = true;
-  ::tcflush(fd_, TCIFLUSH);  // bytes from before the run: likely half a line
 }
 
 LineStream::~LineStream() {

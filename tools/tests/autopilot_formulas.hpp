@@ -15,7 +15,7 @@ namespace magarray::tool::test {
 
 /// The five tab-separated fields of a QGroundControl .params line (ParameterManager::
 /// readParametersFromStream takes a line that is not a '#' line and has exactly five).
-std::vector<std::string> tab_fields(const std::string& line) {
+inline std::vector<std::string> tab_fields(const std::string& line) {
   std::vector<std::string> f;
   std::size_t pos = 0;
   for (std::size_t tab; (tab = line.find('\t', pos)) != std::string::npos; pos = tab + 1)
@@ -26,7 +26,7 @@ std::vector<std::string> tab_fields(const std::string& line) {
 
 /// The printed text read back as the autopilot stores it (float parameters): "NAME,VALUE",
 /// "param set NAME VALUE" or a QGroundControl line.
-std::map<std::string, double> read_back(const std::string& text) {
+inline std::map<std::string, double> read_back(const std::string& text) {
   std::map<std::string, double> p;
   std::istringstream in(text);
   for (std::string l; std::getline(in, l);) {
@@ -49,8 +49,8 @@ std::map<std::string, double> read_back(const std::string& text) {
 /// ArduPilot's AP_Compass_Backend::correct_field, step by step, on the parameters of slot
 /// `n` ("", "2", "3") as read back, raw in milligauss: an all-zero DIA is the identity;
 /// mag += offsets; mag *= scale only if Compass::have_scale_factor (1/1.5..1.5); mag = M mag.
-Eigen::Vector3f ardupilot_as_its_source(const std::map<std::string, double>& v,
-                                        const std::string& n, Eigen::Vector3f mag) {
+inline Eigen::Vector3f ardupilot_as_its_source(const std::map<std::string, double>& v,
+                                               const std::string& n, Eigen::Vector3f mag) {
   const auto f = [&](const std::string& name) { return static_cast<float>(v.at(name)); };
   const auto vec = [&](const std::string& stem) {
     return Eigen::Vector3f(f(stem + n + "_X"), f(stem + n + "_Y"), f(stem + n + "_Z"));

@@ -199,12 +199,13 @@ TEST_F(Live, MotionCalRawStreamCalibratesInMicrotesla) {
   EXPECT_FALSE(fs::exists(dir / "g.json"));
 }
 
-// The same stream logged in FRD (x forward, y right, z down, from the definition, not the
-// program's map) with --frame FRD: the board stream's calibration, with log_axes recorded.
+// The same stream logged in FLU (x forward, y left, z up, from the definition, not the
+// program's map; its matrix is not its own inverse) with --frame FLU: the board stream's
+// calibration and field/gravity figure, with log_axes recorded.
 TEST_F(Live, FrameTurnsTheStreamIntoTheBoardFrame) {
   const Stream s = full_sphere(3000, 6);
   Stream frd = s;
-  const auto turn = [](const Eigen::Vector3d& v) { return Eigen::Vector3d(v.y(), v.x(), -v.z()); };
+  const auto turn = [](const Eigen::Vector3d& v) { return Eigen::Vector3d(v.y(), -v.x(), v.z()); };
   for (auto& m : frd.m) m = turn(m);
   for (auto& a : frd.acc) a = turn(a);
   for (const bool motioncal : {true, false}) {
@@ -212,15 +213,19 @@ TEST_F(Live, FrameTurnsTheStreamIntoTheBoardFrame) {
     write_text(dir / "frd.txt", motioncal ? motioncal_text(frd) : csv_text(frd.m));
     const fs::path board_out = dir / "board.json", frd_out = dir / "frd.json";
     ASSERT_EQ(run_live(cat(dir / "board.txt"), {"-o", board_out.string()}).code, 0);
-    const RunResult r = run_live(cat(dir / "frd.txt"), {"-o", frd_out.string(), "--frame", "FRD"});
+    const RunResult r = run_live(cat(dir / "frd.txt"), {"-o", frd_out.string(), "--frame", "FLU"});
     ASSERT_EQ(r.code, 0) << r.err;
     const CalibrationFile b = read_calibration(board_out.string());
     const CalibrationFile f = read_calibration(frd_out.string());
     ASSERT_TRUE(f.log_axes) << motioncal;
-    EXPECT_EQ(f.log_axes->name, "FRD");
+    EXPECT_EQ(f.log_axes->name, "FLU");
     EXPECT_FALSE(b.log_axes);
     EXPECT_LE((f.cal.b - b.cal.b).norm(), 1e-9 * b.cal.field_norm) << motioncal;
     EXPECT_LE((f.cal.Cinv - b.cal.Cinv).norm(), 1e-9) << motioncal;
+    if (motioncal) {
+      ASSERT_TRUE(f.quality && b.quality && f.quality->field_gravity_cos_mean);
+      EXPECT_NEAR(*f.quality->field_gravity_cos_mean, *b.quality->field_gravity_cos_mean, 1e-9);
+    }
   }
 }
 

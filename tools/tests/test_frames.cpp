@@ -8,6 +8,8 @@
 
 #include <magarray/sim/scenario.hpp>
 
+#include <Eigen/Geometry>
+
 #include <cmath>
 #include <functional>
 
@@ -320,6 +322,21 @@ TEST_F(Frames, BadAxesAreRefusedWithNothingWritten) {
     EXPECT_TRUE(contains(r.err, says)) << members << ": " << r.err;
   }
   EXPECT_EQ(with("\"log_axes\": \"y,x,-z\", \"log_frame\": \"frd\",").code, 0);
+}
+
+TEST_F(Frames, AGaugeThatIsNotSymmetricIsNotMadeSymmetricByTheTurn) {
+  // C̄⁻¹ turned by a rotation U: the same R, a calibration in another gauge. Turned into FRD
+  // for ArduPilot it is still not symmetric, so export refuses it as it refuses it unturned.
+  CalibrationFile c = calibrate("frd", log_in_axes(board_to_frd), {"--frame", "FRD"});
+  const Eigen::Matrix3d U = Eigen::AngleAxisd(0.4, Eigen::Vector3d(1, 2, 3).normalized()).matrix();
+  c.cal.Cinv = U * c.cal.Cinv;
+  write_text(dir / "gauge.json", pretty_json(to_json(c)));
+  for (const char* format : {"ardupilot", "px4"}) {
+    const RunResult r =
+        run_magarray({"export", "-c", (dir / "gauge.json").string(), "--format", format});
+    EXPECT_EQ(r.code, 2) << r.err;
+    EXPECT_TRUE(contains(r.err, "/Cinv is not symmetric")) << r.err;
+  }
 }
 
 TEST_F(Frames, AMirroringMapIsFittedWithAWarning) {
