@@ -25,7 +25,7 @@ target_link_options(magarray_fuzz_options INTERFACE -fsanitize=address,undefined
 # tree; ML (Ceres) is left out: `method=ml` is then refused as in any build without Ceres.
 set(_tool ${PROJECT_SOURCE_DIR}/tools/src)
 add_library(magarray_fuzz_tool STATIC
-  ${_tool}/atomic_file.cpp ${_tool}/cli.cpp ${_tool}/cmd_calibrate.cpp ${_tool}/csv.cpp
+  ${_tool}/atomic_file.cpp ${_tool}/axes_text.cpp ${_tool}/cli.cpp ${_tool}/cmd_calibrate.cpp ${_tool}/csv.cpp
   ${_tool}/export.cpp ${_tool}/fit.cpp ${_tool}/json_io.cpp ${_tool}/layout.cpp ${_tool}/log.cpp
   ${_tool}/progress.cpp ${_tool}/quality.cpp ${_tool}/spool.cpp)
 # read_log is instantiated for every sensor count 1..64: at -O1 under the sanitizers it is
