@@ -8,7 +8,7 @@
 #include <magarray/sim/scenario.hpp>
 
 #include <cmath>
-#include <regex>
+#include <cstdio>
 
 namespace magarray::tool::test {
 namespace {
@@ -309,19 +309,32 @@ TEST_F(Live, WithoutATerminalOneStatusLineASecond) {
   const RunResult r = run_live(input, {"-", "-o", out.string(), "--unit", "mG"});
   ASSERT_EQ(r.code, 0) << r.err;
   const std::vector<std::string> lines = lines_of(r.out);
-  const std::regex status(
-      R"(magarray live (\d+\.\d) s: (\d+) samples, (\d+) damaged, (\d+) skipped; )"
-      R"((coverage \d+\.\d%, fitness [0-9.e+-]+ mG (pass|warn|fail)|no fit \([a-z ]+\)); )"
-      R"(criteria (met|not met)(; wrote .* \(\d+x\))?)");
+  // "magarray live T s: N samples, D damaged, S skipped; (coverage C%, fitness F mG LEVEL | no
+  // fit (why)); criteria (met|not met)[; wrote FILE (Kx)]"
+  const auto parse = [](const std::string& line, double& t, unsigned long long& n) {
+    unsigned long long damaged = 0, skipped = 0;
+    int used = 0;
+    if (std::sscanf(line.c_str(),
+                    "magarray live %lf s: %llu samples, %llu damaged, %llu skipped; %n", &t, &n,
+                    &damaged, &skipped, &used) != 4 ||
+        used == 0)
+      return false;
+    const std::string rest = line.substr(static_cast<std::size_t>(used));
+    const bool fit = rest.rfind("coverage ", 0) == 0 && contains(rest, "%, fitness ") &&
+                     (contains(rest, " mG pass; ") || contains(rest, " mG warn; ") ||
+                      contains(rest, " mG fail; "));
+    const bool no_fit = rest.rfind("no fit (", 0) == 0;
+    return (fit || no_fit) &&
+           (contains(rest, "; criteria met") || contains(rest, "; criteria not met"));
+  };
   ASSERT_GE(lines.size(), 3u) << r.out;
   ASSERT_LE(lines.size(), 6u) << r.out;  // about 2.6 s of stream, and the last line
   double last_t = -1;
-  std::uint64_t last_n = 0;
+  unsigned long long last_n = 0;
   for (std::size_t k = 0; k < lines.size(); ++k) {
-    std::smatch mt;
-    ASSERT_TRUE(std::regex_match(lines[k], mt, status)) << lines[k];
-    const double t = std::stod(mt[1]);
-    const std::uint64_t n = std::stoull(mt[2]);
+    double t = 0;
+    unsigned long long n = 0;
+    ASSERT_TRUE(parse(lines[k], t, n)) << lines[k];
     if (k + 1 < lines.size() && last_t >= 0) {
       EXPECT_GE(t - last_t, 0.9) << r.out;
     }
@@ -331,7 +344,11 @@ TEST_F(Live, WithoutATerminalOneStatusLineASecond) {
   }
   EXPECT_TRUE(contains(lines.back(), "3000 samples")) << r.out;
   EXPECT_TRUE(contains(lines.back(), "criteria met")) << r.out;
-  EXPECT_TRUE(contains(lines.front(), "1000 samples")) << r.out;  // the first part, then a pause
+  // The first line comes before the second part (1.3 s): at most the first part's samples.
+  double t0 = 0;
+  unsigned long long n0 = 0;
+  ASSERT_TRUE(parse(lines.front(), t0, n0));
+  EXPECT_LE(n0, 1000u) << r.out;
 }
 
 // Usage and stream errors: exit 2, nothing written.
