@@ -81,18 +81,16 @@ class TempDir {
 };
 
 #ifdef MAGARRAY_CLI_PATH
-/// Runs the magarray binary with `args`; stdout and stderr captured.
-inline RunResult run_magarray(const std::vector<std::string>& args,
-                              const std::string& prefix = "") {
+/// Runs `command` through the shell with stdout and stderr captured; `stdin_redirect` follows
+/// the command (" </dev/null", or "" when a pipe in it feeds the program).
+inline RunResult run_captured(std::string command, const std::string& stdin_redirect) {
   static int counter = 0;
   const fs::path base =
       fs::temp_directory_path() /
       ("magarray-cli-run-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
-  std::string cmd = prefix + shell_quote(MAGARRAY_CLI_PATH);
-  for (const auto& a : args) cmd += " " + shell_quote(a);
-  cmd += " >" + shell_quote(base.string() + ".out") + " 2>" + shell_quote(base.string() + ".err") +
-         " </dev/null";
-  const int status = std::system(cmd.c_str());
+  command += " >" + shell_quote(base.string() + ".out") + " 2>" +
+             shell_quote(base.string() + ".err") + stdin_redirect;
+  const int status = std::system(command.c_str());
   RunResult r;
   r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
   r.out = read_text(base.string() + ".out");
@@ -101,6 +99,14 @@ inline RunResult run_magarray(const std::vector<std::string>& args,
   fs::remove(base.string() + ".out", ec);
   fs::remove(base.string() + ".err", ec);
   return r;
+}
+
+/// Runs the magarray binary with `args`; stdout and stderr captured.
+inline RunResult run_magarray(const std::vector<std::string>& args,
+                              const std::string& prefix = "") {
+  std::string cmd = prefix + shell_quote(MAGARRAY_CLI_PATH);
+  for (const auto& a : args) cmd += " " + shell_quote(a);
+  return run_captured(cmd, " </dev/null");
 }
 #endif
 

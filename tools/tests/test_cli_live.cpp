@@ -17,22 +17,9 @@ constexpr const char* sentinel = "previous calibration: must survive a failed ru
 
 /// Runs `input | magarray live ARGS` through the shell; stdout and stderr captured.
 RunResult run_live(const std::string& input, const std::vector<std::string>& args) {
-  static int counter = 0;
-  const fs::path base =
-      fs::temp_directory_path() /
-      ("magarray-live-run-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
   std::string cmd = input + " | " + shell_quote(MAGARRAY_CLI_PATH) + " live";
   for (const auto& a : args) cmd += " " + shell_quote(a);
-  cmd += " >" + shell_quote(base.string() + ".out") + " 2>" + shell_quote(base.string() + ".err");
-  const int status = std::system(cmd.c_str());
-  RunResult r;
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  r.out = read_text(base.string() + ".out");
-  r.err = read_text(base.string() + ".err");
-  std::error_code ec;
-  fs::remove(base.string() + ".out", ec);
-  fs::remove(base.string() + ".err", ec);
-  return r;
+  return run_captured(cmd, "");
 }
 
 std::string cat(const fs::path& p) { return "cat " + shell_quote(p.string()); }
