@@ -112,8 +112,10 @@ HandLoop<S> hand_loop(Method method, S F_given, const Samples<S>& samples) {
   }
   if (out.status == Status::ok && !(F_given > S(0))) {
     if ((out.status = out.cal.with_unit_determinant(out.cal)) != Status::ok) return out;
-    const S k = out.cal.field_norm / F;
-    out.covariance_R *= k * k * k * k;
+    // R' = k² R, so Cov(vec R') = k⁴ Cov(vec R), computed as the library does it: (k²)².
+    // The same rounding, so that the two agree exactly in float as in double.
+    const S k2 = (out.cal.field_norm / F) * (out.cal.field_norm / F);
+    out.covariance_R *= k2 * k2;
   }
   return out;
 }
