@@ -34,6 +34,22 @@ void BM_ReferenceAkfUpdate(benchmark::State& state) {
   state.counters["finite"] = detail::all_finite(akf.x()) ? 1.0 : 0.0;
 }
 
+// The whole run: 3000 updates, then its x read (the reference's estimate is always
+// current), beside the library's 3000 updates and calibration() (BM_AkfWholeRun).
+template <class S>
+void BM_ReferenceAkfWholeRun(benchmark::State& state) {
+  const auto& s = samples<S>();
+  for (auto _ : state) {
+    bench::ReferenceAkf<S> akf;
+    for (const auto& m : s) akf.update(m);
+    Vector9<S> x = akf.x();
+    benchmark::DoNotOptimize(x.data());
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * s.size()));
+}
+
+BENCHMARK_TEMPLATE(BM_ReferenceAkfWholeRun, float);
+BENCHMARK_TEMPLATE(BM_ReferenceAkfWholeRun, double);
 BENCHMARK_TEMPLATE(BM_ReferenceAkfUpdate, float);
 BENCHMARK_TEMPLATE(BM_ReferenceAkfUpdate, double);
 

@@ -62,6 +62,26 @@ void BM_AkfCalibration(benchmark::State& state) {
   }
 }
 
+// Deferred work counts: one whole run, 3000 updates and then calibration() (which the
+// information form's lazy solve makes the costly part), beside the reference's 3000
+// updates and a read of its x (BM_ReferenceAkfWholeRun, bench_reference.cpp).
+template <class S>
+void BM_AkfWholeRun(benchmark::State& state) {
+  const auto& s = samples<S>();
+  AdaptiveKalmanFilter<S> akf(akf_options<S>());
+  std::size_t refused = 0, failed = 0;
+  for (auto _ : state) {
+    akf.reset();
+    for (const auto& m : s) refused += akf.update(m) != Status::ok;
+    auto cal = akf.calibration();
+    failed += !cal;
+    benchmark::DoNotOptimize(cal);
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * s.size()));
+  state.counters["refused"] = static_cast<double>(refused);
+  state.counters["failed"] = static_cast<double>(failed);
+}
+
 template <class S>
 typename ConsistentEstimator<S>::Options consistent_options(bool least_squares) {
   typename ConsistentEstimator<S>::Options o;
@@ -139,6 +159,8 @@ void BM_SensorArrayAverage32(benchmark::State& state) {
 
 BENCHMARK_TEMPLATE(BM_AkfUpdate, float);
 BENCHMARK_TEMPLATE(BM_AkfUpdate, double);
+BENCHMARK_TEMPLATE(BM_AkfWholeRun, float);
+BENCHMARK_TEMPLATE(BM_AkfWholeRun, double);
 BENCHMARK_TEMPLATE(BM_AkfCalibration, float);
 BENCHMARK_TEMPLATE(BM_AkfCalibration, double);
 BENCHMARK_TEMPLATE(BM_ConsistentAdd, float);

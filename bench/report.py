@@ -290,6 +290,8 @@ def speed_section(speed, ml, lines, headline):
     for label, base in (("AKF `update` (library)", "BM_AkfUpdate"),
                         ("reference AKF update (plain eqs. 20-24, `bench/reference_akf.hpp`)", "BM_ReferenceAkfUpdate"),
                         ("consistent `add`", "BM_ConsistentAdd"),
+                        ("AKF run: 3000 updates + `calibration()`", "BM_AkfWholeRun"),
+                        ("reference AKF run: 3000 updates + read x", "BM_ReferenceAkfWholeRun"),
                         ("AKF `calibration()`", "BM_AkfCalibration"),
                         ("consistent `calibration()` (σ² estimated)", "BM_ConsistentCalibration"),
                         ("LS `calibration()` (σ² = 0)", "BM_LeastSquaresCalibration"),
@@ -302,10 +304,15 @@ def speed_section(speed, ml, lines, headline):
     lines.append("")
     for S in ("float", "double"):
         headline.append((f"AKF update / reference AKF ({S})",
-                         ratio(g(f"BM_AkfUpdate<{S}>"), g(f"BM_ReferenceAkfUpdate<{S}>")), "≤ 1.1"))
+                         ratio(g(f"BM_AkfUpdate<{S}>"), g(f"BM_ReferenceAkfUpdate<{S}>")), "≤ 1.0"))
+    for S in ("float", "double"):
+        headline.append((f"AKF run (3000 updates + `calibration()`) / reference run ({S})",
+                         ratio(g(f"BM_AkfWholeRun<{S}>"), g(f"BM_ReferenceAkfWholeRun<{S}>")), "≤ 1.0"))
+    # The AKF's information form accumulates with the consistent estimator's own add, so
+    # this ratio is below 1 by construction; it shows the cost of the AKF's gates.
     for S in ("float", "double"):
         headline.append((f"consistent `add` / AKF update ({S})",
-                         ratio(g(f"BM_ConsistentAdd<{S}>"), g(f"BM_AkfUpdate<{S}>")), "≤ 0.5"))
+                         ratio(g(f"BM_ConsistentAdd<{S}>"), g(f"BM_AkfUpdate<{S}>")), "–"))
     for S in ("float", "double"):
         fin = speed.get(f"BM_ReferenceAkfUpdate<{S}>", {}).get("last", {}).get("finite")
         if fin is not None and fin != 1:

@@ -46,8 +46,15 @@ echo "== target vs host =="
 
 loop=$(awk '$1=="ticks.loop_100000_instructions"{print $2}' "$work/target.txt")
 n=$(awk '$1=="samples"{print $2}' "$work/target.txt")
-for est in akf_update consistent_add; do
+for est in akf_update akf_ud_update consistent_add; do
   t=$(awk -v k="ticks.${est}_total" '$1==k{print $2}' "$work/target.txt")
   awk -v t="$t" -v l="$loop" -v n="$n" -v e="$est" \
     'BEGIN{printf "%s: %.0f instructions per call (QEMU -icount, SysTick calibrated by a known loop)\n", e, t/l*100000/n}'
 done
+t=$(awk '$1=="ticks.akf_calibration_once"{print $2}' "$work/target.txt")
+awk -v t="$t" -v l="$loop" 'BEGIN{printf "akf_calibration: %.0f instructions, once (the information form solves x̂ from its sums)\n", t/l*100000}'
+# The built-in sample sequence (samples.inc) is read-only data: its size, from the symbol table.
+table_hex=$(arm-none-eabi-nm -S -C "$elf" | awk '$4 == "samples" && $3 ~ /^[tTrR]$/ {v = $2} END {print v}')
+table=$(( 16#${table_hex:-0} ))
+text=$(arm-none-eabi-size -A "$elf" | awk '$1==".text"||$1==".rodata"{s+=$2} END{print s}')
+echo "flash (.text + .rodata): $text B; the sample table: $table B; without it: $(( text - table )) B"

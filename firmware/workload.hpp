@@ -105,20 +105,23 @@ class Printer {
   Out& out_;
 };
 
-/// Runs the float AKF and the float consistent estimator over n samples and
-/// prints both calibrations. `tick()` returns a free-running down-counter
-/// (SysTick on the target) so the update cost can be measured; the host passes 0.
+/// Runs the float AKF (its default information form, and its U-D form) and the float
+/// consistent estimator over n samples and prints the calibrations. `tick()` returns a free-running
+/// down-counter (SysTick on the target) so the update cost can be measured; the host passes 0.
 template <class Out, class Tick>
 int run(const float (*samples)[3], int n, Out& out, Tick tick) {
   Printer<Out> p(out);
   AdaptiveKalmanFilter<float>::Options ao;
   ao.field_norm = field_norm;
+  ao.form = AkfForm::information;  // (on this target, automatic picks the U-D form)
   AdaptiveKalmanFilter<float> akf(ao);
+  ao.form = AkfForm::ud;
+  AdaptiveKalmanFilter<float> akf_ud(ao);
   ConsistentEstimator<float>::Options co;
   co.field_norm = field_norm;
   ConsistentEstimator<float> ce(co);
 
-  std::uint32_t akf_ticks = 0, ce_ticks = 0, rejected = 0;
+  std::uint32_t akf_ticks = 0, ud_ticks = 0, ce_ticks = 0, rejected = 0;
   for (int k = 0; k < n; ++k) {
     const Vector3<float> m(samples[k][0], samples[k][1], samples[k][2]);
     std::uint32_t t0 = tick();
@@ -126,24 +129,33 @@ int run(const float (*samples)[3], int n, Out& out, Tick tick) {
     std::uint32_t t1 = tick();
     const Status sc = ce.add(m);
     std::uint32_t t2 = tick();
+    const Status su = akf_ud.update(m);
+    std::uint32_t t3 = tick();
     akf_ticks += (t0 - t1) & 0xFFFFFFu;  // SysTick counts down, 24 bits
     ce_ticks += (t1 - t2) & 0xFFFFFFu;
-    rejected += (sa != Status::ok) + (sc != Status::ok);
+    ud_ticks += (t2 - t3) & 0xFFFFFFu;
+    rejected += (sa != Status::ok) + (sc != Status::ok) + (su != Status::ok);
   }
   p.count("samples", static_cast<std::uint32_t>(n));
   p.count("rejected", rejected);
-  const auto ca = akf.calibration();
+  std::uint32_t t0 = tick();
+  const auto ca = akf.calibration();  // the information form's deferred solve
+  std::uint32_t t1 = tick();
+  const auto cu = akf_ud.calibration();
   const auto cc = ce.calibration();
   const auto sigma2 = ce.noise_variance();
-  if (!ca || !cc || !sigma2) {
+  if (!ca || !cu || !cc || !sigma2) {
     p.text("error: no calibration\n");
     return 1;
   }
   p.calibration("akf", *ca);
+  p.calibration("akf_ud", *cu);
   p.calibration("consistent", *cc);
   p.value("consistent.sigma2", *sigma2);
   p.count("ticks.akf_update_total", akf_ticks);
+  p.count("ticks.akf_ud_update_total", ud_ticks);
   p.count("ticks.consistent_add_total", ce_ticks);
+  p.count("ticks.akf_calibration_once", (t0 - t1) & 0xFFFFFFu);
   return 0;
 }
 

@@ -189,28 +189,43 @@ TEST(AkfDouble, CentreChoiceDoesNotChangeTheEstimate) {
 }
 
 // P stays exactly symmetric and positive definite, in float as in double, and the float
-// filter follows the double one sample for sample.
+// filter follows the double one sample for sample; in both forms.
 TYPED_TEST(AkfTest, CovarianceSymmetricPositiveDefinite) {
   using S = TypeParam;
-  for (Source src : {Source::sensor1, Source::array}) {
-    const auto run = test::paper_run<S>(5, 3000, src);
-    const auto run_d = test::paper_run<double>(5, 3000, src);
-    Filter<S> f(test::akf_options<S>(run.F));
-    Filter<double> g(test::akf_options<double>(run.F));
-    for (std::size_t k = 0; k < run.samples.size(); ++k) {
-      ASSERT_EQ(f.update(run.samples[k]), Status::ok);
-      ASSERT_EQ(g.update(run_d.samples[k]), Status::ok);
-      if (k % 250 != 249) continue;
-      const Matrix9<S> P = f.normalized_P();
-      ASSERT_EQ((P - P.transpose()).cwiseAbs().maxCoeff(), S(0)) << k;
-      ASSERT_EQ(Eigen::LLT<Matrix9<S>>(P).info(), Eigen::Success) << k;
-      const Matrix9<S> Pr = f.P();
-      ASSERT_EQ((Pr - Pr.transpose()).cwiseAbs().maxCoeff(), S(0)) << k;
-      // Same P up to float rounding (the relative change of P per sample is O(1/k)).
-      const double tol = std::is_same_v<S, double> ? 1e-12 : 1e-3;
-      EXPECT_LE(test::rel_err(P.template cast<double>(), g.normalized_P()), tol) << k;
+  for (AkfForm form : {AkfForm::ud, AkfForm::information})
+    for (Source src : {Source::sensor1, Source::array}) {
+      const auto run = test::paper_run<S>(5, 3000, src);
+      const auto run_d = test::paper_run<double>(5, 3000, src);
+      auto o = test::akf_options<S>(run.F);
+      o.form = form;
+      Filter<S> f(o);
+      auto od = test::akf_options<double>(run.F);
+      od.form = form;
+      Filter<double> g(od);
+      for (std::size_t k = 0; k < run.samples.size(); ++k) {
+        ASSERT_EQ(f.update(run.samples[k]), Status::ok);
+        ASSERT_EQ(g.update(run_d.samples[k]), Status::ok);
+        if (k % 250 != 249) continue;
+        const Matrix9<S> P = f.normalized_P();
+        ASSERT_EQ((P - P.transpose()).cwiseAbs().maxCoeff(), S(0)) << k;
+        ASSERT_EQ(Eigen::LLT<Matrix9<S>>(P).info(), Eigen::Success) << k;
+        const Matrix9<S> Pr = f.P();
+        ASSERT_EQ((Pr - Pr.transpose()).cwiseAbs().maxCoeff(), S(0)) << k;
+        // Same P up to float rounding (the relative change of P per sample is O(1/k)).
+        const double tol = std::is_same_v<S, double> ? 1e-12 : 1e-3;
+        if (!f.information_form() || std::is_same_v<S, double>) {
+          EXPECT_LE(test::rel_err(P.template cast<double>(), g.normalized_P()), tol) << k;
+          continue;
+        }
+        // The information form in float: its float sums resolve the residual sum behind Λ, and
+        // early on P̃, to about ε/σ² a sample (docs/akf.md, "Two forms"). The rounding stays
+        // below half of P's own statistical standard error, √(2/k) relative (measured: at most
+        // 1.7e-2 at k = 250 and 1.5e-2 at k = 1000, against bounds of 4.5e-2 and 2.2e-2).
+        EXPECT_LE(test::rel_err(P.template cast<double>(), g.normalized_P()),
+                  0.5 * std::sqrt(2.0 / static_cast<double>(k + 1)))
+            << k;
+      }
     }
-  }
 }
 
 // Start-up Λ: eq. (21) keeps the first innovations in its mean; the default does not.
@@ -623,10 +638,10 @@ TYPED_TEST(AkfTest, DamagedOrForeignStateIsRefusedAndChangesNothing) {
   // A valid checksum over an impossible state: a negative entry of D (P indefinite), a NaN.
   {
     // Options: 24 scalars, 3 flag bytes, min_samples, outlier_patience and
-    // recentre_patience (4 bytes each); then the sample count (8) and the gates' run
-    // counts (outliers, excursions: 4 each).
+    // recentre_patience (4 bytes each), the form (1) and gate_refresh (4); then the sample
+    // count (8) and the gates' run counts (outliers, excursions: 4 each).
     const std::size_t patience_at = F::state_header_bytes + 24 * sizeof(S) + 3 + 4 + 4;
-    const std::size_t excursions_at = patience_at + 4 + 8 + 4;
+    const std::size_t excursions_at = patience_at + 4 + 1 + 4 + 8 + 4;
     const std::size_t state_start = excursions_at + 4;
     // after centre, scale, Λ, ν, prior, weight, mean, cov (6) and the 36 entries of U
     const std::size_t d0 = state_start + (3 + 5 + 3 + 6 + 36) * sizeof(S);

@@ -76,8 +76,22 @@ struct BankCase : EstimatorCase<E> {
   }
 };
 
+/// The AKF in its U-D form (AkfForm::ud, the form of eq. 21 and of forgetting): the same
+/// contract as the default information form.
+template <class E>
+struct UdCase : EstimatorCase<E> {
+  using Scalar = typename E::Scalar;
+  using Other = UdCase<typename Rebound<E>::type>;
+  static typename E::Options options(double F, double sensor_range = 0) {
+    typename E::Options o = EstimatorCase<E>::options(F, sensor_range);
+    o.form = AkfForm::ud;
+    return o;
+  }
+};
+
 using Cases = ::testing::Types<
     EstimatorCase<AdaptiveKalmanFilter<float>>, EstimatorCase<AdaptiveKalmanFilter<double>>,
+    UdCase<AdaptiveKalmanFilter<float>>, UdCase<AdaptiveKalmanFilter<double>>,
     EstimatorCase<ConsistentEstimator<float>>, EstimatorCase<ConsistentEstimator<double>>,
     BankCase<SensorBank<float, 3>>, BankCase<SensorBank<double, 4>>>;
 

@@ -151,17 +151,24 @@ TYPED_TEST(GatingTest, ExtremeInputsNeverLeaveAnUnrestorableState) {
   auto o = test::akf_options<S>(1.0);
   o.initial_lambda = std::numeric_limits<S>::min();
   EXPECT_EQ(o.validate(), Status::invalid_argument);
-  // A sample so far out that ‖P̃hᵀ‖² overflows: refused, the filter still restorable.
+  // A sample so far out that ‖P̃hᵀ‖² overflows in the U-D form: refused there; the
+  // information form's sums hold it (its accumulator widens its frame). Either way the
+  // filter stays restorable.
   const S far = std::is_same_v<S, float> ? S(2e8) : S(1e78);
-  for (S excursion : {S(8), S(0)}) {
-    o = test::akf_options<S>(1000.0);
-    o.max_excursion = excursion;
-    Filter<S> f(o), g(o);
-    ASSERT_EQ(f.update(Vector3<S>(0, 0, 0)), Status::ok);
-    const Status st = f.update(Vector3<S>(0, far, 0));
-    EXPECT_TRUE(st == Status::outlier || st == Status::out_of_range) << to_string(st);
-    EXPECT_EQ(g.restore(test::state_blob(f).data(), Filter<S>::state_bytes), Status::ok);
-  }
+  for (AkfForm form : {AkfForm::ud, AkfForm::information})
+    for (S excursion : {S(8), S(0)}) {
+      o = test::akf_options<S>(1000.0);
+      o.max_excursion = excursion;
+      o.form = form;
+      Filter<S> f(o), g(o);
+      ASSERT_EQ(f.update(Vector3<S>(0, 0, 0)), Status::ok);
+      const Status st = f.update(Vector3<S>(0, far, 0));
+      const bool refused = st == Status::outlier || st == Status::out_of_range;
+      EXPECT_TRUE(refused ||
+                  (form == AkfForm::information && excursion == S(0) && st == Status::ok))
+          << to_string(st);
+      EXPECT_EQ(g.restore(test::state_blob(f).data(), Filter<S>::state_bytes), Status::ok);
+    }
   // Strong forgetting drives 1/p̃₀ to 0: still a state restore() accepts.
   o = test::akf_options<S>(491.682);
   o.forgetting = S(0.3);

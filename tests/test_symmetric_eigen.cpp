@@ -1,5 +1,9 @@
-// Tests of the heap-free Jacobi eigen-decomposition against Eigen's solver.
+// Tests of the heap-free Jacobi eigen-decomposition against Eigen's solver, and of the
+// heap-free LDLᵀ (detail/ldlt.hpp) against Eigen's.
+#include <magarray/detail/ldlt.hpp>
 #include <magarray/detail/symmetric_eigen.hpp>
+
+#include <Eigen/Cholesky>
 
 #include <Eigen/Eigenvalues>
 
@@ -56,6 +60,47 @@ TYPED_TEST(SymmetricEigenTest, DiagonalAndRepeatedEigenvalues) {
   ASSERT_TRUE(es.converged);
   EXPECT_EQ(es.values(0), S(-1));
   EXPECT_EQ(es.values(3), S(2));
+}
+
+// LDLᵀ of random positive definite 9x9 matrices (condition up to 1e4): L D Lᵀ = A, solve and
+// vᵀA⁻¹v agree with Eigen's LDLT; an indefinite or non-finite matrix is refused.
+TYPED_TEST(SymmetricEigenTest, LdltFactorsAndSolves) {
+  using S = TypeParam;
+  constexpr int n = 9;
+  sim::NormalSampler rng(11);
+  const double eps = static_cast<double>(std::numeric_limits<S>::epsilon());
+  for (int trial = 0; trial < 50; ++trial) {
+    Eigen::Matrix<double, n, n> G;
+    for (int i = 0; i < n * n; ++i) G.data()[i] = rng();
+    const Eigen::Matrix<double, n, n> Q =
+        Eigen::HouseholderQR<Eigen::Matrix<double, n, n>>(G).householderQ();
+    Eigen::Matrix<double, n, 1> l;
+    for (int i = 0; i < n; ++i) l(i) = std::pow(1e4, rng.uniform());
+    const Eigen::Matrix<S, n, n> A = (Q * l.asDiagonal() * Q.transpose()).template cast<S>();
+    Eigen::Matrix<S, n, 1> b;
+    for (int i = 0; i < n; ++i) b(i) = static_cast<S>(rng());
+    detail::Ldlt<S, n> f;
+    ASSERT_TRUE(f.compute(A, S(16) * std::numeric_limits<S>::epsilon()));
+    Eigen::Matrix<S, n, n> L = f.L.template triangularView<Eigen::StrictlyLower>();
+    L.diagonal().setOnes();
+    const Eigen::Matrix<S, n, n> LDLt = L * f.d.asDiagonal() * L.transpose();
+    EXPECT_LE(static_cast<double>((LDLt - A).norm() / A.norm()), 50.0 * n * eps);
+    const Eigen::LDLT<Eigen::Matrix<double, n, n>> ref(A.template cast<double>());
+    const Eigen::Matrix<double, n, 1> x = ref.solve(b.template cast<double>());
+    const double cond = l.maxCoeff() / l.minCoeff();
+    EXPECT_LE((f.solve(b).template cast<double>() - x).norm() / x.norm(), 50.0 * n * eps * cond);
+    const double q = b.template cast<double>().dot(x);
+    EXPECT_NEAR(static_cast<double>(f.inverse_quadratic(b)), q, 50.0 * n * eps * cond * q);
+  }
+  Eigen::Matrix<S, n, n> A = Eigen::Matrix<S, n, n>::Identity();
+  A(4, 4) = S(-1);
+  detail::Ldlt<S, n> f;
+  EXPECT_FALSE(f.compute(A, S(0)));
+  A(4, 4) = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_FALSE(f.compute(A, S(0)));
+  A(4, 4) = S(1e-9);  // positive, but below the relative tolerance
+  EXPECT_FALSE(f.compute(A, S(1e-6)));
+  EXPECT_TRUE(f.compute(A, S(1e-12)));
 }
 
 }  // namespace

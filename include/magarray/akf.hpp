@@ -3,6 +3,9 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/consistent.hpp>
+#include <magarray/detail/ldlt.hpp>
+#include <magarray/detail/monomials.hpp>
 #include <magarray/detail/state_blob.hpp>
 #include <magarray/detail/ud_factor.hpp>
 #include <magarray/ellipsoid.hpp>
@@ -15,6 +18,7 @@
 #include <Eigen/Core>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -44,6 +48,34 @@ enum class LambdaRecursion : std::uint8_t {
   /// (≈ e_1²/k long after convergence) and tracks the innovation variance hPhᵀ + var(v);
   /// P is inflated by the same factor and the data get weights ∝ 1/Λ_k. For comparison.
   paper_eq21 = 1,
+};
+
+namespace detail {
+/// Whether double arithmetic runs in hardware. Not on an FPU of single precision only (the
+/// Cortex-M4F's): there the information form's solve in double runs in software, and
+/// AkfForm::automatic picks the U-D form (docs/firmware.md).
+#if defined(__ARM_FP) && !(__ARM_FP & 0x8)
+inline constexpr bool kHardwareDouble = false;
+#else
+inline constexpr bool kHardwareDouble = true;
+#endif
+}  // namespace detail
+
+/// How the filter stores what it has learnt (docs/akf.md, "Two forms").
+enum class AkfForm : std::uint8_t {
+  /// Default: the information form wherever it is exact (LambdaRecursion::noise_variance and
+  /// no forgetting) and double arithmetic runs in hardware, the U-D form otherwise.
+  automatic = 0,
+  /// The information form: with the default Λ recursion x̂ does not depend on Λ, and is
+  /// exactly the ridge least-squares fit of the accepted samples with prior P̃₀ around x̂₀
+  /// (docs/design.md §4.1.1). The filter keeps the degree-≤4 monomial sums of those samples,
+  /// the consistent estimator's own accumulator (consistent.hpp), and solves x̂, P and Λ from
+  /// them only when they are read. The innovation gate tests against an estimate refreshed
+  /// every Options::gate_refresh accepted samples. Needs noise_variance and forgetting 1.
+  information = 1,
+  /// Bierman's U-D factorized recursion, one Kalman step per sample: the only form of
+  /// LambdaRecursion::paper_eq21 (its weights depend on each innovation) and of forgetting.
+  ud = 2,
 };
 
 /// The adaptive Kalman filter of the paper (eqs. 19-24) on the ellipsoid model of eq. (16):
@@ -77,6 +109,13 @@ enum class LambdaRecursion : std::uint8_t {
 /// - The forgetting factor λ_f (default 1: off, as in the paper) divides P by λ_f before
 ///   each update (D scaled by 1/λ_f): an exponential memory of about 1/(1 − λ_f)
 ///   samples, for a slowly varying hard iron.
+/// - Two forms (AkfForm). The U-D recursion above runs eq. (21) and forgetting. By default
+///   (LambdaRecursion::noise_variance, no forgetting) x̂ is the ridge least-squares fit of
+///   the accepted samples, and the filter keeps instead their degree-≤4 monomial sums, the
+///   consistent estimator's accumulator, at the cost of one consistent add a sample; x̂, P
+///   and Λ are solved from them when read, and the χ² gate tests against an estimate
+///   solved every Options::gate_refresh samples (docs/design.md §4.1.1). In double x̂ is the
+///   U-D form's to about 1e-10 relative.
 /// No heap, exceptions or I/O. Not internally synchronized.
 template <class S>
 class AdaptiveKalmanFilter {
@@ -158,6 +197,20 @@ class AdaptiveKalmanFilter {
     /// calibration() refuses (weak_excitation) samples whose smallest principal spread
     /// is below this fraction of F (excitation.hpp). Default 0.05.
     ExcitationThreshold<S> excitation;
+    /// Storage and algorithm (AkfForm). Default automatic: the information form wherever it
+    /// is exact. information with paper_eq21 or forgetting < 1 is invalid_argument.
+    AkfForm form = AkfForm::automatic;
+    /// Information form: the innovation gate's estimate (x̂, P̃ and Λ) is solved again after
+    /// this many accepted samples (1..64; fewer while the fit is young: never more than the
+    /// samples it rests on). Default 64.
+    std::uint32_t gate_refresh = 64;
+
+    /// True when these options run the information form.
+    bool information_form() const {
+      return form == AkfForm::information ||
+             (form == AkfForm::automatic && detail::kHardwareDouble &&
+              lambda_recursion == LambdaRecursion::noise_variance && forgetting == S(1));
+    }
 
     /// Status::ok, or the first invalid option (invalid_field_norm, invalid_argument).
     Status validate() const {
@@ -201,6 +254,12 @@ class AdaptiveKalmanFilter {
         return Status::invalid_argument;
       if (!(std::isfinite(o.excitation.min_least_spread) && o.excitation.min_least_spread >= S(0)))
         return Status::invalid_argument;
+      if (o.form != AkfForm::automatic && o.form != AkfForm::information && o.form != AkfForm::ud)
+        return Status::invalid_argument;
+      if (o.form == AkfForm::information &&
+          (o.lambda_recursion != LambdaRecursion::noise_variance || o.forgetting != S(1)))
+        return Status::invalid_argument;
+      if (o.gate_refresh < 1 || o.gate_refresh > 64) return Status::invalid_argument;
       return Status::ok;
     }
   };
@@ -220,7 +279,13 @@ class AdaptiveKalmanFilter {
     Excitation<S> excitation;                      ///< principal spreads of the accepted samples
   };
 
-  explicit AdaptiveKalmanFilter(const Options& o) : opt_(o), opt_status_(o.validate()) { reset(); }
+  explicit AdaptiveKalmanFilter(const Options& o)
+      : opt_(o),
+        opt_status_(o.validate()),
+        info_(o.information_form()),
+        sums_(sums_options(o.field_norm)) {
+    reset();
+  }
 
   /// Status::ok when the options are valid; otherwise what every add() and solve() returns.
   Status options_status() const { return opt_status_; }
@@ -234,7 +299,12 @@ class AdaptiveKalmanFilter {
     fac_[0] = fac_[1] = Factor{};
     cur_ = 0;
     rejections_ = Rejections{};
+    sums_.reset();
+    gate_ = Gate{};
   }
+
+  /// True when the filter runs the information form (Options::form).
+  bool information_form() const { return info_; }
 
   /// One raw sample m̃ (eqs. 20-24). A refusal leaves the state bit-for-bit unchanged:
   /// the options' status when they are invalid, non_finite_sample for NaN/Inf,
@@ -255,6 +325,7 @@ class AdaptiveKalmanFilter {
 
   /// The motion seen so far: principal spreads of the accepted samples (excitation.hpp).
   Excitation<S> excitation() const {
+    if (info_) return sums_.excitation();
     const State& s = state();
     const Matrix3<S> cov = detail::symmetrized(s.cov) * (s.scale * s.scale);
     return detail::excitation_from_covariance(cov, opt_.field_norm, s.count);
@@ -301,14 +372,31 @@ class AdaptiveKalmanFilter {
   /// Λ in raw units (those of y², raw⁴): s⁴ Λ'.
   S lambda() const {
     const S s2 = state().scale * state().scale;
-    return state().lambda * s2 * s2;
+    return normalized_lambda() * s2 * s2;
   }
-  /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs.
-  Vector9<S> normalized_x() const { return fac().x + fac().x_lo; }
+  /// x̂', P', Λ' of the normalized problem m' = (m̃ − c)/s that the filter runs. In the
+  /// information form each is solved from the sums when read.
+  /// (Information form: before the first sample, or should the solve fail, the prior x̂₀'.)
+  Vector9<S> normalized_x() const {
+    Vector9<S> x;
+    (void)solved_x(x);
+    return x;
+  }
   Matrix9<S> normalized_P() const {
-    return detail::symmetrized(Matrix9<S>(p_scale() * fac().P.covariance()));
+    if (!info_) return detail::symmetrized(Matrix9<S>(p_scale() * fac().P.covariance()));
+    InfoFit f;
+    if (info_fit(f) != Status::ok) return p_scale() * fac().P.covariance();
+    Matrix9W Pt;
+    const W lambda = info_lambda(f, &Pt);
+    return detail::symmetrized(Matrix9W(lambda * Pt)).template cast<S>();
   }
-  S normalized_lambda() const { return state().lambda; }
+  S normalized_lambda() const {
+    if (!info_) return state().lambda;
+    InfoFit f;
+    if (info_fit(f) != Status::ok) return state().lambda;
+    // Within S's range (float): a residual variance beyond it is no less informative at max.
+    return static_cast<S>(std::min(info_lambda(f, nullptr), W(std::numeric_limits<S>::max())));
+  }
   /// Preconditioning centre c and scale s (set by the first sample, or a re-centring).
   const Vector3<S>& centre() const { return state().centre; }
   S scale() const { return state().scale; }
@@ -335,16 +423,21 @@ class AdaptiveKalmanFilter {
   }
 
   // --- Save / restore ---------------------------------------------------------------
-  /// Format version of a saved state; a blob of another version is refused.
+  /// Format version of a saved state; a blob of another version is refused
+  /// (version_mismatch: a saved state is not migrated).
   /// 3: Options::recentre_patience and its run of excursion refusals.
-  static constexpr std::uint16_t state_version = 3;
+  /// 4: the information form (Options::form, gate_refresh, the sums and the gate's estimate).
+  static constexpr std::uint16_t state_version = 4;
   static constexpr std::uint32_t state_magic = 0x464B414Du;  // "MAKF" in little-endian bytes
   /// Size in bytes of a header: magic, version, scalar size, reserved byte, payload length.
   static constexpr std::size_t state_header_bytes = detail::BlobFormat::header_bytes;
   /// Exact size of a saved state: header, payload (options, state), CRC-32 of the rest.
   static constexpr std::size_t state_bytes =
       state_header_bytes + (7 + 3 + 9 + 5) * sizeof(S) + 1 + 1 + 1 + 4 + 4 + 4 +  // options
+      1 + 4 +                                                                     // form
       8 + 4 + 4 + (3 + 1 + 1 + 1 + 1 + 1 + 3 + 6 + 36 + 9 + 9 + 9) * sizeof(S) +  // state
+      ConsistentEstimator<S, double>::state_bytes +                               // sums
+      1 + 8 + (3 + 1 + 9 + 1) * sizeof(S) + (9 + 36 + 9) * sizeof(double) +       // gate
       4;                                                                          // CRC-32
 
   /// Writes the whole filter (options included) into out[0, state_bytes); nothing else
@@ -368,6 +461,8 @@ class AdaptiveKalmanFilter {
       w.put(v);
     w.put(opt_.outlier_patience);
     w.put(opt_.recentre_patience);
+    w.put(static_cast<std::uint8_t>(opt_.form));
+    w.put(opt_.gate_refresh);
     const State& s = state();
     w.put(s.count);
     w.put(s.consecutive_outliers);
@@ -382,6 +477,21 @@ class AdaptiveKalmanFilter {
     for (int i = 0; i < 9; ++i) w.put(fac().P.D(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x(i));
     for (int i = 0; i < 9; ++i) w.put(fac().x_lo(i));
+    using Sums = ConsistentEstimator<S, double>;
+    if (const Status st = sums_.save(w.reserve(Sums::state_bytes), Sums::state_bytes);
+        st != Status::ok)
+      return st;
+    const Gate& g = gate_;
+    w.put(static_cast<std::uint8_t>(g.valid));
+    w.put(g.at);
+    for (int i = 0; i < 3; ++i) w.put(g.centre(i));
+    w.put(g.inv_scale);
+    for (int i = 0; i < 9; ++i) w.put(g.x(i));
+    w.put(g.threshold);
+    for (int i = 0; i < 9; ++i) w.put(g.D(i));
+    for (int r = 1; r < 9; ++r)
+      for (int c = 0; c < r; ++c) w.put(g.info.L(r, c));
+    for (int i = 0; i < 9; ++i) w.put(g.info.d(i));
     return blob_format().end(out, w);
   }
 
@@ -415,7 +525,10 @@ class AdaptiveKalmanFilter {
     o.excitation.min_least_spread = r.get<S>();
     o.outlier_patience = r.get<std::uint32_t>();
     o.recentre_patience = r.get<std::uint32_t>();
-    if (has_c0 > 1 || has_x0 > 1 || mode > 1) return Status::corrupt_state;
+    const auto form = r.get<std::uint8_t>();
+    o.gate_refresh = r.get<std::uint32_t>();
+    if (has_c0 > 1 || has_x0 > 1 || mode > 1 || form > 2) return Status::corrupt_state;
+    o.form = static_cast<AkfForm>(form);
     if (has_c0) o.centre = c0;
     if (has_x0) o.initial_x = x0;
     o.lambda_recursion = static_cast<LambdaRecursion>(mode);
@@ -440,7 +553,33 @@ class AdaptiveKalmanFilter {
     for (int i = 0; i < 9; ++i) f.P.D(i) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.x(i) = r.get<S>();
     for (int i = 0; i < 9; ++i) f.x_lo(i) = r.get<S>();
+    using Sums = ConsistentEstimator<S, double>;
+    Sums sums(sums_options(o.field_norm));
+    if (sums.restore(r.skip(Sums::state_bytes), Sums::state_bytes) != Status::ok)
+      return Status::corrupt_state;
+    Gate g;
+    const auto valid = r.get<std::uint8_t>();
+    g.valid = valid == 1;
+    g.at = r.get<std::uint64_t>();
+    for (int i = 0; i < 3; ++i) g.centre(i) = r.get<S>();
+    g.inv_scale = r.get<S>();
+    for (int i = 0; i < 9; ++i) g.x(i) = r.get<S>();
+    g.threshold = r.get<S>();
+    for (int i = 0; i < 9; ++i) g.D(i) = r.get<W>();
+    for (int row = 1; row < 9; ++row)
+      for (int c = 0; c < row; ++c) g.info.L(row, c) = r.get<W>();
+    for (int i = 0; i < 9; ++i) g.info.d(i) = r.get<W>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
+    // The sums are the accepted samples of the current start (information form), or none;
+    // the gate rests on at most as many, and its factor is positive definite.
+    const bool info = o.information_form();
+    const bool gate_ok = valid <= 1 && g.at <= s.count && detail::all_finite(g.centre) &&
+                         std::isfinite(g.inv_scale) && g.inv_scale >= S(0) &&
+                         detail::all_finite(g.x) && std::isfinite(g.threshold) &&
+                         g.threshold >= S(0) && detail::all_finite(g.D) &&
+                         detail::all_finite(g.info.L) && detail::all_finite(g.info.d) &&
+                         g.info.d.minCoeff() >= W(0) && (!g.valid || g.info.d.minCoeff() > W(0));
+    if (!gate_ok || sums.count() != (info ? s.count : 0)) return Status::corrupt_state;
     const bool finite =
         detail::all_finite(s.centre) && std::isfinite(s.scale) && std::isfinite(s.lambda) &&
         std::isfinite(s.dof) && std::isfinite(s.prior_info) && std::isfinite(s.weight) &&
@@ -453,10 +592,13 @@ class AdaptiveKalmanFilter {
       return Status::corrupt_state;
     opt_ = o;
     opt_status_ = Status::ok;
+    info_ = info;
     st_[0] = s;
     fac_[0] = f;
     cur_ = 0;
     rejections_ = Rejections{};
+    sums_ = sums;
+    gate_ = g;
     return Status::ok;
   }
 
@@ -533,15 +675,34 @@ class AdaptiveKalmanFilter {
   }
 
   /// The calibration of x̂, or why there is none (see solve()). `out` is written only on ok.
+  /// x̂' and ok; in the information form the solve's refusal (singular, out_of_range), x
+  /// then holding the prior.
+  Status solved_x(Vector9<S>& x) const {
+    if (!info_) {
+      x = fac().x + fac().x_lo;
+      return Status::ok;
+    }
+    InfoFit f;
+    Status st = info_fit(f);
+    if (st == Status::ok) {
+      x = f.xA.template cast<S>();
+      if (detail::all_finite(x)) return st;
+      st = Status::out_of_range;  // beyond S's range (float)
+    }
+    x = fac().x;
+    return st;
+  }
+
   Status calibrate(Calibration<S>& out) const {
     if (opt_status_ != Status::ok) return opt_status_;
     if (state().count < opt_.min_samples) return Status::too_few_samples;
     if (const Status ex = opt_.excitation.check(excitation()); ex != Status::ok) return ex;
     const State& s = state();
+    Vector9<S> x;
+    if (const Status sx = solved_x(x); sx != Status::ok) return sx;
     Ellipsoid<S> e;
     Matrix3<S> root;  // √R from the decomposition the decoding makes: one, not two
-    const Status st =
-        ellipsoid_from_parameters(normalized_x(), opt_.field_norm / s.scale, e, &root);
+    const Status st = ellipsoid_from_parameters(x, opt_.field_norm / s.scale, e, &root);
     if (st != Status::ok) return st;
     Calibration<S> cal;
     if (Calibration<S>::from_ellipsoid_and_root(e.R, Vector3<S>(s.centre + s.scale * e.b), root,
@@ -602,11 +763,15 @@ class AdaptiveKalmanFilter {
   }
 
   Status gated_update(const Vector3<S>& sample) {
-    if (!detail::all_finite(sample)) return Status::non_finite_sample;
-    if (opt_.sensor_range > S(0) && !(sample.cwiseAbs().maxCoeff() < opt_.sensor_range))
+    if (!(std::isfinite(sample(0)) && std::isfinite(sample(1)) && std::isfinite(sample(2))))
+      return Status::non_finite_sample;
+    if (opt_.sensor_range > S(0) &&
+        !(std::abs(sample(0)) < opt_.sensor_range && std::abs(sample(1)) < opt_.sensor_range &&
+          std::abs(sample(2)) < opt_.sensor_range))
       return Status::out_of_range;
     const bool running = state().count > 0;
-    if (running && !recentre_due(sample)) return step(state(), fac_[cur_], sample);
+    if (running && !recentre_due(sample))
+      return info_ ? info_step(sample) : step(state(), fac_[cur_], sample);
     return start_at(sample, running ? sample : opt_.centre.value_or(sample));
   }
 
@@ -617,7 +782,17 @@ class AdaptiveKalmanFilter {
     State s;
     Factor prior;
     start(s, prior, c);
-    return step(s, prior, sample);
+    if (!info_) return step(s, prior, sample);
+    // Information form: the factor keeps the prior (x̂₀' and P̃₀) and the sums start empty.
+    ConsistentEstimator<S, double> sums(sums_options(opt_.field_norm));
+    if (const Status st = sums.add(sample); st != Status::ok) return st;
+    s.count = 1;
+    st_[cur_] = s;
+    fac_[cur_] = prior;
+    sums_ = sums;
+    gate_ = Gate{};
+    after_accept();
+    return Status::ok;
   }
 
   /// Options::recentre_patience: the excursion gate has refused that many samples in a row
@@ -757,6 +932,277 @@ class AdaptiveKalmanFilter {
     return JP.lazyProduct(J.transpose());
   }
 
+  // --- The information form (AkfForm::information) --------------------------------
+  // x̂ minimizes J(x') = Σ (y'_j − h'_j x')² + p̃₀⁻¹ ‖x' − x̂₀'‖² over the accepted samples, in the
+  // filter's frame A (m' = (m̃ − c)/s), which is what the U-D recursion computes step by step.
+  // The sums live in the consistent estimator's frame B (its centre and scale follow the
+  // data: centred, O(1) coordinates), u_B = (u_A − δ)/k. The algebraic residual obeys
+  // r_A = k² r_B, and x_A = T(δ, k) x_B + t (to_raw with c = δ, s = k), so J is minimized
+  // in frame B with the prior carried over (docs/design.md §4.1.1):
+  //   (H_B + Π) x_B = g_B + Π x̂₀_B,  Π = TᵀT/(p̃₀ k⁴),  x̂₀_B = T⁻¹(x̂₀' − t),
+  // with H_B, g_B from the sums (detail::z_moment_matrix), equilibrated and factored (LDLᵀ)
+  // in double whatever S is. Then P̃' = T (k⁴(H_B + Π))⁻¹ Tᵀ, and Λ = (k₀Λ₀ + J_min)/(k₀ + ν)
+  // with ν = k − 9 + p̃₀⁻¹ tr P̃' (the sums of LambdaRecursion in closed form).
+  using W = double;  ///< the solve's scalar
+  using Vector9W = Vector9<W>;
+  using Matrix9W = Matrix9<W>;
+  using Wide = AdaptiveKalmanFilter<W>;
+
+  /// The accumulator's options: only F (its excitation figures) matters.
+  static typename ConsistentEstimator<S, W>::Options sums_options(S field_norm) {
+    typename ConsistentEstimator<S, W>::Options o;
+    o.field_norm = field_norm;
+    o.noise_variance = S(0);
+    return o;
+  }
+
+  /// The prior carried into a frame B of the sums (a function of the two frames only).
+  struct PriorMap {
+    bool set = false;
+    Vector3<S> centre = Vector3<S>::Zero();  ///< frame B, as the sums apply it
+    S inv_scale = S(0);
+    Vector3<W> delta = Vector3<W>::Zero();  ///< (c_B − c_A)/s_A
+    W k = W(1);                             ///< s_B/s_A
+    W k4 = W(1);
+    Matrix9W Pi = Matrix9W::Zero();
+    Vector9W x0 = Vector9W::Zero();    ///< x̂₀ in frame B
+    Vector9W Pix0 = Vector9W::Zero();  ///< Π x̂₀
+    W x0Pix0 = W(0);                   ///< x̂₀ᵀ Π x̂₀
+  };
+  /// The innovation gate's estimate, refreshed every Options::gate_refresh accepted samples.
+  struct Gate {
+    bool valid = false;
+    std::uint64_t at = 0;                    ///< count when it was solved
+    Vector3<S> centre = Vector3<S>::Zero();  ///< its frame B
+    S inv_scale = S(0);
+    Vector9<S> x = Vector9<S>::Zero();  ///< x̂ in frame B
+    S threshold = S(0);             ///< gate² max(Λ, Λ₀)/k⁴: r_B² above it needs h P̃ hᵀ
+    Vector9W D = Vector9W::Ones();  ///< equilibration of H_B + Π
+    detail::Ldlt<W, 9> info;        ///< D (H_B + Π) D
+    PriorMap prior;                 ///< cache for the next refresh (not saved)
+  };
+  /// One solve from the sums.
+  struct InfoFit {
+    PriorMap prior;
+    Vector9W xB = Vector9W::Zero(), xA = Vector9W::Zero();
+    Vector9W D = Vector9W::Ones();
+    detail::Ldlt<W, 9> info;
+    W J = W(0);  ///< J(x̂), frame A units
+  };
+
+  void make_prior(const Vector3<S>& centre, S inv_scale, PriorMap& p) const {
+    const State& s = state();
+    const W sA = W(s.scale);
+    p.centre = centre;
+    p.inv_scale = inv_scale;
+    p.delta = (centre.template cast<W>() - s.centre.template cast<W>()) / sA;
+    p.k = (W(1) / W(inv_scale)) / sA;
+    p.k4 = (p.k * p.k) * (p.k * p.k);
+    const Matrix9W T = Wide::raw_jacobian(p.delta, p.k);
+    p.Pi = T.transpose().lazyProduct(T) * (W(s.prior_info) / p.k4);
+    p.x0 = Wide::to_normalized(fac().x.template cast<W>(), p.delta, p.k);
+    p.Pix0 = p.Pi.lazyProduct(p.x0);
+    p.x0Pix0 = p.x0.dot(p.Pix0);
+    p.set = true;
+  }
+
+  /// The normal equations from the current sums, equilibrated (D) and factored (info), and
+  /// their solution x_B; Q and g for J. `prior` is the frame's prior map, kept when it is of
+  /// the sums' frame and made again otherwise.
+  Status solve_normal(PriorMap& prior, Vector9W& D, detail::Ldlt<W, 9>& info, Vector9W& xB,
+                      Eigen::Matrix<W, 10, 10>& Q, Vector9W& g) const {
+    if (opt_status_ != Status::ok) return opt_status_;
+    if (state().count == 0) return Status::too_few_samples;
+    if (!(prior.set && prior.centre == sums_.centre() && prior.inv_scale == sums_.inv_scale()))
+      make_prior(sums_.centre(), sums_.inv_scale(), prior);
+    const std::array<W, detail::kMonomials> sums = sums_.wide_sums();
+    detail::z_moment_matrix<W>(sums, Q);
+    const Matrix9W A = Q.template bottomRightCorner<9, 9>() + prior.Pi;
+    g = -Q.template block<9, 1>(1, 0) + prior.Pix0;
+    const Vector9W diag = A.diagonal();
+    if (!(diag.allFinite() && diag.minCoeff() > W(0))) return Status::singular;
+    D = diag.cwiseSqrt().cwiseInverse();
+    const Matrix9W Ae = D.asDiagonal() * A * D.asDiagonal();
+    if (!info.compute(Ae, W(16) * std::numeric_limits<W>::epsilon())) return Status::singular;
+    xB = D.cwiseProduct(info.solve(D.cwiseProduct(g)));
+    return xB.allFinite() ? Status::ok : Status::out_of_range;
+  }
+
+  /// x̂ (frames A and B) and J(x̂) by its quadratic form, from the current sums.
+  Status info_fit(InfoFit& f, PriorMap& prior) const {
+    Eigen::Matrix<W, 10, 10> Q;
+    Vector9W g;
+    if (const Status st = solve_normal(prior, f.D, f.info, f.xB, Q, g); st != Status::ok) return st;
+    f.xA = Wide::to_raw(f.xB, prior.delta, prior.k);
+    Eigen::Matrix<W, 10, 1> xi;
+    xi(0) = W(1);
+    xi.template tail<9>() = f.xB;
+    const Vector9W dx = f.xB - prior.x0;
+    f.J = std::max(W(0), prior.k4 * (xi.dot(Q.lazyProduct(xi)) + dx.dot(prior.Pi.lazyProduct(dx))));
+    if (!(f.xA.allFinite() && std::isfinite(f.J))) return Status::out_of_range;
+    f.prior = prior;
+    return Status::ok;
+  }
+  /// info_fit() for a read: its own prior map.
+  Status info_fit(InfoFit& f) const {
+    PriorMap prior;
+    return info_fit(f, prior);
+  }
+
+  /// Λ' of the fit (LambdaRecursion::noise_variance in closed form) and, when asked, P̃'.
+  W info_lambda(const InfoFit& f, Matrix9W* Pt_out) const {
+    Matrix9W Ainv;  // (H_B + Π)⁻¹ = D (D A D)⁻¹ D
+    for (int j = 0; j < 9; ++j) {
+      Vector9W e = Vector9W::Zero();
+      e(j) = f.D(j);
+      Ainv.col(j) = f.D.cwiseProduct(f.info.solve(e));
+    }
+    const Matrix9W T = Wide::raw_jacobian(f.prior.delta, f.prior.k);
+    const Matrix9W Pt = T.lazyProduct(Ainv).lazyProduct(T.transpose()) / f.prior.k4;
+    if (Pt_out) *Pt_out = Pt;
+    const W nu = static_cast<W>(state().count) - W(9) + W(state().prior_info) * Pt.trace();
+    const W k0 = W(opt_.lambda_prior_weight);
+    const W lambda = (k0 * W(opt_.initial_lambda) + f.J) / (k0 + std::max(W(0), nu));
+    return std::max(lambda, W(opt_.lambda_floor));
+  }
+
+  /// The residual degrees of freedom the gate counts on, k₀ + k − 9: the lower bound of
+  /// k₀ + ν (ν ≥ k − 9), so the gate never applies earlier than the U-D form's.
+  S info_gate_dof() const {
+    return opt_.lambda_prior_weight + static_cast<S>(state().count) - S(9);
+  }
+
+  /// The innovation gate of the information form: e² > gate² Var(e), Var(e) = Λ (1 + h P̃ hᵀ),
+  /// against the estimate g, e = y − h x̂ = −k² r_B. This part tests e² > gate² Λ alone, which
+  /// most samples pass: they pass whatever h P̃ hᵀ ≥ 0 is, and so by any estimate's P̃.
+  MAGARRAY_ALWAYS_INLINE static bool info_gate_suspects(const Gate& g, const Vector3<S>& sample) {
+    if (!g.valid) return false;  // not yet solved, or the gate is off
+    const S x = (sample(0) - g.centre(0)) * g.inv_scale;
+    const S y = (sample(1) - g.centre(1)) * g.inv_scale;
+    const S z = (sample(2) - g.centre(2)) * g.inv_scale;
+    const Vector9<S>& p = g.x;
+    const S r = x * x + p(0) * (y * y) + p(1) * (z * z) - S(2) * (p(2) * x + p(3) * y + p(4) * z) +
+                S(2) * (p(5) * (x * y) + p(6) * (x * z) + p(7) * (y * z)) + p(8);
+    return r * r > g.threshold;
+  }
+  /// The whole test against g.
+  static bool info_gate_fails(const Gate& g, const Vector3<S>& sample) {
+    if (!info_gate_suspects(g, sample)) return false;
+    return info_gate_fails_given_hph(g, Vector3<S>((sample - g.centre) * g.inv_scale));
+  }
+  /// The rest of the test, with h P̃ hᵀ (out of line: the fast path is the one above).
+  [[gnu::noinline]] static bool info_gate_fails_given_hph(const Gate& g, const Vector3<S>& u) {
+    const Vector3<W> v = u.template cast<W>();
+    const Eigen::Matrix<W, 1, 9> h = regressor(v);
+    const W rw = v(0) * v(0) + h.dot(g.x.template cast<W>().transpose());
+    const W hPh = g.info.inverse_quadratic(g.D.cwiseProduct(h.transpose()));
+    return rw * rw > W(g.threshold) * (W(1) + hPh);
+  }
+
+  /// Solves the gate's estimate g from the current sums (g.prior is its cache).
+  void solve_gate(Gate& g) const {
+    g.at = state().count;
+    g.valid = false;
+    if (!(opt_.outlier_gate > S(0) && info_gate_dof() >= opt_.outlier_gate_dof)) return;
+    Eigen::Matrix<W, 10, 10> Q;
+    Vector9W xB, rhs;
+    if (solve_normal(g.prior, g.D, g.info, xB, Q, rhs) != Status::ok) return;
+    // At the solution J_B = Q₀₀ + x̂₀ᵀΠx̂₀ − (g + Πx̂₀)ᵀx̂: cheap, and in double accurate
+    // enough for a gate.
+    const W J = std::max(W(0), g.prior.k4 * (Q(0, 0) + g.prior.x0Pix0 - rhs.dot(xB)));
+    if (!std::isfinite(J)) return;
+    const W k0 = W(opt_.lambda_prior_weight);
+    const W dof = std::max(k0, W(info_gate_dof()));  // ν's lower bound, as the gate's
+    const W lambda = std::max((k0 * W(opt_.initial_lambda) + J) / dof, W(opt_.lambda_floor));
+    const W gate = W(opt_.outlier_gate);
+    const Vector9<S> x = xB.template cast<S>();
+    const S threshold =
+        static_cast<S>(gate * gate * std::max(lambda, W(opt_.initial_lambda)) / g.prior.k4);
+    // In S both may overflow (frames far apart): then the gate stays off until the next
+    // refresh, and the state stays one that restore() accepts.
+    if (!(detail::all_finite(x) && std::isfinite(threshold))) return;
+    g.valid = true;
+    g.centre = g.prior.centre;
+    g.inv_scale = g.prior.inv_scale;
+    g.x = x;
+    g.threshold = threshold;
+  }
+
+  /// After an accepted sample: solve the gate's estimate again when it is due
+  /// (Options::gate_refresh, at most every as many samples as the last estimate rested on).
+  MAGARRAY_ALWAYS_INLINE void after_accept() {
+    const std::uint64_t n = state().count;
+    // (The estimate keeps its own frame: a move of the sums' frame does not touch it.)
+    if (gate_.at != 0) {
+      if (n - gate_.at < std::min<std::uint64_t>(opt_.gate_refresh, gate_.at)) return;
+    } else if (!(opt_.outlier_gate > S(0) && info_gate_dof() >= opt_.outlier_gate_dof)) {
+      return;
+    }
+    solve_gate(gate_);
+  }
+
+  /// One sample of the information form: the gates, then its monomials into the sums. A
+  /// refusal leaves everything as it was but the gates' run counters (as step()).
+  // Scalar code, forced inline: in a large translation unit the compiler otherwise leaves
+  // the small Eigen helpers of this path out of line (measured: 1.3x the time in float).
+  MAGARRAY_ALWAYS_INLINE Status info_step(const Vector3<S>& sample) {
+    State& s = state();
+    const S dx = sample(0) - s.centre(0), dy = sample(1) - s.centre(1),
+            dz = sample(2) - s.centre(2);
+    // out_of_range as in step(): the regressor in the filter's frame, 2·(d/s)², would
+    // overflow S (tested without a division; NaN fails it too).
+    const S limit = s.scale * safe_reach();
+    if (!(std::abs(dx) <= limit && std::abs(dy) <= limit && std::abs(dz) <= limit))
+      return Status::out_of_range;
+    // The excursion gate in raw units: |m̃ − c| > max_excursion·F (beyond_excursion()).
+    const S reach = opt_.max_excursion * opt_.field_norm;
+    if (opt_.max_excursion > S(0) && dx * dx + dy * dy + dz * dz > reach * reach)
+      return gate_refusal(s, opt_.recentre_patience > 0 ? s.consecutive_excursions + 1 : 0);
+    if (info_gate_suspects(gate_, sample)) return info_gated(sample);
+    return info_accept(sample, 0, nullptr);
+  }
+
+  /// Just below √(max/2): a frame coordinate up to it keeps 2u² finite.
+  static constexpr S safe_reach() {
+    if constexpr (std::is_same_v<S, float>)
+      return 1.3e19f;
+    else
+      return 9.4e153;
+  }
+
+  /// A sample that the residual test suspects (rare, out of line): decided by the whole test
+  /// against the estimate of every sample accepted so far, as by the per-sample gate. A stale
+  /// estimate is solved again first, into a copy, so that a refusal changes nothing.
+  [[gnu::noinline]] Status info_gated(const Vector3<S>& sample) {
+    State& s = state();
+    if (gate_.at != s.count) {
+      Gate current = gate_;
+      solve_gate(current);
+      if (!info_gate_fails(current, sample)) return info_accept(sample, 0, &current);
+      if (s.consecutive_outliers >= opt_.outlier_patience)  // patience spent: gate open
+        return info_accept(sample, s.consecutive_outliers, &current);
+      return gate_refusal(s, 0);
+    }
+    if (!info_gate_fails(gate_, sample)) return info_accept(sample, 0, nullptr);
+    if (s.consecutive_outliers >= opt_.outlier_patience)
+      return info_accept(sample, s.consecutive_outliers, nullptr);
+    return gate_refusal(s, 0);
+  }
+
+  /// Accepts a sample: its monomials into the sums, then the gate's estimate (`fresh`, when
+  /// one was solved for it, or a refresh when due).
+  MAGARRAY_ALWAYS_INLINE Status info_accept(const Vector3<S>& sample, std::uint32_t outliers,
+                                            const Gate* fresh) {
+    if (const Status st = sums_.add_sample(sample); st != Status::ok) return st;
+    if (fresh) gate_ = *fresh;
+    State& s = state();
+    s.consecutive_excursions = 0;
+    s.consecutive_outliers = outliers;
+    ++s.count;
+    after_accept();
+    return Status::ok;
+  }
+
   Options opt_;
   Status opt_status_;
   // The current state and factor, and the spares an update writes into: switching to them
@@ -767,6 +1213,10 @@ class AdaptiveKalmanFilter {
   Factor fac_[2];
   unsigned char cur_ = 0;  ///< index of the current state and factor
   Rejections rejections_;  ///< diagnostics, not state
+  bool info_ = false;      ///< Options::information_form()
+  /// Information form: the monomial sums of the accepted samples since the last start.
+  ConsistentEstimator<S, W> sums_;
+  Gate gate_;
 };
 
 }  // namespace magarray

@@ -19,6 +19,7 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 #include <optional>
 #include <type_traits>
@@ -142,6 +143,9 @@ struct ConsistentMoments {
 /// Units: samples, b and σ in raw units; σ² is the per-axis noise variance of the
 /// samples actually fed (σ²/N for the average of N equal sensors). Not internally
 /// synchronized.
+template <class S>
+class AdaptiveKalmanFilter;
+
 template <class S, class T = S>
 class ConsistentEstimator {
   static_assert(std::is_same_v<S, float> || std::is_same_v<S, double>,
@@ -182,6 +186,20 @@ class ConsistentEstimator {
   /// It moves with the data; results never depend on it beyond rounding.
   const Vector3<S>& centre() const { return centre_; }
   S scale() const { return scale_; }
+  /// The exact multiplier add() applies: u = (m̃ − centre)·inv_scale (≈ 1/scale).
+  S inv_scale() const { return inv_scale_; }
+
+  /// The sums of moments() (index 0 the count) as hi + lo rounded once in the solve scalar
+  /// T: when T is wider than S they keep the compensated total's extra precision. The AKF's
+  /// information form solves from them (akf.hpp).
+  std::array<T, detail::kMonomials> wide_sums() const {
+    Sums hi, lo;
+    folded(hi, lo);
+    std::array<T, detail::kMonomials> out{};
+    for (int i = 0; i < detail::kMonomials; ++i)
+      out[static_cast<std::size_t>(i)] = static_cast<T>(hi(i)) + static_cast<T>(lo(i));
+    return out;
+  }
 
   /// Forget every sample (options are kept) and the rejection counts.
   void reset() {
@@ -405,6 +423,11 @@ class ConsistentEstimator {
   }
 
  private:
+  // The AKF's information form keeps its sums in an estimator of its own, and adds to it
+  // through add_sample(): it has made add()'s checks, and counts refusals itself.
+  template <class>
+  friend class AdaptiveKalmanFilter;
+
   /// The options as save() wrote them; false for options no estimator could have.
   static bool read_options(detail::ByteReader& r, Options& o) {
     o.field_norm = r.get<S>();
@@ -441,13 +464,15 @@ class ConsistentEstimator {
     T t_max = T(0);        // λ_min(Ψ(t_max)) ≤ 0: a zero on the diagonal
   };
 
-  Status add_sample(const Vector3<S>& m) {
+  MAGARRAY_ALWAYS_INLINE Status add_sample(const Vector3<S>& m) {
     if (n_ == 0) return add_first(m);
-    const Vector3<S> u = (m - centre_) * inv_scale_;
+    const S x = (m(0) - centre_(0)) * inv_scale_, y = (m(1) - centre_(1)) * inv_scale_,
+            z = (m(2) - centre_(2)) * inv_scale_;
     // One test catches NaN, Inf and far samples alike; they take the slow path.
     const S L = max_coordinate();
-    if (!(std::abs(u(0)) <= L && std::abs(u(1)) <= L && std::abs(u(2)) <= L)) return add_far(m, u);
-    accumulate(u);
+    if (!(std::abs(x) <= L && std::abs(y) <= L && std::abs(z) <= L))
+      return add_far(m, Vector3<S>(x, y, z));
+    accumulate(x, y, z);
     ++n_;
     if (++block_n_ == block_size) end_block();
     return Status::ok;
@@ -487,9 +512,34 @@ class ConsistentEstimator {
     if (n_ >= 16 && (n_ & (n_ - 1)) == 0) refit_frame();
   }
 
-  void accumulate(const Vector3<S>& u) {
-    const S x = u(0), y = u(1), z = u(2);
+  void accumulate(const Vector3<S>& u) { accumulate(u(0), u(1), u(2)); }
+  MAGARRAY_ALWAYS_INLINE void accumulate(S x, S y, S z) {
     const S xx = x * x, xy = x * y, xz = x * z, yy = y * y, yz = y * z, zz = z * z;
+#if defined(__GNUC__) && (defined(__SSE2__) || defined(__ARM_NEON))
+    if constexpr (std::is_same_v<S, float>) {
+      // The same 35 products, formed as 4-wide vectors in registers: a vector stored entry
+      // by entry and loaded whole stalls on every load (store forwarding fails), which cost
+      // a third of add() in float. Products commute exactly, so the sums are unchanged.
+      typedef float v4 __attribute__((vector_size(16)));
+      const v4 terms[9] = {v4{1.0f, x, y, z},
+                           v4{x, x, x, y} * v4{x, y, z, y},
+                           v4{y, z, xx, xx} * v4{z, z, x, y},
+                           v4{xx, x, x, x} * v4{z, yy, yz, zz},
+                           v4{yy, yy, y, zz} * v4{y, z, zz, z},
+                           v4{xx, xx, xx, xx} * v4{xx, xy, xz, yy},
+                           v4{xx, xx, xy, xy} * v4{yz, zz, yy, yz},
+                           v4{xy, xz, yy, yy} * v4{zz, zz, yy, yz},
+                           v4{yy, yz, zz, 0.0f} * v4{zz, zz, zz, 0.0f}};
+      float* b = block_.data();
+      for (int i = 0; i < 9; ++i) {
+        v4 acc;
+        std::memcpy(&acc, b + 4 * i, sizeof acc);
+        acc += terms[i];
+        std::memcpy(b + 4 * i, &acc, sizeof acc);
+      }
+      return;
+    }
+#endif
     Sums p;
     p << S(1), x, y, z, xx, xy, xz, yy, yz, zz,                                          //
         xx * x, xx * y, xx * z, x * yy, x * yz, x * zz, yy * y, yy * z, y * zz, zz * z,  //
@@ -548,19 +598,20 @@ class ConsistentEstimator {
     const U ik = U(1) / k;
     const U ikp[5] = {U(1), ik, ik * ik, ik * ik * ik, ik * ik * ik * ik};
     Eigen::Array<U, 36, 1> out = Eigen::Array<U, 36, 1>::Zero();
+    // The terms in a table (detail::kFrameTermTable), summed in the order of the loops over
+    // β ≤ α they replace: the same numbers, without their index arithmetic.
+    int n = 0;
     for (int m = 0; m < detail::kMonomials; ++m) {
       const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
       U acc = U(0);
-      for (int i = 0; i <= e[0]; ++i)
-        for (int j = 0; j <= e[1]; ++j)
-          for (int l = 0; l <= e[2]; ++l) {
-            const U coef = static_cast<U>(detail::binomial(e[0], i) * detail::binomial(e[1], j) *
-                                          detail::binomial(e[2], l)) *
-                           pw[0][static_cast<std::size_t>(e[0] - i)] *
-                           pw[1][static_cast<std::size_t>(e[1] - j)] *
-                           pw[2][static_cast<std::size_t>(e[2] - l)];
-            acc += coef * s(detail::monomial_index(i, j, l));
-          }
+      for (; n < detail::kFrameTerms &&
+             detail::kFrameTermTable.t[static_cast<std::size_t>(n)].target == m;
+           ++n) {
+        const detail::FrameTerm& t = detail::kFrameTermTable.t[static_cast<std::size_t>(n)];
+        const U coef = static_cast<U>(t.coefficient) * pw[0][t.power[0]] * pw[1][t.power[1]] *
+                       pw[2][t.power[2]];
+        acc += coef * s(t.source);
+      }
       out(m) = acc * ikp[e[0] + e[1] + e[2]];
     }
     return out;
@@ -653,15 +704,7 @@ class ConsistentEstimator {
       for (int q = 0; q < 3; ++q) M[q][static_cast<std::size_t>(m)] = acc[q];
     }
     Matrix10T Q[3];
-    for (int q = 0; q < 3; ++q)
-      for (int i = 0; i < 10; ++i)
-        for (int j = 0; j < 10; ++j) {
-          const int a = detail::kZExponent[i][0] + detail::kZExponent[j][0];
-          const int b = detail::kZExponent[i][1] + detail::kZExponent[j][1];
-          const int c = detail::kZExponent[i][2] + detail::kZExponent[j][2];
-          Q[q](i, j) = static_cast<T>(detail::kZCoefficient[i] * detail::kZCoefficient[j]) *
-                       M[q][static_cast<std::size_t>(detail::monomial_index(a, b, c))];
-        }
+    for (int q = 0; q < 3; ++q) detail::z_moment_matrix<T>(M[q], Q[q]);
     p.raw0 = Q[0];
     const Vector10T diag = Q[0].diagonal();
     if (!(diag.allFinite() && diag.minCoeff() > T(0))) return Status::singular;

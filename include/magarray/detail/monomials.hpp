@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cstddef>
+#include <cstdint>
 
 namespace magarray {
 
@@ -54,11 +55,78 @@ constexpr int hermite_coefficient(int n, int k) {
   return table[n][k];
 }
 
+/// The terms of a change of frame u' = (u − d)/k of the sums (consistent.hpp, transform()):
+/// Σ u'^α = k^−|α| Σ_{β≤α} Π_i C(α_i, β_i) (−d_i)^(α_i−β_i) Σ u^β, one entry per (α, β), in
+/// the order of α and then of β (x, y, z exponents ascending): 210 terms.
+struct FrameTerm {
+  std::uint8_t target = 0;            ///< monomial_index(α)
+  std::uint8_t source = 0;            ///< monomial_index(β)
+  std::uint8_t power[3] = {0, 0, 0};  ///< α_i − β_i
+  int coefficient = 0;                ///< Π_i C(α_i, β_i)
+};
+inline constexpr int kFrameTerms = 210;
+struct FrameTerms {
+  std::array<FrameTerm, kFrameTerms> t{};
+};
+constexpr FrameTerms make_frame_terms() {
+  FrameTerms f{};
+  int n = 0;
+  for (int m = 0; m < kMonomials; ++m) {
+    const auto& e = kMonomialExponents.e[static_cast<std::size_t>(m)];
+    for (int i = 0; i <= e[0]; ++i)
+      for (int j = 0; j <= e[1]; ++j)
+        for (int l = 0; l <= e[2]; ++l) {
+          FrameTerm& t = f.t[static_cast<std::size_t>(n++)];
+          t.target = static_cast<std::uint8_t>(m);
+          t.source = static_cast<std::uint8_t>(monomial_index(i, j, l));
+          t.power[0] = static_cast<std::uint8_t>(e[0] - i);
+          t.power[1] = static_cast<std::uint8_t>(e[1] - j);
+          t.power[2] = static_cast<std::uint8_t>(e[2] - l);
+          t.coefficient = binomial(e[0], i) * binomial(e[1], j) * binomial(e[2], l);
+        }
+  }
+  return f;
+}
+inline constexpr FrameTerms kFrameTermTable = make_frame_terms();
+
 /// The 10 components of z = [x², h] with h the regressor of eq. (16):
 /// z = [x², y², z², −2x, −2y, −2z, 2xy, 2xz, 2yz, 1]; z·[1; x] = x² + h x = h x − y.
 inline constexpr int kZExponent[10][3] = {{2, 0, 0}, {0, 2, 0}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0},
                                           {0, 0, 1}, {1, 1, 0}, {1, 0, 1}, {0, 1, 1}, {0, 0, 0}};
 inline constexpr int kZCoefficient[10] = {1, 1, 1, -2, -2, -2, 2, 2, 2, 1};
+
+/// Q(i, j) = c_i c_j m[α_i + α_j] as a table: the monomial index and the coefficient of
+/// each entry of the moment matrix below.
+struct ZMomentTable {
+  std::array<std::array<int, 10>, 10> index{};
+  std::array<std::array<int, 10>, 10> coefficient{};
+};
+constexpr ZMomentTable make_z_moment_table() {
+  ZMomentTable t{};
+  for (int i = 0; i < 10; ++i)
+    for (int j = 0; j < 10; ++j) {
+      const int a = kZExponent[i][0] + kZExponent[j][0];
+      const int b = kZExponent[i][1] + kZExponent[j][1];
+      const int c = kZExponent[i][2] + kZExponent[j][2];
+      t.index[static_cast<std::size_t>(i)][static_cast<std::size_t>(j)] = monomial_index(a, b, c);
+      t.coefficient[static_cast<std::size_t>(i)][static_cast<std::size_t>(j)] =
+          kZCoefficient[i] * kZCoefficient[j];
+    }
+  return t;
+}
+inline constexpr ZMomentTable kZMomentTable = make_z_moment_table();
+
+/// The moment matrix Σ z zᵀ (or its mean, or a Hermite-corrected one) from the 35 monomial
+/// sums `m` (a std::array, indexed by monomial_index): Q(i, j) = c_i c_j m[α_i + α_j]. Its
+/// bottom-right 9x9 block is Σ hᵀh of eq. (16) and −Q(1:9, 0) is Σ hᵀy.
+template <class T, class Sums, class Matrix10>
+void z_moment_matrix(const Sums& m, Matrix10& Q) {
+  for (std::size_t j = 0; j < 10; ++j)
+    for (std::size_t i = 0; i < 10; ++i)
+      Q(static_cast<int>(i), static_cast<int>(j)) =
+          static_cast<T>(kZMomentTable.coefficient[i][j]) *
+          m[static_cast<std::size_t>(kZMomentTable.index[i][j])];
+}
 
 }  // namespace detail
 

@@ -32,6 +32,12 @@ class ByteWriter {
     std::memcpy(p_ + n_, &v, sizeof(T));
     n_ += sizeof(T);
   }
+  /// The next n bytes, for a nested blob written in place; the writer moves past them.
+  std::uint8_t* reserve(std::size_t n) {
+    std::uint8_t* at = p_ + n_;
+    n_ += n;
+    return at;
+  }
   std::size_t size() const { return n_; }
 
  private:
@@ -50,6 +56,12 @@ class ByteReader {
     std::memcpy(&v, p_ + n_, sizeof(T));
     n_ += sizeof(T);
     return v;
+  }
+  /// The next n bytes (a nested blob); the reader moves past them.
+  const std::uint8_t* skip(std::size_t n) {
+    const std::uint8_t* at = p_ + n_;
+    n_ += n;
+    return at;
   }
   std::size_t size() const { return n_; }
 

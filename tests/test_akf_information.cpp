@@ -1,0 +1,306 @@
+// The AKF's information form (AkfForm::information) against its U-D form: the same x̂, the
+// same gate decisions within the stated margin, the path each option selects.
+#include <magarray/akf.hpp>
+
+#include "akf_test_util.hpp"
+#include "test_util.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+using test::Source;
+
+template <class S>
+using Filter = AdaptiveKalmanFilter<S>;
+
+template <class S>
+typename Filter<S>::Options with_form(double F, AkfForm form) {
+  auto o = test::akf_options<S>(F);
+  o.form = form;
+  return o;
+}
+
+template <class S>
+double rel_diff(const Vector9<S>& a, const Vector9<S>& b) {
+  const Vector9<double> ad = a.template cast<double>(), bd = b.template cast<double>();
+  return (ad - bd).norm() / bd.norm();
+}
+
+/// Largest relative difference of x̂' between the two forms, read every 100 samples from
+/// sample 100 on, over the paper's runs of seeds 1..seeds; every sample accepted by both.
+template <class S>
+double largest_x_difference(Source src, std::uint64_t seeds, std::uint64_t M) {
+  double worst = 0;
+  for (std::uint64_t seed = 1; seed <= seeds; ++seed) {
+    const auto run = test::paper_run<S>(seed, M, src);
+    Filter<S> info(with_form<S>(run.F, AkfForm::information));
+    Filter<S> ud(with_form<S>(run.F, AkfForm::ud));
+    EXPECT_TRUE(info.information_form());
+    EXPECT_FALSE(ud.information_form());
+    for (std::size_t k = 0; k < run.samples.size(); ++k) {
+      EXPECT_EQ(info.add(run.samples[k]), Status::ok) << seed << " " << k;
+      EXPECT_EQ(ud.add(run.samples[k]), Status::ok) << seed << " " << k;
+      if ((k + 1) % 100 == 0) {
+        worst = std::max(worst, rel_diff(info.normalized_x(), ud.normalized_x()));
+      }
+    }
+  }
+  return worst;
+}
+
+// x̂ of the information form is the U-D form's x̂ to 1e-9 relative in double: the same
+// ridge least-squares fit (docs/design.md §3.3), on seeds 1..50, single sensor and array.
+TEST(AkfInformation, EqualsTheUdFormInDouble) {
+  for (Source src : {Source::sensor1, Source::array}) {
+    const double worst = largest_x_difference<double>(src, 50, 3000);
+    std::printf("double, %s: largest relative difference of x̂ %.3g\n",
+                src == Source::sensor1 ? "sensor #1" : "array", worst);
+    EXPECT_LE(worst, 1e-9);
+  }
+}
+
+// In float both forms round differently: the U-D recursion in float; the information form's
+// monomials in float (their sums compensated) and its solve in double. The normal equations
+// resolve the direction of the noise floor only to ε/σ² a sample (the U-D form to ε/σ), so
+// the forms differ most early on the array, whose averaged noise is smallest. Measured over
+// seeds 1..20: largest relative difference 6.7e-4 (sensor #1) and 1.4e-2 (array, below
+// sample 1000; 0.38 of the posterior standard deviation), 1.4e-5 at sample 3000; the median
+// e_R and e_b of both agree to three digits (AkfMonteCarlo). The bounds are 1.5x those.
+TEST(AkfInformation, AgreesWithTheUdFormInFloat) {
+  const double sensor1 = largest_x_difference<float>(Source::sensor1, 20, 3000);
+  const double array = largest_x_difference<float>(Source::array, 20, 3000);
+  std::printf("float: largest relative difference of x̂: sensor #1 %.3g, array %.3g\n", sensor1,
+              array);
+  EXPECT_LE(sensor1, 1e-3);
+  EXPECT_LE(array, 2e-2);
+}
+
+// Λ and P follow from the same sums (the noise-variance recursion in closed form): they
+// match the U-D form's to rounding in double.
+TEST(AkfInformation, LambdaAndPMatchTheUdForm) {
+  const auto run = test::paper_run<double>(3, 3000, Source::sensor1);
+  Filter<double> info(with_form<double>(run.F, AkfForm::information));
+  Filter<double> ud(with_form<double>(run.F, AkfForm::ud));
+  for (std::size_t k = 0; k < run.samples.size(); ++k) {
+    ASSERT_EQ(info.add(run.samples[k]), Status::ok);
+    ASSERT_EQ(ud.add(run.samples[k]), Status::ok);
+    if ((k + 1) % 500 == 0) {
+      EXPECT_NEAR(info.normalized_lambda() / ud.normalized_lambda(), 1.0, 1e-9) << k;
+      const Matrix9<double> Pi = info.normalized_P(), Pu = ud.normalized_P();
+      EXPECT_LE((Pi - Pu).norm() / Pu.norm(), 1e-7) << k;
+    }
+  }
+  const auto ci = info.calibration(), cu = ud.calibration();
+  ASSERT_TRUE(ci && cu);
+  EXPECT_LE((ci->R - cu->R).norm(), 1e-9);
+  EXPECT_LE((ci->b - cu->b).norm() / run.F, 1e-9);
+  Filter<double>::Summary si, su;
+  ASSERT_EQ(info.solve(si), Status::ok);
+  ASSERT_EQ(ud.solve(su), Status::ok);
+  EXPECT_LE((si.covariance_R - su.covariance_R).norm() / su.covariance_R.norm(), 1e-6);
+  EXPECT_LE((si.covariance_b - su.covariance_b).norm() / su.covariance_b.norm(), 1e-6);
+}
+
+/// Refusals of both forms on a run with one spike in 100 (1%): every 100th sample, from
+/// sample 50 on, replaced by `factor` times itself.
+template <class S>
+void count_spike_refusals(double factor, double max_excursion, std::uint64_t seed,
+                          std::uint64_t& info_refused, std::uint64_t& ud_refused,
+                          std::uint64_t& spikes, std::uint64_t& samples) {
+  const auto run = test::paper_run<S>(seed, 3000, Source::array);
+  auto oi = with_form<S>(run.F, AkfForm::information);
+  auto ou = with_form<S>(run.F, AkfForm::ud);
+  oi.max_excursion = ou.max_excursion = static_cast<S>(max_excursion);
+  Filter<S> info(oi), ud(ou);
+  for (std::size_t k = 0; k < run.samples.size(); ++k) {
+    const bool spike = k >= 50 && k % 100 == 50;
+    const Vector3<S> m =
+        spike ? Vector3<S>(static_cast<S>(factor) * run.samples[k]) : run.samples[k];
+    (void)info.add(m);
+    (void)ud.add(m);
+    spikes += spike;
+  }
+  info_refused += info.rejections().total();
+  ud_refused += ud.rejections().total();
+  samples += run.samples.size();
+}
+
+// The gate of the information form passes a sample against an estimate refreshed every 64
+// accepted samples (fewer early on), and refuses one only against the estimate of every
+// sample accepted so far, as the per-sample gate does. On the paper's scenario with 1% spikes
+// (every 100th sample from sample 50 on, seeds 1..20) its refusals equal the U-D form's or
+// differ by at most 0.1% of the samples:
+// - 100x spikes with the default excursion gate: both refuse every spike;
+// - 100x spikes with the excursion gate off (the χ² gate alone), double only: while the
+//   estimate is young its uncertainty lets a far spike through in both forms; in float, the
+//   monomial sums of an accepted 100x spike swamp the clean samples' and the information form
+//   then refuses clean samples (measured: 986 refusals against 533, 0.76% of the samples),
+//   which is why the excursion gate is on by default (docs/akf.md, "Two forms");
+// - 1.5x spikes, inside the excursion gate's reach: the χ² gate decides; both forms let the
+//   same spikes through once accepted spikes have raised Λ.
+template <class S>
+class AkfInformationTyped : public ::testing::Test {};
+TYPED_TEST_SUITE(AkfInformationTyped, test::Scalars);
+
+TYPED_TEST(AkfInformationTyped, GateRefusesAsThePerSampleGate) {
+  using S = TypeParam;
+  struct Case {
+    double factor, max_excursion;
+    bool all_refused;
+  };
+  for (const Case c : {Case{100, 8, true}, Case{100, 0, false}, Case{1.5, 8, false}}) {
+    if (c.max_excursion == 0 && sizeof(S) == 4) continue;  // see above
+    std::uint64_t info = 0, ud = 0, spikes = 0, samples = 0;
+    for (std::uint64_t seed = 1; seed <= 20; ++seed)
+      count_spike_refusals<S>(c.factor, c.max_excursion, seed, info, ud, spikes, samples);
+    const double diff = std::abs(static_cast<double>(info) - static_cast<double>(ud));
+    std::printf(
+        "%s, spikes %gx, max_excursion %g: %llu spikes in %llu samples; refused: "
+        "information %llu, U-D %llu (difference %.3g%% of the samples)\n",
+        sizeof(S) == 4 ? "float" : "double", c.factor, c.max_excursion,
+        static_cast<unsigned long long>(spikes), static_cast<unsigned long long>(samples),
+        static_cast<unsigned long long>(info), static_cast<unsigned long long>(ud),
+        100.0 * diff / static_cast<double>(samples));
+    EXPECT_LE(diff, 0.001 * static_cast<double>(samples));
+    EXPECT_GT(info, spikes / 4);  // the gate is at work in both
+    EXPECT_GT(ud, spikes / 4);
+    if (c.all_refused) {
+      EXPECT_GE(info, spikes);
+      EXPECT_GE(ud, spikes);
+    }
+  }
+}
+
+// A refused sample leaves the information form bit-identical, gate estimate included.
+TYPED_TEST(AkfInformationTyped, ARefusalLeavesTheStateAsItWas) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(2, 1000, Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  ASSERT_TRUE(f.information_form());
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  const auto before = test::state_blob(f);
+  const Vector3<S> near_spike = S(1.5) * run.samples.back();  // the χ² gate's
+  const Vector3<S> far_spike = S(100) * run.samples.back();   // the excursion gate's
+  EXPECT_EQ(f.add(near_spike), Status::outlier);
+  EXPECT_EQ(f.add(far_spike), Status::outlier);
+  auto after = test::state_blob(f);
+  // Only the gates' run counters move (as in the U-D form): compare a filter that has
+  // accepted one good sample after the refusals with one that never saw them.
+  Filter<S> clean(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(clean, run.samples), Status::ok);
+  ASSERT_EQ(f.add(run.samples.front()), Status::ok);
+  ASSERT_EQ(clean.add(run.samples.front()), Status::ok);
+  EXPECT_EQ(test::state_blob(f), test::state_blob(clean));
+  EXPECT_NE(after, before);  // the run counter of the two refusals is state
+}
+
+// Save and restore mid-run: the restored filter continues bit for bit, through gate refreshes
+// and refusals.
+TYPED_TEST(AkfInformationTyped, RestoredFilterContinuesBitForBit) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(5, 3000, Source::sensor1);
+  Filter<S> a(test::akf_options<S>(run.F));
+  for (std::size_t k = 0; k < 1234; ++k) (void)a.add(run.samples[k]);
+  const auto blob = test::state_blob(a);
+  Filter<S> b(test::akf_options<S>(1.0));
+  ASSERT_EQ(b.restore(blob.data(), blob.size()), Status::ok);
+  ASSERT_TRUE(b.information_form());
+  for (std::size_t k = 1234; k < run.samples.size(); ++k) {
+    const Vector3<S> m = k % 97 == 0 ? Vector3<S>(S(1.5) * run.samples[k]) : run.samples[k];
+    ASSERT_EQ(a.add(m), b.add(m)) << k;
+  }
+  EXPECT_EQ(test::state_blob(a), test::state_blob(b));
+  EXPECT_GT(a.rejections().outlier, 0u);
+}
+
+// A blob of the previous format (version 3, the U-D form alone) is refused, not migrated.
+TYPED_TEST(AkfInformationTyped, ABlobOfVersion3IsRefused) {
+  using S = TypeParam;
+  const auto run = test::paper_run<S>(1, 300, Source::array);
+  Filter<S> f(test::akf_options<S>(run.F));
+  ASSERT_EQ(test::feed(f, run.samples), Status::ok);
+  auto blob = test::state_blob(f);
+  const std::uint16_t v3 = 3;
+  std::memcpy(blob.data() + 4, &v3, sizeof v3);  // the version follows the 4-byte magic
+  const std::uint32_t crc = detail::crc32(blob.data(), blob.size() - 4);
+  std::memcpy(blob.data() + blob.size() - 4, &crc, 4);
+  Filter<S> g(test::akf_options<S>(run.F));
+  EXPECT_EQ(g.restore(blob.data(), blob.size()), Status::version_mismatch);
+  EXPECT_EQ(Filter<S>::state_version, 4);
+}
+
+// Which form the options select, and the combinations refused.
+TYPED_TEST(AkfInformationTyped, OptionsSelectTheForm) {
+  using S = TypeParam;
+  auto o = test::akf_options<S>(50.0);
+  EXPECT_TRUE(Filter<S>(o).information_form());  // the default
+  o.lambda_recursion = LambdaRecursion::paper_eq21;
+  EXPECT_FALSE(Filter<S>(o).information_form());
+  EXPECT_EQ(o.validate(), Status::ok);
+  o.form = AkfForm::information;  // eq. (21) weighs each innovation: no information form
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
+  o = test::akf_options<S>(50.0);
+  o.forgetting = S(0.999);
+  EXPECT_FALSE(Filter<S>(o).information_form());
+  o.form = AkfForm::information;
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
+  o = test::akf_options<S>(50.0);
+  o.form = AkfForm::ud;
+  EXPECT_FALSE(Filter<S>(o).information_form());
+  for (std::uint32_t k : {0u, 65u}) {
+    o = test::akf_options<S>(50.0);
+    o.gate_refresh = k;
+    EXPECT_EQ(o.validate(), Status::invalid_argument) << k;
+  }
+  o.gate_refresh = 1;
+  EXPECT_EQ(o.validate(), Status::ok);
+  o.form = static_cast<AkfForm>(3);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
+}
+
+// With gate_refresh = 1 the gate's estimate is current at every sample: the information form
+// then decides every sample as the per-sample gate of the U-D form (a run with a 5x spike,
+// the χ² gate's, every 50 samples). With the default 64 a stale estimate may let in a spike
+// that a current one would refuse (a refusal is always made against a current one): over
+// seeds 1..20 the decisions differ on at most 0.1% of the samples.
+TYPED_TEST(AkfInformationTyped, RefusalsRestOnTheCurrentEstimate) {
+  using S = TypeParam;
+  for (const std::uint32_t refresh : {1u, 64u}) {
+    std::uint64_t differ = 0, spikes = 0, samples = 0, refused = 0;
+    for (std::uint64_t seed = 1; seed <= (refresh == 1 ? 5u : 20u); ++seed) {
+      const auto run = test::paper_run<S>(seed, 3000, Source::array);
+      auto oi = with_form<S>(run.F, AkfForm::information);
+      oi.gate_refresh = refresh;
+      Filter<S> info(oi), ud(with_form<S>(run.F, AkfForm::ud));
+      for (std::size_t k = 0; k < run.samples.size(); ++k) {
+        const bool spike = k >= 50 && k % 50 == 0;
+        spikes += spike;
+        const Vector3<S> m = spike ? Vector3<S>(S(5) * run.samples[k]) : run.samples[k];
+        differ += info.add(m) != ud.add(m);
+      }
+      samples += run.samples.size();
+      refused += info.rejections().outlier;
+    }
+    std::printf(
+        "%s, gate_refresh %u: %llu decisions of %llu differ from the U-D form's "
+        "(%llu spikes, %llu refused)\n",
+        sizeof(S) == 4 ? "float" : "double", refresh, static_cast<unsigned long long>(differ),
+        static_cast<unsigned long long>(samples), static_cast<unsigned long long>(spikes),
+        static_cast<unsigned long long>(refused));
+    if (refresh == 1) {
+      EXPECT_EQ(differ, 0u);
+    }
+    EXPECT_LE(static_cast<double>(differ), 0.001 * static_cast<double>(samples)) << refresh;
+    EXPECT_GT(refused, spikes * 3 / 4) << refresh;
+  }
+}
+
+}  // namespace
+}  // namespace magarray
