@@ -18,15 +18,20 @@ template <class S>
 class SymmetricEigenTest : public ::testing::Test {};
 TYPED_TEST_SUITE(SymmetricEigenTest, Scalars);
 
+/// A random orthogonal matrix: the Q of the QR factorization of a Gaussian one.
+template <int n>
+Eigen::Matrix<double, n, n> random_orthogonal(sim::NormalSampler& rng) {
+  Eigen::Matrix<double, n, n> G;
+  for (int i = 0; i < n * n; ++i) G.data()[i] = rng();
+  return Eigen::HouseholderQR<Eigen::Matrix<double, n, n>>(G).householderQ();
+}
+
 template <class S, int n>
 void check_random(std::uint64_t seed, double cond) {
   sim::NormalSampler rng(seed);
   for (int trial = 0; trial < 50; ++trial) {
-    // Random orthogonal Q (QR of a Gaussian matrix) and log-spread eigenvalues, some negative.
-    Eigen::Matrix<double, n, n> G;
-    for (int i = 0; i < n * n; ++i) G.data()[i] = rng();
-    const Eigen::Matrix<double, n, n> Q =
-        Eigen::HouseholderQR<Eigen::Matrix<double, n, n>>(G).householderQ();
+    // Random orthogonal Q and log-spread eigenvalues, some negative.
+    const Eigen::Matrix<double, n, n> Q = random_orthogonal<n>(rng);
     Eigen::Matrix<double, n, 1> l;
     for (int i = 0; i < n; ++i) l(i) = (i % 3 == 0 ? -1.0 : 1.0) * std::pow(cond, rng.uniform());
     const Eigen::Matrix<double, n, n> A = Q * l.asDiagonal() * Q.transpose();
@@ -70,10 +75,7 @@ TYPED_TEST(SymmetricEigenTest, LdltFactorsAndSolves) {
   sim::NormalSampler rng(11);
   const double eps = static_cast<double>(std::numeric_limits<S>::epsilon());
   for (int trial = 0; trial < 50; ++trial) {
-    Eigen::Matrix<double, n, n> G;
-    for (int i = 0; i < n * n; ++i) G.data()[i] = rng();
-    const Eigen::Matrix<double, n, n> Q =
-        Eigen::HouseholderQR<Eigen::Matrix<double, n, n>>(G).householderQ();
+    const Eigen::Matrix<double, n, n> Q = random_orthogonal<n>(rng);
     Eigen::Matrix<double, n, 1> l;
     for (int i = 0; i < n; ++i) l(i) = std::pow(1e4, rng.uniform());
     const Eigen::Matrix<S, n, n> A = (Q * l.asDiagonal() * Q.transpose()).template cast<S>();
