@@ -52,6 +52,30 @@ void BM_AkfUpdate(benchmark::State& state) {
   state.counters["refused"] = static_cast<double>(refused);
 }
 
+/// update() under forgetting (λ_f = 0.999) in either form: the information form's weighted
+/// sums against the U-D recursion's P ← P/λ_f.
+template <class S, AkfForm Form>
+void BM_AkfUpdateForgetting(benchmark::State& state) {
+  const auto& s = samples<S>();
+  auto o = akf_options<S>();
+  o.forgetting = S(0.999);
+  o.form = Form;
+  AdaptiveKalmanFilter<S> akf(o);
+  std::size_t k = 0;
+  std::size_t refused = 0;
+  for (auto _ : state) {
+    const Status st = akf.update(s[k]);
+    benchmark::DoNotOptimize(st);
+    refused += st != Status::ok;
+    if (++k == s.size()) {
+      k = 0;
+      akf.reset();
+    }
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
+  state.counters["refused"] = static_cast<double>(refused);
+}
+
 template <class S>
 void BM_AkfCalibration(benchmark::State& state) {
   AdaptiveKalmanFilter<S> akf(akf_options<S>());
@@ -159,6 +183,10 @@ void BM_SensorArrayAverage32(benchmark::State& state) {
 
 BENCHMARK_TEMPLATE(BM_AkfUpdate, float);
 BENCHMARK_TEMPLATE(BM_AkfUpdate, double);
+BENCHMARK_TEMPLATE(BM_AkfUpdateForgetting, float, AkfForm::information);
+BENCHMARK_TEMPLATE(BM_AkfUpdateForgetting, float, AkfForm::ud);
+BENCHMARK_TEMPLATE(BM_AkfUpdateForgetting, double, AkfForm::information);
+BENCHMARK_TEMPLATE(BM_AkfUpdateForgetting, double, AkfForm::ud);
 BENCHMARK_TEMPLATE(BM_AkfWholeRun, float);
 BENCHMARK_TEMPLATE(BM_AkfWholeRun, double);
 BENCHMARK_TEMPLATE(BM_AkfCalibration, float);

@@ -296,8 +296,13 @@ def speed_section(speed, ml, lines, headline):
                         ("consistent `calibration()` (σ² estimated)", "BM_ConsistentCalibration"),
                         ("LS `calibration()` (σ² = 0)", "BM_LeastSquaresCalibration"),
                         ("`unified_average` of 32 sensors (per epoch)", "BM_UnifiedAverage32"),
-                        ("`SensorArray<32>::average` (per epoch)", "BM_SensorArrayAverage32")):
-        f, d = g(f"{base}<float>"), g(f"{base}<double>")
+                        ("`SensorArray<32>::average` (per epoch)", "BM_SensorArrayAverage32"),
+                        ("AKF `update`, forgetting 0.999, information form",
+                         "BM_AkfUpdateForgetting|, AkfForm::information"),
+                        ("AKF `update`, forgetting 0.999, U-D form",
+                         "BM_AkfUpdateForgetting|, AkfForm::ud")):
+        base, _, args = base.partition("|")
+        f, d = g(f"{base}<float{args}>"), g(f"{base}<double{args}>")
         if f is None and d is None:
             continue
         lines.append(f"| {label} | {fmt(f, 4)} | {fmt(d, 4)} |")

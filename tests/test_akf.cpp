@@ -333,7 +333,8 @@ TEST(AkfDouble, DeltaMethodJacobiansMatchFiniteDifferences) {
   EXPECT_NEAR((*CR)(1, 3), (*CR)(1, 1), 1e-12 * CR->norm());
 }
 
-// A hard iron that jumps half-way is tracked with forgetting and averaged without.
+// A hard iron that jumps half-way is tracked with forgetting and averaged without, in both
+// forms (the information form weighs its sums exponentially).
 TYPED_TEST(AkfTest, ForgettingTracksChangingHardIron) {
   using S = TypeParam;
   auto p = sim::full_sphere_params(3000, 8);
@@ -342,27 +343,33 @@ TYPED_TEST(AkfTest, ForgettingTracksChangingHardIron) {
   const std::size_t n = run.samples.size();
   for (std::size_t k = 0; k < n; ++k) run.samples.push_back(run.samples[k] + jump);
   const Eigen::Vector3d b2 = run.b + jump.template cast<double>();
-  auto o = test::akf_options<S>(run.F);
-  o.forgetting = S(0.995);  // memory ≈ 200 samples
-  Filter<S> with(o), without(test::akf_options<S>(run.F));
-  // The jump (~40σ in the innovation) trips the outlier gate; after outlier_patience
-  // consecutive refusals the gate opens until the filter fits the data again.
-  for (auto* f : {&with, &without}) {
-    for (const auto& m : run.samples) {
-      const Status st = f->update(m);
-      ASSERT_TRUE(st == Status::ok || st == Status::outlier) << to_string(st);
+  for (const AkfForm form : {AkfForm::information, AkfForm::ud}) {
+    SCOPED_TRACE(form == AkfForm::ud ? "U-D form" : "information form");
+    auto o = test::akf_options<S>(run.F);
+    o.form = form;
+    o.forgetting = S(0.995);  // memory ≈ 200 samples
+    auto plain = test::akf_options<S>(run.F);
+    plain.form = form;
+    Filter<S> with(o), without(plain);
+    // The jump (~40σ in the innovation) trips the outlier gate; after outlier_patience
+    // consecutive refusals the gate opens until the filter fits the data again.
+    for (auto* f : {&with, &without}) {
+      for (const auto& m : run.samples) {
+        const Status st = f->update(m);
+        ASSERT_TRUE(st == Status::ok || st == Status::outlier) << to_string(st);
+      }
+      EXPECT_EQ(f->rejections().outlier, o.outlier_patience) << (f == &with ? "with" : "without");
     }
-    EXPECT_EQ(f->rejections().outlier, o.outlier_patience) << (f == &with ? "with" : "without");
+    const auto cw = with.calibration(), co = without.calibration();
+    ASSERT_TRUE(cw && co);
+    const double F = run.F;
+    EXPECT_LT(error_b(cw->template cast<double>().b, b2, F), 1e-3);
+    EXPECT_GT(error_b(co->template cast<double>().b, b2, F), 0.02);
+    // Λ keeps estimating the noise under forgetting: v ≈ 2σ'·|A(m'−b')| ~ 2σ/F.
+    const double sigma_n = p.noise_std / F;
+    EXPECT_GT(static_cast<double>(with.normalized_lambda()), 0.5 * sigma_n * sigma_n);
+    EXPECT_LT(static_cast<double>(with.normalized_lambda()), 20 * sigma_n * sigma_n);
   }
-  const auto cw = with.calibration(), co = without.calibration();
-  ASSERT_TRUE(cw && co);
-  const double F = run.F;
-  EXPECT_LT(error_b(cw->template cast<double>().b, b2, F), 1e-3);
-  EXPECT_GT(error_b(co->template cast<double>().b, b2, F), 0.02);
-  // Λ keeps estimating the noise under forgetting: v ≈ 2σ'·|A(m'−b')| ~ 2σ/F.
-  const double sigma_n = p.noise_std / F;
-  EXPECT_GT(static_cast<double>(with.normalized_lambda()), 0.5 * sigma_n * sigma_n);
-  EXPECT_LT(static_cast<double>(with.normalized_lambda()), 20 * sigma_n * sigma_n);
 }
 
 /// x̂, P, Λ and the count bit for bit: the filter's estimate, whatever its options.

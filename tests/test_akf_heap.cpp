@@ -44,8 +44,10 @@ TYPED_TEST(AkfHeapTest, HotPathsDoNotAllocate) {
   auto paper = test::akf_options<S>(run.F);
   paper.lambda_recursion = LambdaRecursion::paper_eq21;
   paper.forgetting = S(0.999);
+  auto forgetful = test::akf_options<S>(run.F);  // the information form, weighted sums
+  forgetful.forgetting = S(0.999);
   const Vector3<S> bad(std::numeric_limits<S>::quiet_NaN(), S(0), S(0));
-  for (const auto& o : {test::akf_options<S>(run.F), paper}) {
+  for (const auto& o : {test::akf_options<S>(run.F), paper, forgetful}) {
     F f(o);
     F g(o);
     std::uint8_t blob[F::state_bytes];

@@ -82,6 +82,40 @@ TEST(AkfInformation, AgreesWithTheUdFormInFloat) {
   EXPECT_LE(array, 2e-2);
 }
 
+/// Largest differences between the two forms under forgetting λ_f, read every 100 samples
+/// from sample 500 on, over full-sphere runs of seeds 1..seeds, every sample accepted by both:
+/// of x̂' relative, of x̂' in posterior standard deviations (the Mahalanobis distance under the
+/// U-D form's P'), and of Λ' relative.
+struct ForgettingDifferences {
+  double x = 0, x_sigma = 0, lambda = 0;
+};
+template <class S>
+ForgettingDifferences forgetting_differences(double lf, std::uint64_t seeds, std::uint64_t M) {
+  ForgettingDifferences worst;
+  for (std::uint64_t seed = 1; seed <= seeds; ++seed) {
+    const auto run = test::scenario_run<S>(sim::full_sphere_params(M, seed), Source::sensor1);
+    auto oi = with_form<S>(run.F, AkfForm::information);
+    auto ou = with_form<S>(run.F, AkfForm::ud);
+    oi.forgetting = ou.forgetting = static_cast<S>(lf);
+    Filter<S> info(oi), ud(ou);
+    for (std::size_t k = 0; k < run.samples.size(); ++k) {
+      EXPECT_EQ(info.add(run.samples[k]), Status::ok) << seed << " " << k;
+      EXPECT_EQ(ud.add(run.samples[k]), Status::ok) << seed << " " << k;
+      if ((k + 1) % 100 == 0 && k + 1 >= 500) {
+        const Vector9<S> xi = info.normalized_x(), xu = ud.normalized_x();
+        worst.x = std::max(worst.x, rel_diff(xi, xu));
+        const Vector9<double> d = (xi - xu).template cast<double>();
+        const Eigen::LDLT<Matrix9<double>> P(ud.normalized_P().template cast<double>());
+        worst.x_sigma = std::max(worst.x_sigma, std::sqrt(d.dot(P.solve(d))));
+        const double li = static_cast<double>(info.normalized_lambda());
+        const double lu = static_cast<double>(ud.normalized_lambda());
+        worst.lambda = std::max(worst.lambda, std::abs(li - lu) / lu);
+      }
+    }
+  }
+  return worst;
+}
+
 // Λ and P follow from the same sums (the noise-variance recursion in closed form): they
 // match the U-D form's to rounding in double.
 TEST(AkfInformation, LambdaAndPMatchTheUdForm) {
@@ -178,11 +212,13 @@ TYPED_TEST(AkfInformationTyped, GateRefusesAsThePerSampleGate) {
   }
 }
 
-// A refused sample leaves the information form bit-identical, gate estimate included.
-TYPED_TEST(AkfInformationTyped, ARefusalLeavesTheStateAsItWas) {
-  using S = TypeParam;
+/// ARefusalLeavesTheStateAsItWas at forgetting factor lf.
+template <class S>
+void refusal_leaves_the_state(S lf) {
   const auto run = test::paper_run<S>(2, 1000, Source::array);
-  Filter<S> f(test::akf_options<S>(run.F));
+  auto o = test::akf_options<S>(run.F);
+  o.forgetting = lf;
+  Filter<S> f(o);
   ASSERT_TRUE(f.information_form());
   ASSERT_EQ(test::feed(f, run.samples), Status::ok);
   const auto before = test::state_blob(f);
@@ -193,7 +229,7 @@ TYPED_TEST(AkfInformationTyped, ARefusalLeavesTheStateAsItWas) {
   auto after = test::state_blob(f);
   // Only the gates' run counters move (as in the U-D form): compare a filter that has
   // accepted one good sample after the refusals with one that never saw them.
-  Filter<S> clean(test::akf_options<S>(run.F));
+  Filter<S> clean(o);
   ASSERT_EQ(test::feed(clean, run.samples), Status::ok);
   ASSERT_EQ(f.add(run.samples.front()), Status::ok);
   ASSERT_EQ(clean.add(run.samples.front()), Status::ok);
@@ -201,23 +237,40 @@ TYPED_TEST(AkfInformationTyped, ARefusalLeavesTheStateAsItWas) {
   EXPECT_NE(after, before);  // the run counter of the two refusals is state
 }
 
+// A refused sample leaves the information form bit-identical, gate estimate included, without
+// and with forgetting.
+TYPED_TEST(AkfInformationTyped, ARefusalLeavesTheStateAsItWas) {
+  using S = TypeParam;
+  for (const double lf : {1.0, 0.99}) {
+    SCOPED_TRACE(lf);
+    refusal_leaves_the_state<S>(static_cast<S>(lf));
+  }
+}
+
 // Save and restore mid-run: the restored filter continues bit for bit, through gate refreshes
 // and refusals.
 TYPED_TEST(AkfInformationTyped, RestoredFilterContinuesBitForBit) {
   using S = TypeParam;
   const auto run = test::paper_run<S>(5, 3000, Source::sensor1);
-  Filter<S> a(test::akf_options<S>(run.F));
-  for (std::size_t k = 0; k < 1234; ++k) (void)a.add(run.samples[k]);
-  const auto blob = test::state_blob(a);
-  Filter<S> b(test::akf_options<S>(1.0));
-  ASSERT_EQ(b.restore(blob.data(), blob.size()), Status::ok);
-  ASSERT_TRUE(b.information_form());
-  for (std::size_t k = 1234; k < run.samples.size(); ++k) {
-    const Vector3<S> m = k % 97 == 0 ? Vector3<S>(S(1.5) * run.samples[k]) : run.samples[k];
-    ASSERT_EQ(a.add(m), b.add(m)) << k;
+  // λ_f = 0.99: the weights' scale is renormalized every ~1100 samples, before and after the
+  // restore.
+  for (const double lf : {1.0, 0.99}) {
+    SCOPED_TRACE(lf);
+    auto o = test::akf_options<S>(run.F);
+    o.forgetting = static_cast<S>(lf);
+    Filter<S> a(o);
+    for (std::size_t k = 0; k < 1234; ++k) (void)a.add(run.samples[k]);
+    const auto blob = test::state_blob(a);
+    Filter<S> b(test::akf_options<S>(1.0));
+    ASSERT_EQ(b.restore(blob.data(), blob.size()), Status::ok);
+    ASSERT_TRUE(b.information_form());
+    for (std::size_t k = 1234; k < run.samples.size(); ++k) {
+      const Vector3<S> m = k % 97 == 0 ? Vector3<S>(S(1.5) * run.samples[k]) : run.samples[k];
+      ASSERT_EQ(a.add(m), b.add(m)) << k;
+    }
+    EXPECT_EQ(test::state_blob(a), test::state_blob(b));
+    EXPECT_GT(a.rejections().outlier, 0u);
   }
-  EXPECT_EQ(test::state_blob(a), test::state_blob(b));
-  EXPECT_GT(a.rejections().outlier, 0u);
 }
 
 // A blob of the previous format (version 3, the U-D form alone) is refused, not migrated.
@@ -247,10 +300,17 @@ TYPED_TEST(AkfInformationTyped, OptionsSelectTheForm) {
   o.form = AkfForm::information;  // eq. (21) weighs each innovation: no information form
   EXPECT_EQ(o.validate(), Status::invalid_argument);
   o = test::akf_options<S>(50.0);
-  o.forgetting = S(0.999);
-  EXPECT_FALSE(Filter<S>(o).information_form());
+  o.forgetting = S(0.999);  // forgetting weighs the sums
+  EXPECT_TRUE(Filter<S>(o).information_form());
+  o.forgetting = S(0.5);
+  EXPECT_TRUE(Filter<S>(o).information_form());
   o.form = AkfForm::information;
+  EXPECT_EQ(o.validate(), Status::ok);
+  o.forgetting = S(0.49);  // below min_information_forgetting()
   EXPECT_EQ(o.validate(), Status::invalid_argument);
+  o.form = AkfForm::automatic;
+  EXPECT_EQ(o.validate(), Status::ok);
+  EXPECT_FALSE(Filter<S>(o).information_form());
   o = test::akf_options<S>(50.0);
   o.form = AkfForm::ud;
   EXPECT_FALSE(Filter<S>(o).information_form());
@@ -299,6 +359,31 @@ TYPED_TEST(AkfInformationTyped, RefusalsRestOnTheCurrentEstimate) {
     }
     EXPECT_LE(static_cast<double>(differ), 0.001 * static_cast<double>(samples)) << refresh;
     EXPECT_GT(refused, spikes * 3 / 4) << refresh;
+  }
+}
+
+// Forgetting: the information form weighs sample j by λ_f^(k−j) and the prior by λ_f^(k−1),
+// as the U-D form's P ← P/λ_f does, so x̂ is the same fit. Full-sphere runs of 12,000 samples,
+// seeds 1..10; the weights' scale is renormalized every ln(2^16)/(1 − λ_f) samples, about ten
+// times at λ_f = 0.99 and once at 0.999. Λ differs by the leverage memory that the closed-form
+// ν leaves out (docs/design.md §4.1.1). Measured (λ_f = 0.99, 0.995, 0.999):
+// - double: x̂ 1.2e-10, 2.8e-11, 1.2e-11 relative; Λ 7.4e-5, 2.3e-4, 1.5e-4;
+// - float: x̂ 0.019, 0.0077, 0.0013 relative, at most 0.14 posterior standard deviations; Λ
+//   0.028, 0.012, 0.0040. The float sums resolve a short memory's fit less finely than the
+//   U-D recursion (0.003 standard deviations from double), as they do early in a run without
+//   forgetting (AgreesWithTheUdFormInFloat). The bounds are about 1.5x the largest figures.
+TYPED_TEST(AkfInformationTyped, ForgettingEqualsTheUdForm) {
+  using S = TypeParam;
+  const bool single = sizeof(S) == 4;
+  for (const double lf : {0.99, 0.995, 0.999}) {
+    const ForgettingDifferences d = forgetting_differences<S>(lf, 10, 12000);
+    std::printf(
+        "%s, forgetting %g: largest difference of x̂ %.3g relative, %.3g standard deviations; "
+        "of Λ %.3g relative\n",
+        single ? "float" : "double", lf, d.x, d.x_sigma, d.lambda);
+    EXPECT_LE(d.x, single ? 0.03 : 2e-10) << lf;
+    EXPECT_LE(d.x_sigma, single ? 0.2 : 1e-8) << lf;
+    EXPECT_LE(d.lambda, single ? 0.04 : 4e-4) << lf;
   }
 }
 

@@ -63,18 +63,19 @@ inline constexpr bool kHardwareDouble = true;
 
 /// How the filter stores what it has learnt (docs/akf.md, "Two forms").
 enum class AkfForm : std::uint8_t {
-  /// Default: the information form wherever it is exact (LambdaRecursion::noise_variance and
-  /// no forgetting) and double arithmetic runs in hardware, the U-D form otherwise.
+  /// Default: the information form wherever it is exact (LambdaRecursion::noise_variance,
+  /// forgetting ≥ 0.5) and double arithmetic runs in hardware, the U-D form otherwise.
   automatic = 0,
   /// The information form: with the default Λ recursion x̂ does not depend on Λ, and is
   /// exactly the ridge least-squares fit of the accepted samples with prior P̃₀ around x̂₀
   /// (docs/design.md §4.1.1). The filter keeps the degree-≤4 monomial sums of those samples,
   /// the consistent estimator's own accumulator (consistent.hpp), and solves x̂, P and Λ from
   /// them only when they are read. The innovation gate tests against an estimate refreshed
-  /// every Options::gate_refresh accepted samples. Needs noise_variance and forgetting 1.
+  /// every Options::gate_refresh accepted samples. Forgetting weighs the sums exponentially.
+  /// Needs noise_variance and a forgetting factor of at least 0.5 (a memory of two samples).
   information = 1,
   /// Bierman's U-D factorized recursion, one Kalman step per sample: the only form of
-  /// LambdaRecursion::paper_eq21 (its weights depend on each innovation) and of forgetting.
+  /// LambdaRecursion::paper_eq21 (its weights depend on each innovation).
   ud = 2,
 };
 
@@ -109,9 +110,10 @@ enum class AkfForm : std::uint8_t {
 /// - The forgetting factor λ_f (default 1: off, as in the paper) divides P by λ_f before
 ///   each update (D scaled by 1/λ_f): an exponential memory of about 1/(1 − λ_f)
 ///   samples, for a slowly varying hard iron.
-/// - Two forms (AkfForm). The U-D recursion above runs eq. (21) and forgetting. By default
-///   (LambdaRecursion::noise_variance, no forgetting) x̂ is the ridge least-squares fit of
-///   the accepted samples, and the filter keeps instead their degree-≤4 monomial sums, the
+/// - Two forms (AkfForm). The U-D recursion above runs eq. (21). By default
+///   (LambdaRecursion::noise_variance) x̂ is the ridge least-squares fit of the accepted
+///   samples, weighted λ_f^(k−j) under forgetting, and the filter keeps instead their
+///   degree-≤4 monomial sums (so weighted), the
 ///   consistent estimator's accumulator, at the cost of one consistent add a sample; x̂, P
 ///   and Λ are solved from them when read, and the χ² gate tests against an estimate
 ///   solved every Options::gate_refresh samples (docs/design.md §4.1.1). In double x̂ is the
@@ -198,18 +200,25 @@ class AdaptiveKalmanFilter {
     /// is below this fraction of F (excitation.hpp). Default 0.05.
     ExcitationThreshold<S> excitation;
     /// Storage and algorithm (AkfForm). Default automatic: the information form wherever it
-    /// is exact. information with paper_eq21 or forgetting < 1 is invalid_argument.
+    /// is exact. information with paper_eq21 or forgetting < 0.5 is invalid_argument.
     AkfForm form = AkfForm::automatic;
     /// Information form: the innovation gate's estimate (x̂, P̃ and Λ) is solved again after
     /// this many accepted samples (1..64; fewer while the fit is young: never more than the
     /// samples it rests on). Default 64.
     std::uint32_t gate_refresh = 64;
 
+    /// The information form's smallest forgetting factor. Its sums weigh sample j by
+    /// λ_f^−j, renormalized when the weight passes 2^16; with λ_f ≥ 0.5 no weight passes
+    /// 2^17, which keeps float sums far from overflow. (A memory under two samples fits
+    /// nothing of 9 unknowns anyway.)
+    static constexpr S min_information_forgetting() { return S(0.5); }
+
     /// True when these options run the information form.
     bool information_form() const {
       return form == AkfForm::information ||
              (form == AkfForm::automatic && detail::kHardwareDouble &&
-              lambda_recursion == LambdaRecursion::noise_variance && forgetting == S(1));
+              lambda_recursion == LambdaRecursion::noise_variance &&
+              forgetting >= min_information_forgetting());
     }
 
     /// Status::ok, or the first invalid option (invalid_field_norm, invalid_argument).
@@ -257,7 +266,8 @@ class AdaptiveKalmanFilter {
       if (o.form != AkfForm::automatic && o.form != AkfForm::information && o.form != AkfForm::ud)
         return Status::invalid_argument;
       if (o.form == AkfForm::information &&
-          (o.lambda_recursion != LambdaRecursion::noise_variance || o.forgetting != S(1)))
+          (o.lambda_recursion != LambdaRecursion::noise_variance ||
+           !(o.forgetting >= min_information_forgetting())))
         return Status::invalid_argument;
       if (o.gate_refresh < 1 || o.gate_refresh > 64) return Status::invalid_argument;
       return Status::ok;
@@ -573,6 +583,7 @@ class AdaptiveKalmanFilter {
     // The sums are the accepted samples of the current start (information form), or none;
     // the gate rests on at most as many, and its factor is positive definite.
     const bool info = o.information_form();
+    sums.weighted_ = info && o.forgetting < S(1);
     const bool gate_ok = valid <= 1 && g.at <= s.count && detail::all_finite(g.centre) &&
                          std::isfinite(g.inv_scale) && g.inv_scale >= S(0) &&
                          detail::all_finite(g.x) && std::isfinite(g.threshold) &&
@@ -588,6 +599,7 @@ class AdaptiveKalmanFilter {
     // The run of excursion refusals never exceeds the patience (and is not counted at 0).
     if (!finite || !(s.scale > S(0)) || !(s.lambda > S(0)) || !(s.dof > S(0)) ||
         !(s.prior_info >= S(0)) || !(s.weight >= S(0)) || !(f.P.D.minCoeff() >= S(0)) ||
+        (sums.weighted_ && s.count > 0 && !(s.weight > S(0) && s.weight <= S(65536))) ||
         s.consecutive_excursions > o.recentre_patience)
       return Status::corrupt_state;
     opt_ = o;
@@ -646,11 +658,13 @@ class AdaptiveKalmanFilter {
     Vector3<S> centre = Vector3<S>::Zero();
     S scale = S(1);
     S lambda = S(1);
-    S dof = S(1);         ///< k₀ + ν_k (noise_variance)
-    S prior_info = S(1);  ///< 1/p̃₀, discounted by the forgetting factor
+    S dof = S(1);  ///< k₀ + ν_k (noise_variance)
+    S prior_info =
+        S(1);  ///< 1/p̃₀, discounted by the forgetting factor (information form: in the sums' scale)
     // Running mean and covariance of the accepted samples u = (m̃ − c)/s (weights
     // discounted by λ_f like P), for excitation(). Kept as running means, not sums,
-    // so that they do not stop changing in float on long runs.
+    // so that they do not stop changing in float on long runs. (Information form under
+    // forgetting: weight is the last sample's weight in the sums, info_add_weighted().)
     S weight = S(0);
     Vector3<S> mean = Vector3<S>::Zero();
     Matrix3<S> cov = Matrix3<S>::Zero();
@@ -785,8 +799,10 @@ class AdaptiveKalmanFilter {
     if (!info_) return step(s, prior, sample);
     // Information form: the factor keeps the prior (x̂₀' and P̃₀) and the sums start empty.
     ConsistentEstimator<S, double> sums(sums_options(opt_.field_norm));
+    sums.weighted_ = opt_.forgetting < S(1);
     if (const Status st = sums.add(sample); st != Status::ok) return st;
     s.count = 1;
+    if (sums.weighted_) s.weight = S(1);  // the first sample's weight, as the prior's
     st_[cur_] = s;
     fac_[cur_] = prior;
     sums_ = sums;
@@ -987,7 +1003,7 @@ class AdaptiveKalmanFilter {
     Vector9W xB = Vector9W::Zero(), xA = Vector9W::Zero();
     Vector9W D = Vector9W::Ones();
     detail::Ldlt<W, 9> info;
-    W J = W(0);  ///< J(x̂), frame A units
+    W J = W(0);  ///< J(x̂), frame A units (under forgetting, weighted λ_f^(k−j))
   };
 
   void make_prior(const Vector3<S>& centre, S inv_scale, PriorMap& p) const {
@@ -1038,7 +1054,9 @@ class AdaptiveKalmanFilter {
     xi(0) = W(1);
     xi.template tail<9>() = f.xB;
     const Vector9W dx = f.xB - prior.x0;
-    f.J = std::max(W(0), prior.k4 * (xi.dot(Q.lazyProduct(xi)) + dx.dot(prior.Pi.lazyProduct(dx))));
+    f.J =
+        std::max(W(0), prior.k4 * (xi.dot(Q.lazyProduct(xi)) + dx.dot(prior.Pi.lazyProduct(dx)))) /
+        info_weights().w;
     if (!(f.xA.allFinite() && std::isfinite(f.J))) return Status::out_of_range;
     f.prior = prior;
     return Status::ok;
@@ -1057,19 +1075,26 @@ class AdaptiveKalmanFilter {
       e(j) = f.D(j);
       Ainv.col(j) = f.D.cwiseProduct(f.info.solve(e));
     }
+    const InfoWeights m = info_weights();
     const Matrix9W T = Wide::raw_jacobian(f.prior.delta, f.prior.k);
-    const Matrix9W Pt = T.lazyProduct(Ainv).lazyProduct(T.transpose()) / f.prior.k4;
+    const Matrix9W Pt = T.lazyProduct(Ainv).lazyProduct(T.transpose()) * (m.w / f.prior.k4);
     if (Pt_out) *Pt_out = Pt;
-    const W nu = static_cast<W>(state().count) - W(9) + W(state().prior_info) * Pt.trace();
-    const W k0 = W(opt_.lambda_prior_weight);
+    // Under forgetting, ν of the U-D recursion also keeps a memory of the past leverages
+    // (docs/design.md §4.1.1); this closed form leaves it out.
+    const W nu = m.n - W(9) * m.decay + (W(state().prior_info) / m.w) * Pt.trace();
+    const W k0 = W(opt_.lambda_prior_weight) * m.decay;
     const W lambda = (k0 * W(opt_.initial_lambda) + f.J) / (k0 + std::max(W(0), nu));
     return std::max(lambda, W(opt_.lambda_floor));
   }
 
   /// The residual degrees of freedom the gate counts on, k₀ + k − 9: the lower bound of
-  /// k₀ + ν (ν ≥ k − 9), so the gate never applies earlier than the U-D form's.
+  /// k₀ + ν (ν ≥ k − 9), so the gate never applies earlier than the U-D form's. Under
+  /// forgetting (k₀ − 9) λ_f^(k−1) + Σ λ_f^(k−j).
   S info_gate_dof() const {
-    return opt_.lambda_prior_weight + static_cast<S>(state().count) - S(9);
+    if (!(opt_.forgetting < S(1)))
+      return opt_.lambda_prior_weight + static_cast<S>(state().count) - S(9);
+    const InfoWeights m = info_weights();  // the same bound, weighted
+    return static_cast<S>((W(opt_.lambda_prior_weight) - W(9)) * m.decay + m.n);
   }
 
   /// The innovation gate of the information form: e² > gate² Var(e), Var(e) = Λ (1 + h P̃ hᵀ),
@@ -1109,9 +1134,10 @@ class AdaptiveKalmanFilter {
     if (solve_normal(g.prior, g.D, g.info, xB, Q, rhs) != Status::ok) return;
     // At the solution J_B = Q₀₀ + x̂₀ᵀΠx̂₀ − (g + Πx̂₀)ᵀx̂: cheap, and in double accurate
     // enough for a gate.
-    const W J = std::max(W(0), g.prior.k4 * (Q(0, 0) + g.prior.x0Pix0 - rhs.dot(xB)));
+    const InfoWeights m = info_weights();
+    const W J = std::max(W(0), g.prior.k4 * (Q(0, 0) + g.prior.x0Pix0 - rhs.dot(xB))) / m.w;
     if (!std::isfinite(J)) return;
-    const W k0 = W(opt_.lambda_prior_weight);
+    const W k0 = W(opt_.lambda_prior_weight) * m.decay;
     const W dof = std::max(k0, W(info_gate_dof()));  // ν's lower bound, as the gate's
     const W lambda = std::max((k0 * W(opt_.initial_lambda) + J) / dof, W(opt_.lambda_floor));
     const W gate = W(opt_.outlier_gate);
@@ -1121,6 +1147,8 @@ class AdaptiveKalmanFilter {
     // In S both may overflow (frames far apart): then the gate stays off until the next
     // refresh, and the state stays one that restore() accepts.
     if (!(detail::all_finite(x) && std::isfinite(threshold))) return;
+    // h P̃ hᵀ is w hᵀ(H_B + Π)⁻¹h in the weights' running scale: √w goes into D.
+    if (opt_.forgetting < S(1)) g.D *= std::sqrt(m.w);
     g.valid = true;
     g.centre = g.prior.centre;
     g.inv_scale = g.prior.inv_scale;
@@ -1193,7 +1221,11 @@ class AdaptiveKalmanFilter {
   /// one was solved for it, or a refresh when due).
   MAGARRAY_ALWAYS_INLINE Status info_accept(const Vector3<S>& sample, std::uint32_t outliers,
                                             const Gate* fresh) {
-    if (const Status st = sums_.add_sample(sample); st != Status::ok) return st;
+    if (opt_.forgetting < S(1)) {
+      if (const Status st = info_add_weighted(sample); st != Status::ok) return st;
+    } else if (const Status st = sums_.add_sample(sample); st != Status::ok) {
+      return st;
+    }
     if (fresh) gate_ = *fresh;
     State& s = state();
     s.consecutive_excursions = 0;
@@ -1201,6 +1233,55 @@ class AdaptiveKalmanFilter {
     ++s.count;
     after_accept();
     return Status::ok;
+  }
+
+  /// Forgetting in the information form: sample j enters the sums with weight w_j =
+  /// λ_f^−(j−1) in a running scale (s.weight, the last one), the prior with s.prior_info,
+  /// so that dividing by w_k gives the weights λ_f^(k−j) of the U-D form's P ← P/λ_f.
+  /// When w passes 2^16, the sums, the prior and w are multiplied by a power of two
+  /// (exactly), which brings w into [0.5, 1).
+  [[gnu::noinline]] Status info_add_weighted(const Vector3<S>& sample) {
+    State& s = state();
+    const S w = s.weight / opt_.forgetting;
+    if (const Status st = sums_.add_weighted(sample, w); st != Status::ok) return st;
+    s.weight = w;
+    // The weighted mean moves with what the weights remember: the sums' frame is refitted
+    // every 256 samples too (when it is off, as at the powers of two).
+    if (sums_.count() % 256 == 0) sums_.refit_frame();
+    if (w > S(65536)) {
+      int e = 0;
+      (void)std::frexp(w, &e);
+      const S f = std::ldexp(S(1), -e);
+      sums_.scale_sums(f);
+      s.weight *= f;
+      s.prior_info *= f;
+      gate_.prior.set = false;  // its Π rests on the old prior weight
+    }
+    return Status::ok;
+  }
+
+  /// The exponential weights in the units of the problem (docs/design.md §4.1.1): the sums
+  /// and the prior divided by w = w_k. decay = λ_f^(k−1) (the prior's and k₀'s weight),
+  /// n = Σ λ_f^(k−j) = (1 − λ_f^k)/(1 − λ_f), the weighted count. Without forgetting 1,
+  /// 1, k.
+  struct InfoWeights {
+    W w = W(1);
+    W decay = W(1);
+    W n = W(0);
+  };
+  InfoWeights info_weights() const {
+    const State& s = state();
+    InfoWeights m;
+    if (!(opt_.forgetting < S(1))) {
+      m.n = static_cast<W>(s.count);
+      return m;
+    }
+    m.w = W(s.weight);
+    const S p0 = opt_.initial_variance / opt_.initial_lambda;  // as start() sets 1/p̃₀
+    m.decay = (W(s.prior_info) / W(S(1) / p0)) / m.w;
+    const W lf = W(opt_.forgetting);
+    m.n = (W(1) - lf * m.decay) / (W(1) - lf);
+    return m;
   }
 
   Options opt_;

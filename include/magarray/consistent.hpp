@@ -239,7 +239,7 @@ class ConsistentEstimator {
     Sums hi, lo;
     folded(hi, lo);
     const Sums t = hi + lo;
-    const S n = static_cast<S>(n_);
+    const S n = total_weight(t);
     const Vector3<S> mean = first_moments(t) / n;
     Matrix3<S> cov;
     cov << t(4), t(5), t(6), t(5), t(7), t(8), t(6), t(8), t(9);
@@ -478,30 +478,57 @@ class ConsistentEstimator {
     return Status::ok;
   }
 
-  /// The first sample opens the frame: centre at the sample, scale its magnitude (refitted
-  /// to the data's mean and spread from the 16th sample on).
-  Status add_first(const Vector3<S>& m) {
-    if (!detail::all_finite(m)) return Status::non_finite_sample;
-    centre_ = m;
-    const S a = m.cwiseAbs().maxCoeff();
-    scale_ = (a >= std::numeric_limits<S>::min() && std::isfinite(S(1) / a)) ? a : S(1);
-    inv_scale_ = S(1) / scale_;
-    accumulate(Vector3<S>::Zero());
+  /// add_sample() with weight w: the 35 monomials times w (the AKF's information form
+  /// under forgetting, weighted_ on). Out of line, as is that path.
+  Status add_weighted(const Vector3<S>& m, S w) {
+    if (n_ == 0) {
+      if (!detail::all_finite(m)) return Status::non_finite_sample;
+      open_frame(m);
+    }
+    Vector3<S> u = (m - centre_) * inv_scale_;
+    const S L = max_coordinate();
+    if (!(std::abs(u(0)) <= L && std::abs(u(1)) <= L && std::abs(u(2)) <= L)) {
+      if (const Status st = widen_frame(m, u); st != Status::ok) return st;
+      u = (m - centre_) * inv_scale_;
+    }
+    block_ += monomials(u(0), u(1), u(2)) * w;
     ++n_;
     if (++block_n_ == block_size) end_block();
     return Status::ok;
   }
 
-  /// A sample with a non-finite or large frame coordinate.
-  Status add_far(const Vector3<S>& m, const Vector3<S>& u) {
+  /// The first sample opens the frame: centre at the sample, scale its magnitude (refitted
+  /// to the data's mean and spread from the 16th sample on).
+  [[gnu::noinline]] Status add_first(const Vector3<S>& m) {
     if (!detail::all_finite(m)) return Status::non_finite_sample;
-    if (!detail::all_finite(u)) return Status::out_of_range;
-    // Far outside the frame: widen the scale first so that u⁴ cannot overflow.
-    flush();
-    if (!reframe(centre_, scale_ * u.cwiseAbs().maxCoeff())) return Status::out_of_range;
+    open_frame(m);
+    accumulate(Vector3<S>::Zero());
+    ++n_;
+    if (++block_n_ == block_size) end_block();
+    return Status::ok;
+  }
+  void open_frame(const Vector3<S>& m) {
+    centre_ = m;
+    const S a = m.cwiseAbs().maxCoeff();
+    scale_ = (a >= std::numeric_limits<S>::min() && std::isfinite(S(1) / a)) ? a : S(1);
+    inv_scale_ = S(1) / scale_;
+  }
+
+  /// A sample with a non-finite or large frame coordinate.
+  [[gnu::noinline]] Status add_far(const Vector3<S>& m, const Vector3<S>& u) {
+    if (const Status st = widen_frame(m, u); st != Status::ok) return st;
     accumulate((m - centre_) * inv_scale_);
     ++n_;
     if (++block_n_ == block_size) end_block();
+    return Status::ok;
+  }
+  /// Far outside the frame (frame coordinates u): widen the scale first so that u⁴ cannot
+  /// overflow; refused for a non-finite sample, or when the sums would overflow.
+  Status widen_frame(const Vector3<S>& m, const Vector3<S>& u) {
+    if (!detail::all_finite(m)) return Status::non_finite_sample;
+    if (!detail::all_finite(u)) return Status::out_of_range;
+    flush();
+    if (!reframe(centre_, scale_ * u.cwiseAbs().maxCoeff())) return Status::out_of_range;
     return Status::ok;
   }
 
@@ -512,11 +539,22 @@ class ConsistentEstimator {
     if (n_ >= 16 && (n_ & (n_ - 1)) == 0) refit_frame();
   }
 
+  /// Multiplies every sum by f, a power of two (exact unless a sum falls below S's normal
+  /// range, when it is forgotten anyway): the weights' running scale renormalized.
+  void scale_sums(S f) {
+    block_ *= f;
+    hi_ *= f;
+    lo_ *= f;
+  }
+
+  /// The sums' weight: the count, or with weights the total weight Σ w (sum 0).
+  S total_weight(const Sums& t) const { return weighted_ ? t(0) : static_cast<S>(n_); }
+
   void accumulate(const Vector3<S>& u) { accumulate(u(0), u(1), u(2)); }
   MAGARRAY_ALWAYS_INLINE void accumulate(S x, S y, S z) {
-    const S xx = x * x, xy = x * y, xz = x * z, yy = y * y, yz = y * z, zz = z * z;
 #if defined(__GNUC__) && (defined(__SSE2__) || defined(__ARM_NEON))
     if constexpr (std::is_same_v<S, float>) {
+      const S xx = x * x, xy = x * y, xz = x * z, yy = y * y, yz = y * z, zz = z * z;
       // The same 35 products, formed as 4-wide vectors in registers: a vector stored entry
       // by entry and loaded whole stalls on every load (store forwarding fails), which cost
       // a third of add() in float. Products commute exactly, so the sums are unchanged.
@@ -540,12 +578,18 @@ class ConsistentEstimator {
       return;
     }
 #endif
+    block_ += monomials(x, y, z);
+  }
+  /// The 35 monomials u^α of u = (x, y, z), |α| ≤ 4, in detail::monomial_index order (and a
+  /// zero of padding).
+  MAGARRAY_ALWAYS_INLINE static Sums monomials(S x, S y, S z) {
+    const S xx = x * x, xy = x * y, xz = x * z, yy = y * y, yz = y * z, zz = z * z;
     Sums p;
     p << S(1), x, y, z, xx, xy, xz, yy, yz, zz,                                          //
         xx * x, xx * y, xx * z, x * yy, x * yz, x * zz, yy * y, yy * z, y * zz, zz * z,  //
         xx * xx, xx * xy, xx * xz, xx * yy, xx * yz, xx * zz, xy * yy, xy * yz, xy * zz, xz * zz,
         yy * yy, yy * yz, yy * zz, yz * zz, zz * zz, S(0);
-    block_ += p;
+    return p;
   }
 
   /// hi += b exactly as hi + lo (TwoSum, branch-free, elementwise), then renormalized
@@ -655,7 +699,7 @@ class ConsistentEstimator {
   /// by more than 1/8 of the spread (either way), so u stays O(1) and sums do not cancel.
   void refit_frame() {
     flush();
-    const S n = static_cast<S>(n_);
+    const S n = total_weight(hi_ + lo_);
     const Vector3<S> mean = first_moments(hi_ + lo_) / n;
     const S v = spread_squared(hi_ + lo_, n);
     if (!(std::isfinite(v) && v > S(0))) return;
@@ -840,6 +884,8 @@ class ConsistentEstimator {
   S inv_scale_ = S(1);
   std::uint64_t n_ = 0;
   std::uint32_t block_n_ = 0;
+  /// The sums are weighted (the AKF sets it; not saved): normalize by Σ w, not the count.
+  bool weighted_ = false;
 };
 
 }  // namespace magarray
