@@ -208,7 +208,7 @@ class AdaptiveKalmanFilter {
     std::uint32_t gate_refresh = 64;
 
     /// The information form's smallest forgetting factor. Its sums weigh sample j by
-    /// λ_f^−j, renormalized when the weight passes 2^16; with λ_f ≥ 0.5 no weight passes
+    /// λ_f^−(j−1), renormalized when the weight passes 2^16; with λ_f ≥ 0.5 no weight passes
     /// 2^17, which keeps float sums far from overflow. (A memory under two samples fits
     /// nothing of 9 unknowns anyway.)
     static constexpr S min_information_forgetting() { return S(0.5); }
@@ -658,9 +658,8 @@ class AdaptiveKalmanFilter {
     Vector3<S> centre = Vector3<S>::Zero();
     S scale = S(1);
     S lambda = S(1);
-    S dof = S(1);  ///< k₀ + ν_k (noise_variance)
-    S prior_info =
-        S(1);  ///< 1/p̃₀, discounted by the forgetting factor (information form: in the sums' scale)
+    S dof = S(1);         ///< k₀ + ν_k (noise_variance)
+    S prior_info = S(1);  ///< 1/p̃₀, discounted by λ_f (information form: in the sums' scale)
     // Running mean and covariance of the accepted samples u = (m̃ − c)/s (weights
     // discounted by λ_f like P), for excitation(). Kept as running means, not sums,
     // so that they do not stop changing in float on long runs. (Information form under
@@ -972,11 +971,13 @@ class AdaptiveKalmanFilter {
     return o;
   }
 
-  /// The prior carried into a frame B of the sums (a function of the two frames only).
+  /// The prior carried into a frame B of the sums (a function of the two frames and of the
+  /// prior weight only).
   struct PriorMap {
     bool set = false;
     Vector3<S> centre = Vector3<S>::Zero();  ///< frame B, as the sums apply it
     S inv_scale = S(0);
+    S prior_info = S(0);                    ///< State::prior_info it was made with
     Vector3<W> delta = Vector3<W>::Zero();  ///< (c_B − c_A)/s_A
     W k = W(1);                             ///< s_B/s_A
     W k4 = W(1);
@@ -1011,6 +1012,7 @@ class AdaptiveKalmanFilter {
     const W sA = W(s.scale);
     p.centre = centre;
     p.inv_scale = inv_scale;
+    p.prior_info = s.prior_info;
     p.delta = (centre.template cast<W>() - s.centre.template cast<W>()) / sA;
     p.k = (W(1) / W(inv_scale)) / sA;
     p.k4 = (p.k * p.k) * (p.k * p.k);
@@ -1029,7 +1031,8 @@ class AdaptiveKalmanFilter {
                       Eigen::Matrix<W, 10, 10>& Q, Vector9W& g) const {
     if (opt_status_ != Status::ok) return opt_status_;
     if (state().count == 0) return Status::too_few_samples;
-    if (!(prior.set && prior.centre == sums_.centre() && prior.inv_scale == sums_.inv_scale()))
+    if (!(prior.set && prior.centre == sums_.centre() && prior.inv_scale == sums_.inv_scale() &&
+          prior.prior_info == state().prior_info))
       make_prior(sums_.centre(), sums_.inv_scale(), prior);
     const std::array<W, detail::kMonomials> sums = sums_.wide_sums();
     detail::z_moment_matrix<W>(sums, Q);
@@ -1254,8 +1257,7 @@ class AdaptiveKalmanFilter {
       const S f = std::ldexp(S(1), -e);
       sums_.scale_sums(f);
       s.weight *= f;
-      s.prior_info *= f;
-      gate_.prior.set = false;  // its Π rests on the old prior weight
+      s.prior_info *= f;  // (a prior map made before is made again: PriorMap::prior_info)
     }
     return Status::ok;
   }
