@@ -32,11 +32,12 @@ typename AdaptiveKalmanFilter<S>::Options akf_options() {
   return o;
 }
 
-// Library AKF, one update per iteration (latency bound: each step needs the last x̂, P).
+/// update() over the samples, one per iteration (latency bound: each step needs the last x̂,
+/// P), restarting the filter at the end of each cycle.
 template <class S>
-void BM_AkfUpdate(benchmark::State& state) {
+void akf_update_loop(benchmark::State& state, const typename AdaptiveKalmanFilter<S>::Options& o) {
   const auto& s = samples<S>();
-  AdaptiveKalmanFilter<S> akf(akf_options<S>());
+  AdaptiveKalmanFilter<S> akf(o);
   std::size_t k = 0;
   std::size_t refused = 0;
   for (auto _ : state) {
@@ -52,28 +53,20 @@ void BM_AkfUpdate(benchmark::State& state) {
   state.counters["refused"] = static_cast<double>(refused);
 }
 
+// Library AKF with default options.
+template <class S>
+void BM_AkfUpdate(benchmark::State& state) {
+  akf_update_loop<S>(state, akf_options<S>());
+}
+
 /// update() under forgetting (λ_f = 0.999) in either form: the information form's weighted
 /// sums against the U-D recursion's P ← P/λ_f.
 template <class S, AkfForm Form>
 void BM_AkfUpdateForgetting(benchmark::State& state) {
-  const auto& s = samples<S>();
   auto o = akf_options<S>();
   o.forgetting = S(0.999);
   o.form = Form;
-  AdaptiveKalmanFilter<S> akf(o);
-  std::size_t k = 0;
-  std::size_t refused = 0;
-  for (auto _ : state) {
-    const Status st = akf.update(s[k]);
-    benchmark::DoNotOptimize(st);
-    refused += st != Status::ok;
-    if (++k == s.size()) {
-      k = 0;
-      akf.reset();
-    }
-  }
-  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations()));
-  state.counters["refused"] = static_cast<double>(refused);
+  akf_update_loop<S>(state, o);
 }
 
 template <class S>
