@@ -4,6 +4,7 @@
 
 #include <magarray/config.hpp>
 #include <magarray/consistent.hpp>
+#include <magarray/detail/akf_information.hpp>
 #include <magarray/detail/ldlt.hpp>
 #include <magarray/detail/monomials.hpp>
 #include <magarray/detail/state_blob.hpp>
@@ -618,35 +619,14 @@ class AdaptiveKalmanFilter {
   /// x = T x' + t for data m' = (m̃ − c)/s: A is unchanged, A b = A c + s A b',
   /// x9 = cᵀAc + 2s cᵀ(A b') + s² x9'.
   static Vector9<S> to_raw(const Vector9<S>& xn, const Vector3<S>& c, S s) {
-    const Matrix3<S> A = shape_from_parameters(xn);
-    const Vector3<S> g = xn.template segment<3>(2);
-    Vector9<S> x = xn;
-    x.template segment<3>(2) = A * c + s * g;
-    x(8) = c.dot(A * c) + S(2) * s * c.dot(g) + s * s * xn(8);
-    return x;
+    return detail::frame_to_raw(xn, c, s);
   }
   /// The inverse map x' = T⁻¹(x − t).
   static Vector9<S> to_normalized(const Vector9<S>& x, const Vector3<S>& c, S s) {
-    const Matrix3<S> A = shape_from_parameters(x);
-    const Vector3<S> g = (x.template segment<3>(2) - A * c) / s;
-    Vector9<S> xn = x;
-    xn.template segment<3>(2) = g;
-    xn(8) = (x(8) - c.dot(A * c) - S(2) * s * c.dot(g)) / (s * s);
-    return xn;
+    return detail::frame_to_normalized(x, c, s);
   }
   /// T = ∂x/∂x' (constant: the map is affine in x').
-  static Matrix9<S> raw_jacobian(const Vector3<S>& c, S s) {
-    Matrix9<S> T = Matrix9<S>::Identity();
-    T(2, 2) = T(3, 3) = T(4, 4) = s;
-    T(2, 5) = c(1), T(2, 6) = c(2);
-    T(3, 5) = c(0), T(3, 0) = c(1), T(3, 7) = c(2);
-    T(4, 6) = c(0), T(4, 7) = c(1), T(4, 1) = c(2);
-    T(8, 0) = c(1) * c(1), T(8, 1) = c(2) * c(2);
-    T(8, 5) = S(2) * c(0) * c(1), T(8, 6) = S(2) * c(0) * c(2), T(8, 7) = S(2) * c(1) * c(2);
-    T(8, 2) = S(2) * s * c(0), T(8, 3) = S(2) * s * c(1), T(8, 4) = S(2) * s * c(2);
-    T(8, 8) = s * s;
-    return T;
-  }
+  static Matrix9<S> raw_jacobian(const Vector3<S>& c, S s) { return detail::frame_jacobian(c, s); }
 
  private:
   /// Scalars of the filter (small: copied freely).
@@ -961,7 +941,6 @@ class AdaptiveKalmanFilter {
   using W = double;  ///< the solve's scalar
   using Vector9W = Vector9<W>;
   using Matrix9W = Matrix9<W>;
-  using Wide = AdaptiveKalmanFilter<W>;
 
   /// The accumulator's options: only F (its excitation figures) matters.
   static typename ConsistentEstimator<S, W>::Options sums_options(S field_norm) {
@@ -973,18 +952,11 @@ class AdaptiveKalmanFilter {
 
   /// The prior carried into a frame B of the sums (a function of the two frames and of the
   /// prior weight only).
-  struct PriorMap {
+  struct PriorMap : detail::InfoPrior<W> {
     bool set = false;
     Vector3<S> centre = Vector3<S>::Zero();  ///< frame B, as the sums apply it
     S inv_scale = S(0);
-    S prior_info = S(0);                    ///< State::prior_info it was made with
-    Vector3<W> delta = Vector3<W>::Zero();  ///< (c_B − c_A)/s_A
-    W k = W(1);                             ///< s_B/s_A
-    W k4 = W(1);
-    Matrix9W Pi = Matrix9W::Zero();
-    Vector9W x0 = Vector9W::Zero();    ///< x̂₀ in frame B
-    Vector9W Pix0 = Vector9W::Zero();  ///< Π x̂₀
-    W x0Pix0 = W(0);                   ///< x̂₀ᵀ Π x̂₀
+    S prior_info = S(0);  ///< State::prior_info it was made with
   };
   /// The innovation gate's estimate, refreshed every Options::gate_refresh accepted samples.
   struct Gate {
@@ -1001,9 +973,8 @@ class AdaptiveKalmanFilter {
   /// One solve from the sums.
   struct InfoFit {
     PriorMap prior;
-    Vector9W xB = Vector9W::Zero(), xA = Vector9W::Zero();
-    Vector9W D = Vector9W::Ones();
-    detail::Ldlt<W, 9> info;
+    detail::InfoNormal<W> normal;
+    Vector9W xA = Vector9W::Zero();
     W J = W(0);  ///< J(x̂), frame A units (under forgetting, weighted λ_f^(k−j))
   };
 
@@ -1013,81 +984,35 @@ class AdaptiveKalmanFilter {
     p.centre = centre;
     p.inv_scale = inv_scale;
     p.prior_info = s.prior_info;
-    p.delta = (centre.template cast<W>() - s.centre.template cast<W>()) / sA;
-    p.k = (W(1) / W(inv_scale)) / sA;
-    p.k4 = (p.k * p.k) * (p.k * p.k);
-    const Matrix9W T = Wide::raw_jacobian(p.delta, p.k);
-    p.Pi = T.transpose().lazyProduct(T) * (W(s.prior_info) / p.k4);
-    p.x0 = Wide::to_normalized(fac().x.template cast<W>(), p.delta, p.k);
-    p.Pix0 = p.Pi.lazyProduct(p.x0);
-    p.x0Pix0 = p.x0.dot(p.Pix0);
+    detail::make_info_prior<W>((centre.template cast<W>() - s.centre.template cast<W>()) / sA,
+                               (W(1) / W(inv_scale)) / sA, W(s.prior_info),
+                               fac().x.template cast<W>(), p);
     p.set = true;
   }
 
-  /// The normal equations from the current sums, equilibrated (D) and factored (info), and
-  /// their solution x_B; Q and g for J. `prior` is the frame's prior map, kept when it is of
-  /// the sums' frame and made again otherwise.
-  Status solve_normal(PriorMap& prior, Vector9W& D, detail::Ldlt<W, 9>& info, Vector9W& xB,
-                      Eigen::Matrix<W, 10, 10>& Q, Vector9W& g) const {
+  /// The normal equations from the current sums, solved (detail::solve_info_normal).
+  /// `prior` is the frame's prior map, kept when it is of the sums' frame and made again
+  /// otherwise.
+  Status solve_normal(PriorMap& prior, detail::InfoNormal<W>& n) const {
     if (opt_status_ != Status::ok) return opt_status_;
     if (state().count == 0) return Status::too_few_samples;
     if (!(prior.set && prior.centre == sums_.centre() && prior.inv_scale == sums_.inv_scale() &&
           prior.prior_info == state().prior_info))
       make_prior(sums_.centre(), sums_.inv_scale(), prior);
-    const std::array<W, detail::kMonomials> sums = sums_.wide_sums();
-    detail::z_moment_matrix<W>(sums, Q);
-    const Matrix9W A = Q.template bottomRightCorner<9, 9>() + prior.Pi;
-    g = -Q.template block<9, 1>(1, 0) + prior.Pix0;
-    const Vector9W diag = A.diagonal();
-    if (!(diag.allFinite() && diag.minCoeff() > W(0))) return Status::singular;
-    D = diag.cwiseSqrt().cwiseInverse();
-    const Matrix9W Ae = D.asDiagonal() * A * D.asDiagonal();
-    if (!info.compute(Ae, W(16) * std::numeric_limits<W>::epsilon())) return Status::singular;
-    xB = D.cwiseProduct(info.solve(D.cwiseProduct(g)));
-    return xB.allFinite() ? Status::ok : Status::out_of_range;
+    return detail::solve_info_normal<W>(sums_.wide_sums(), prior, n);
   }
 
-  /// x̂ (frames A and B) and J(x̂) by its quadratic form, from the current sums.
-  Status info_fit(InfoFit& f, PriorMap& prior) const {
-    Eigen::Matrix<W, 10, 10> Q;
-    Vector9W g;
-    if (const Status st = solve_normal(prior, f.D, f.info, f.xB, Q, g); st != Status::ok) return st;
-    f.xA = Wide::to_raw(f.xB, prior.delta, prior.k);
-    Eigen::Matrix<W, 10, 1> xi;
-    xi(0) = W(1);
-    xi.template tail<9>() = f.xB;
-    const Vector9W dx = f.xB - prior.x0;
-    f.J =
-        std::max(W(0), prior.k4 * (xi.dot(Q.lazyProduct(xi)) + dx.dot(prior.Pi.lazyProduct(dx)))) /
-        info_weights().w;
-    if (!(f.xA.allFinite() && std::isfinite(f.J))) return Status::out_of_range;
-    f.prior = prior;
-    return Status::ok;
-  }
-  /// info_fit() for a read: its own prior map.
+  /// x̂ (frames A and B) and J(x̂), from the current sums.
   Status info_fit(InfoFit& f) const {
-    PriorMap prior;
-    return info_fit(f, prior);
+    if (const Status st = solve_normal(f.prior, f.normal); st != Status::ok) return st;
+    return detail::info_estimate<W>(f.normal, f.prior, info_weights().w, f.xA, f.J);
   }
 
   /// Λ' of the fit (LambdaRecursion::noise_variance in closed form) and, when asked, P̃'.
   W info_lambda(const InfoFit& f, Matrix9W* Pt_out) const {
-    Matrix9W Ainv;  // (H_B + Π)⁻¹ = D (D A D)⁻¹ D
-    for (int j = 0; j < 9; ++j) {
-      Vector9W e = Vector9W::Zero();
-      e(j) = f.D(j);
-      Ainv.col(j) = f.D.cwiseProduct(f.info.solve(e));
-    }
-    const InfoWeights m = info_weights();
-    const Matrix9W T = Wide::raw_jacobian(f.prior.delta, f.prior.k);
-    const Matrix9W Pt = T.lazyProduct(Ainv).lazyProduct(T.transpose()) * (m.w / f.prior.k4);
-    if (Pt_out) *Pt_out = Pt;
-    // Under forgetting, ν of the U-D recursion also keeps a memory of the past leverages
-    // (docs/design.md §4.1.1); this closed form leaves it out.
-    const W nu = m.n - W(9) * m.decay + (W(state().prior_info) / m.w) * Pt.trace();
-    const W k0 = W(opt_.lambda_prior_weight) * m.decay;
-    const W lambda = (k0 * W(opt_.initial_lambda) + f.J) / (k0 + std::max(W(0), nu));
-    return std::max(lambda, W(opt_.lambda_floor));
+    return detail::info_lambda<W>(f.normal.D, f.normal.info, f.prior, info_weights(), f.J,
+                                  W(state().prior_info), W(opt_.lambda_prior_weight),
+                                  W(opt_.initial_lambda), W(opt_.lambda_floor), Pt_out);
   }
 
   /// The residual degrees of freedom the gate counts on, k₀ + k − 9: the lower bound of
@@ -1132,26 +1057,27 @@ class AdaptiveKalmanFilter {
     g.at = state().count;
     g.valid = false;
     if (!(opt_.outlier_gate > S(0) && info_gate_dof() >= opt_.outlier_gate_dof)) return;
-    Eigen::Matrix<W, 10, 10> Q;
-    Vector9W xB, rhs;
-    if (solve_normal(g.prior, g.D, g.info, xB, Q, rhs) != Status::ok) return;
+    detail::InfoNormal<W> n;
+    if (solve_normal(g.prior, n) != Status::ok) return;
     // At the solution J_B = Q₀₀ + x̂₀ᵀΠx̂₀ − (g + Πx̂₀)ᵀx̂: cheap, and in double accurate
     // enough for a gate.
     const InfoWeights m = info_weights();
-    const W J = std::max(W(0), g.prior.k4 * (Q(0, 0) + g.prior.x0Pix0 - rhs.dot(xB))) / m.w;
+    const W J = std::max(W(0), g.prior.k4 * (n.Q(0, 0) + g.prior.x0Pix0 - n.g.dot(n.xB))) / m.w;
     if (!std::isfinite(J)) return;
     const W k0 = W(opt_.lambda_prior_weight) * m.decay;
     const W dof = std::max(k0, W(info_gate_dof()));  // ν's lower bound, as the gate's
     const W lambda = std::max((k0 * W(opt_.initial_lambda) + J) / dof, W(opt_.lambda_floor));
     const W gate = W(opt_.outlier_gate);
-    const Vector9<S> x = xB.template cast<S>();
+    const Vector9<S> x = n.xB.template cast<S>();
     const S threshold =
         static_cast<S>(gate * gate * std::max(lambda, W(opt_.initial_lambda)) / g.prior.k4);
     // In S both may overflow (frames far apart): then the gate stays off until the next
     // refresh, and the state stays one that restore() accepts.
     if (!(detail::all_finite(x) && std::isfinite(threshold))) return;
     // h P̃ hᵀ is w hᵀ(H_B + Π)⁻¹h in the weights' running scale: √w goes into D.
+    g.D = n.D;
     if (opt_.forgetting < S(1)) g.D *= std::sqrt(m.w);
+    g.info = n.info;
     g.valid = true;
     g.centre = g.prior.centre;
     g.inv_scale = g.prior.inv_scale;
@@ -1262,15 +1188,8 @@ class AdaptiveKalmanFilter {
     return Status::ok;
   }
 
-  /// The exponential weights in the units of the problem (docs/design.md §4.1.1): the sums
-  /// and the prior divided by w = w_k. decay = λ_f^(k−1) (the prior's and k₀'s weight),
-  /// n = Σ λ_f^(k−j) = (1 − λ_f^k)/(1 − λ_f), the weighted count. Without forgetting 1,
-  /// 1, k.
-  struct InfoWeights {
-    W w = W(1);
-    W decay = W(1);
-    W n = W(0);
-  };
+  /// The exponential weights in the units of the problem (detail::InfoWeights).
+  using InfoWeights = detail::InfoWeights<W>;
   InfoWeights info_weights() const {
     const State& s = state();
     InfoWeights m;
