@@ -6,11 +6,6 @@
 #include "json_io.hpp"
 #include "layout.hpp"
 #include "log.hpp"
-#include "sensor_count.hpp"
-
-#include <magarray/array_model.hpp>
-
-#include <limits>
 
 namespace magarray::tool {
 
@@ -30,7 +25,6 @@ void run_apply(const ApplyOptions& o) {
   axes_with_calibration(in.read, calib, o.calibration);
   const Eigen::Matrix3d A =
       in.read.axes ? in.read.axes->map.matrix<double>() : Eigen::Matrix3d::Identity();
-  const std::vector<Eigen::Matrix3d>& mounting = in.read.mounting;
   const bool per_sensor = !calib.per_sensor.empty();
   if (per_sensor && static_cast<int>(calib.per_sensor.size()) != layout.sensors())
     throw InputError(o.calibration + ": /per_sensor has " +
@@ -65,61 +59,35 @@ void run_apply(const ApplyOptions& o) {
         for (char a : {'x', 'y', 'z'}) h += sep + "m" + std::to_string(i) + "_cal_" + a;
     out.write(h + "\n");
   }
-  const double nan = std::numeric_limits<double>::quiet_NaN();
-  with_sensor_count(layout.sensors(), [&](auto N_) {
-    constexpr int N = decltype(N_)::value;
-    using Array = SensorArray<double, N>;
-    typename Array::Mountings mounts;
-    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
-      mounts[i] = mounting.empty() ? Eigen::Matrix3d::Identity() : mounting[i];
-    Array array(mounts);
-    typename Array::Readings readings;
-    typename Array::Mask valid;
-    while (csv.next()) {
-      valid.reset();
-      for (int i = 0; i < N; ++i) {
-        bool ok = true;
-        for (int a = 0; a < 3; ++a) {
-          const std::size_t f =
-              layout.mag[static_cast<std::size_t>(i)][static_cast<std::size_t>(a)];
-          const Cell c = csv.number(f);
-          if (!c.finite() && in.read.strict)
-            throw InputError(csv.where(f) +
-                             (c.kind == Cell::empty
-                                  ? "empty cell"
-                                  : "non-finite value " + quote(std::string(csv.field(f)))) +
-                             " in column " + quote(csv.header()[f]) + " (--strict)");
-          readings(a, i) = c.finite() ? c.value : nan;
-          ok = ok && c.finite();
-        }
-        valid[static_cast<std::size_t>(i)] = ok;
-      }
-      line.assign(csv.text());
-      if (in.read.axes) readings = A * readings;
-      Eigen::Vector3d avg;
-      if (array.average(readings, valid, avg) == Status::ok) {
-        const Eigen::Vector3d m = A.transpose() * calib.cal.apply(avg);
-        for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
-      } else {
-        line += no_reading;
-      }
-      if (per_sensor) {
-        for (int i = 0; i < N; ++i) {
-          if (valid[static_cast<std::size_t>(i)]) {
-            // Sensor i's own calibration maps its raw reading into the common frame.
-            const Eigen::Vector3d m =
-                A.transpose() *
-                calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(readings.col(i));
-            for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
-          } else {
-            line += no_reading;
-          }
-        }
-      }
-      line += "\n";
-      out.write(line);
+  // Each record is read as calibrate reads it (EpochParser): the fused field where the
+  // epoch can be calibrated, and each whole sensor by its own calibration.
+  EpochParser parser(layout, in.read);
+  while (csv.next()) {
+    const char* why = nullptr;
+    const Epoch* e = parser.parse(csv, why);
+    line.assign(csv.text());
+    if (e) {
+      const Eigen::Vector3d m = A.transpose() * calib.cal.apply(e->sample);
+      for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
+    } else {
+      line += no_reading;
     }
-  });
+    if (per_sensor) {
+      const EpochParser::Record r = parser.record();
+      for (int i = 0; i < r.n_sensors; ++i) {
+        if (r.whole[i]) {
+          // Sensor i's own calibration maps its raw reading into the common frame.
+          const Eigen::Vector3d m =
+              A.transpose() * calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(r.sensors[i]);
+          for (int a = 0; a < 3; ++a) line += sep + number_text(m(a));
+        } else {
+          line += no_reading;
+        }
+      }
+    }
+    line += "\n";
+    out.write(line);
+  }
   out.commit();
 }
 

@@ -114,9 +114,21 @@ class EpochParser {
   /// (and, strict, for an empty or NaN/Inf magnetometer cell).
   const Epoch* parse(const CsvReader& csv, const char*& why) { return impl_->parse(csv, why); }
 
+  /// Every sensor of the record parse() read last, also of one it refused: its reading (in
+  /// the board frame with axes; not finite where a cell is empty or NaN/Inf) and whether its
+  /// three cells are all numbers (apply calibrates each whole sensor of any epoch). After a
+  /// parse() that threw, no sensor is whole.
+  struct Record {
+    const Eigen::Vector3d* sensors = nullptr;
+    const bool* whole = nullptr;
+    int n_sensors = 0;
+  };
+  Record record() const { return impl_->record(); }
+
   struct Impl {
     virtual ~Impl() = default;
     virtual const Epoch* parse(const CsvReader& csv, const char*& why) = 0;
+    virtual Record record() const = 0;
   };
 
  private:

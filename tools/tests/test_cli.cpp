@@ -526,6 +526,30 @@ TEST_F(Cli, BadInputForApplyAndReportToo) {
   EXPECT_FALSE(fs::exists(dir / "rep"));
 }
 
+TEST_F(Cli, ApplyRefusesAMalformedTimeOrAccelerometerCell) {
+  // apply reads records as calibrate does: a t or accelerometer cell that is not a number is
+  // an input error with its place, not a row passed through.
+  ASSERT_EQ(run_magarray(
+                {"calibrate", good().string(), "-o", (dir / "c.json").string(), "--method", "ls"})
+                .code,
+            0);
+  const std::pair<const char*, const char*> cases[] = {
+      {"t,mx,my,mz\n0,1,2,3\n0.1o,4,5,6\n", "bad.csv:3:1: malformed number '0.1o' in column 't'"},
+      {"mx,my,mz,ax,ay,az\n1,2,3,0,0,1\n4,5,6,0,O,1\n",
+       "bad.csv:3:9: malformed number 'O' in column 'ay'"}};
+  for (const auto& [text, message] : cases) {
+    write_text(dir / "bad.csv", text);
+    write_text(dir / "out.csv", sentinel);
+    const RunResult a =
+        run_magarray({"apply", "-c", (dir / "c.json").string(), (dir / "bad.csv").string(), "-o",
+                      (dir / "out.csv").string()});
+    EXPECT_EQ(a.code, 2) << text;
+    EXPECT_TRUE(contains(a.err, message)) << a.err;
+    EXPECT_EQ(read_text(dir / "out.csv"), sentinel);
+    EXPECT_TRUE(dir.temporaries().empty());
+  }
+}
+
 TEST_F(Cli, BadCalibrationJson) {
   write_text(
       dir / "broken.json",
@@ -958,6 +982,87 @@ TEST_F(Cli, MlSolvesAnArrayJointlyAndApplyUsesEverySensor) {
   EXPECT_TRUE(
       contains(out.substr(0, out.find('\n')), ",cal_x,cal_y,cal_z,m0_cal_x,m0_cal_y,m0_cal_z,"))
       << out.substr(0, 300);
+}
+
+TEST_F(Cli, ApplyCalibratesEachWholeSensorOfAnIncompleteEpoch) {
+  // The simulator's truth is a per-sensor calibration. Sensor 1 loses a cell on row 5 and
+  // sensor 2 reads NaN on row 9: those epochs get no fused field (never an average of fewer
+  // sensors), but each whole sensor of them is still calibrated by its own calibration.
+  const fs::path sim = dir / "arr.csv", truth = dir / "truth.json";
+  ASSERT_EQ(run_magarray({"simulate", "--sensors", "3", "--samples", "40", "-o", sim.string(),
+                          "--truth", truth.string()})
+                .code,
+            0);
+  std::vector<std::vector<std::string>> rows;
+  {
+    std::istringstream in(read_text(sim));
+    for (std::string line; std::getline(in, line);) {
+      rows.emplace_back();
+      std::stringstream ls(line);
+      for (std::string cell; std::getline(ls, cell, ',');) rows.back().push_back(cell);
+      if (line.back() == ',') rows.back().push_back("");
+    }
+  }
+  ASSERT_EQ(rows.size(), 41u);
+  ASSERT_EQ(rows[0][4], "m1_x");
+  ASSERT_EQ(rows[0][9], "m2_z");
+  rows[5][4] = "";
+  rows[9][9] = "nan";
+  std::string text;
+  for (const auto& r : rows) {
+    for (std::size_t i = 0; i < r.size(); ++i) text += (i ? "," : "") + r[i];
+    text += "\n";
+  }
+  write_text(dir / "holes.csv", text);
+  const RunResult r = run_magarray({"apply", "-c", truth.string(), (dir / "holes.csv").string(),
+                                    "-o", (dir / "out.csv").string()});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const CalibrationFile t = read_calibration(truth.string());
+  ASSERT_EQ(t.per_sensor.size(), 3u);
+  std::istringstream out(read_text(dir / "out.csv"));
+  std::string line;
+  std::getline(out, line);
+  EXPECT_EQ(line, text.substr(0, text.find('\n')) +
+                      ",cal_x,cal_y,cal_z,m0_cal_x,m0_cal_y,m0_cal_z,m1_cal_x,m1_cal_y,m1_cal_z,"
+                      "m2_cal_x,m2_cal_y,m2_cal_z");
+  const double F = t.cal.field_norm;
+  for (std::size_t k = 1; k < rows.size(); ++k) {
+    ASSERT_TRUE(std::getline(out, line)) << k;
+    std::vector<std::string> cells;
+    std::stringstream ls(line);
+    for (std::string cell; std::getline(ls, cell, ',');) cells.push_back(cell);
+    if (line.back() == ',') cells.push_back("");
+    ASSERT_EQ(cells.size(), 10u + 3u + 9u) << line;
+    for (std::size_t i = 0; i < 10; ++i) EXPECT_EQ(cells[i], rows[k][i]) << k;  // verbatim
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    bool whole = true;
+    for (int s = 0; s < 3; ++s) {
+      const bool hole = (k == 5 && s == 1) || (k == 9 && s == 2);
+      whole = whole && !hole;
+      const std::size_t at = 13 + 3 * static_cast<std::size_t>(s);
+      if (hole) {
+        for (std::size_t a = 0; a < 3; ++a) EXPECT_EQ(cells[at + a], "") << k << " " << s;
+        continue;
+      }
+      Eigen::Vector3d raw;
+      for (int c = 0; c < 3; ++c)
+        raw(c) = std::stod(rows[k][1 + 3 * static_cast<std::size_t>(s) + c]);
+      sum += raw;
+      const Eigen::Vector3d m = t.per_sensor[static_cast<std::size_t>(s)].cal.apply(raw);
+      for (int c = 0; c < 3; ++c)
+        EXPECT_NEAR(std::stod(cells[at + static_cast<std::size_t>(c)]), m(c), 1e-9 * F)
+            << k << " " << s;
+    }
+    if (!whole) {
+      for (std::size_t a = 10; a < 13; ++a) EXPECT_EQ(cells[a], "") << k;
+      continue;
+    }
+    // No mounting given: the unified average is the mean of the readings.
+    const Eigen::Vector3d m = t.cal.apply(Eigen::Vector3d(sum / 3));
+    for (int c = 0; c < 3; ++c)
+      EXPECT_NEAR(std::stod(cells[10 + static_cast<std::size_t>(c)]), m(c), 1e-9 * F) << k;
+  }
+  EXPECT_FALSE(std::getline(out, line));
 }
 
 TEST_F(Cli, AkfCalibrates) {
