@@ -133,13 +133,17 @@ bool flat_array(const Json& j) {
   return true;
 }
 
+/// j as JSON text. A string that is not UTF-8 (a log's name may be any bytes) has each
+/// invalid byte written as U+FFFD: JSON text must be UTF-8.
+std::string dump(const Json& j) { return j.dump(-1, ' ', false, Json::error_handler_t::replace); }
+
 void pretty(const Json& j, int indent, std::string& out) {
   const std::string pad(static_cast<std::size_t>(indent + 2), ' ');
   if (j.is_object() && !j.empty()) {
     out += "{\n";
     std::size_t i = 0;
     for (auto it = j.begin(); it != j.end(); ++it, ++i) {
-      out += pad + Json(it.key()).dump() + ": ";
+      out += pad + dump(Json(it.key())) + ": ";
       pretty(it.value(), indent + 2, out);
       out += i + 1 < j.size() ? ",\n" : "\n";
     }
@@ -154,10 +158,10 @@ void pretty(const Json& j, int indent, std::string& out) {
     out += std::string(static_cast<std::size_t>(indent), ' ') + "]";
   } else if (j.is_array()) {
     out += "[";
-    for (std::size_t i = 0; i < j.size(); ++i) out += (i ? ", " : "") + j[i].dump();
+    for (std::size_t i = 0; i < j.size(); ++i) out += (i ? ", " : "") + dump(j[i]);
     out += "]";
   } else {
-    out += j.dump();
+    out += dump(j);
   }
 }
 

@@ -798,6 +798,21 @@ TEST_F(Cli, ReportPageEscapesTextFromFiles) {
   EXPECT_EQ(j.at("log").get<std::string>(), (dir / "a<b>&'\"").string() + "\xef\xbf\xbd.csv");
 }
 
+TEST_F(Cli, ALogNameThatIsNotUtf8IsRecordedWithAReplacementCharacter) {
+  // The calibration file records the log's name, and JSON text is UTF-8: a byte that is not
+  // is written as U+FFFD, and the log is calibrated as any other (it was a failure, exit 1).
+  const std::string name = "raw\xff.csv";
+  write_text(dir / name, sphere_log(600, 3));
+  const RunResult r =
+      run_magarray({"calibrate", (dir / name).string(), "-o", (dir / "c.json").string()});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const std::string text = read_text(dir / "c.json");
+  EXPECT_TRUE(contains(text, "raw\xef\xbf\xbd.csv")) << text;
+  EXPECT_FALSE(contains(text, "raw\xff"));
+  EXPECT_TRUE(nlohmann::json::parse(text).is_object());
+  EXPECT_EQ(read_calibration((dir / "c.json").string()).sensors, 1);
+}
+
 // ---- export ----------------------------------------------------------------
 
 /// "NAME,VALUE" or "param set NAME VALUE" lines -> name -> float, as the autopilot stores them.
