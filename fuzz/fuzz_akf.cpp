@@ -11,8 +11,8 @@
 
 #include <array>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
-#include <limits>
 #include <optional>
 #include <vector>
 
@@ -41,32 +41,21 @@ Blob<S> saved(const Akf<S>& f) {
   return a;
 }
 
-/// The state fields of a blob (layout of AdaptiveKalmanFilter::save), printed when a
-/// saved state does not restore, to tell which check refused it.
+/// The saved filter's state, printed when its blob does not restore. Read through the
+/// filter's own accessors: a copy of the blob's layout here went stale as the layout grew.
 template <class S>
-void describe_blob(const Blob<S>& b) {
-  std::size_t at = Akf<S>::state_header_bytes + (7 + 3 + 9) * sizeof(S) + 3 + 4;
-  auto get = [&](auto v) {
-    std::memcpy(&v, b.data() + at, sizeof v);
-    at += sizeof v;
-    return v;
-  };
-  const auto count = get(std::uint64_t{});
-  S c[3];
-  for (auto& v : c) v = get(S{});
-  const S scale = get(S{}), lambda = get(S{}), dof = get(S{}), prior = get(S{});
-  S dmin = std::numeric_limits<S>::infinity();
-  for (int r = 0; r < 9; ++r)
-    for (int k = r; k < 9; ++k) {
-      const S u = get(S{});
-      if (k == r && !(u >= dmin)) dmin = u;
-    }
-  std::fprintf(
-      stderr,
-      "saved state: count %llu, centre %g %g %g, scale %g, lambda %g, dof %g, prior_info %g, "
-      "min diag U %g\n",
-      static_cast<unsigned long long>(count), double(c[0]), double(c[1]), double(c[2]),
-      double(scale), double(lambda), double(dof), double(prior), double(dmin));
+void describe(const Akf<S>& f) {
+  const Vector3<S>& c = f.centre();
+  const Vector9<S> x = f.normalized_x();
+  const Matrix9<S> P = f.normalized_P();
+  std::fprintf(stderr,
+               "saved state: %s form, count %llu, centre %g %g %g, scale %g, lambda' %g, x' %s, "
+               "P' %s, min diag P' %g\n",
+               f.information_form() ? "information" : "U-D",
+               static_cast<unsigned long long>(f.count()), double(c(0)), double(c(1)), double(c(2)),
+               double(f.scale()), double(f.normalized_lambda()),
+               x.allFinite() ? "finite" : "not finite", P.allFinite() ? "finite" : "not finite",
+               double(P.diagonal().minCoeff()));
 }
 
 template <class S>
@@ -202,7 +191,7 @@ void run(const std::uint8_t* data, std::size_t size) {
         Akf<S> g(fresh);
         const Status st = restore(g, blob.data(), blob.size());
         if (f.options_status() == Status::ok) {
-          if (st != Status::ok) describe_blob<S>(blob);
+          if (st != Status::ok) describe(f);
           MAGARRAY_FUZZ_CHECK(st == Status::ok);
           MAGARRAY_FUZZ_CHECK(saved(g) == blob);
         } else {
