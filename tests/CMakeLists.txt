@@ -32,6 +32,7 @@ magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
 magarray_add_test(NAME test_akf_state SOURCES test_akf_state.cpp)
 # The information form against the U-D form (x̂, Λ, P, gate decisions, blobs).
 magarray_add_test(NAME test_akf_information SOURCES test_akf_information.cpp)
+magarray_add_test(NAME test_akf_information_mc SOURCES test_akf_information_mc.cpp LABELS long)
 magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
 magarray_add_test(NAME test_consistent SOURCES test_consistent.cpp)
 magarray_add_test(NAME test_gating SOURCES test_gating.cpp)

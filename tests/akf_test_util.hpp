@@ -68,9 +68,10 @@ Run<S> motion_run(double tilt_deg, double yaw_turns, std::uint64_t seed = 1) {
 }
 
 template <class S>
-typename AdaptiveKalmanFilter<S>::Options akf_options(double F) {
+typename AdaptiveKalmanFilter<S>::Options akf_options(double F, AkfForm form = AkfForm::automatic) {
   typename AdaptiveKalmanFilter<S>::Options o;
   o.field_norm = static_cast<S>(F);
+  o.form = form;
   return o;
 }
 
