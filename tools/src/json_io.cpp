@@ -134,7 +134,7 @@ bool flat_array(const Json& j) {
 }
 
 /// j as JSON text. A string that is not UTF-8 (a log's name may be any bytes) has each
-/// invalid byte written as U+FFFD: JSON text must be UTF-8.
+/// invalid sequence written as U+FFFD: JSON text must be UTF-8.
 std::string dump(const Json& j) { return j.dump(-1, ' ', false, Json::error_handler_t::replace); }
 
 void pretty(const Json& j, int indent, std::string& out) {
