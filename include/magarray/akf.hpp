@@ -1010,9 +1010,12 @@ class AdaptiveKalmanFilter {
 
   /// Λ' of the fit (LambdaRecursion::noise_variance in closed form) and, when asked, P̃'.
   W info_lambda(const InfoFit& f, Matrix9W* Pt_out) const {
-    return detail::info_lambda<W>(f.normal.D, f.normal.info, f.prior, info_weights(), f.J,
-                                  W(state().prior_info), W(opt_.lambda_prior_weight),
-                                  W(opt_.initial_lambda), W(opt_.lambda_floor), Pt_out);
+    detail::InfoLambdaPrior<W> l;
+    l.k0 = W(opt_.lambda_prior_weight);
+    l.lambda0 = W(opt_.initial_lambda);
+    l.floor = W(opt_.lambda_floor);
+    l.prior_info = W(state().prior_info);
+    return detail::info_lambda<W>(f.normal, f.prior, info_weights(), f.J, l, Pt_out);
   }
 
   /// The residual degrees of freedom the gate counts on, k₀ + k − 9: the lower bound of
@@ -1062,7 +1065,7 @@ class AdaptiveKalmanFilter {
     // At the solution J_B = Q₀₀ + x̂₀ᵀΠx̂₀ − (g + Πx̂₀)ᵀx̂: cheap, and in double accurate
     // enough for a gate.
     const InfoWeights m = info_weights();
-    const W J = std::max(W(0), g.prior.k4 * (n.Q(0, 0) + g.prior.x0Pix0 - n.g.dot(n.xB))) / m.w;
+    const W J = std::max(W(0), g.prior.k4 * (n.Q(0, 0) + g.prior.x0Pix0 - n.rhs.dot(n.xB))) / m.w;
     if (!std::isfinite(J)) return;
     const W k0 = W(opt_.lambda_prior_weight) * m.decay;
     const W dof = std::max(k0, W(info_gate_dof()));  // ν's lower bound, as the gate's

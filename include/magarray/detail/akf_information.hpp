@@ -85,28 +85,28 @@ void make_info_prior(const Vector3<W>& delta, W k, W prior_info, const Vector9<W
   p.x0Pix0 = p.x0.dot(p.Pix0);
 }
 
-/// The normal equations (H_B + Π) x_B = g of the sums and the prior, equilibrated (D) and
-/// factored (info), their solution x_B, and Q and g for J.
+/// The normal equations (H_B + Π) x_B = rhs of the sums and the prior, equilibrated (D) and
+/// factored (info), their solution x_B, and Q and rhs for J.
 template <class W>
 struct InfoNormal {
   Vector9<W> D = Vector9<W>::Ones();
   Ldlt<W, 9> info;  ///< D (H_B + Π) D
   Vector9<W> xB = Vector9<W>::Zero();
   Eigen::Matrix<W, 10, 10> Q;
-  Vector9<W> g;
+  Vector9<W> rhs;
 };
 template <class W>
 Status solve_info_normal(const std::array<W, kMonomials>& sums, const InfoPrior<W>& prior,
                          InfoNormal<W>& n) {
   z_moment_matrix<W>(sums, n.Q);
   const Matrix9<W> A = n.Q.template bottomRightCorner<9, 9>() + prior.Pi;
-  n.g = -n.Q.template block<9, 1>(1, 0) + prior.Pix0;
+  n.rhs = -n.Q.template block<9, 1>(1, 0) + prior.Pix0;
   const Vector9<W> diag = A.diagonal();
   if (!(diag.allFinite() && diag.minCoeff() > W(0))) return Status::singular;
   n.D = diag.cwiseSqrt().cwiseInverse();
   const Matrix9<W> Ae = n.D.asDiagonal() * A * n.D.asDiagonal();
   if (!n.info.compute(Ae, W(16) * std::numeric_limits<W>::epsilon())) return Status::singular;
-  n.xB = n.D.cwiseProduct(n.info.solve(n.D.cwiseProduct(n.g)));
+  n.xB = n.D.cwiseProduct(n.info.solve(n.D.cwiseProduct(n.rhs)));
   return n.xB.allFinite() ? Status::ok : Status::out_of_range;
 }
 
@@ -134,27 +134,36 @@ Status info_estimate(const InfoNormal<W>& n, const InfoPrior<W>& prior, W w, Vec
   return xA.allFinite() && std::isfinite(J) ? Status::ok : Status::out_of_range;
 }
 
-/// Λ' of the fit (LambdaRecursion::noise_variance in closed form) and, when asked, P̃' in
-/// frame A. k0 = k₀ (undiscounted), lambda0 = Λ₀, prior_info in the sums' scale.
+/// What Λ starts from, in the units of the problem: k₀ (undiscounted), Λ₀, the floor, and
+/// the prior weight p̃₀⁻¹ in the sums' scale. A struct, so that four scalars cannot swap.
 template <class W>
-W info_lambda(const Vector9<W>& D, const Ldlt<W, 9>& info, const InfoPrior<W>& prior,
-              const InfoWeights<W>& m, W J, W prior_info, W k0, W lambda0, W lambda_floor,
-              Matrix9<W>* Pt_out) {
+struct InfoLambdaPrior {
+  W k0 = W(0);
+  W lambda0 = W(0);
+  W floor = W(0);
+  W prior_info = W(0);
+};
+
+/// Λ' of the fit (LambdaRecursion::noise_variance in closed form) and, when asked, P̃' in
+/// frame A.
+template <class W>
+W info_lambda(const InfoNormal<W>& n, const InfoPrior<W>& prior, const InfoWeights<W>& m, W J,
+              const InfoLambdaPrior<W>& l, Matrix9<W>* Pt_out) {
   Matrix9<W> Ainv;  // (H_B + Π)⁻¹ = D (D A D)⁻¹ D
   for (int j = 0; j < 9; ++j) {
     Vector9<W> e = Vector9<W>::Zero();
-    e(j) = D(j);
-    Ainv.col(j) = D.cwiseProduct(info.solve(e));
+    e(j) = n.D(j);
+    Ainv.col(j) = n.D.cwiseProduct(n.info.solve(e));
   }
   const Matrix9<W> T = frame_jacobian(prior.delta, prior.k);
   const Matrix9<W> Pt = T.lazyProduct(Ainv).lazyProduct(T.transpose()) * (m.w / prior.k4);
   if (Pt_out) *Pt_out = Pt;
   // Under forgetting, ν of the U-D recursion also keeps a memory of the past leverages
   // (docs/design.md §4.1.1); this closed form leaves it out.
-  const W nu = m.n - W(9) * m.decay + (prior_info / m.w) * Pt.trace();
-  const W k0d = k0 * m.decay;
-  const W lambda = (k0d * lambda0 + J) / (k0d + std::max(W(0), nu));
-  return std::max(lambda, lambda_floor);
+  const W nu = m.n - W(9) * m.decay + (l.prior_info / m.w) * Pt.trace();
+  const W k0d = l.k0 * m.decay;
+  const W lambda = (k0d * l.lambda0 + J) / (k0d + std::max(W(0), nu));
+  return std::max(lambda, l.floor);
 }
 
 }  // namespace detail
