@@ -181,7 +181,9 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   auto* cal =
       app.add_subcommand("calibrate", "Fit a calibration to a CSV log and write it as JSON");
   add_log_input(cal, co.input);
-  cal->add_option("-o,--output", co.output, "calibration JSON to write (- for stdout)")->required();
+  cal->add_option("-o,--output", co.output, "calibration JSON to write (- for stdout)")
+      ->required()
+      ->check(path_name);
   cal->add_option("--method", co.method,
                   "estimator: consistent (default), akf, ml, or ls (plain least squares)");
   cal->add_option("--field-norm", co.field_norm,
