@@ -75,7 +75,7 @@ void run_apply(const ApplyOptions& o) {
     if (per_sensor) {
       const EpochParser::Record r = parser.record();
       for (int i = 0; i < r.n_sensors; ++i) {
-        if (r.whole[i]) {
+        if (parser.whole(i)) {
           // Sensor i's own calibration maps its raw reading into the common frame.
           const Eigen::Vector3d m =
               A.transpose() * calib.per_sensor[static_cast<std::size_t>(i)].cal.apply(r.sensors[i]);

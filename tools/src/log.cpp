@@ -107,8 +107,7 @@ class ArrayEpochParser final : public EpochParser::Impl {
 
   const Epoch* parse(const CsvReader& csv, const char*& why) override {
     const char* reason = nullptr;
-    valid_.reset();
-    whole_.fill(false);  // a record that throws part-way leaves no sensor of the last one whole
+    valid_.reset();  // a record that throws part-way leaves no sensor of the last one whole
     for (int i = 0; i < N; ++i) {
       Eigen::Vector3d m = Eigen::Vector3d::Constant(nan);
       const bool ok =
@@ -116,7 +115,6 @@ class ArrayEpochParser final : public EpochParser::Impl {
       readings_.col(i) = turn_ ? Eigen::Vector3d(A_ * m) : m;  // into the board frame
       sensors_[static_cast<std::size_t>(i)] = readings_.col(i);
       valid_[static_cast<std::size_t>(i)] = ok;
-      whole_[static_cast<std::size_t>(i)] = ok;
     }
     e_.t = nan;
     if (layout_.t) {
@@ -141,9 +139,8 @@ class ArrayEpochParser final : public EpochParser::Impl {
     return &e_;
   }
 
-  EpochParser::Record record() const override {
-    return EpochParser::Record{sensors_.data(), whole_.data(), N};
-  }
+  EpochParser::Record record() const override { return EpochParser::Record{sensors_.data(), N}; }
+  bool whole(int i) const override { return valid_[static_cast<std::size_t>(i)]; }
 
  private:
   using Array = SensorArray<double, N>;
@@ -162,7 +159,6 @@ class ArrayEpochParser final : public EpochParser::Impl {
   typename Array::Readings readings_;
   typename Array::Mask valid_;
   std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> sensors_;
-  std::array<bool, static_cast<std::size_t>(N)> whole_{};
   Epoch e_;
 };
 

@@ -115,20 +115,21 @@ class EpochParser {
   const Epoch* parse(const CsvReader& csv, const char*& why) { return impl_->parse(csv, why); }
 
   /// Every sensor of the record parse() read last, also of one it refused: its reading (in
-  /// the board frame with axes; not finite where a cell is empty or NaN/Inf) and whether its
+  /// the board frame with axes; not finite where a cell is empty or NaN/Inf). whole(i): its
   /// three cells are all numbers (apply calibrates each whole sensor of any epoch). After a
   /// parse() that threw, no sensor is whole.
   struct Record {
     const Eigen::Vector3d* sensors = nullptr;
-    const bool* whole = nullptr;
     int n_sensors = 0;
   };
   Record record() const { return impl_->record(); }
+  bool whole(int i) const { return impl_->whole(i); }
 
   struct Impl {
     virtual ~Impl() = default;
     virtual const Epoch* parse(const CsvReader& csv, const char*& why) = 0;
     virtual Record record() const = 0;
+    virtual bool whole(int i) const = 0;
   };
 
  private:
