@@ -43,6 +43,11 @@ TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
     EXPECT_EQ(f.count(), 0u);
   };
   bad([](auto& o) { o.scale = S(-1); });
+  // (F/s)², in x̂₀', overflows S, or is below its normal numbers.
+  bad([](auto& o) {
+    o.scale = S(2) * o.field_norm / std::sqrt(std::numeric_limits<S>::max()) / S(1e3);
+  });
+  bad([](auto& o) { o.scale = o.field_norm / std::sqrt(std::numeric_limits<S>::min()) * S(1e3); });
   bad([](auto& o) { o.initial_variance = S(0); });
   bad([](auto& o) { o.initial_lambda = std::numeric_limits<S>::quiet_NaN(); });
   bad([](auto& o) { o.lambda_prior_weight = S(0); });
@@ -67,6 +72,31 @@ TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
     o = test::akf_options<S>(491.682);
     o.recentre_patience = patience;
     EXPECT_EQ(o.validate(), Status::ok) << patience;
+  }
+}
+
+// Options::initial_x carried to a first sample far out: x̂₀' overflows S. Both forms refuse
+// the sample and stay empty; a sample where the prior is finite then starts the fit.
+TYPED_TEST(AkfTest, AFirstSampleWhosePriorOverflowsIsRefused) {
+  using S = TypeParam;
+  const S F(50);
+  const Vector9<S> sphere = ellipsoid_parameters<S>(Matrix3<S>::Identity(), Vector3<S>::Zero(), F);
+  // cᵀAc with A = I overflows S, c itself does not.
+  const S far = std::sqrt(std::numeric_limits<S>::max()) * S(2);
+  for (AkfForm form : {AkfForm::information, AkfForm::ud}) {
+    auto o = test::akf_options<S>(F);
+    o.form = form;
+    o.initial_x = sphere;
+    Filter<S> f(o);
+    ASSERT_EQ(f.options_status(), Status::ok);
+    const auto before = test::state_blob(f);
+    EXPECT_EQ(f.update(Vector3<S>(far, S(0), S(0))), Status::out_of_range) << int(form);
+    EXPECT_EQ(f.count(), 0u);
+    EXPECT_EQ(test::state_blob(f), before);
+    EXPECT_EQ(f.rejections().out_of_range, 1u);
+    EXPECT_EQ(f.update(Vector3<S>(F, S(0), S(0))), Status::ok) << int(form);
+    EXPECT_EQ(f.count(), 1u);
+    EXPECT_TRUE(f.normalized_x().allFinite());
   }
 }
 

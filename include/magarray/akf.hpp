@@ -133,7 +133,8 @@ class AdaptiveKalmanFilter {
   struct Options {
     /// F, in the units of the raw data (> 0, finite). Required: 0 makes update() fail.
     S field_norm = S(0);
-    /// Preconditioning scale s, raw units; 0 (default) means s = F.
+    /// Preconditioning scale s, raw units; 0 (default) means s = F. (F/s)² must be a normal
+    /// number of S (x̂₀' holds it), else invalid_argument.
     S scale = S(0);
     /// Preconditioning centre c, raw units; empty (default) means the first sample.
     /// A rough hard iron (e.g. a previous b) conditions the problem best. A re-centring
@@ -248,6 +249,12 @@ class AdaptiveKalmanFilter {
       if (!(std::isfinite(p0) && p0 >= std::numeric_limits<S>::min() &&
             S(1) / p0 >= std::numeric_limits<S>::min()))
         return Status::invalid_argument;
+      // x̂₀' holds −(F/s)², and the calibration divides by it: a normal number of S.
+      if (o.scale > S(0)) {
+        const S fn = o.field_norm / o.scale;
+        if (!(std::isfinite(fn * fn) && fn * fn >= std::numeric_limits<S>::min()))
+          return Status::invalid_argument;
+      }
       if (o.min_samples < 1) return Status::invalid_argument;
       if (!(std::isfinite(o.sensor_range) && o.sensor_range >= S(0)))
         return Status::invalid_argument;
@@ -775,6 +782,9 @@ class AdaptiveKalmanFilter {
     State s;
     Factor prior;
     start(s, prior, c);
+    // Options::initial_x carried to a centre far out can overflow S. The U-D step would then
+    // refuse the sample; the sums would take it and leave a prior that is not finite.
+    if (!detail::all_finite(prior.x)) return Status::out_of_range;
     if (!info_) return step(s, prior, sample);
     // Information form: the factor keeps the prior (x̂₀' and P̃₀) and the sums start empty.
     ConsistentEstimator<S, double> sums(sums_options(opt_.field_norm));
