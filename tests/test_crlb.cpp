@@ -93,11 +93,14 @@ Eigen::Vector3d sphere_plus(const Eigen::Vector3d& u, double d0, double d1) {
 }
 
 // Reference single-sensor covariance of (vec R, b): numeric Jacobian of the whitened
-// residuals in the full, un-gauged parameters (vec C, b, 2 per direction), Fisher
-// information JᵀJ, its pseudo-inverse over the 3 gauge directions, numeric delta method.
+// residuals W r (W = L⁻¹ for the noise covariance Σ = L Lᵀ) in the full, un-gauged
+// parameters (vec C, b, 2 per direction), Fisher information JᵀJ, its pseudo-inverse over
+// the 3 gauge directions, numeric delta method.
 Eigen::Matrix<double, 12, 12> reference_single(const Eigen::Matrix3d& C, const Eigen::Vector3d& b,
-                                               double F, double sigma,
+                                               double F, const Eigen::Matrix3d& noise,
                                                const std::vector<Eigen::Vector3d>& u) {
+  const Eigen::Matrix3d W =
+      Eigen::Matrix3d(noise.llt().matrixL()).inverse();  // whitening: W Σ Wᵀ = I
   const int M = static_cast<int>(u.size());
   VecX x0 = VecX::Zero(12 + 2 * M);
   x0.head<9>() = Eigen::Map<const Eigen::Matrix<double, 9, 1>>(C.data());
@@ -108,7 +111,7 @@ Eigen::Matrix<double, 12, 12> reference_single(const Eigen::Matrix3d& C, const E
     for (int k = 0; k < M; ++k) {
       const Eigen::Vector3d uk =
           sphere_plus(u[static_cast<std::size_t>(k)], x(12 + 2 * k), x(13 + 2 * k));
-      r.segment<3>(3 * k) = -(Cx * F * uk + x.segment<3>(9)) / sigma;  // m̃ is a constant
+      r.segment<3>(3 * k) = -W * (Cx * F * uk + x.segment<3>(9));  // m̃ is a constant
     }
     return r;
   };
@@ -124,6 +127,11 @@ Eigen::Matrix<double, 12, 12> reference_single(const Eigen::Matrix3d& C, const E
   };
   const MatX D = numeric_jacobian(outputs, x0, 1e-6);
   return D * cov * D.transpose();
+}
+Eigen::Matrix<double, 12, 12> reference_single(const Eigen::Matrix3d& C, const Eigen::Vector3d& b,
+                                               double F, double sigma,
+                                               const std::vector<Eigen::Vector3d>& u) {
+  return reference_single(C, b, F, (sigma * sigma * Eigen::Matrix3d::Identity()).eval(), u);
 }
 
 template <class S>
@@ -153,6 +161,68 @@ TYPED_TEST(CrlbTest, SingleSensorMatchesFiniteDifferences) {
                 std::sqrt(ref.bottomRightCorner<3, 3>().trace()) / F,
                 CrlbTol<S>::single * std::sqrt(ref.bottomRightCorner<3, 3>().trace()) / F);
   }
+}
+
+// Noise of any covariance: per-axis (diagonal) and full, against the reference with the
+// whitened residuals; Σ = σ² I is the isotropic bound.
+TYPED_TEST(CrlbTest, NoiseCovarianceMatchesFiniteDifferences) {
+  using S = TypeParam;
+  sim::NormalSampler rng(17);
+  const double F = 491.682;
+  const Eigen::Matrix3d C =
+      (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
+  const Eigen::Vector3d b(300, -200, 150);
+  const Eigen::Vector3d sigma(2.0, 0.5, 0.8);
+  const Eigen::Matrix3d L = test::random_spd(rng, 3.0);
+  const Eigen::Matrix3d full = L * L.transpose();
+  // (Not the paper's band here: with σx/σy = 4 its weakest direction is below what the
+  // finite-difference reference resolves, 1e-9 of the largest eigenvalue.)
+  for (const auto& u : {random_directions(rng, 40), random_directions(rng, 90)}) {
+    std::vector<Vector3<S>> us;
+    for (const auto& d : u) us.push_back(d.template cast<S>());
+    const Eigen::Matrix3d diag = sigma.cwiseAbs2().asDiagonal();
+    const auto per_axis =
+        crlb_per_axis<S>(C.cast<S>(), static_cast<S>(F), sigma.template cast<S>(), us);
+    const auto general = crlb<S>(C.cast<S>(), static_cast<S>(F), full.cast<S>(), us);
+    ASSERT_TRUE(per_axis && general);
+    const auto check = [&](const CalibrationCovariance<S>& got, const Eigen::Matrix3d& noise) {
+      const Eigen::Matrix<double, 12, 12> ref = reference_single(C, b, F, noise, u);
+      const Eigen::Matrix<double, 12, 12> g = got.covariance.template cast<double>();
+      EXPECT_LE((g - ref).norm(), CrlbTol<S>::single * ref.norm()) << "\n" << g << "\n\n" << ref;
+    };
+    check(*per_axis, diag);
+    check(*general, full);
+    // σ² I: the isotropic bound.
+    const auto iso = crlb<S>(C.cast<S>(), static_cast<S>(F), S(1.3), us);
+    const auto iso_m =
+        crlb<S>(C.cast<S>(), static_cast<S>(F), Matrix3<S>(S(1.69) * Matrix3<S>::Identity()), us);
+    ASSERT_TRUE(iso && iso_m);
+    EXPECT_LE(static_cast<double>((iso_m->covariance - iso->covariance).norm()),
+              CrlbTol<S>::single * static_cast<double>(iso->covariance.norm()));
+  }
+}
+
+TYPED_TEST(CrlbTest, NoiseCovarianceRefusesBadInput) {
+  using S = TypeParam;
+  sim::NormalSampler rng(3);
+  std::vector<Vector3<S>> u;
+  for (const auto& d : random_directions(rng, 50)) u.push_back(d.cast<S>());
+  const Matrix3<S> C = Matrix3<S>::Identity();
+  Matrix3<S> N = Matrix3<S>::Identity();
+  EXPECT_TRUE(crlb<S>(C, S(1), N, u));
+  N(0, 1) = S(0.5);  // not symmetric
+  EXPECT_FALSE(crlb<S>(C, S(1), N, u));
+  N(1, 0) = S(0.5);  // symmetric now
+  EXPECT_TRUE(crlb<S>(C, S(1), N, u));
+  N(0, 1) = N(1, 0) = S(2);  // symmetric, indefinite
+  EXPECT_FALSE(crlb<S>(C, S(1), N, u));
+  N = Matrix3<S>::Identity();
+  N(2, 2) = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_FALSE(crlb<S>(C, S(1), N, u));
+  EXPECT_FALSE(crlb<S>(C, S(1), Matrix3<S>(Matrix3<S>::Zero()), u));
+  EXPECT_FALSE(crlb_per_axis<S>(C, S(1), Vector3<S>(S(1), S(0), S(1)), u));
+  EXPECT_FALSE(crlb_per_axis<S>(C, S(1), Vector3<S>(S(1), S(-1), S(1)), u));
+  EXPECT_FALSE(crlb_per_axis<S>(C, S(0), Vector3<S>(S(1), S(1), S(1)), u));
 }
 
 TYPED_TEST(CrlbTest, GaugeAndScaling) {

@@ -5,6 +5,7 @@
 
 #include "test_util.hpp"
 
+#include <cmath>
 #include <cstring>
 
 namespace magarray {
@@ -127,6 +128,38 @@ TEST(Scenario, GoldenFirstSamplesSeed1) {
   for (int a = 0; a < 3; ++a) EXPECT_DOUBLE_EQ(truth.b_sensor(0)(a), golden_b0[a]);
   for (int j = 0; j < 6; ++j) EXPECT_DOUBLE_EQ(first(j % 3, j / 3), golden_first[j]);
   for (int a = 0; a < 3; ++a) EXPECT_DOUBLE_EQ(second(a), golden_second[a]);
+}
+
+// Per-axis noise: σ on each axis of the raw frame, from the same draws; equal σ are the
+// isotropic scenario bit for bit.
+TEST(Scenario, PerAxisNoise) {
+  sim::ScenarioParams p = sim::full_sphere_params(20000, 3);
+  p.noise_std = 1.5;
+  const auto iso = sim::generate<double, 2>(p);
+  p.noise_std_axes = Eigen::Vector3d::Constant(1.5);
+  const auto same = sim::generate<double, 2>(p);
+  for (std::size_t k = 0; k < iso.readings.size(); ++k)
+    ASSERT_EQ(0, std::memcmp(iso.readings[k].data(), same.readings[k].data(), sizeof(double) * 6));
+  EXPECT_EQ(same.truth.sensors[0].sigma, 1.5);
+  const Eigen::Vector3d sigma(2.0, 0.5, 1.0);
+  p.noise_std_axes = sigma;
+  const auto d = sim::generate<double, 2>(p);
+  EXPECT_EQ(d.truth.noise_std_axes, sigma);
+  EXPECT_DOUBLE_EQ(d.truth.sensors[1].sigma, std::sqrt(sigma.squaredNorm() / 3));
+  for (int i = 0; i < 2; ++i) {
+    Eigen::Vector3d ss = Eigen::Vector3d::Zero();
+    for (std::size_t k = 0; k < d.readings.size(); ++k) {
+      const auto& s = d.truth.sensors[static_cast<std::size_t>(i)];
+      const Eigen::Vector3d noise = d.readings[k].col(i) - s.measure(d.field_body[k]);
+      ss += noise.cwiseAbs2();
+      // The draws are those of the isotropic run, scaled per axis.
+      const Eigen::Vector3d iso_noise = iso.readings[k].col(i) - s.measure(iso.field_body[k]);
+      ASSERT_LT((noise - sigma.cwiseProduct(iso_noise / 1.5)).norm(), 1e-9);
+    }
+    // 20000 draws: the sample std within 3% (6 standard errors).
+    const Eigen::Vector3d sd = (ss / static_cast<double>(d.readings.size())).cwiseSqrt();
+    for (int a = 0; a < 3; ++a) EXPECT_NEAR(sd(a), sigma(a), 0.03 * sigma(a)) << i << " " << a;
+  }
 }
 
 TEST(Scenario, FullSphereCoversAllOctants) {

@@ -10,6 +10,7 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <limits>
 #include <optional>
 #include <vector>
 
@@ -73,13 +74,17 @@ Vector9<S> d_vec_R(const Matrix3<S>& R, const Matrix3<S>& C, const Matrix3<S>& d
 
 /// Adds one sample's information a aᵀ (lower triangle) for direction u (unit, symmetric
 /// gauge frame): a = [nᵀ E_j u (j < 6), n], n = G⁻¹u / |G⁻¹u| the ellipsoid's unit normal.
+/// With a noise covariance Σ̃ (relative to the σ² of the units) the term is a aᵀ/(nᵀΣ̃n):
+/// the noise along the normal is all the sample tells about θ (docs/design.md §4.4).
 template <class S>
-void add_direction_information(Matrix9<S>& info, const Matrix3<S>& G_inv, const Vector3<S>& u) {
+void add_direction_information(Matrix9<S>& info, const Matrix3<S>& G_inv, const Vector3<S>& u,
+                               const Matrix3<S>* noise = nullptr) {
   const Vector3<S> n = (G_inv * u).normalized();
   Vector9<S> a;
   a << n(0) * u(0), n(1) * u(1), n(2) * u(2), n(0) * u(1) + n(1) * u(0), n(0) * u(2) + n(2) * u(0),
       n(1) * u(2) + n(2) * u(1), n;
-  info.template selfadjointView<Eigen::Lower>().rankUpdate(a);
+  const S weight = noise ? S(1) / n.dot(*noise * n) : S(1);
+  info.template selfadjointView<Eigen::Lower>().rankUpdate(a, weight);
 }
 
 /// A direction (any length) moved to the gauge frame, Q d/|d|; empty for a zero or
@@ -108,6 +113,51 @@ Matrix9<S> symmetric_gauge_information(const Matrix3<S>& G_inv, const Range& dir
   return info.template selfadjointView<Eigen::Lower>();
 }
 
+namespace detail {
+
+/// crlb() for noise σ² Σ̃ (Σ̃ = I when `noise` is null): Cov = (σ/F)² D info⁻¹ Dᵀ.
+template <class S, class Range>
+std::optional<CalibrationCovariance<S>> crlb_scaled(const Matrix3<S>& C, S field_norm, S sigma,
+                                                    const Matrix3<S>* noise,
+                                                    const Range& directions) {
+  if (!(std::isfinite(field_norm) && field_norm > S(0))) return std::nullopt;
+  if (!(std::isfinite(sigma) && sigma > S(0))) return std::nullopt;
+  const auto gauge = symmetric_gauge_fix(C);  // C = G Q
+  if (!gauge) return std::nullopt;
+  const Matrix3<S>& G_inv = gauge->G_inv;
+  // Directions in the symmetric gauge frame: u' = Q u = G⁻¹ C u.
+  Matrix9<S> info = Matrix9<S>::Zero();
+  std::size_t count = 0;
+  for (const auto& d : directions) {
+    const auto u = gauge_direction(gauge->Q, d);
+    if (!u) return std::nullopt;
+    add_direction_information(info, G_inv, *u, noise);
+    ++count;
+  }
+  if (count < 9) return std::nullopt;
+  const Eigen::LLT<Matrix9<S>, Eigen::Lower> llt(info);  // reads the lower triangle only
+  if (llt.info() != Eigen::Success) return std::nullopt;
+  // D: ∂(vec R, b)/∂(g, β) with R = G⁻², b = F β.
+  const Matrix3<S> R = G_inv * G_inv;
+  Eigen::Matrix<S, 9, 12> Dt = Eigen::Matrix<S, 9, 12>::Zero();
+  for (int j = 0; j < 6; ++j) {
+    const Matrix3<S> E = symmetric_basis<S>(j);
+    const Matrix3<S> dR = -(R * E * G_inv + G_inv * E * R);
+    Dt.row(j).template head<9>() = Eigen::Map<const RowVector9<S>>(dR.data());
+  }
+  Dt.template block<3, 3>(6, 9) = field_norm * Matrix3<S>::Identity();
+  // Cov = (σ/F)² D info⁻¹ Dᵀ = (σ/F)² Xᵀ X with X = L⁻¹ Dᵀ.
+  const Eigen::Matrix<S, 9, 12> X = llt.matrixL().solve(Dt);
+  const S s = sigma / field_norm;
+  CalibrationCovariance<S> out;
+  out.covariance = (s * s) * (X.transpose() * X);
+  out.field_norm = field_norm;
+  if (!all_finite(out.covariance)) return std::nullopt;
+  return out;
+}
+
+}  // namespace detail
+
 /// Cramér-Rao covariance of (R, b) for one sensor (docs/design.md §4.4):
 ///   m̃_k = C m^b_k + b + η_k = C F u_k + b + η_k,   η_k ~ N(0, σ² I)   (eq. 3),
 /// with the body-frame field directions u_k = m^b_k / |m^b_k| given (`directions`, any
@@ -121,40 +171,41 @@ Matrix9<S> symmetric_gauge_information(const Matrix3<S>& G_inv, const Range& dir
 template <class S, class Range>
 std::optional<CalibrationCovariance<S>> crlb(const Matrix3<S>& C, S field_norm, S sigma,
                                              const Range& directions) {
-  if (!(std::isfinite(field_norm) && field_norm > S(0))) return std::nullopt;
-  if (!(std::isfinite(sigma) && sigma > S(0))) return std::nullopt;
-  const auto gauge = detail::symmetric_gauge_fix(C);  // C = G Q
-  if (!gauge) return std::nullopt;
-  const Matrix3<S>& G_inv = gauge->G_inv;
-  // Directions in the symmetric gauge frame: u' = Q u = G⁻¹ C u.
-  Matrix9<S> info = Matrix9<S>::Zero();
-  std::size_t count = 0;
-  for (const auto& d : directions) {
-    const auto u = detail::gauge_direction(gauge->Q, d);
-    if (!u) return std::nullopt;
-    detail::add_direction_information(info, G_inv, *u);
-    ++count;
-  }
-  if (count < 9) return std::nullopt;
-  const Eigen::LLT<Matrix9<S>, Eigen::Lower> llt(info);  // reads the lower triangle only
-  if (llt.info() != Eigen::Success) return std::nullopt;
-  // D: ∂(vec R, b)/∂(g, β) with R = G⁻², b = F β.
-  const Matrix3<S> R = G_inv * G_inv;
-  Eigen::Matrix<S, 9, 12> Dt = Eigen::Matrix<S, 9, 12>::Zero();
-  for (int j = 0; j < 6; ++j) {
-    const Matrix3<S> E = detail::symmetric_basis<S>(j);
-    const Matrix3<S> dR = -(R * E * G_inv + G_inv * E * R);
-    Dt.row(j).template head<9>() = Eigen::Map<const RowVector9<S>>(dR.data());
-  }
-  Dt.template block<3, 3>(6, 9) = field_norm * Matrix3<S>::Identity();
-  // Cov = (σ/F)² D info⁻¹ Dᵀ = (σ/F)² Xᵀ X with X = L⁻¹ Dᵀ.
-  const Eigen::Matrix<S, 9, 12> X = llt.matrixL().solve(Dt);
-  const S s = sigma / field_norm;
-  CalibrationCovariance<S> out;
-  out.covariance = (s * s) * (X.transpose() * X);
-  out.field_norm = field_norm;
-  if (!detail::all_finite(out.covariance)) return std::nullopt;
-  return out;
+  return detail::crlb_scaled<S>(C, field_norm, sigma, nullptr, directions);
+}
+
+/// crlb() for noise of any covariance Σ in the sensor's raw frame (the frame of m̃, where
+/// the noise is added), η_k ~ N(0, Σ): per-axis noise is Σ = diag(σx², σy², σz²), and the
+/// unified average of sensors with mountings gives a full Σ. Each sample's information is
+/// the isotropic one divided by nᵀΣn, the noise variance along the ellipsoid's normal n
+/// there (docs/design.md §4.4). Σ = σ² I gives crlb(C, F, σ, directions). Empty as crlb(),
+/// and when Σ is not finite, not symmetric (beyond rounding) or not positive definite.
+template <class S, class Range>
+std::optional<CalibrationCovariance<S>> crlb(const Matrix3<S>& C, S field_norm,
+                                             const Matrix3<S>& noise_covariance,
+                                             const Range& directions) {
+  // Symmetric to rounding (C Σ Cᵀ products are not exactly), then its symmetric part.
+  const Matrix3<S>& A = noise_covariance;
+  if (!detail::all_finite(A)) return std::nullopt;
+  if (!((A - A.transpose()).norm() <= std::sqrt(std::numeric_limits<S>::epsilon()) * A.norm()))
+    return std::nullopt;
+  const Matrix3<S> N = S(0.5) * (A + A.transpose());
+  if (Eigen::LLT<Matrix3<S>>(N).info() != Eigen::Success) return std::nullopt;
+  // Σ = σ² Σ̃ with σ² the mean variance, so that Σ̃ is O(1) in float too.
+  const S var = N.trace() / S(3);
+  if (!(std::isfinite(var) && var > S(0))) return std::nullopt;
+  const Matrix3<S> rel = N / var;
+  return detail::crlb_scaled<S>(C, field_norm, std::sqrt(var), &rel, directions);
+}
+
+/// crlb() for per-axis noise σ = (σx, σy, σz) in the sensor's raw frame: Σ = diag(σ²).
+template <class S, class Range>
+std::optional<CalibrationCovariance<S>> crlb_per_axis(const Matrix3<S>& C, S field_norm,
+                                                      const Vector3<S>& sigma,
+                                                      const Range& directions) {
+  if (!detail::all_finite(sigma) || !(sigma.minCoeff() > S(0))) return std::nullopt;
+  const Matrix3<S> N = sigma.cwiseProduct(sigma).asDiagonal();
+  return crlb(C, field_norm, N, directions);
 }
 
 /// Cramér-Rao covariance of the unified calibration (R̄, b̄) of an array of N sensors

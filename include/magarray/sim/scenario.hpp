@@ -13,6 +13,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <optional>
 
 namespace magarray::sim {
 
@@ -40,7 +41,10 @@ struct ScenarioParams {
   double mounting_std_deg = 0.1;  ///< std of each Euler angle of C_b^{b_i}
   double bias_std = 490.0;        ///< per-axis std of b_i
   double noise_std = 1.0;         ///< per-axis std σ of η_i
-  double rate_hz = 50.0;          ///< sampling rate (only sets timestamps)
+  /// Noise that differs by axis: the std (σx, σy, σz) of η_i in each sensor's raw frame (the
+  /// frame of its readings). Replaces noise_std when set; the draws are the same.
+  std::optional<Eigen::Vector3d> noise_std_axes;
+  double rate_hz = 50.0;  ///< sampling rate (only sets timestamps)
   Motion motion = Motion::paper_tilt;
   double tilt_amplitude_deg = 20.0;
   double tilt_cycles = 10.0;  ///< 20πk/M = 2π·10·k/M
@@ -61,6 +65,8 @@ struct ScenarioTruth {
   Matrix3<S> R_bar;
   Vector3<S> field_nav;  ///< m^n (ENU), magnitude F
   S field_norm;
+  /// Per-axis σ of each sensor's noise, raw frame (sensors[i].sigma is their RMS).
+  Vector3<S> noise_std_axes;
 
   /// Effective C of sensor i alone, mounting included: C_i C_b^{b_i}.
   Matrix3<S> C_sensor(int i) const {
@@ -120,7 +126,10 @@ class Scenario {
   static_assert(N >= 1, "Scenario needs N >= 1 sensors");
 
  public:
-  explicit Scenario(const ScenarioParams& p) : p_(p), rng_(p.seed) {
+  explicit Scenario(const ScenarioParams& p)
+      : p_(p),
+        rng_(p.seed),
+        sigma_(p.noise_std_axes.value_or(Eigen::Vector3d::Constant(p.noise_std))) {
     fdir_ = field_direction(p.declination_deg, p.inclination_deg);
     field_nav_ = p.field_norm * fdir_;
     Eigen::Matrix3d C_sum = Eigen::Matrix3d::Zero();
@@ -155,7 +164,8 @@ class Scenario {
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
       t.sensors[i].C = C_[i].template cast<S>();
       t.sensors[i].b = b_[i].template cast<S>();
-      t.sensors[i].sigma = static_cast<S>(p_.noise_std);
+      t.sensors[i].sigma =
+          static_cast<S>(p_.noise_std_axes ? std::sqrt(sigma_.squaredNorm() / 3.0) : p_.noise_std);
       t.sensors[i].mounting = mount_[i].template cast<S>();
     }
     t.C_bar = C_bar_.template cast<S>();
@@ -164,6 +174,7 @@ class Scenario {
         (C_bar_ * C_bar_.transpose()).llt().solve(Eigen::Matrix3d::Identity()).template cast<S>();
     t.field_nav = field_nav_.template cast<S>();
     t.field_norm = static_cast<S>(p_.field_norm);
+    t.noise_std_axes = sigma_.template cast<S>();
     return t;
   }
 
@@ -189,7 +200,7 @@ class Scenario {
     for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i) {
       Eigen::Vector3d n;
       for (int a = 0; a < 3; ++a) n(a) = rng_();
-      const Eigen::Vector3d r = C_[i] * (mount_[i] * mb) + b_[i] + p_.noise_std * n;
+      const Eigen::Vector3d r = C_[i] * (mount_[i] * mb) + b_[i] + sigma_.cwiseProduct(n);
       e.readings.col(static_cast<int>(i)) = r.template cast<S>();
     }
     e.k = k_;
@@ -202,6 +213,7 @@ class Scenario {
  private:
   ScenarioParams p_;
   NormalSampler rng_;
+  Eigen::Vector3d sigma_;  ///< per-axis noise std
   Eigen::Vector3d fdir_, field_nav_;
   std::array<Eigen::Matrix3d, static_cast<std::size_t>(N)> C_, mount_;
   std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> b_;
