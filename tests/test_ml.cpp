@@ -74,31 +74,32 @@ void check_jacobians(const ceres::SizedCostFunction<3, P, 3>& f, std::vector<dou
 
 TEST(ML, ResidualJacobiansMatchFiniteDifferences) {
   sim::NormalSampler rng(13);
-  const double w = 0.7;
+  const Eigen::Vector3d w(0.7, 1.3, 0.4);  // per-axis weights
+  const Eigen::Matrix3d W = w.asDiagonal();
   for (int trial = 0; trial < 20; ++trial) {
     const Eigen::Vector3d m(300 * rng(), 300 * rng(), 300 * rng());
     const Eigen::Vector3d u = test::random_unit(rng);
     std::vector<double> sym(9), full(12);
     for (double& t : sym) t = rng();
     for (double& t : full) t = rng();
-    const detail::SymmetricSensorResidual rs(m, kF, &w);
-    const detail::FullSensorResidual rf(m, kF, &w);
+    const detail::SymmetricSensorResidual rs(m, kF, w.data());
+    const detail::FullSensorResidual rf(m, kF, w.data());
     check_jacobians<9>(rs, sym, u);
     check_jacobians<12>(rf, full, u);
-    // Residual values: w (m̃ − F (C u + β)).
+    // Residual values: W (m̃ − F (C u + β)).
     double r[3];
     const double* ps[2] = {sym.data(), u.data()};
     ASSERT_TRUE(rs.Evaluate(ps, r, nullptr));
     const Eigen::Vector3d beta_s(sym[6], sym[7], sym[8]);
     EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) -
-               w * (m - kF * (detail::symmetric_from_theta(sym.data()) * u + beta_s)))
+               W * (m - kF * (detail::symmetric_from_theta(sym.data()) * u + beta_s)))
                   .norm(),
               1e-9);
     const double* pf[2] = {full.data(), u.data()};
     ASSERT_TRUE(rf.Evaluate(pf, r, nullptr));
     const Eigen::Vector3d beta_f(full[9], full[10], full[11]);
     EXPECT_LT((Eigen::Map<Eigen::Vector3d>(r) -
-               w * (m - kF * (Eigen::Map<const Eigen::Matrix3d>(full.data()) * u + beta_f)))
+               W * (m - kF * (Eigen::Map<const Eigen::Matrix3d>(full.data()) * u + beta_f)))
                   .norm(),
               1e-9);
   }
@@ -217,6 +218,105 @@ TEST(ML, KnownNoiseAndFieldNorm) {
   ASSERT_TRUE(rF.ok());
   EXPECT_LT((rF.calibration->R - 4 * r1.calibration->R).norm(), 1e-8);
   EXPECT_LT((rF.calibration->b - r1.calibration->b).norm(), 1e-6);
+}
+
+// Per-axis noise (σx = 4σy = 4σz): σ̂ per axis from the noise along the normals, the
+// solve weighed by it, and the covariance the per-axis bound at the solution.
+TEST(ML, PerAxisNoiseIsEstimatedAndWeighed) {
+  sim::ScenarioParams p = sim::full_sphere_params(3000, 21);
+  const Eigen::Vector3d sigma(4.0, 1.0, 1.0);
+  p.noise_std_axes = sigma;
+  const auto d = sim::generate<double, 1>(p);
+  MLOptions o = options();
+  o.noise_model = NoiseModel::per_axis;
+  const MLResult r = ml_calibrate(d.sensor(0), o);
+  ASSERT_TRUE(r.ok()) << to_string(r.status) << ": " << r.report.message;
+  EXPECT_GE(r.noise_iterations, 1);
+  EXPECT_LE(r.noise_iterations, o.max_noise_iterations);
+  // About 3 standard errors of each σ̂ at this ratio and M (test_ml_mc: median relative
+  // errors 1.5% on x, 4.2% on y and z over 100 seeds, so standard errors 2.2% and 6.2%).
+  const Eigen::Vector3d tol(0.07, 0.19, 0.19);
+  for (int a = 0; a < 3; ++a)
+    EXPECT_NEAR(r.noise_std_axes(a), sigma(a), tol(a) * sigma(a)) << "axis " << a;
+  EXPECT_NEAR(r.noise_std, std::sqrt(r.noise_std_axes.squaredNorm() / 3), 1e-12);
+  const auto bound = crlb_per_axis(d.truth.C_sensor(0), kF, sigma, unit_directions(d.field_body));
+  ASSERT_TRUE(bound && r.covariance);
+  EXPECT_NEAR(r.covariance->rms_R(), bound->rms_R(), 0.1 * bound->rms_R());
+  EXPECT_NEAR(r.covariance->rms_b(), bound->rms_b(), 0.1 * bound->rms_b());
+  // σ given: one weighted solve, the same weights as σ̂ up to its error.
+  o.noise_std_axes = sigma;
+  const MLResult k = ml_calibrate(d.sensor(0), o);
+  ASSERT_TRUE(k.ok());
+  EXPECT_EQ(k.noise_iterations, 0);
+  EXPECT_EQ(k.noise_std_axes, sigma);
+  EXPECT_LT((k.calibration->R - r.calibration->R).norm(), 0.5 * bound->rms_R());
+  // The isotropic model on the same data: σ̂ the RMS over the axes, every axis the same.
+  const MLResult iso = ml_calibrate(d.sensor(0), options());
+  ASSERT_TRUE(iso.ok());
+  EXPECT_EQ(iso.noise_iterations, 0);
+  EXPECT_EQ(iso.noise_std_axes, Eigen::Vector3d::Constant(iso.noise_std));
+}
+
+// On isotropic noise the per-axis model finds three equal σ and the isotropic solution.
+TEST(ML, PerAxisNoiseOnIsotropicDataIsTheIsotropicSolve) {
+  const auto d = sphere_data(3000, 22);
+  MLOptions o = options();
+  o.noise_model = NoiseModel::per_axis;
+  const MLResult r = ml_calibrate(d.sensor(0), o);
+  const MLResult iso = ml_calibrate(d.sensor(0), options());
+  ASSERT_TRUE(r.ok() && iso.ok());
+  // About 3 standard errors (test_ml_mc, isotropic case: 3%).
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR(r.noise_std_axes(a), 1.0, 0.09) << "axis " << a;
+  const auto bound = crlb(d.truth.C_sensor(0), kF, 1.0, unit_directions(d.field_body));
+  ASSERT_TRUE(bound);
+  EXPECT_LT((r.calibration->R - iso.calibration->R).norm(), 0.2 * bound->rms_R());
+}
+
+TEST(ML, PerAxisNoiseRefusals) {
+  const auto d = sphere_data(200, 23);
+  const auto refused = [&](const MLOptions& o, Status s) {
+    const MLResult r = ml_calibrate(d.sensor(0), o);
+    EXPECT_EQ(r.status, s) << to_string(r.status);
+    EXPECT_FALSE(r.calibration.has_value());
+    EXPECT_EQ(r.report.iterations, 0);
+  };
+  MLOptions o = options();
+  o.noise_model = NoiseModel::per_axis;
+  o.noise_std = 1.0;  // the isotropic model's σ
+  refused(o, Status::invalid_argument);
+  o = options();
+  o.noise_std_axes = Eigen::Vector3d(1, 1, 1);  // the per-axis model's σ
+  refused(o, Status::invalid_argument);
+  o.noise_model = NoiseModel::per_axis;
+  o.noise_std_axes = Eigen::Vector3d(1, 0, 1);
+  refused(o, Status::invalid_argument);
+  o.noise_std_axes = Eigen::Vector3d(1, std::numeric_limits<double>::quiet_NaN(), 1);
+  refused(o, Status::invalid_argument);
+  o.noise_std_axes.reset();
+  o.max_noise_iterations = 0;
+  refused(o, Status::invalid_argument);
+  o = options();
+  o.noise_model = static_cast<NoiseModel>(7);
+  refused(o, Status::invalid_argument);
+}
+
+// Directions that never bring the normals near the z axis: three variances are not
+// identified, and the per-axis model says so.
+TEST(ML, PerAxisNoiseNeedsNormalsAlongEveryAxis) {
+  sim::ScenarioParams p;  // the paper's motion (tilt, one yaw turn), sensor a sphere
+  p.C = Eigen::Matrix3d::Identity();
+  p.inclination_deg = 0.0;  // a horizontal field: the normals stay within 10° of the xy plane
+  p.tilt_amplitude_deg = 10.0;
+  p.samples = 2000;
+  const auto d = sim::generate<double, 1>(p);
+  MLOptions o = options();
+  o.noise_model = NoiseModel::per_axis;
+  const MLResult r = ml_calibrate(d.sensor(0), o);
+  EXPECT_EQ(r.status, Status::weak_excitation) << to_string(r.status);
+  EXPECT_FALSE(r.calibration.has_value());
+  // The ellipsoid itself is determined: the isotropic model solves it.
+  const MLResult iso = ml_calibrate(d.sensor(0), options());
+  EXPECT_TRUE(iso.ok()) << to_string(iso.status);
 }
 
 TEST(ML, SchurSolversAgreeAndFloatInputIsAccepted) {

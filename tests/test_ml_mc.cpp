@@ -6,7 +6,9 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <cstdio>
 #include <vector>
 
@@ -71,6 +73,56 @@ TEST(MLMonteCarlo, PaperScenarioSensorAndArrayAtTheBound) {
   EXPECT_LE(sensor.ratio_b(), 1.15);
   EXPECT_LE(array.ratio_R(), 1.15);
   EXPECT_LE(array.ratio_b(), 1.15);
+}
+
+// Per-axis noise (docs/design.md §4.3-4.4): a sphere-like sensor, full-sphere motion, the
+// σ of the cases of the noise study (fractions of F). The per-axis ML at the per-axis bound,
+// its σ̂ within 15% (median).
+TEST(MLMonteCarlo, PerAxisNoiseAtThePerAxisBound) {
+  constexpr int kSeeds = 100;
+  const double F = 491.682;
+  const std::vector<Eigen::Vector3d> cases = {{1.0, 1.0, 1.0}, {0.5, 0.5, 1.0}, {0.5, 0.5, 2.0},
+                                              {2.0, 0.5, 0.5}, {0.5, 0.5, 1.5}, {1.5, 0.5, 0.5}};
+  for (const Eigen::Vector3d& percent : cases) {
+    const Eigen::Vector3d sigma = percent * (F / 100.0);
+    Tally per_axis, isotropic;
+    std::vector<double> sigma_error[3];
+    for (int seed = 1; seed <= kSeeds; ++seed) {
+      sim::ScenarioParams p = sim::full_sphere_params(3000, static_cast<std::uint64_t>(seed));
+      p.C = (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+      p.noise_std_axes = sigma;
+      const auto d = sim::generate<double, 1>(p);
+      std::vector<Eigen::Vector3d> u;
+      for (const auto& f : d.field_body) u.push_back(f.normalized());
+      const auto bound = crlb_per_axis(d.truth.C_sensor(0), F, sigma, u);
+      ASSERT_TRUE(bound.has_value());
+      MLOptions o;
+      o.field_norm = F;
+      o.compute_covariance = false;
+      isotropic.add(ml_calibrate(d.sensor(0), o), d.truth.R_sensor(0), d.truth.b_sensor(0), *bound);
+      o.noise_model = NoiseModel::per_axis;
+      const MLResult r = ml_calibrate(d.sensor(0), o);
+      per_axis.add(r, d.truth.R_sensor(0), d.truth.b_sensor(0), *bound);
+      if (r.ok())
+        for (int a = 0; a < 3; ++a)
+          sigma_error[a].push_back(std::abs(r.noise_std_axes(a) / sigma(a) - 1.0));
+    }
+    std::printf("sigma %.1f%% %.1f%% %.1f%% of F:\n", percent(0), percent(1), percent(2));
+    isotropic.print("  isotropic ML");
+    per_axis.print("  per-axis ML ");
+    EXPECT_EQ(per_axis.failures, 0);
+    EXPECT_LE(per_axis.ratio_R(), 1.1);
+    EXPECT_LE(per_axis.ratio_b(), 1.1);
+    // The bound is a bound: an efficient estimator sits at it, not far below.
+    EXPECT_GE(per_axis.ratio_R(), 0.9);
+    for (int a = 0; a < 3; ++a) {
+      auto& e = sigma_error[a];
+      std::nth_element(e.begin(), e.begin() + static_cast<std::ptrdiff_t>(e.size() / 2), e.end());
+      const double median = e[e.size() / 2];
+      std::printf("  sigma axis %d: median |relative error| %.4f\n", a, median);
+      EXPECT_LE(median, 0.15) << "axis " << a;
+    }
+  }
 }
 
 }  // namespace

@@ -19,6 +19,8 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/Eigenvalues>
+#include <Eigen/LU>
 
 #include <cmath>
 #include <cstddef>
@@ -66,10 +68,24 @@ struct MLReport {
   std::string message;  ///< Ceres' explanation of the termination
 };
 
+/// The noise the ML solve models (docs/design.md §4.3).
+enum class NoiseModel : std::uint8_t {
+  isotropic,  ///< η ~ N(0, σ² I): one σ for every axis. The default.
+  /// η ~ N(0, diag(σx², σy², σz²)) in the sensor's raw frame (where the noise is added):
+  /// each axis its own σ, estimated with the fit unless given.
+  per_axis,
+};
+
 /// Options of the single-sensor ML solve.
 struct MLOptions {
   double field_norm = 0.0;          ///< F, in the raw units; required
-  std::optional<double> noise_std;  ///< σ per axis if known; otherwise estimated (see MLResult)
+  std::optional<double> noise_std;  ///< isotropic: σ per axis if known; otherwise estimated
+  NoiseModel noise_model = NoiseModel::isotropic;
+  /// per_axis: (σx, σy, σz), raw units, if known; otherwise estimated (see MLResult).
+  std::optional<Eigen::Vector3d> noise_std_axes;
+  /// per_axis with σ estimated: at most this many weighted solves after the isotropic one
+  /// (≥ 1); they stop when no σ² changes by more than 1e-4 relative. Default 8.
+  int max_noise_iterations = 8;
   MLStart start = MLStart::ellipsoid_fit;
   bool compute_covariance = true;
   MLSolverOptions solver;
@@ -84,8 +100,11 @@ struct MLResult {
   /// Cov of [vec R; b] at the solution: the Schur-complement information of the model
   /// at the estimate, with noise_std (the same formula as crlb()).
   std::optional<CalibrationCovariance<double>> covariance;
-  double noise_std =
-      0.0;  ///< σ given, or estimated √(Σ‖r_k‖² / (M − 9)) (3M residuals, 2M + 9 unknowns)
+  double noise_std = 0.0;  ///< σ given, or estimated √(Σ‖r_k‖² / (M − 9)) (3M residuals, 2M + 9
+                           ///< unknowns); per_axis: the RMS of noise_std_axes
+  /// (σx, σy, σz) given or estimated (per_axis); isotropic: σ on each axis.
+  Eigen::Vector3d noise_std_axes = Eigen::Vector3d::Zero();
+  int noise_iterations = 0;  ///< per_axis with σ estimated: the weighted solves made
   Eigen::Matrix3d C = Eigen::Matrix3d::Zero();  ///< Ĉ = Cinv⁻¹ (symmetric)
   std::vector<Eigen::Vector3d> directions;      ///< û_k, in the frame of the calibrated output
   MLReport report;
@@ -95,43 +114,47 @@ struct MLResult {
 
 namespace detail {
 
-/// Residual w (m̃_k − F (G u_k + β)) for θ = [g (6, symmetric G as in symmetric_basis),
-/// β (3)], β = b/F, with analytic Jacobians (row-major, as Ceres wants):
-///   ∂r/∂g_j = −w F E_j u,  ∂r/∂β = −w F I,  ∂r/∂u = −w F G.
+/// Residual W (m̃_k − F (G u_k + β)) for θ = [g (6, symmetric G as in symmetric_basis),
+/// β (3)], β = b/F, W = diag(w) the per-axis weights, with analytic Jacobians (row-major,
+/// as Ceres wants):
+///   ∂r/∂g_j = −W F E_j u,  ∂r/∂β = −W F I,  ∂r/∂u = −W F G.
 /// The model is bilinear, so these are exact (tests compare them with finite differences).
 /// Ceres applies the sphere's tangent map to ∂r/∂u itself.
 class SymmetricSensorResidual final : public ceres::SizedCostFunction<3, 9, 3> {
  public:
+  /// `w`: three weights, x, y, z (owned by the caller, may change between solves).
   SymmetricSensorResidual(const Eigen::Vector3d& m, double F, const double* w)
       : m_(m), F_(F), w_(w) {}
   bool Evaluate(double const* const* p, double* r, double** J) const override {
     const double* t = p[0];
     const double* u = p[1];
-    const double wF = *w_ * F_;
+    const double wF[3] = {w_[0] * F_, w_[1] * F_, w_[2] * F_};
     const double Gu[3] = {t[0] * u[0] + t[3] * u[1] + t[4] * u[2],
                           t[3] * u[0] + t[1] * u[1] + t[5] * u[2],
                           t[4] * u[0] + t[5] * u[1] + t[2] * u[2]};
-    for (int a = 0; a < 3; ++a) r[a] = *w_ * m_(a) - wF * (Gu[a] + t[6 + a]);
+    for (int a = 0; a < 3; ++a) r[a] = w_[a] * m_(a) - wF[a] * (Gu[a] + t[6 + a]);
     if (J == nullptr) return true;
     if (J[0] != nullptr) {
       Eigen::Map<Eigen::Matrix<double, 3, 9, Eigen::RowMajor>> Jt(J[0]);
       Jt.setZero();
       // g = [G00, G11, G22, G01, G02, G12]: (E_j u) for each parameter.
-      Jt(0, 0) = -wF * u[0];
-      Jt(1, 1) = -wF * u[1];
-      Jt(2, 2) = -wF * u[2];
-      Jt(0, 3) = -wF * u[1];
-      Jt(1, 3) = -wF * u[0];
-      Jt(0, 4) = -wF * u[2];
-      Jt(2, 4) = -wF * u[0];
-      Jt(1, 5) = -wF * u[2];
-      Jt(2, 5) = -wF * u[1];
-      Jt(0, 6) = Jt(1, 7) = Jt(2, 8) = -wF;
+      Jt(0, 0) = -wF[0] * u[0];
+      Jt(1, 1) = -wF[1] * u[1];
+      Jt(2, 2) = -wF[2] * u[2];
+      Jt(0, 3) = -wF[0] * u[1];
+      Jt(1, 3) = -wF[1] * u[0];
+      Jt(0, 4) = -wF[0] * u[2];
+      Jt(2, 4) = -wF[2] * u[0];
+      Jt(1, 5) = -wF[1] * u[2];
+      Jt(2, 5) = -wF[2] * u[1];
+      Jt(0, 6) = -wF[0];
+      Jt(1, 7) = -wF[1];
+      Jt(2, 8) = -wF[2];
     }
     if (J[1] != nullptr) {
       Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> Ju(J[1]);
       Ju << t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2];
-      Ju *= -wF;
+      for (int a = 0; a < 3; ++a) Ju.row(a) *= -wF[a];
     }
     return true;
   }
@@ -139,7 +162,7 @@ class SymmetricSensorResidual final : public ceres::SizedCostFunction<3, 9, 3> {
  private:
   Eigen::Vector3d m_;
   double F_;
-  const double* w_;  ///< residual weight 1/σ_i (owned by the caller, may change between solves)
+  const double* w_;  ///< residual weights per axis (1/σ, up to a common factor)
 };
 
 inline Eigen::Matrix3d symmetric_from_theta(const double* t) {
@@ -255,6 +278,68 @@ inline std::optional<Calibration<double>> least_squares_start(
   return fit.calibration();
 }
 
+/// Per-axis residual weights for noise variances v (> 0 on some axis): √(v̄/v_a), v̄ the
+/// mean, so that they are O(1); an axis estimated at zero is weighed as 10⁶ v̄'s σ⁻¹ at most.
+inline Eigen::Vector3d axis_weights(const Eigen::Vector3d& v) {
+  const double mean = v.sum() / 3.0;
+  const Eigen::Vector3d floored = v.cwiseMax(1e-12 * mean);
+  return (mean * floored.cwiseInverse()).cwiseSqrt();
+}
+
+/// The per-axis noise variances v = (σx², σy², σz²) from the residuals of a solve at θ and
+/// the directions u (docs/design.md §4.3). Whatever the weights, the fitted point moves
+/// only along the ellipsoid, so the residual's component along the unit normal n_k is
+/// the noise's there, s_k = n_kᵀ r_k = n_kᵀ η_k to first order, with E s_k² = Σ_a n_ka² v_a:
+/// v is the maximum-likelihood fit of that linear model to the s_k² (Gaussian s_k,
+/// iteratively reweighted least squares), times M/(M − 9) for the 9 fitted parameters.
+/// Empty when the normals do not determine three variances (they stay near a plane or a
+/// cone: the smallest eigenvalue of Σ q qᵀ, q = (n_x², n_y², n_z²), below 10⁻³ of the largest)
+/// or G is singular.
+inline std::optional<Eigen::Vector3d> normal_noise_variances(const std::vector<Eigen::Vector3d>& m,
+                                                             double F, const double* theta,
+                                                             const std::vector<double>& u) {
+  const Eigen::Matrix3d G = symmetric_from_theta(theta);
+  const Eigen::Vector3d beta(theta[6], theta[7], theta[8]);
+  const Eigen::FullPivLU<Eigen::Matrix3d> lu(G);
+  if (!lu.isInvertible()) return std::nullopt;
+  const Eigen::Matrix3d G_inv = lu.inverse();
+  const std::size_t M = m.size();
+  std::vector<Eigen::Vector3d> q(M);
+  std::vector<double> s2(M);
+  Eigen::Matrix3d QtQ = Eigen::Matrix3d::Zero();
+  double mean_s2 = 0.0;
+  for (std::size_t k = 0; k < M; ++k) {
+    const Eigen::Vector3d uk = Eigen::Map<const Eigen::Vector3d>(&u[3 * k]);
+    const Eigen::Vector3d n = (G_inv * uk).normalized();
+    const double sk = n.dot(m[k] - F * (G * uk + beta));
+    q[k] = n.cwiseAbs2();
+    s2[k] = sk * sk;
+    QtQ += q[k] * q[k].transpose();
+    mean_s2 += s2[k];
+  }
+  mean_s2 /= static_cast<double>(M);
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(QtQ, Eigen::EigenvaluesOnly);
+  if (!(eig.eigenvalues()(0) >= 1e-3 * eig.eigenvalues()(2))) return std::nullopt;
+  Eigen::Vector3d v = Eigen::Vector3d::Constant(mean_s2);
+  if (!(mean_s2 > 0.0)) return v;    // noise-free: nothing to fit
+  for (int it = 0; it < 10; ++it) {  // Var s_k² = 2 (qᵀv)²: weights 1/(qᵀv)²
+    Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+    for (std::size_t k = 0; k < M; ++k) {
+      const double e = q[k].dot(v);
+      const double w = 1.0 / (e * e);
+      A += w * q[k] * q[k].transpose();
+      rhs += (w * s2[k]) * q[k];
+    }
+    const Eigen::Vector3d next = A.ldlt().solve(rhs).cwiseMax(1e-12 * mean_s2);
+    if (!all_finite(next)) return std::nullopt;
+    const double change = ((next - v).cwiseAbs().cwiseQuotient(v)).maxCoeff();
+    v = next;
+    if (change < 1e-10) break;
+  }
+  return v * (static_cast<double>(M) / static_cast<double>(M - 9));
+}
+
 }  // namespace detail
 
 /// A built-in starting calibration for field norm F (see MLStart). Empty when the data
@@ -311,10 +396,15 @@ inline std::optional<Calibration<double>> ml_start(const std::vector<Eigen::Vect
 /// library's default gauge (eq. 29). The directions are eliminated by a Schur solver
 /// like the points of bundle adjustment. Starts from `start` when given (any gauge and
 /// field norm: it is rescaled to options.field_norm), else from options.start.
+/// NoiseModel::per_axis: η_k ~ N(0, diag(σx², σy², σz²)), and the residuals are weighed
+/// per axis by 1/σ_a: given, or estimated from the noise along the normals and the solve
+/// weighed again until σ̂ settles (docs/design.md §4.3).
 /// Refusals (nothing solved): non_finite_sample, invalid_field_norm, too_few_samples
-/// (M < 10), invalid_argument (bad start, σ or solver options), weak_excitation (no
-/// built-in start, or the information at the solution is singular). After a solve:
-/// not_converged (Ceres stopped without convergence), not_positive_definite (R̂ not SPD).
+/// (M < 10), invalid_argument (bad start, σ or solver options, the σ of the other noise
+/// model), weak_excitation (no built-in start, the information at the solution is
+/// singular, or per-axis σ to estimate from normals that cannot tell the axes apart).
+/// After a solve: not_converged (Ceres stopped without convergence), not_positive_definite
+/// (R̂ not SPD).
 template <class Range>
 MLResult ml_calibrate(const Range& samples, const MLOptions& options,
                       const std::optional<Calibration<double>>& start = std::nullopt) {
@@ -334,6 +424,17 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
   const int M = static_cast<int>(m.size());
   if (M < 10) return fail(Status::too_few_samples);
   if (options.noise_std && !(std::isfinite(*options.noise_std) && *options.noise_std > 0.0))
+    return fail(Status::invalid_argument);
+  const bool per_axis = options.noise_model == NoiseModel::per_axis;
+  if (!per_axis && options.noise_model != NoiseModel::isotropic)
+    return fail(Status::invalid_argument);
+  // Each noise model reads its own σ: the other's is a mistake, not a hint.
+  if ((per_axis && options.noise_std) || (!per_axis && options.noise_std_axes))
+    return fail(Status::invalid_argument);
+  if (options.noise_std_axes &&
+      !(detail::all_finite(*options.noise_std_axes) && options.noise_std_axes->minCoeff() > 0.0))
+    return fail(Status::invalid_argument);
+  if (per_axis && !options.noise_std_axes && options.max_noise_iterations < 1)
     return fail(Status::invalid_argument);
   if (!detail::valid_solver_options(options.solver)) return fail(Status::invalid_argument);
 
@@ -363,18 +464,42 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
     uk = detail::start_direction(init->Cinv, init->b, m[static_cast<std::size_t>(k)]);
   }
 
-  const double weight = 1.0;
+  // Per-axis weights 1/σ_a up to a common factor (1 for isotropic noise).
+  Eigen::Vector3d weight = Eigen::Vector3d::Ones();
+  if (options.noise_std_axes) weight = detail::axis_weights(options.noise_std_axes->cwiseAbs2());
   detail::DirectionProblem problem;
   for (int k = 0; k < M; ++k) {
     double* uk = &u[3 * static_cast<std::size_t>(k)];
     problem.add_residual(
-        new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, &weight), theta, uk);
+        new detail::SymmetricSensorResidual(m[static_cast<std::size_t>(k)], F, weight.data()),
+        theta, uk);
     problem.add_direction(uk);
   }
   problem.add_parameters(theta);
-  const ceres::Solver::Summary summary = problem.solve(options.solver);
+  ceres::Solver::Summary summary = problem.solve(options.solver);
   res.report = detail::report_from(summary);
   if (summary.termination_type != ceres::CONVERGENCE) return fail(Status::not_converged);
+
+  // Per-axis σ estimated: from the noise along the normals, then the solve weighted by it,
+  // until σ̂ settles (docs/design.md §4.3).
+  std::optional<Eigen::Vector3d> var;
+  if (per_axis && !options.noise_std_axes) {
+    var = detail::normal_noise_variances(m, F, theta, u);
+    for (int it = 0; it < options.max_noise_iterations; ++it) {
+      if (!var) return fail(Status::weak_excitation);
+      if (!(var->maxCoeff() > 0.0)) break;  // noise-free data: nothing to weigh
+      weight = detail::axis_weights(*var);
+      summary = problem.solve(options.solver);
+      res.report = detail::report_from(summary);
+      ++res.noise_iterations;
+      if (summary.termination_type != ceres::CONVERGENCE) return fail(Status::not_converged);
+      const auto next = detail::normal_noise_variances(m, F, theta, u);
+      if (!next) return fail(Status::weak_excitation);
+      const double change = ((*next - *var).cwiseAbs().cwiseQuotient(*var)).maxCoeff();
+      var = next;
+      if (change < 1e-4) break;
+    }
+  }
 
   const Eigen::Matrix3d G = detail::symmetric_from_theta(theta);
   const Eigen::Vector3d b = F * Eigen::Vector3d(theta[6], theta[7], theta[8]);
@@ -392,15 +517,26 @@ MLResult ml_calibrate(const Range& samples, const MLOptions& options,
     res.directions[static_cast<std::size_t>(k)] =
         (to_output * Eigen::Map<const Eigen::Vector3d>(&u[3 * static_cast<std::size_t>(k)]))
             .normalized();
-  // 3M residuals, 2M + 9 unknowns: M − 9 degrees of freedom.
-  res.noise_std = options.noise_std
-                      ? *options.noise_std
-                      : std::sqrt(2.0 * summary.final_cost / static_cast<double>(M - 9));
+  if (per_axis) {
+    res.noise_std_axes = options.noise_std_axes ? *options.noise_std_axes : var->cwiseSqrt();
+    res.noise_std = std::sqrt(res.noise_std_axes.squaredNorm() / 3.0);
+  } else {
+    // 3M residuals, 2M + 9 unknowns: M − 9 degrees of freedom.
+    res.noise_std = options.noise_std
+                        ? *options.noise_std
+                        : std::sqrt(2.0 * summary.final_cost / static_cast<double>(M - 9));
+    res.noise_std_axes.setConstant(res.noise_std);
+  }
   if (options.compute_covariance) {
-    // crlb() needs σ > 0: compute for σ = 1, scale by σ² (zero for noise-free data).
-    auto cov = crlb(gauge->G, F, 1.0, res.directions);
+    std::optional<CalibrationCovariance<double>> cov;
+    if (per_axis && res.noise_std_axes.minCoeff() > 0.0) {
+      cov = crlb_per_axis(gauge->G, F, res.noise_std_axes, res.directions);
+    } else {
+      // crlb() needs σ > 0: compute for σ = 1, scale by σ² (zero for noise-free data).
+      cov = crlb(gauge->G, F, 1.0, res.directions);
+      if (cov) cov->covariance *= res.noise_std * res.noise_std;
+    }
     if (!cov) return fail(Status::weak_excitation);
-    cov->covariance *= res.noise_std * res.noise_std;
     res.covariance = cov;
   }
   res.C = gauge->G;

@@ -17,6 +17,7 @@
 #include <Eigen/Core>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstddef>
 #include <memory>
@@ -72,31 +73,33 @@ struct MLArrayResult {
 
 namespace detail {
 
-/// Residual w (m̃_ik − F (C_i u_k + β_i)) for θ_i = [vec C_i (9, column-major), β_i (3)],
-/// with analytic Jacobians: ∂r/∂vec C = −w F (uᵀ ⊗ I₃), ∂r/∂β = −w F I, ∂r/∂u = −w F C_i.
+/// Residual W (m̃_ik − F (C_i u_k + β_i)) for θ_i = [vec C_i (9, column-major), β_i (3)],
+/// W = diag(w) the per-axis weights (three doubles, as SymmetricSensorResidual's), with
+/// analytic Jacobians: ∂r/∂vec C = −W F (uᵀ ⊗ I₃), ∂r/∂β = −W F I, ∂r/∂u = −W F C_i.
 class FullSensorResidual final : public ceres::SizedCostFunction<3, 12, 3> {
  public:
   FullSensorResidual(const Eigen::Vector3d& m, double F, const double* w) : m_(m), F_(F), w_(w) {}
   bool Evaluate(double const* const* p, double* r, double** J) const override {
     const double* t = p[0];
     const double* u = p[1];
-    const double wF = *w_ * F_;
+    const double wF[3] = {w_[0] * F_, w_[1] * F_, w_[2] * F_};
     for (int a = 0; a < 3; ++a)
-      r[a] = *w_ * m_(a) - wF * (t[a] * u[0] + t[3 + a] * u[1] + t[6 + a] * u[2] + t[9 + a]);
+      r[a] = w_[a] * m_(a) - wF[a] * (t[a] * u[0] + t[3 + a] * u[1] + t[6 + a] * u[2] + t[9 + a]);
     if (J == nullptr) return true;
     if (J[0] != nullptr) {
       Eigen::Map<Eigen::Matrix<double, 3, 12, Eigen::RowMajor>> Jt(J[0]);
       Jt.setZero();
       for (int a = 0; a < 3; ++a) {
-        Jt(a, a) = -wF * u[0];
-        Jt(a, 3 + a) = -wF * u[1];
-        Jt(a, 6 + a) = -wF * u[2];
-        Jt(a, 9 + a) = -wF;
+        Jt(a, a) = -wF[a] * u[0];
+        Jt(a, 3 + a) = -wF[a] * u[1];
+        Jt(a, 6 + a) = -wF[a] * u[2];
+        Jt(a, 9 + a) = -wF[a];
       }
     }
     if (J[1] != nullptr) {
       Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> Ju(J[1]);
-      Ju = -wF * Eigen::Map<const Eigen::Matrix3d>(t);  // column-major vec C
+      Ju = Eigen::Map<const Eigen::Matrix3d>(t);  // column-major vec C
+      for (int a = 0; a < 3; ++a) Ju.row(a) *= -wF[a];
     }
     return true;
   }
@@ -104,7 +107,7 @@ class FullSensorResidual final : public ceres::SizedCostFunction<3, 12, 3> {
  private:
   Eigen::Vector3d m_;
   double F_;
-  const double* w_;
+  const double* w_;  ///< residual weights per axis
 };
 
 template <class S, int N>
@@ -224,7 +227,8 @@ class ArrayProblem {
   ArrayProblem(const ArrayReadings<S, N>& readings, double F, const Eigen::Matrix3d& G0,
                const std::vector<Eigen::Matrix3d>& C, const std::vector<Eigen::Vector3d>& b,
                const std::vector<Eigen::Vector3d>& dir, std::vector<double> weights)
-      : readings_(readings), F_(F), w_(std::move(weights)) {
+      : readings_(readings), F_(F), w_(weights.size()) {
+    for (std::size_t i = 0; i < weights.size(); ++i) set_weight(i, weights[i]);
     set_start(G0, C, b, dir);
     add_residuals();
   }
@@ -243,8 +247,8 @@ class ArrayProblem {
   Eigen::Vector3d u(int k) const {
     return Eigen::Map<const Eigen::Vector3d>(&u_[3 * static_cast<std::size_t>(k)]);
   }
-  double weight(std::size_t i) const { return w_[i]; }
-  void set_weight(std::size_t i, double w) { w_[i] = w; }
+  double weight(std::size_t i) const { return w_[i][0]; }
+  void set_weight(std::size_t i, double w) { w_[i] = {w, w, w}; }
 
   /// Levenberg-Marquardt from the current values, which it overwrites.
   ceres::Solver::Summary solve(const MLSolverOptions& o) { return problem_.solve(o); }
@@ -270,7 +274,7 @@ class ArrayProblem {
       for (std::size_t i = 0; i < nn; ++i) {
         const Eigen::Vector3d m = array_reading(readings_, k, static_cast<int>(i));
         ss[i] += (m - F_ * Cc[i] * uk - bc[i]).squaredNorm();
-        K[i] = (w_[i] * F_) * Cc[i] * P;
+        K[i] = (weight(i) * F_) * Cc[i] * P;
         W += K[i].transpose() * K[i];
       }
       const Eigen::Matrix2d Wi = W.inverse();
@@ -311,9 +315,9 @@ class ArrayProblem {
       for (std::size_t i = 0; i < sensors(); ++i) {
         const Eigen::Vector3d m = array_reading(readings_, k, static_cast<int>(i));
         if (i == 0)
-          problem_.add_residual(new SymmetricSensorResidual(m, F_, &w_[i]), theta(i), uk);
+          problem_.add_residual(new SymmetricSensorResidual(m, F_, w_[i].data()), theta(i), uk);
         else
-          problem_.add_residual(new FullSensorResidual(m, F_, &w_[i]), theta(i), uk);
+          problem_.add_residual(new FullSensorResidual(m, F_, w_[i].data()), theta(i), uk);
       }
       problem_.add_direction(uk);
     }
@@ -326,7 +330,8 @@ class ArrayProblem {
   /// the blocks of a group by address, so the reduced system keeps the sensor order.
   std::vector<double> theta_;
   std::vector<double> u_;
-  std::vector<double> w_;  ///< residual weights 1/σ_i, read by the residuals through pointers
+  /// Residual weights 1/σ_i (the same on each axis), read by the residuals through pointers.
+  std::vector<std::array<double, 3>> w_;
   DirectionProblem problem_;
 };
 
