@@ -26,12 +26,13 @@ magarray_add_test(NAME test_array_model SOURCES test_array_model.cpp)
 magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
 magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)
 magarray_add_test(NAME test_symmetric_eigen SOURCES test_symmetric_eigen.cpp)
-magarray_add_test(NAME test_akf SOURCES test_akf.cpp)
+# The AKF's unit tests: the filter; its state blobs; its information form against the U-D
+# form (x̂, Λ, P, gate decisions, blobs). One translation unit (UNITY_BUILD): each file
+# instantiates the same filters in float and double, which is most of its compile time.
+magarray_add_test(NAME test_akf SOURCES test_akf.cpp test_akf_state.cpp test_akf_information.cpp)
+set_target_properties(test_akf PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
 # Replaces the global operator new (to count allocations): an executable of its own.
 magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
-magarray_add_test(NAME test_akf_state SOURCES test_akf_state.cpp)
-# The information form against the U-D form (x̂, Λ, P, gate decisions, blobs).
-magarray_add_test(NAME test_akf_information SOURCES test_akf_information.cpp)
 magarray_add_test(NAME test_akf_information_mc SOURCES test_akf_information_mc.cpp LABELS long)
 magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
 magarray_add_test(NAME test_consistent SOURCES test_consistent.cpp)

@@ -15,6 +15,9 @@
 
 namespace magarray::test {
 
+template <class S>
+using Filter = AdaptiveKalmanFilter<S>;
+
 /// Which stream of the 32-sensor scenario the filter sees.
 enum class Source { sensor1, array };
 

@@ -21,8 +21,7 @@ template <class S>
 class AkfTest : public ::testing::Test {};
 TYPED_TEST_SUITE(AkfTest, Scalars);
 
-template <class S>
-using Filter = AdaptiveKalmanFilter<S>;
+using test::Filter;
 
 TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
   using S = TypeParam;

@@ -15,8 +15,7 @@ namespace {
 
 using test::Source;
 
-template <class S>
-using Filter = AdaptiveKalmanFilter<S>;
+using test::Filter;
 
 // Λ and P follow from the same sums (the noise-variance recursion in closed form): they
 // match the U-D form's to rounding in double.
