@@ -27,19 +27,20 @@ magarray_add_test(NAME test_scenario SOURCES test_scenario.cpp)
 magarray_add_test(NAME test_metrics SOURCES test_metrics.cpp)
 magarray_add_test(NAME test_symmetric_eigen SOURCES test_symmetric_eigen.cpp)
 # The AKF's unit tests: the filter; its state blobs; its information form against the U-D
-# form (x̂, Λ, P, gate decisions, blobs). One translation unit (UNITY_BUILD): each file
-# instantiates the same filters in float and double, which is most of its compile time.
-magarray_add_test(NAME test_akf SOURCES test_akf.cpp test_akf_state.cpp test_akf_information.cpp)
+# form (x̂, Λ, P, gate decisions, blobs); its sample gates beside the consistent estimator's.
+# One translation unit (UNITY_BUILD): each file instantiates the same filters in float and
+# double, which is most of its compile time.
+magarray_add_test(NAME test_akf
+  SOURCES test_akf.cpp test_akf_state.cpp test_akf_information.cpp test_gating.cpp)
 set_target_properties(test_akf PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
-# Replaces the global operator new (to count allocations): an executable of its own.
-magarray_add_test(NAME test_akf_heap SOURCES test_akf_heap.cpp)
 magarray_add_test(NAME test_akf_information_mc SOURCES test_akf_information_mc.cpp LABELS long)
 magarray_add_test(NAME test_akf_montecarlo SOURCES test_akf_montecarlo.cpp LABELS long TIMEOUT 1200)
 magarray_add_test(NAME test_consistent SOURCES test_consistent.cpp)
-magarray_add_test(NAME test_gating SOURCES test_gating.cpp)
-# The promises every streaming estimator makes, over {AKF, consistent} x {float, double}.
-# Replaces the global operator new (to count allocations): an executable of its own.
-magarray_add_test(NAME test_conformance SOURCES test_conformance.cpp)
+# The promises every streaming estimator makes, over {AKF, consistent} x {float, double}, and
+# the AKF's allocation-free hot paths. Both replace the global operator new (to count
+# allocations), so they share an executable of their own, one translation unit (UNITY_BUILD).
+magarray_add_test(NAME test_conformance SOURCES test_conformance.cpp test_akf_heap.cpp)
+set_target_properties(test_conformance PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
 # The batch entry point calibrate(options, samples, &summary); counts heap use too.
 magarray_add_test(NAME test_calibrate SOURCES test_calibrate.cpp)
 magarray_add_test(NAME test_consistent_mc SOURCES test_consistent_mc.cpp LABELS long)

@@ -10,6 +10,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <cstring>
 #include <optional>
 #include <vector>
 
@@ -17,6 +18,16 @@ namespace magarray::test {
 
 template <class S>
 using Filter = AdaptiveKalmanFilter<S>;
+
+/// x̂, P, Λ and the count bit for bit: the filter's estimate, whatever its options.
+template <class S>
+bool same_estimate(const Filter<S>& a, const Filter<S>& b) {
+  const Matrix9<S> Pa = a.normalized_P(), Pb = b.normalized_P();
+  return std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)) == 0 &&
+         std::memcmp(Pa.data(), Pb.data(), 81 * sizeof(S)) == 0 &&
+         a.normalized_lambda() == b.normalized_lambda() && a.count() == b.count() &&
+         a.centre() == b.centre();
+}
 
 /// Which stream of the 32-sensor scenario the filter sees.
 enum class Source { sensor1, array };

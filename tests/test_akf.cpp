@@ -22,6 +22,7 @@ class AkfTest : public ::testing::Test {};
 TYPED_TEST_SUITE(AkfTest, Scalars);
 
 using test::Filter;
+using test::same_estimate;
 
 TYPED_TEST(AkfTest, InvalidOptionsRefuseEverySample) {
   using S = TypeParam;
@@ -399,16 +400,6 @@ TYPED_TEST(AkfTest, ForgettingTracksChangingHardIron) {
     EXPECT_GT(static_cast<double>(with.normalized_lambda()), 0.5 * sigma_n * sigma_n);
     EXPECT_LT(static_cast<double>(with.normalized_lambda()), 20 * sigma_n * sigma_n);
   }
-}
-
-/// x̂, P, Λ and the count bit for bit: the filter's estimate, whatever its options.
-template <class S>
-bool same_estimate(const Filter<S>& a, const Filter<S>& b) {
-  const Matrix9<S> Pa = a.normalized_P(), Pb = b.normalized_P();
-  return std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)) == 0 &&
-         std::memcmp(Pa.data(), Pb.data(), 81 * sizeof(S)) == 0 &&
-         a.normalized_lambda() == b.normalized_lambda() && a.count() == b.count() &&
-         a.centre() == b.centre();
 }
 
 // A garbage first sample (finite: 1e10, a read before the sensor was up) becomes the centre,

@@ -3,7 +3,7 @@
 //
 // Eigen's check is an eigen_assert, compiled out with NDEBUG (Release), so eigen_assert is
 // routed to a counter here, before Eigen is included. operator new is replaced for the whole
-// program, which is why this test is an executable of its own.
+// program, which is why this test shares an executable only with test_conformance.cpp.
 #include "heap_counter.hpp"  // first: before Eigen
 
 #include <magarray/akf.hpp>

@@ -20,17 +20,8 @@ template <class S>
 class GatingTest : public ::testing::Test {};
 TYPED_TEST_SUITE(GatingTest, test::Scalars);
 
-template <class S>
-using Filter = AdaptiveKalmanFilter<S>;
-
-/// x̂ and P bit for bit: what "the estimate did not move" means.
-template <class S>
-bool same_estimate(const Filter<S>& a, const Filter<S>& b) {
-  const Matrix9<S> Pa = a.normalized_P(), Pb = b.normalized_P();
-  return std::memcmp(a.normalized_x().data(), b.normalized_x().data(), 9 * sizeof(S)) == 0 &&
-         std::memcmp(Pa.data(), Pb.data(), 81 * sizeof(S)) == 0 &&
-         a.normalized_lambda() == b.normalized_lambda() && a.count() == b.count();
-}
+using test::Filter;
+using test::same_estimate;
 
 template <class S>
 typename ConsistentEstimator<S>::Options consistent_options(double F) {
