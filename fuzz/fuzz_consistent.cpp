@@ -1,10 +1,11 @@
 // libFuzzer target: ConsistentEstimator<float>, <double> and <float, double> on byte-derived
 // samples.
 //
-// Input: [option mask][F: f32][σ²: f32 if mask bit 0][min_samples: u8 if bit 1][unit exponent]
-// then ops (sample_stream.hpp; control tags: 12 solve, 13 sample into the second
-// estimator, 14 merge the second into the first, 15 reset). Mask bits 2-3 choose
-// <float>, <double>, <float, double> or all three.
+// Input: [option mask][F: f32][σ²: f32 if mask bit 0][min_samples: u8 if bit 1]
+// [σx², σy², σz²: 3 f32 if bit 5][unit exponent] then ops (sample_stream.hpp; control tags:
+// 12 solve, 13 sample into the second estimator, 14 merge the second into the first, 15
+// reset). Mask bits 2-3 choose <float>, <double>, <float, double> or all three; bit 4 the
+// per-axis noise model.
 #include "invariants.hpp"
 #include "sample_stream.hpp"
 
@@ -13,6 +14,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <vector>
 
 namespace {
 
@@ -41,12 +43,11 @@ void check_solve(const ConsistentEstimator<S, T>& e) {
   const auto& o = e.options();
   typename E::Summary sol;
   const Status st = e.solve(sol);
-  const bool sigma_valid =
-      !o.noise_variance || (std::isfinite(*o.noise_variance) && *o.noise_variance >= S(0));
+  const Status valid = o.validate();
   const std::uint64_t need = std::max<std::uint64_t>(o.min_samples, E::minimum_samples);
   if (!field_norm_valid(o.field_norm))
     MAGARRAY_FUZZ_CHECK(st == Status::invalid_field_norm);
-  else if (!sigma_valid)
+  else if (valid != Status::ok)
     MAGARRAY_FUZZ_CHECK(st == Status::invalid_argument);
   else if (e.count() < need)
     MAGARRAY_FUZZ_CHECK(st == Status::too_few_samples);
@@ -65,6 +66,16 @@ void check_solve(const ConsistentEstimator<S, T>& e) {
   S v = S(-1);
   MAGARRAY_FUZZ_CHECK(e.noise_variance(v) == Status::ok);
   if (o.noise_variance) MAGARRAY_FUZZ_CHECK(v == *o.noise_variance);
+  // Per axis: finite, non-negative, the given ones as given, the accessor's the summary's.
+  const Vector3<S>& axes = sol.noise_variance_axes;
+  MAGARRAY_FUZZ_CHECK(axes.allFinite() && axes.minCoeff() >= S(0));
+  if (o.noise_variance_axes) MAGARRAY_FUZZ_CHECK(axes == *o.noise_variance_axes);
+  if (o.noise_model == NoiseModel::isotropic) MAGARRAY_FUZZ_CHECK(axes(0) == axes(2));
+  Vector3<S> w;
+  MAGARRAY_FUZZ_CHECK(e.noise_variance_axes(w) == Status::ok);
+  // per_axis: the same numbers; isotropic: σ² is t·s² in the summary, t/inv² here.
+  if (o.noise_model == NoiseModel::per_axis) MAGARRAY_FUZZ_CHECK(w == axes);
+  MAGARRAY_FUZZ_CHECK(sol.roughness >= S(0) && sol.roughness <= S(E::max_roughness));
 }
 
 /// add(): refused leaves every sum bit-identical; accepted counts one more and keeps
@@ -72,6 +83,7 @@ void check_solve(const ConsistentEstimator<S, T>& e) {
 template <class S, class T>
 void add(ConsistentEstimator<S, T>& e, const Vector3<S>& m) {
   const auto before = e.moments();
+  const ConsistentEstimator<S, T> copy = e;  // the whole state, second differences included
   const Status st = e.add(m);
   if (e.options_status() != Status::ok)
     MAGARRAY_FUZZ_CHECK(st == e.options_status());
@@ -82,6 +94,9 @@ void add(ConsistentEstimator<S, T>& e, const Vector3<S>& m) {
   const auto after = e.moments();
   if (st != Status::ok) {
     MAGARRAY_FUZZ_CHECK(same_moments(before, after));
+    std::vector<std::uint8_t> x(ConsistentEstimator<S, T>::state_bytes), y(x.size());
+    MAGARRAY_FUZZ_CHECK(e.save(x.data(), x.size()) == Status::ok);
+    MAGARRAY_FUZZ_CHECK(copy.save(y.data(), y.size()) == Status::ok && x == y);
     return;
   }
   MAGARRAY_FUZZ_CHECK(after.count == before.count + 1);
@@ -100,6 +115,12 @@ void run(const std::uint8_t* data, std::size_t size) {
   o.field_norm = static_cast<S>(in.raw<float>());
   if (mask & 1u) o.noise_variance = static_cast<S>(in.raw<float>());
   if (mask & 2u) o.min_samples = in.u8();
+  if (mask & 16u) o.noise_model = NoiseModel::per_axis;
+  if (mask & 32u) {
+    Vector3<S> v;
+    for (int i = 0; i < 3; ++i) v(i) = static_cast<S>(in.raw<float>());
+    o.noise_variance_axes = v;
+  }
   fuzz::SampleDecoder<S> samples(in.u8());
   E a(o), b(o);
   int solves = 0;

@@ -157,6 +157,13 @@ def consistent_seeds():
     ops += bytes([12])
     write_variants("least_squares_f64", head + unit_exponent(0) + bytes(ops))
 
+    # Per-axis noise (mask bit 4), estimated from a continuous motion, and given (bit 5).
+    s = Sensor(rng, 490.0, [70.0, 410.0, -325.0], sigma=1.0)
+    ops = step_ops([s.read(tilt_direction(k, 500)) for k in range(500)]) + bytes([12])
+    write_variants("tilt_per_axis", bytes([16]) + f32(491.682) + unit_exponent(0) + ops)
+    head = bytes([16 | 32]) + f32(491.682) + f32(0.5) + f32(0.5) + f32(2.0)
+    write_variants("tilt_per_axis_given", head + unit_exponent(0) + ops)
+
 
 def rotation(rng, deg):
     """A small random rotation as an int8 quaternion (w large)."""

@@ -108,20 +108,22 @@ TYPED_TEST(AkfInformationTyped, RestoredFilterContinuesBitForBit) {
   }
 }
 
-// A blob of the previous format (version 3, the U-D form alone) is refused, not migrated.
-TYPED_TEST(AkfInformationTyped, ABlobOfVersion3IsRefused) {
+// A blob of an earlier format (version 3, the U-D form alone; version 4, the sums before
+// per-axis noise) is refused, not migrated.
+TYPED_TEST(AkfInformationTyped, ABlobOfAnEarlierVersionIsRefused) {
   using S = TypeParam;
   const auto run = test::paper_run<S>(1, 300, Source::array);
   Filter<S> f(test::akf_options<S>(run.F));
   ASSERT_EQ(test::feed(f, run.samples), Status::ok);
-  auto blob = test::state_blob(f);
-  const std::uint16_t v3 = 3;
-  std::memcpy(blob.data() + 4, &v3, sizeof v3);  // the version follows the 4-byte magic
-  const std::uint32_t crc = detail::crc32(blob.data(), blob.size() - 4);
-  std::memcpy(blob.data() + blob.size() - 4, &crc, 4);
-  Filter<S> g(test::akf_options<S>(run.F));
-  EXPECT_EQ(g.restore(blob.data(), blob.size()), Status::version_mismatch);
-  EXPECT_EQ(Filter<S>::state_version, 4);
+  for (const std::uint16_t v : {std::uint16_t{3}, std::uint16_t{4}}) {
+    auto blob = test::state_blob(f);
+    std::memcpy(blob.data() + 4, &v, sizeof v);  // the version follows the 4-byte magic
+    const std::uint32_t crc = detail::crc32(blob.data(), blob.size() - 4);
+    std::memcpy(blob.data() + blob.size() - 4, &crc, 4);
+    Filter<S> g(test::akf_options<S>(run.F));
+    EXPECT_EQ(g.restore(blob.data(), blob.size()), Status::version_mismatch) << v;
+  }
+  EXPECT_EQ(Filter<S>::state_version, 5);
 }
 
 // Which form the options select, and the combinations refused.

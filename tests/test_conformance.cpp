@@ -89,10 +89,24 @@ struct UdCase : EstimatorCase<E> {
   }
 };
 
+/// The consistent estimator with per-axis noise (ratios from the second differences, which
+/// are state too: saved, restored, untouched by a refusal).
+template <class E>
+struct PerAxisCase : EstimatorCase<E> {
+  using Scalar = typename E::Scalar;
+  using Other = PerAxisCase<typename Rebound<E>::type>;
+  static typename E::Options options(double F, double sensor_range = 0) {
+    typename E::Options o = EstimatorCase<E>::options(F, sensor_range);
+    o.noise_model = NoiseModel::per_axis;
+    return o;
+  }
+};
+
 using Cases = ::testing::Types<
     EstimatorCase<AdaptiveKalmanFilter<float>>, EstimatorCase<AdaptiveKalmanFilter<double>>,
     UdCase<AdaptiveKalmanFilter<float>>, UdCase<AdaptiveKalmanFilter<double>>,
     EstimatorCase<ConsistentEstimator<float>>, EstimatorCase<ConsistentEstimator<double>>,
+    PerAxisCase<ConsistentEstimator<float>>, PerAxisCase<ConsistentEstimator<double>>,
     BankCase<SensorBank<float, 3>>, BankCase<SensorBank<double, 4>>>;
 
 template <class C>

@@ -172,6 +172,191 @@ TYPED_TEST(ConsistentTest, NoiseVarianceEstimateAcrossNoiseLevels) {
   }
 }
 
+// --- Per-axis noise (docs/design.md §4.5) ----------------------------------------------
+
+/// A sphere-like sensor in full-sphere motion with noise σ = percent·F/100 per axis.
+sim::ScenarioParams per_axis_sphere(std::uint64_t M, std::uint64_t seed,
+                                    const Eigen::Vector3d& percent) {
+  sim::ScenarioParams p = sim::full_sphere_params(M, seed);
+  p.C = (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+  p.noise_std_axes = percent * (kF / 100.0);
+  return p;
+}
+
+template <class S>
+typename ConsistentEstimator<S>::Options per_axis_options(
+    std::optional<Vector3<S>> given = std::nullopt) {
+  typename ConsistentEstimator<S>::Options o = options<S>();
+  o.noise_model = NoiseModel::per_axis;
+  o.noise_variance_axes = given;
+  return o;
+}
+
+TYPED_TEST(ConsistentTest, PerAxisOptionsAreValidated) {
+  using S = TypeParam;
+  using E = ConsistentEstimator<S>;
+  EXPECT_EQ(per_axis_options<S>().validate(), Status::ok);
+  EXPECT_EQ(per_axis_options<S>(Vector3<S>(1, 2, 0)).validate(), Status::ok);
+  auto o = per_axis_options<S>();
+  o.noise_variance = S(1);  // an isotropic σ² with the per-axis model
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
+  auto iso = options<S>();
+  iso.noise_variance_axes = Vector3<S>(1, 1, 1);  // per-axis σ² with the isotropic model
+  EXPECT_EQ(iso.validate(), Status::invalid_argument);
+  EXPECT_EQ(per_axis_options<S>(Vector3<S>(1, -1, 1)).validate(), Status::invalid_argument);
+  const S nan = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_EQ(per_axis_options<S>(Vector3<S>(1, nan, 1)).validate(), Status::invalid_argument);
+  auto bad = options<S>();
+  bad.noise_model = static_cast<NoiseModel>(7);
+  EXPECT_EQ(bad.validate(), Status::invalid_argument);
+  E e(bad);
+  EXPECT_EQ(e.add(Vector3<S>(1, 2, 3)), Status::invalid_argument);
+}
+
+TYPED_TEST(ConsistentTest, PerAxisWithEqualVariancesIsTheIsotropicFit) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(3000, 3, 2.0));
+  ConsistentEstimator<S> iso(options<S>(S(4))), axes(per_axis_options<S>(Vector3<S>(4, 4, 4)));
+  feed(iso, d.sensor(0));
+  feed(axes, d.sensor(0));
+  typename ConsistentEstimator<S>::Summary a, b;
+  ASSERT_EQ(iso.solve(a), Status::ok);
+  ASSERT_EQ(axes.solve(b), Status::ok);
+  EXPECT_LE(test::rel_err(b.calibration.R, a.calibration.R), Tol<S>::loose);
+  EXPECT_LE(test::rel_err(b.calibration.b, a.calibration.b), Tol<S>::loose);
+  EXPECT_EQ(a.noise_variance_axes, Vector3<S>::Constant(S(4)));
+  EXPECT_EQ(b.noise_variance_axes, Vector3<S>::Constant(S(4)));
+  EXPECT_EQ(a.roughness, S(0));
+  EXPECT_EQ(b.roughness, S(0));  // given, not estimated
+}
+
+TYPED_TEST(ConsistentTest, PerAxisEstimatesEachAxisAndBeatsTheIsotropicFit) {
+  // σ = (0.5, 0.5, 2)% of F, M = 3000, seeds 1..5: σ̂ per axis within 10%, and R closer to
+  // the truth over the seeds than the isotropic fit's (whose correction is wrong here) and
+  // plain LS's (sums of e_R: one seed may go either way).
+  using S = TypeParam;
+  const Eigen::Vector3d percent(0.5, 0.5, 2.0);
+  double e_pa = 0, e_iso = 0, e_ls = 0;
+  for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+    const auto d = sim::generate<double, 1>(per_axis_sphere(3000, seed, percent));
+    const Matrix3<S> R = d.truth.R_sensor(0).template cast<S>();
+    ConsistentEstimator<S> pa(per_axis_options<S>()), iso(options<S>()),
+        ls(ConsistentEstimator<S>::Options::least_squares(S(kF)));
+    feed(pa, d.sensor(0));
+    feed(iso, d.sensor(0));
+    feed(ls, d.sensor(0));
+    typename ConsistentEstimator<S>::Summary s;
+    ASSERT_EQ(pa.solve(s), Status::ok) << seed;
+    Vector3<S> v;
+    ASSERT_EQ(pa.noise_variance_axes(v), Status::ok);
+    EXPECT_EQ(v, s.noise_variance_axes);
+    EXPECT_EQ(*pa.noise_variance(), s.noise_variance);
+    for (int a = 0; a < 3; ++a)
+      EXPECT_NEAR(std::sqrt(static_cast<double>(s.noise_variance_axes(a))), percent(a) * kF / 100.0,
+                  0.1 * percent(a) * kF / 100.0)
+          << "axis " << a << " seed " << seed;
+    EXPECT_NEAR(static_cast<double>(s.roughness), 1.0, 0.1) << seed;
+    const auto ci = iso.calibration();
+    const auto cl = ls.calibration();
+    ASSERT_TRUE(ci && cl);
+    e_pa += static_cast<double>(error_R(s.calibration.R, R));
+    e_iso += static_cast<double>(error_R(ci->R, R));
+    e_ls += static_cast<double>(error_R(cl->R, R));
+    // The residual's noise std weighs each axis by its own σ.
+    const Vector3<S> m = d.sensor(0)[7].template cast<S>();
+    const Vector3<S> g = s.calibration.R * (m - s.calibration.b);
+    const S F2 = S(kF) * S(kF);
+    EXPECT_NEAR(static_cast<double>(s.residual_std(m)),
+                static_cast<double>(S(2) * std::sqrt(g.cwiseAbs2().dot(v)) / F2),
+                1e-6 * static_cast<double>(s.residual_std(m)));
+  }
+  EXPECT_LT(e_pa, 0.75 * e_iso);
+  EXPECT_LT(e_pa, 0.75 * e_ls);
+}
+
+TYPED_TEST(ConsistentTest, PerAxisRefusesSamplesOutOfTimeOrder) {
+  // The same samples shuffled: consecutive ones are far apart, the second differences
+  // measure the motion, not the noise. Refused (rough_motion) rather than a wrong Σ; the
+  // isotropic fit and given per-axis variances still solve.
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 1, {0.5, 0.5, 2.0}));
+  std::vector<Eigen::Vector3d> shuffled = d.sensor(0);
+  sim::NormalSampler rng(9);
+  for (std::size_t k = shuffled.size() - 1; k > 0; --k)
+    std::swap(
+        shuffled[k],
+        shuffled[static_cast<std::size_t>(rng.uniform() * static_cast<double>(k + 1)) % (k + 1)]);
+  ConsistentEstimator<S> pa(per_axis_options<S>()), iso(options<S>()),
+      given(per_axis_options<S>(Vector3<S>(S(6.04), S(6.04), S(96.7))));
+  feed(pa, shuffled);
+  feed(iso, shuffled);
+  feed(given, shuffled);
+  typename ConsistentEstimator<S>::Summary s;
+  EXPECT_EQ(pa.solve(s), Status::rough_motion);
+  EXPECT_FALSE(pa.calibration().has_value());
+  EXPECT_FALSE(pa.noise_variance().has_value());
+  EXPECT_EQ(iso.solve(s), Status::ok);
+  EXPECT_EQ(given.solve(s), Status::ok);
+  EXPECT_STREQ(to_string(Status::rough_motion), "motion too rough for per-axis noise");
+}
+
+TYPED_TEST(ConsistentTest, PerAxisNeedsTenDifferences) {
+  // Eleven samples: enough for the isotropic fit, one difference short of ten.
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(sphere(12, 1, 0.0));
+  ConsistentEstimator<S> pa(per_axis_options<S>());
+  for (int k = 0; k < 11; ++k) ASSERT_EQ(pa.add(d.sensor(0)[k].template cast<S>()), Status::ok);
+  typename ConsistentEstimator<S>::Summary s;
+  EXPECT_EQ(pa.solve(s), Status::too_few_samples);
+  ASSERT_EQ(pa.add(d.sensor(0)[11].template cast<S>()), Status::ok);
+  EXPECT_NE(pa.solve(s), Status::too_few_samples);
+}
+
+TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 2, {2.0, 0.5, 0.5}));
+  const auto data = d.sensor(0);
+  ConsistentEstimator<S> one(per_axis_options<S>()), first(per_axis_options<S>()),
+      second(per_axis_options<S>());
+  for (std::size_t k = 0; k < data.size(); ++k) {
+    ASSERT_EQ(one.add(data[k].template cast<S>()), Status::ok);
+    if (k < 2500) {
+      ASSERT_EQ((k < 1500 ? first : second).add(data[k].template cast<S>()), Status::ok);
+    }
+  }
+  // The merge takes `second` as the later stream: the samples after it continue its chain.
+  ConsistentEstimator<S> merged = first;
+  ASSERT_EQ(merged.merge(second), Status::ok);
+  for (std::size_t k = 2500; k < data.size(); ++k)
+    ASSERT_EQ(merged.add(data[k].template cast<S>()), Status::ok);
+  Vector3<S> a, b;
+  ASSERT_EQ(one.noise_variance_axes(a), Status::ok);
+  ASSERT_EQ(merged.noise_variance_axes(b), Status::ok);
+  // Two differences fewer (at the seam) in 2998: the ratios move by far less than 1%.
+  EXPECT_LE(test::rel_err(b, a), 1e-2);
+  EXPECT_GT(test::rel_err(b, a), 0.0);
+  typename ConsistentEstimator<S>::Summary ms;
+  ASSERT_EQ(merged.solve(ms), Status::ok);
+  EXPECT_NEAR(static_cast<double>(ms.roughness), 1.0, 0.1);
+  // A restored estimator continues bit for bit, second differences included.
+  std::vector<std::uint8_t> blob(ConsistentEstimator<S>::state_bytes);
+  for (std::size_t k = 1500; k < 2000; ++k)
+    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
+  ASSERT_EQ(first.save(blob.data(), blob.size()), Status::ok);
+  ConsistentEstimator<S> restored(options<S>());
+  ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(restored.options().noise_model, NoiseModel::per_axis);
+  for (std::size_t k = 2000; k < data.size(); ++k) {
+    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
+    ASSERT_EQ(restored.add(data[k].template cast<S>()), Status::ok);
+  }
+  Vector3<S> c, r;
+  ASSERT_EQ(first.noise_variance_axes(c), Status::ok);
+  ASSERT_EQ(restored.noise_variance_axes(r), Status::ok);
+  EXPECT_EQ(c, r);
+  EXPECT_EQ(c, a);  // first saw every sample in order, as one did
+}
+
 TEST(ConsistentNoise, FloatSamplesWithDoubleSolveResolveSmallNoise) {
   // The paper's 32-sensor average has σ = 1/√32 mG: σ²/s² ≈ 2e-7 in the frame, about 2ε
   // of float, too small for a float solve (it finds σ² ≈ 0 and falls back to LS). The

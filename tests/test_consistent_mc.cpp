@@ -1,7 +1,9 @@
 // Monte Carlo acceptance of the consistent estimator on the paper's scenario (seeds 1..K):
-// σ estimate, accuracy at M = 3000, consistency in M against the LS floor, covariances.
+// σ estimate, accuracy at M = 3000, consistency in M against the LS floor, covariances; and
+// per-axis noise on a sphere-like sensor against the per-axis bound.
 #include <magarray/akf.hpp>
 #include <magarray/consistent.hpp>
+#include <magarray/crlb.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/sim/dataset.hpp>
 
@@ -176,6 +178,76 @@ TEST(ConsistentMonteCarlo, ErrorFallsWithMWhileLeastSquaresHasAFloor) {
   EXPECT_LE(median(c30), median(l30) / 5);  // at most 1/5 of the biased baseline
   EXPECT_LT(median(l30), 2 * median(l3));   // the LS floor: changes by less than 2x ...
   EXPECT_GT(median(l30), median(l3) / 2);   // ... in either direction
+}
+
+// Per-axis noise (docs/design.md §4.5): a sphere-like sensor, full-sphere motion, the σ of
+// the cases of the noise study (fractions of F). The per-axis consistent estimator, its
+// ratios from the second differences, against the per-axis bound, against the same
+// estimator given the true σ, and against plain LS; its σ̂ within 15% (median).
+TEST(ConsistentMonteCarlo, PerAxisNoiseAgainstThePerAxisBound) {
+  constexpr int kSeeds = 100;
+  const std::vector<Eigen::Vector3d> cases = {{1.0, 1.0, 1.0}, {0.5, 0.5, 1.0}, {0.5, 0.5, 2.0},
+                                              {2.0, 0.5, 0.5}, {0.5, 0.5, 1.5}, {1.5, 0.5, 0.5}};
+  for (const std::uint64_t M : {std::uint64_t{3000}, std::uint64_t{20000}}) {
+    for (const Eigen::Vector3d& percent : cases) {
+      const Eigen::Vector3d sigma = percent * (kF / 100.0);
+      double e2 = 0, bound2 = 0;
+      std::vector<double> e_est, e_given, e_ls, sigma_error[3];
+      int failures = 0;
+      for (int seed = 1; seed <= kSeeds; ++seed) {
+        sim::ScenarioParams p = sim::full_sphere_params(M, static_cast<std::uint64_t>(seed));
+        p.C =
+            (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+        p.noise_std_axes = sigma;
+        const auto d = sim::generate<double, 1>(p);
+        std::vector<Eigen::Vector3d> u;
+        for (const auto& f : d.field_body) u.push_back(f.normalized());
+        const auto bound = crlb_per_axis(d.truth.C_sensor(0), kF, sigma, u);
+        ASSERT_TRUE(bound.has_value());
+        const Eigen::Matrix3d R = d.truth.R_sensor(0);
+        const Eigen::Vector3d b = d.truth.b_sensor(0);
+        auto run = [&](ConsistentEstimator<double>::Options o,
+                       ConsistentEstimator<double>::Summary& s) {
+          o.field_norm = kF;
+          ConsistentEstimator<double> est(o);
+          for (const auto& m : d.sensor(0)) EXPECT_EQ(est.add(m), Status::ok);
+          return est.solve(s);
+        };
+        ConsistentEstimator<double>::Options o;
+        o.noise_model = NoiseModel::per_axis;
+        ConsistentEstimator<double>::Summary est, given, ls;
+        if (run(o, est) != Status::ok) {
+          ++failures;
+          continue;
+        }
+        o.noise_variance_axes = sigma.cwiseAbs2();
+        ASSERT_EQ(run(o, given), Status::ok);
+        ASSERT_EQ(run(ConsistentEstimator<double>::Options::least_squares(kF), ls), Status::ok);
+        const double e = calibration_error(est.calibration, R, b).e_R;
+        e2 += e * e;
+        bound2 += bound->rms_R() * bound->rms_R();
+        e_est.push_back(e);
+        e_given.push_back(calibration_error(given.calibration, R, b).e_R);
+        e_ls.push_back(calibration_error(ls.calibration, R, b).e_R);
+        for (int a = 0; a < 3; ++a)
+          sigma_error[a].push_back(std::abs(std::sqrt(est.noise_variance_axes(a)) / sigma(a) - 1));
+      }
+      const double ratio = std::sqrt(e2 / bound2);
+      const double m_est = median(e_est), m_given = median(e_given), m_ls = median(e_ls);
+      std::printf(
+          "M %llu, sigma %.1f%% %.1f%% %.1f%% of F: RMS e_R / per-axis CRLB %.4f; median "
+          "e_R %.6f, given the true sigma %.6f (ratio %.4f), LS %.6f; sigma error "
+          "(median) %.4f %.4f %.4f\n",
+          static_cast<unsigned long long>(M), percent(0), percent(1), percent(2), ratio, m_est,
+          m_given, m_est / m_given, m_ls, median(sigma_error[0]), median(sigma_error[1]),
+          median(sigma_error[2]));
+      EXPECT_EQ(failures, 0);
+      EXPECT_LE(ratio, 1.2);
+      EXPECT_LE(m_est, 1.15 * m_given);
+      EXPECT_LE(m_est, m_ls);
+      for (int a = 0; a < 3; ++a) EXPECT_LE(median(sigma_error[a]), 0.15) << "axis " << a;
+    }
+  }
 }
 
 }  // namespace

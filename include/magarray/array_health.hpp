@@ -535,7 +535,8 @@ class SensorBank {
 
   // --- Save / restore ---------------------------------------------------------------
   /// Format version of a saved state; a blob of another version is refused.
-  static constexpr std::uint16_t state_version = 1;
+  /// 2: the sensors' estimator blobs gained per-axis noise (their version 2).
+  static constexpr std::uint16_t state_version = 2;
   static constexpr std::uint32_t state_magic = 0x4B42414Du;  // "MABK" in little-endian bytes
   /// Exact size of a saved state: header, options, mountings, every sensor's estimator (its
   /// own blob), the bank's counters, flags and sums, CRC-32 of the rest.
@@ -632,7 +633,7 @@ class SensorBank {
       return Status::corrupt_state;
     for (std::size_t i = 0; i < NN; ++i) {
       // What solve() leaves: the verdict sets the masks; a judged sensor has a fit.
-      const bool valid = fit[i] <= static_cast<std::uint8_t>(Status::size_mismatch) &&
+      const bool valid = fit[i] <= static_cast<std::uint8_t>(Status::rough_motion) &&
                          fault[i] <= static_cast<std::uint8_t>(Fault::no_calibration);
       const auto f = static_cast<Fault>(fault[i]);
       const bool fitted = static_cast<Status>(fit[i]) == Status::ok;
@@ -708,6 +709,7 @@ class SensorBank {
                            const typename Estimator::Options& b) {
     return a.field_norm == b.field_norm && a.min_samples == b.min_samples &&
            a.sensor_range == b.sensor_range && a.noise_variance == b.noise_variance &&
+           a.noise_model == b.noise_model && a.noise_variance_axes == b.noise_variance_axes &&
            a.excitation.min_least_spread == b.excitation.min_least_spread;
   }
 

@@ -131,8 +131,14 @@ struct CalibrateOptions {
   /// (Calibration::with_unit_determinant), keeping the raw data's scale.
   S field_norm = S(0);
   /// σ², per-axis noise variance of the samples, raw units² (Method::consistent only; the
-  /// other methods ignore it). Empty (default): estimated from the data.
+  /// other methods ignore it). Empty (default): estimated from the data. Isotropic only.
   std::optional<S> noise_variance;
+  /// Method::consistent: the noise model (ConsistentEstimator's Options::noise_model; per_axis
+  /// needs the samples in time order, docs/design.md §4.5). The robust pass's screening fits
+  /// stay isotropic.
+  NoiseModel noise_model = NoiseModel::isotropic;
+  /// Method::consistent, per_axis: (σx², σy², σz²), raw units², if known; empty: estimated.
+  std::optional<Vector3<S>> noise_variance_axes;
   /// Full scale of the sensor, raw units (≥ 0): a sample with any |component| ≥
   /// sensor_range is refused as saturated, and no pass uses it. 0 (default): no check.
   S sensor_range = S(0);
@@ -226,7 +232,11 @@ struct CalibrateOptions {
     using O = typename ConsistentEstimator<S>::Options;
     O o = method == Method::least_squares ? O::least_squares(F) : O{};
     o.field_norm = F;
-    if (method == Method::consistent) o.noise_variance = noise_variance;
+    if (method == Method::consistent) {
+      o.noise_variance = noise_variance;
+      o.noise_model = noise_model;
+      o.noise_variance_axes = noise_variance_axes;
+    }
     o.min_samples = min_samples;
     o.sensor_range = sensor_range;
     o.excitation = excitation;
@@ -261,7 +271,8 @@ struct CalibrateOptions {
   }
 
   /// Status::ok, or the first invalid option: invalid_field_norm (F negative or not
-  /// finite), invalid_argument (an unknown method, σ² or a range or limit negative or not
+  /// finite), invalid_argument (an unknown method, per-axis noise with a method other than
+  /// Method::consistent or invalid for it, σ² or a range or limit negative or not
   /// finite, min_samples 0, robust_threshold below 3 or not finite, or the AKF's own
   /// options invalid).
   Status validate() const {
@@ -270,6 +281,12 @@ struct CalibrateOptions {
       return Status::invalid_argument;
     if (!non_negative(field_norm)) return Status::invalid_field_norm;
     if (noise_variance && !non_negative(*noise_variance)) return Status::invalid_argument;
+    if (method == Method::consistent) {
+      const Status st = consistent_options(field_norm > S(0) ? field_norm : S(1)).validate();
+      if (st != Status::ok) return st;
+    } else if (noise_model != NoiseModel::isotropic || noise_variance_axes) {
+      return Status::invalid_argument;  // per-axis noise is the consistent estimator's
+    }
     if (!non_negative(sensor_range) || !non_negative(excitation.min_least_spread))
       return Status::invalid_argument;
     if (min_samples < 1) return Status::invalid_argument;
@@ -315,8 +332,11 @@ struct CalibrateSummary {
   S robust_sigma = S(0);     ///< σ̂ of the robust pass, raw units (0 when it did not apply)
   Excitation<S> excitation;  ///< principal spreads of the accepted samples / fit_field_norm
   /// σ² (raw units²) of the samples: Method::consistent's, given or estimated. Empty for the
-  /// others (least squares assumes 0; the AKF's Λ is of the algebraic residual).
+  /// others (least squares assumes 0; the AKF's Λ is of the algebraic residual). per_axis:
+  /// the mean of noise_variance_axes.
   std::optional<S> noise_variance;
+  /// (σx², σy², σz²), raw units²: Method::consistent's (isotropic: σ² three times).
+  std::optional<Vector3<S>> noise_variance_axes;
   Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units² (the estimator's model)
   /// Cov(vec R̂), column-major, for the F of `calibration`
   Matrix9<S> covariance_R = Matrix9<S>::Zero();
@@ -420,6 +440,8 @@ void robust_passes(const CalibrateOptions<S>& options, Source& source,
   // Consistent fits whatever the method: the residuals of a biased one are not noise alone.
   typename ConsistentEstimator<S>::Options eo = options.consistent_options(F);
   if (options.method != Method::consistent) eo.noise_variance.reset();
+  eo.noise_model = NoiseModel::isotropic;  // a screen: the ratios need not be known yet
+  eo.noise_variance_axes.reset();
   eo.excitation.min_least_spread = S(0);  // F may be a glitch-inflated spread: the fit checks
   std::array<S, J> r2;  // squared radii, decreasing from +∞; none but it without a spread
   r2[0] = std::numeric_limits<S>::infinity();
@@ -619,8 +641,10 @@ Status calibrate(const CalibrateOptions<S>& options, Source&& source,
     out.status = detail::solve_into(est, out, s);
     out.rejections = first.rejections();  // a merge moves the sums, not the counts
     out.condition = s.condition;
-    if (out.status == Status::ok && options.method == Method::consistent)
+    if (out.status == Status::ok && options.method == Method::consistent) {
       out.noise_variance = s.noise_variance;
+      out.noise_variance_axes = s.noise_variance_axes;
+    }
   }
   out.fit_field_norm = F;
   if (out.status != Status::ok) return out.status;

@@ -35,8 +35,15 @@ struct ConsistentOptions {
   /// with F unknown pass any F and use Calibration::with_unit_determinant().
   S field_norm = S(0);
   /// σ², per-axis noise variance of the samples fed, raw units². Empty: estimated
-  /// from the data. 0: plain batch LS of eq. (16) (the biased baseline).
+  /// from the data. 0: plain batch LS of eq. (16) (the biased baseline). Isotropic only.
   std::optional<S> noise_variance;
+  /// isotropic: one σ² for every axis. per_axis: Σ = diag(σx², σy², σz²) in the raw frame of
+  /// the samples fed (docs/design.md §4.5): given (noise_variance_axes), or estimated: the
+  /// ratios σa²/σ̄² from the second differences of consecutive samples, which must come
+  /// from a continuous motion in time order, and the level σ̄² from the data as for isotropic.
+  NoiseModel noise_model = NoiseModel::isotropic;
+  /// per_axis: (σx², σy², σz²), raw units², if known. Empty: estimated.
+  std::optional<Vector3<S>> noise_variance_axes;
   /// Fewest samples for a fit (never fewer than 10: 9 unknowns, plus one for σ²).
   std::uint64_t min_samples = 10;
   /// Full scale of the sensor, raw units (≥ 0): a sample with any |component| ≥
@@ -56,10 +63,19 @@ struct ConsistentOptions {
 
   /// Status::ok, or the first invalid option: invalid_field_norm (F not positive
   /// finite), invalid_argument (σ² negative or not finite, a negative or non-finite
-  /// sensor_range or excitation threshold).
+  /// sensor_range or excitation threshold, an unknown noise_model, a noise given for the
+  /// other model).
   Status validate() const {
     if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
     if (noise_variance && !(std::isfinite(*noise_variance) && *noise_variance >= S(0)))
+      return Status::invalid_argument;
+    if (noise_model != NoiseModel::isotropic && noise_model != NoiseModel::per_axis)
+      return Status::invalid_argument;
+    if (noise_model == NoiseModel::per_axis ? noise_variance.has_value()
+                                            : noise_variance_axes.has_value())
+      return Status::invalid_argument;
+    if (noise_variance_axes &&
+        !(detail::all_finite(*noise_variance_axes) && noise_variance_axes->minCoeff() >= S(0)))
       return Status::invalid_argument;
     if (!(std::isfinite(sensor_range) && sensor_range >= S(0))) return Status::invalid_argument;
     if (!(std::isfinite(excitation.min_least_spread) && excitation.min_least_spread >= S(0)))
@@ -78,6 +94,14 @@ struct ConsistentSummary {
   Status status = Status::too_few_samples;
   Calibration<S> calibration{};  ///< R, b, C̄⁻¹, F
   S noise_variance = S(0);       ///< σ² used (given, 0 for LS, or estimated), raw units²
+  /// (σx², σy², σz²) used, raw units²; isotropic: σ² three times. noise_variance is their mean.
+  Vector3<S> noise_variance_axes = Vector3<S>::Zero();
+  /// per_axis with the ratios estimated: the noise variance the second differences show
+  /// (mean over the axes of E[Δ²m̃_a]/6) over σ̄² of the fit. About 1 for white noise and a
+  /// smooth motion; above max_roughness solve() refuses (rough_motion). Otherwise 0 (also
+  /// when the noise is below the solve's resolution, about ε of T relative to the samples'
+  /// spread: σ̄² is then the differences' own level).
+  S roughness = S(0);
   Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units²
   /// Cov(vec R̂), vec column-major (R dimensionless for F in raw units)
   Matrix9<S> covariance_R = Matrix9<S>::Zero();
@@ -96,11 +120,14 @@ struct ConsistentSummary {
     return (d.dot(calibration.R * d) - F2) / F2;
   }
   /// First-order standard deviation of residual(m̃) due to the noise alone,
-  /// 2 σ ‖R (m̃ − b)‖ / F²; residual / residual_std is ~N(0, 1) for inliers (0 for the
-  /// LS baseline, whose σ² is 0).
+  /// 2 ‖Σ^½ R (m̃ − b)‖ / F² (isotropic: 2 σ ‖R (m̃ − b)‖ / F²); residual / residual_std is
+  /// ~N(0, 1) for inliers (0 for the LS baseline, whose σ² is 0).
   S residual_std(const Vector3<S>& m) const {
     const S F2 = calibration.field_norm * calibration.field_norm;
-    return S(2) * std::sqrt(noise_variance) * (calibration.R * (m - calibration.b)).norm() / F2;
+    const Vector3<S> g = calibration.R * (m - calibration.b);
+    const Vector3<S>& v = noise_variance_axes;
+    if (v(0) == v(1) && v(1) == v(2)) return S(2) * std::sqrt(noise_variance) * g.norm() / F2;
+    return S(2) * std::sqrt(g.cwiseAbs2().dot(v)) / F2;
   }
 };
 
@@ -130,6 +157,13 @@ struct ConsistentMoments {
 /// batch LS of eq. (16). When σ² is not given it is estimated as the smallest
 /// positive root of λ_min(Ψ(σ²)) = 0 (the corrected moments of noise-free points on
 /// a quadric are singular).
+///
+/// Per-axis noise (Options::noise_model = per_axis): axis a's corrections use σa² = ρa σ̄²,
+/// so with the ratios ρ known Ψ is again a polynomial in one unknown σ̄² and the same root
+/// search finds it. The 35 sums cannot tell the ratios (docs/design.md §4.5), so they come
+/// from the samples' second differences Δ²m̃_k = m̃_k − 2 m̃_k−1 + m̃_k−2, whose variance per
+/// axis is 6 σa² plus the motion's, negligible for a continuous motion sampled densely
+/// (Summary::roughness checks it): six more sums, O(1) per sample.
 ///
 /// State: the 35 sums Σ u^α, |α| ≤ 4, of the preconditioned samples u = (m̃ − c)/s.
 /// The frame (c, s) follows the data (the samples' mean and RMS spread, re-fitted when
@@ -170,6 +204,9 @@ class ConsistentEstimator {
                 "every power of two from 16 on must end a block (the frame refit flushes there)");
   /// Fewest samples accepted for a fit: 9 unknowns, plus one for σ².
   static constexpr std::uint64_t minimum_samples = 10;
+  /// Largest Summary::roughness with which estimated per-axis ratios are used: above it the
+  /// motion, not the noise, dominates the second differences (solve() refuses: rough_motion).
+  static constexpr double max_roughness = 1.5;
 
   ConsistentEstimator() : ConsistentEstimator(Options{}) {}
   explicit ConsistentEstimator(const Options& options)
@@ -212,6 +249,7 @@ class ConsistentEstimator {
     inv_scale_ = S(1);
     n_ = 0;
     block_n_ = 0;
+    reset_differences();
   }
 
   /// Accumulate one sample: 35 monomials added to the block sums. Refused, state
@@ -225,6 +263,7 @@ class ConsistentEstimator {
       st = detail::all_finite(m) ? Status::out_of_range : Status::non_finite_sample;
     else
       st = add_sample(m);
+    if (st == Status::ok && options_.noise_model == NoiseModel::per_axis) add_difference(m);
     rejections_.record(st);
     return st;
   }
@@ -251,6 +290,8 @@ class ConsistentEstimator {
   /// are transformed exactly into a common frame (the pooled mean and spread) and added,
   /// so a merge equals one pass over both streams up to rounding. Status::out_of_range
   /// (state unchanged) if the frames are so far apart that the transformed sums overflow.
+  /// The second differences (per_axis) of both add up, less the two across the seam; other
+  /// is taken as the later stream: the next add() continues its chain.
   Status merge(const ConsistentEstimator& other) {
     if (other.n_ == 0) return Status::ok;
     if (n_ == 0) {
@@ -262,6 +303,11 @@ class ConsistentEstimator {
       inv_scale_ = other.inv_scale_;
       n_ = other.n_;
       block_n_ = other.block_n_;
+      recent_ = other.recent_;
+      chain_ = other.chain_;
+      d2_hi_ = other.d2_hi_;
+      d2_lo_ = other.d2_lo_;
+      d2_n_ = other.d2_n_;
       return Status::ok;
     }
     Sums ahi, alo, bhi, blo;
@@ -283,6 +329,10 @@ class ConsistentEstimator {
     transform_total(bhi, blo, other.centre_, other.inv_scale_, c, inv);
     if (!(ahi.allFinite() && alo.allFinite() && bhi.allFinite() && blo.allFinite()))
       return Status::out_of_range;
+    Vector3<S> d2_hi = d2_hi_, d2_lo = d2_lo_;
+    add_compensated(d2_hi, d2_lo, other.d2_hi_);
+    d2_lo += other.d2_lo_;
+    if (!(detail::all_finite(d2_hi) && detail::all_finite(d2_lo))) return Status::out_of_range;
     two_sum_into(ahi, alo, bhi);
     alo += blo;
     hi_ = ahi;
@@ -293,17 +343,28 @@ class ConsistentEstimator {
     scale_ = s;
     inv_scale_ = inv;
     n_ += other.n_;
+    // The other stream's second differences join, and it is taken as the later stream: its
+    // last samples are the chain the next add() continues.
+    d2_hi_ = d2_hi;
+    d2_lo_ = d2_lo;
+    d2_n_ += other.d2_n_;
+    recent_ = other.recent_;
+    chain_ = other.chain_;
     return Status::ok;
   }
 
   // --- Save / restore ---------------------------------------------------------------
   /// Format version of a saved state; a blob of another version is refused.
-  static constexpr std::uint16_t state_version = 1;
+  /// 2: per-axis noise (Options::noise_model, noise_variance_axes; the second differences).
+  static constexpr std::uint16_t state_version = 2;
   static constexpr std::uint32_t state_magic = 0x5343414Du;  // "MACS" in little-endian bytes
-  /// Exact size of a saved state: header, options, sums and frame, CRC-32 of the rest.
+  /// Exact size of a saved state: header, options, sums and frame, the second differences,
+  /// CRC-32 of the rest.
   static constexpr std::size_t state_bytes = detail::BlobFormat::header_bytes +
                                              (4 + 3 + 1 + 1 + 3 * 36) * sizeof(S) + 1 + 8 +  //
                                              8 + 4 +                                         //
+                                             1 + 1 + 3 * sizeof(S) +                         //
+                                             (6 + 6) * sizeof(S) + 1 + 8 +                   //
                                              4;
 
   /// Writes the whole estimator (options included; not the rejection counts) into
@@ -324,6 +385,13 @@ class ConsistentEstimator {
       for (int i = 0; i < 36; ++i) w.put((*a)(i));
     w.put(n_);
     w.put(block_n_);
+    w.put(static_cast<std::uint8_t>(options_.noise_model));
+    w.put(static_cast<std::uint8_t>(options_.noise_variance_axes.has_value()));
+    const Vector3<S> axes = options_.noise_variance_axes.value_or(Vector3<S>::Zero());
+    for (const Vector3<S>* v : {&axes, &recent_[0], &recent_[1], &d2_hi_, &d2_lo_})
+      for (int i = 0; i < 3; ++i) w.put((*v)(i));
+    w.put(chain_);
+    w.put(d2_n_);
     return blob_format().end(out, w);
   }
 
@@ -343,12 +411,30 @@ class ConsistentEstimator {
       for (int i = 0; i < 36; ++i) x(i) = r.get<S>();
     const auto n = r.get<std::uint64_t>();
     const auto bn = r.get<std::uint32_t>();
+    const auto model = r.get<std::uint8_t>();
+    const auto has_axes = r.get<std::uint8_t>();
+    Vector3<S> v[5];  // axes, recent_[0], recent_[1], d2_hi_, d2_lo_
+    for (Vector3<S>& x : v)
+      for (int i = 0; i < 3; ++i) x(i) = r.get<S>();
+    const auto chain = r.get<std::uint8_t>();
+    const auto d2n = r.get<std::uint64_t>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
+    if (has_axes > 1) return Status::corrupt_state;
+    o.noise_model = static_cast<NoiseModel>(model);
+    if (has_axes) o.noise_variance_axes = v[0];
+    if (o.validate() != Status::ok) return Status::corrupt_state;
     const bool finite = detail::all_finite(c) && std::isfinite(sc) && std::isfinite(inv) &&
                         a[0].allFinite() && a[1].allFinite() && a[2].allFinite();
     if (!finite || !(sc > S(0)) || !(inv > S(0)) || bn >= block_size || bn > n ||
         a[0](35) != S(0) || a[1](35) != S(0) || a[2](35) != S(0))
       return Status::corrupt_state;
+    // The second differences: finite and non-negative; chain_ samples held, of the n taken,
+    // and at most one difference per sample after the chain's first two.
+    const bool differences_valid = detail::all_finite(v[1]) && detail::all_finite(v[2]) &&
+                                   detail::all_finite(v[3]) && detail::all_finite(v[4]) &&
+                                   (v[3] + v[4]).minCoeff() >= S(0) && chain <= 2 && chain <= n &&
+                                   d2n <= n;
+    if (!differences_valid) return Status::corrupt_state;
     options_ = o;
     options_status_ = Status::ok;
     centre_ = c;
@@ -359,6 +445,12 @@ class ConsistentEstimator {
     lo_ = a[2];
     n_ = n;
     block_n_ = bn;
+    recent_[0] = v[1];
+    recent_[1] = v[2];
+    d2_hi_ = v[3];
+    d2_lo_ = v[4];
+    chain_ = chain;
+    d2_n_ = d2n;
     rejections_ = Rejections{};
     return Status::ok;
   }
@@ -397,29 +489,40 @@ class ConsistentEstimator {
     return s.calibration;
   }
 
-  /// σ² (raw units²): the given value, or the estimate from the data (the same for any valid F).
-  /// Status: the options' status (invalid_field_norm, invalid_argument), too_few_samples,
-  /// singular, not_converged.
+  /// σ² (raw units²): the given value, or the estimate from the data (the same for any valid F);
+  /// per_axis: the mean of the three. Status: the options' status (invalid_field_norm,
+  /// invalid_argument), too_few_samples, singular, not_converged, rough_motion.
   Status noise_variance(S& out) const {
-    Status st = options_status_;
-    if (st != Status::ok) return st;
-    if (options_.noise_variance) {
-      out = *options_.noise_variance;
-      return Status::ok;
-    }
-    Problem p;
-    st = prepare_moments(p);
-    if (st != Status::ok) return st;
-    T t = T(0);
-    st = noise_variance_frame(p, t);
-    if (st != Status::ok) return st;
-    out = static_cast<S>(t / (T(inv_scale_) * T(inv_scale_)));
-    return Status::ok;
+    Vector3<S> axes;
+    const Status st = noise_variance_axes(axes);
+    if (st == Status::ok)
+      out = options_.noise_model == NoiseModel::per_axis ? axes.mean() : axes(0);
+    return st;
   }
   std::optional<S> noise_variance() const {
     S v;
     if (noise_variance(v) != Status::ok) return std::nullopt;
     return v;
+  }
+  /// (σx², σy², σz²), raw units²: given, or estimated (isotropic: σ² three times). The same
+  /// statuses as noise_variance().
+  Status noise_variance_axes(Vector3<S>& out) const {
+    Status st = options_status_;
+    if (st != Status::ok) return st;
+    if (options_.noise_variance) {
+      out.setConstant(*options_.noise_variance);
+      return Status::ok;
+    }
+    if (options_.noise_variance_axes) {
+      out = *options_.noise_variance_axes;
+      return Status::ok;
+    }
+    Problem p;
+    Noise nz;
+    st = prepare_noise(p, nz);
+    if (st != Status::ok) return st;
+    out = nz.raw_axes(inv_scale_);
+    return Status::ok;
   }
 
  private:
@@ -453,6 +556,14 @@ class ConsistentEstimator {
   using Vector10T = Eigen::Matrix<T, 10, 1>;
   using Matrix9T = Matrix9<T>;
   using Vector9T = Vector9<T>;
+
+  /// The noise of one solve: axis a's variance in the frame is t·rho(a) (isotropic: rho = 1).
+  struct Noise {
+    Vector3<T> rho = Vector3<T>::Ones();  // ratios σa²/σ̄², mean 1 (or the given variances)
+    T t = T(0);                           // σ̄²/s²
+    T roughness = T(0);                   // Summary::roughness (estimated ratios only)
+    Vector3<S> raw_axes(S inv) const { return (rho * (t / (T(inv) * T(inv)))).template cast<S>(); }
+  };
 
   /// The corrected moments as a matrix polynomial Ψ(t) = P0 + t P1 + t² P2 in the frame's
   /// noise variance t = σ²/s², equilibrated by D = diag(Ψ(0))^-1/2 (Ψ and DΨD have the
@@ -712,17 +823,74 @@ class ConsistentEstimator {
   /// The fit alone (solve() without the diagnostics).
   Status solve_fit(Summary& out) const {
     Problem p;
-    Status st = prepare_moments(p);
+    Noise nz;
+    Status st = noise_ratios(nz);
+    if (st != Status::ok) return st;
+    st = prepare_moments(p, nz.rho);
     if (st != Status::ok) return st;
     st = options_.excitation.check(excitation());
     if (st != Status::ok) return st;
-    T t = T(0);
-    st = noise_variance_frame(p, t);
+    st = noise_level(p, nz);
     if (st != Status::ok) return st;
-    return fit(p, t, out);
+    return fit(p, nz, out);
   }
 
-  Status prepare_moments(Problem& p) const {
+  /// The ratios, the moments, and the level: the whole noise estimate.
+  Status prepare_noise(Problem& p, Noise& nz) const {
+    Status st = noise_ratios(nz);
+    if (st == Status::ok) st = prepare_moments(p, nz.rho);
+    if (st == Status::ok) st = noise_level(p, nz);
+    return st;
+  }
+
+  /// nz.rho: ones (isotropic), the given variances over their mean, or the second
+  /// differences' over theirs. too_few_samples before minimum_samples differences.
+  Status noise_ratios(Noise& nz) const {
+    if (options_status_ != Status::ok) return options_status_;
+    nz.rho.setOnes();
+    if (options_.noise_model != NoiseModel::per_axis) return Status::ok;
+    Vector3<T> v;
+    if (options_.noise_variance_axes) {
+      v = options_.noise_variance_axes->template cast<T>();
+    } else {
+      if (d2_n_ < minimum_samples) return Status::too_few_samples;
+      v = d2_hi_.template cast<T>() + d2_lo_.template cast<T>();
+    }
+    const T mean = v.mean();
+    if (!std::isfinite(mean)) return Status::out_of_range;
+    if (mean > T(0)) nz.rho = v / mean;  // all zero: no noise, any ratios
+    return Status::ok;
+  }
+
+  /// nz.t: given, or the smallest root; with estimated ratios, the roughness check.
+  Status noise_level(const Problem& p, Noise& nz) const {
+    if (options_.noise_variance_axes) {
+      const T iv = T(inv_scale_);
+      nz.t = options_.noise_variance_axes->template cast<T>().mean() * (iv * iv);
+      return std::isfinite(nz.t) ? Status::ok : Status::invalid_argument;
+    }
+    const Status st = noise_variance_frame(p, nz.t);
+    if (st != Status::ok || options_.noise_model != NoiseModel::per_axis) return st;
+    // E[Δ²m̃_a²] = 6 σa² for white noise: the differences' mean variance over the fit's.
+    const T iv = T(inv_scale_);
+    const T shown =
+        (d2_hi_.template cast<T>() + d2_lo_.template cast<T>()).mean() / static_cast<T>(d2_n_);
+    const T level = nz.t / (iv * iv);
+    // No noise the solve can resolve (f(0) at its rounding level: float samples of an
+    // averaged array), and none in the differences beyond a few ε either: the differences'
+    // level, unchecked, as the fit cannot tell it from zero.
+    const T shown_t = shown * (iv * iv) / T(6);
+    if (nz.t == T(0) && shown_t <= T(64) * std::numeric_limits<T>::epsilon()) {
+      nz.t = shown_t;
+      nz.roughness = T(0);
+      return Status::ok;
+    }
+    nz.roughness = level > T(0) ? shown / (T(6) * level) : std::numeric_limits<T>::infinity();
+    if (shown == T(0)) nz.roughness = T(0);
+    return nz.roughness <= static_cast<T>(max_roughness) ? Status::ok : Status::rough_motion;
+  }
+
+  Status prepare_moments(Problem& p, const Vector3<T>& rho) const {
     if (options_status_ != Status::ok) return options_status_;
     if (n_ < std::max(options_.min_samples, minimum_samples)) return Status::too_few_samples;
     Sums hi, lo;
@@ -730,7 +898,14 @@ class ConsistentEstimator {
     // Mean moments in the frame; hi + lo is rounded only in T.
     const Eigen::Array<T, 36, 1> mu =
         (hi.template cast<T>() + lo.template cast<T>()) / static_cast<T>(n_);
-    // Hermite-corrected mean moments as a polynomial in t: M0 + t M1 + t² M2.
+    // Hermite-corrected mean moments as a polynomial in t: M0 + t M1 + t² M2. Axis a's
+    // variance is t·rho(a): a term taking 2k powers off axis a carries rho(a)^k.
+    T rp[3][3];  // rho(a)^k
+    for (int a = 0; a < 3; ++a) {
+      rp[a][0] = T(1);
+      rp[a][1] = rho(a);
+      rp[a][2] = rho(a) * rho(a);
+    }
     std::array<T, detail::kMonomials> M[3];
     for (int m = 0; m < detail::kMonomials; ++m) {
       const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
@@ -743,7 +918,8 @@ class ConsistentEstimator {
                           detail::hermite_coefficient(e[2], l);
             if (c == 0) continue;
             const int power = (e[0] + e[1] + e[2] - i - j - l) / 2;
-            acc[power] += static_cast<T>(c) * mu(detail::monomial_index(i, j, l));
+            const T r = rp[0][(e[0] - i) / 2] * rp[1][(e[1] - j) / 2] * rp[2][(e[2] - l) / 2];
+            acc[power] += (static_cast<T>(c) * r) * mu(detail::monomial_index(i, j, l));
           }
       for (int q = 0; q < 3; ++q) M[q][static_cast<std::size_t>(m)] = acc[q];
     }
@@ -757,8 +933,9 @@ class ConsistentEstimator {
     p.P1 = p.D.asDiagonal() * Q[1] * p.D.asDiagonal();
     p.P2 = p.D.asDiagonal() * Q[2] * p.D.asDiagonal();
     // At t = E[u_i²] the diagonal entry 4(E[u_i²] − t) of the −2u_i column vanishes.
-    p.t_max = std::min({mu(detail::monomial_index(2, 0, 0)), mu(detail::monomial_index(0, 2, 0)),
-                        mu(detail::monomial_index(0, 0, 2))});
+    p.t_max = std::min({mu(detail::monomial_index(2, 0, 0)) / rho(0),
+                        mu(detail::monomial_index(0, 2, 0)) / rho(1),
+                        mu(detail::monomial_index(0, 0, 2)) / rho(2)});
     return Status::ok;
   }
 
@@ -814,7 +991,8 @@ class ConsistentEstimator {
     return Status::not_converged;
   }
 
-  Status fit(const Problem& p, T t, Summary& out) const {
+  Status fit(const Problem& p, const Noise& nz, Summary& out) const {
+    const T t = nz.t;
     const Matrix10T P = p.P0 + t * p.P1 + (t * t) * p.P2;
     const Matrix9T H = P.template bottomRightCorner<9, 9>();
     const Vector9T g = -P.template block<9, 1>(1, 0);
@@ -867,6 +1045,14 @@ class ConsistentEstimator {
     out.calibration = *cal;
     out.noise_variance =
         options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
+    if (options_.noise_model == NoiseModel::per_axis) {
+      out.noise_variance_axes =
+          options_.noise_variance_axes ? *options_.noise_variance_axes : nz.raw_axes(inv_scale_);
+      out.noise_variance = out.noise_variance_axes.mean();
+    } else {
+      out.noise_variance_axes.setConstant(out.noise_variance);
+    }
+    out.roughness = static_cast<S>(nz.roughness);
     out.covariance_b = detail::symmetrized(cov_b).template cast<S>();
     out.covariance_R = detail::symmetrized(cov_R).template cast<S>();
     out.residual_rms = static_cast<S>(std::sqrt(e2) * r11 / (Fu * Fu));
@@ -886,6 +1072,52 @@ class ConsistentEstimator {
   std::uint32_t block_n_ = 0;
   /// The sums are weighted (the AKF sets it; not saved): normalize by Σ w, not the count.
   bool weighted_ = false;
+  // per_axis: the second differences Δ²m̃ of the accepted samples, raw units.
+  std::array<Vector3<S>, 2> recent_;  // the last two accepted samples, newest first
+  std::uint8_t chain_ = 0;            // how many of recent_ hold samples
+  Vector3<S> d2_hi_, d2_lo_;          // Σ (Δ²m̃)² per axis, compensated: hi + lo
+  std::uint64_t d2_n_ = 0;            // differences summed
+
+  void reset_differences() {
+    recent_[0].setZero();
+    recent_[1].setZero();
+    chain_ = 0;
+    d2_hi_.setZero();
+    d2_lo_.setZero();
+    d2_n_ = 0;
+  }
+  /// An accepted sample m enters the chain; with two before it, its second difference is
+  /// summed (skipped, the chain restarting at m, if it would make a sum overflow S). A refused
+  /// sample is no link: the next difference spans it (a bias of the motion's order, not the
+  /// noise's).
+  void add_difference(const Vector3<S>& m) {
+    if (chain_ == 2) {
+      const Vector3<S> d2 = (m - S(2) * recent_[0] + recent_[1]).cwiseAbs2();
+      Vector3<S> hi = d2_hi_, lo = d2_lo_;
+      add_compensated(hi, lo, d2);
+      if (detail::all_finite(hi) && detail::all_finite(lo)) {
+        d2_hi_ = hi;
+        d2_lo_ = lo;
+        ++d2_n_;
+      } else {
+        chain_ = 0;
+      }
+    }
+    recent_[1] = recent_[0];
+    recent_[0] = m;
+    if (chain_ < 2) ++chain_;
+  }
+  /// hi + lo += b, elementwise (TwoSum), renormalized as two_sum_into() does.
+  static void add_compensated(Vector3<S>& hi, Vector3<S>& lo, const Vector3<S>& b) {
+    for (int i = 0; i < 3; ++i) {
+      const S s = hi(i) + b(i);
+      const S bb = s - hi(i);
+      const S l = lo(i) + ((hi(i) - (s - bb)) + (b(i) - bb));
+      const S t = s + l;
+      lo(i) = l - (t - s);
+      hi(i) = t;
+    }
+  }
 };
 
 }  // namespace magarray

@@ -25,6 +25,9 @@ enum class [[nodiscard]] Status : std::uint8_t{
     corrupt_state,          ///< a saved state blob is truncated or damaged
     version_mismatch,       ///< a saved state blob comes from another format version
     size_mismatch,          ///< sizes of two objects disagree (e.g. merge of different N)
+    /// the samples change too much from one to the next to estimate per-axis noise from them
+    /// (not consecutive samples of a continuous motion)
+    rough_motion,
 };
 
 /// A short, stable, lower-case name of a status, for logs and messages.
@@ -46,6 +49,7 @@ constexpr const char* to_string(Status s) noexcept {
     case Status::corrupt_state: return "corrupt state";
     case Status::version_mismatch: return "state version mismatch";
     case Status::size_mismatch: return "size mismatch";
+    case Status::rough_motion: return "motion too rough for per-axis noise";
   }
   return "unknown status";
 }

@@ -3,9 +3,18 @@
 
 #include <Eigen/Core>
 
+#include <cstdint>
 #include <type_traits>
 
 namespace magarray {
+
+/// The sensor noise an estimator models (docs/design.md §4.2-§4.4).
+enum class NoiseModel : std::uint8_t {
+  isotropic,  ///< η ~ N(0, σ² I): one σ for every axis. The default.
+  /// η ~ N(0, diag(σx², σy², σz²)) in the sensor's raw frame (where the noise is added):
+  /// each axis its own σ, estimated with the fit unless given.
+  per_axis,
+};
 
 template <class S>
 using Vector3 = Eigen::Matrix<S, 3, 1>;

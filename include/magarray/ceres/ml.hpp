@@ -68,14 +68,6 @@ struct MLReport {
   std::string message;  ///< Ceres' explanation of the termination
 };
 
-/// The noise the ML solve models (docs/design.md §4.3).
-enum class NoiseModel : std::uint8_t {
-  isotropic,  ///< η ~ N(0, σ² I): one σ for every axis. The default.
-  /// η ~ N(0, diag(σx², σy², σz²)) in the sensor's raw frame (where the noise is added):
-  /// each axis its own σ, estimated with the fit unless given.
-  per_axis,
-};
-
 /// Options of the single-sensor ML solve.
 struct MLOptions {
   double field_norm = 0.0;          ///< F, in the raw units; required
