@@ -192,6 +192,12 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   cal->add_option("--noise-sigma", co.noise_sigma,
                   "per-axis noise sigma of each sensor, data units (default: estimated)")
       ->check(real(0, false));
+  cal->add_option("--noise-model", co.noise_model,
+                  "isotropic (one sigma for every axis) or per-axis (each axis its own, "
+                  "estimated; consistent needs the samples in time order): consistent and "
+                  "single-sensor ml only")
+      ->check(CLI::IsMember({"isotropic", "per-axis"}))
+      ->capture_default_str();
   cal->add_option("--sensor-range", co.sensor_range,
                   "full scale of the sensor, data units: a reading with any |component| at or "
                   "beyond it is refused as saturated (default: no limit)")
@@ -227,6 +233,11 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   simc->add_option("--seed", so.seed, "random seed")
       ->check(integer(0, std::numeric_limits<std::uint64_t>::max()));
   simc->add_option("--noise-sigma", so.noise_sigma, "per-axis noise sigma, mG")
+      ->check(real(0, false));
+  simc->add_option("--noise-sigma-axes", so.noise_sigma_axes,
+                   "noise sigma of each axis, mG, as X,Y,Z (replaces --noise-sigma)")
+      ->delimiter(',')
+      ->expected(3)
       ->check(real(0, false));
   simc->add_option("--bias-std", so.bias_std, "per-axis std of each sensor's bias, mG")
       ->check(real(0, false));

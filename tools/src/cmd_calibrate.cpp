@@ -61,6 +61,16 @@ void run_calibrate(const CalibrateOptions& o) {
     throw InputError("--field-norm must be a positive number");
   if (o.noise_sigma && !(std::isfinite(*o.noise_sigma) && *o.noise_sigma >= 0))
     throw InputError("--noise-sigma must be a non-negative number");
+  const bool per_axis = o.noise_model == "per-axis";
+  if (!per_axis && o.noise_model != "isotropic")
+    throw InputError("--noise-model: unknown model " + quote(o.noise_model) +
+                     " (isotropic, per-axis)");
+  if (per_axis && *method != Method::consistent && *method != Method::ml)
+    throw InputError("--noise-model per-axis: only the consistent and ml methods model it");
+  if (per_axis && o.noise_sigma)
+    throw InputError(
+        "--noise-sigma is one sigma for every axis: it cannot be given with "
+        "--noise-model per-axis");
   // Checked here, not at export: a typo would otherwise surface only when the file is used.
   if (!o.unit.empty() && !gauss_per_unit(o.unit))
     throw InputError("--unit: " + quote(o.unit) + " is not a known magnetic unit; accepted: " +
@@ -82,6 +92,10 @@ void run_calibrate(const CalibrateOptions& o) {
   if (read.rows == 0) throw InputError(display_name(log) + ": no data rows after the header");
 
   const double N = static_cast<double>(layout.sensors());
+  if (per_axis && joint)
+    throw InputError(
+        "--noise-model per-axis: the joint ml of an array models one sigma per "
+        "sensor; use --method consistent, or a single sensor");
   FitInput fin(epochs);
   fin.mounting = in.read.mounting;
   fin.max_samples = o.max_samples.value_or(default_ml_max_samples(layout.sensors()));
@@ -91,6 +105,7 @@ void run_calibrate(const CalibrateOptions& o) {
   fin.options.field_norm = o.field_norm.value_or(0.0);
   // σ is per sensor; the unified average of N equal sensors has σ²/N (docs/design.md §2).
   if (o.noise_sigma) fin.options.noise_variance = (*o.noise_sigma) * (*o.noise_sigma) / N;
+  if (per_axis) fin.options.noise_model = magarray::NoiseModel::per_axis;
   progress.relabel(std::string("fitting (") + method_name(*method) + ")");
   fin.progress = &progress;
   const FitResult fr = fit(*method, fin);
@@ -123,6 +138,9 @@ void run_calibrate(const CalibrateOptions& o) {
   } else if (fs.noise_variance) {
     out.noise_sigma = std::sqrt(std::max(0.0, *fs.noise_variance) * N);
     out.noise_sigma_source = "estimated";
+    // The average of N sensors has Σ/N (its axes those of the board frame: docs/cli.md).
+    if (per_axis && fs.noise_variance_axes)
+      out.noise_sigma_axes = (fs.noise_variance_axes->cwiseMax(0.0) * N).cwiseSqrt();
   } else {
     out.noise_sigma = fs.quality.residual_sigma * std::sqrt(N);
     out.noise_sigma_source = "residual";
@@ -191,6 +209,10 @@ void run_calibrate(const CalibrateOptions& o) {
                  fin.options.max_fit_condition);
     std::fprintf(stderr, "  noise sigma %.4g%s per sensor (%s)\n", *out.noise_sigma, u.c_str(),
                  out.noise_sigma_source.c_str());
+    if (out.noise_sigma_axes)
+      std::fprintf(stderr, "  noise sigma per axis x %.4g, y %.4g, z %.4g%s per sensor (%s)\n",
+                   (*out.noise_sigma_axes)(0), (*out.noise_sigma_axes)(1),
+                   (*out.noise_sigma_axes)(2), u.c_str(), out.noise_sigma_source.c_str());
     if (q.field_gravity_cos_std) {
       const double dip = dip_angle_deg(*q.field_gravity_cos_mean);
       std::fprintf(stderr,

@@ -378,6 +378,11 @@ std::vector<HtmlReport::Row> summary_rows(const ReportOptions& o, const std::str
       rows.push_back({"noise σ per sensor",
                       fmt("%.4g", *calib->noise_sigma) + u + " (" + calib->noise_sigma_source + ")",
                       ""});
+    if (const auto& a = calib->noise_sigma_axes)
+      rows.push_back({"noise σ per axis (x, y, z)",
+                      fmt("%.4g", (*a)(0)) + ", " + fmt("%.4g", (*a)(1)) + ", " +
+                          fmt("%.4g", (*a)(2)) + u + " (" + calib->noise_sigma_source + ")",
+                      ""});
     rows.push_back(
         {"F (field norm)",
          fmt("%.6g", cal.field_norm) + u +
@@ -529,6 +534,10 @@ void run_report(const ReportOptions& o) {
       md += "| noise σ per sensor (" + calib->noise_sigma_source + ") | " +
             fmt("%.4g", *calib->noise_sigma) + " " + (calib->unit.empty() ? "" : calib->unit) +
             " |\n";
+    if (const auto& a = calib->noise_sigma_axes)
+      md += "| noise σ per axis x, y, z (" + calib->noise_sigma_source + ") | " +
+            fmt("%.4g", (*a)(0)) + ", " + fmt("%.4g", (*a)(1)) + ", " + fmt("%.4g", (*a)(2)) + " " +
+            (calib->unit.empty() ? "" : calib->unit) + " |\n";
     if (q.field_gravity_cos_std)
       md += "| cos(field, accelerometer): mean, std | " + fmt("%.5f", *q.field_gravity_cos_mean) +
             ", " + fmt("%.5f", *q.field_gravity_cos_std) + " |\n";

@@ -41,9 +41,14 @@ void run_simulate(const SimulateOptions& o) {
       !(o.soft_iron_std >= 0))
     throw InputError("standard deviations must be non-negative");
   if (!(o.rate_hz > 0)) throw InputError("--rate must be positive");
+  if (!o.noise_sigma_axes.empty() && o.noise_sigma_axes.size() != 3)
+    throw InputError("--noise-sigma-axes takes three numbers, X,Y,Z");
   p.samples = o.samples;
   p.seed = o.seed;
   p.noise_std = o.noise_sigma;
+  if (!o.noise_sigma_axes.empty())
+    p.noise_std_axes =
+        Eigen::Vector3d(o.noise_sigma_axes[0], o.noise_sigma_axes[1], o.noise_sigma_axes[2]);
   p.bias_std = o.bias_std;
   p.field_norm = o.field_norm;
   p.tilt_amplitude_deg = o.tilt_amplitude_deg;
@@ -86,7 +91,9 @@ void run_simulate(const SimulateOptions& o) {
     truth.unit = "mG";
     truth.field_norm_source = "given";
     truth.cal = truth_calibration(t.R_bar, t.b_bar, t.field_norm);
-    truth.noise_sigma = o.noise_sigma;
+    truth.noise_sigma =
+        p.noise_std_axes ? std::sqrt(p.noise_std_axes->squaredNorm() / 3) : o.noise_sigma;
+    truth.noise_sigma_axes = p.noise_std_axes;
     truth.noise_sigma_source = "given";
     truth.sensors = N;
     truth.rows = truth.used = o.samples;
@@ -107,6 +114,7 @@ void run_simulate(const SimulateOptions& o) {
     s["mounting_std_deg"] = p.mounting_std_deg;
     s["bias_std"] = p.bias_std;
     s["noise_std"] = p.noise_std;
+    if (p.noise_std_axes) s["noise_std_axes"] = json_of(Eigen::Vector3d(*p.noise_std_axes));
     s["rate_hz"] = p.rate_hz;
     s["tilt_amplitude_deg"] = p.tilt_amplitude_deg;
     truth.extra["scenario"] = s;

@@ -4,6 +4,7 @@
 #include <cstdint>
 #include <optional>
 #include <string>
+#include <vector>
 
 namespace magarray::tool {
 
@@ -24,6 +25,8 @@ struct CalibrateOptions {
   std::string output;
   std::string method = "consistent";
   std::optional<double> field_norm, noise_sigma;
+  /// "isotropic" or "per-axis" (docs/design.md §4.5): consistent and single-sensor ml only.
+  std::string noise_model = "isotropic";
   std::optional<double> sensor_range;  ///< full scale, data units (refuses saturated readings)
   std::optional<std::uint64_t> max_samples;  ///< ml: thin to at most this many epochs
   std::string unit;
@@ -42,6 +45,7 @@ struct SimulateOptions {
   int sensors = 32;
   std::uint64_t samples = 3000, seed = 1;
   double noise_sigma = 1.0, bias_std = 490.0, field_norm = 491.682;
+  std::vector<double> noise_sigma_axes;  ///< empty, or (σx, σy, σz): replaces noise_sigma
   double tilt_amplitude_deg = 20.0, mounting_std_deg = 0.1, soft_iron_std = 0.0, rate_hz = 50.0;
   bool accelerometer = false;
   std::string output;

@@ -221,12 +221,17 @@ FitResult fit_ml(const FitInput& fin) {
     MLOptions mo;
     mo.field_norm = F;
     if (o.noise_variance) mo.noise_std = std::sqrt(*o.noise_variance);
+    mo.noise_model = o.noise_model;
     mo.compute_covariance = false;
     const MLResult m = ml_calibrate(in.samples, mo);
     s.status = m.status;
     if (m.ok() && m.calibration) {
       cal = m.calibration;
       s.noise_variance = m.noise_std * m.noise_std;
+      if (o.noise_model == NoiseModel::per_axis) {
+        s.noise_variance_axes = m.noise_std_axes.cwiseAbs2();
+        s.noise_variance = s.noise_variance_axes->mean();
+      }
     }
   }
   if (in.progress) in.progress->update(1.0);

@@ -278,6 +278,7 @@ Json to_json(const CalibrationFile& c) {
   }
   j["noise_sigma"] = c.noise_sigma ? Json(*c.noise_sigma) : Json(nullptr);
   j["noise_sigma_source"] = c.noise_sigma_source;
+  if (c.noise_sigma_axes) j["noise_sigma_axes"] = json_of(*c.noise_sigma_axes);
   j["sensors"] = c.sensors;
   Json s;
   s["rows"] = c.rows;
@@ -360,6 +361,11 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
   }
   if (j.contains("noise_sigma") && !j["noise_sigma"].is_null())
     c.noise_sigma = number_at(j["noise_sigma"], path, "/noise_sigma");
+  if (j.contains("noise_sigma_axes")) {
+    const Eigen::Vector3d v = json_vector3(j["noise_sigma_axes"], path, "/noise_sigma_axes");
+    if (!(v.minCoeff() >= 0)) bad(path, "/noise_sigma_axes", "a sigma is negative");
+    c.noise_sigma_axes = v;
+  }
   if (j.contains("noise_sigma_source") && j["noise_sigma_source"].is_string())
     c.noise_sigma_source = j["noise_sigma_source"].get<std::string>();
   if (j.contains("sensors"))
@@ -422,10 +428,25 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     }
   }
   if (j.contains("input") && j["input"].is_object()) c.input = j["input"];
-  static const char* known[] = {
-      "format",  "version", "method",     "unit",        "field_norm",         "field_norm_source",
-      "b",       "R",       "Cinv",       "noise_sigma", "noise_sigma_source", "sensors",
-      "samples", "quality", "per_sensor", "input",       "log_axes",           "log_frame"};
+  static const char* known[] = {"format",
+                                "version",
+                                "method",
+                                "unit",
+                                "field_norm",
+                                "field_norm_source",
+                                "b",
+                                "R",
+                                "Cinv",
+                                "noise_sigma",
+                                "noise_sigma_axes",
+                                "noise_sigma_source",
+                                "sensors",
+                                "samples",
+                                "quality",
+                                "per_sensor",
+                                "input",
+                                "log_axes",
+                                "log_frame"};
   for (auto& [k, v] : j.items()) {
     bool is_known = false;
     for (const char* n : known) is_known = is_known || k == n;

@@ -54,9 +54,11 @@ struct CalibrationFile {
   /// (x right, y forward, z up) and this is the map from the log's axes. Unset: `cal` is in
   /// the log's own axes, whatever they are.
   std::optional<Axes> log_axes;
-  std::optional<double> noise_sigma;  ///< per-sensor σ, data units
-  std::string noise_sigma_source;     ///< "given", "estimated" or "residual"
-  int sensors = 1;                    ///< sensors averaged into each sample
+  std::optional<double> noise_sigma;  ///< per-sensor σ, data units (per-axis: RMS of the axes)
+  /// Per-axis noise (--noise-model per-axis): each sensor's (σx, σy, σz), data units
+  std::optional<Eigen::Vector3d> noise_sigma_axes;
+  std::string noise_sigma_source;  ///< "given", "estimated" or "residual"
+  int sensors = 1;                 ///< sensors averaged into each sample
   std::uint64_t rows = 0, used = 0, rejected = 0;
   std::map<std::string, std::uint64_t> rejected_by_reason;
   std::optional<Quality> quality;

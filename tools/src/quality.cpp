@@ -243,6 +243,13 @@ std::string refusal_message(const std::string& solver, const magarray::Calibrate
            percent(s.quality.magnitude_rel_std) + " (limit " + percent(o.max_magnitude_spread) +
            "), as when the board does not move; rotate the board about the x, y and z axes";
   }
+  if (s.status == Status::rough_motion)
+    return std::string(
+               "cannot estimate per-axis noise: consecutive samples differ by more than "
+               "noise and a continuous motion explain (") +
+           to_string(s.status) +
+           "); the log must be one recording in time order, not shuffled, thinned or spliced; "
+           "or use --noise-model isotropic";
   // No ellipsoid at all: with F unknown a ball of noise (a board that never moved) has as
   // much spread relative to its own RMS radius as a sphere of motion, and only the fit tells.
   if (s.status == Status::not_positive_definite || s.status == Status::singular)

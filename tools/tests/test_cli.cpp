@@ -204,6 +204,56 @@ TEST_F(Cli, CalibrateWritesTheDocumentedJson) {
   EXPECT_EQ(c.noise_sigma_source, "residual");
 }
 
+TEST_F(Cli, PerAxisNoiseIsEstimatedAndReported) {
+  // σ = (0.5, 0.5, 2)% of F on a sphere: the per-axis fit reports each axis's σ (within 10%
+  // here); the isotropic file has none. (Accuracy: test_consistent_mc.)
+  const fs::path log = dir / "axes.csv";
+  ASSERT_EQ(run_magarray({"simulate", "--scenario", "full-sphere", "--sensors", "1", "--samples",
+                          "3000", "--noise-sigma-axes", "2.458,2.458,9.834", "--seed", "2",
+                          "--truth", (dir / "truth.json").string(), "-o", log.string()})
+                .code,
+            0);
+  const CalibrationFile truth = read_calibration((dir / "truth.json").string());
+  ASSERT_TRUE(truth.noise_sigma_axes);
+  EXPECT_EQ(*truth.noise_sigma_axes, Eigen::Vector3d(2.458, 2.458, 9.834));
+  const fs::path pa = dir / "pa.json", iso = dir / "iso.json";
+  const RunResult r = run_magarray({"calibrate", log.string(), "-o", pa.string(), "--noise-model",
+                                    "per-axis", "--field-norm", "491.682"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_TRUE(contains(r.err, "noise sigma per axis x ")) << r.err;
+  ASSERT_EQ(
+      run_magarray({"calibrate", log.string(), "-o", iso.string(), "--field-norm", "491.682"}).code,
+      0);
+  const CalibrationFile a = read_calibration(pa.string()), b = read_calibration(iso.string());
+  ASSERT_TRUE(a.noise_sigma_axes);
+  EXPECT_FALSE(b.noise_sigma_axes);
+  EXPECT_FALSE(parse_json_file(iso.string()).contains("noise_sigma_axes"));
+  for (int i = 0; i < 3; ++i)
+    EXPECT_NEAR((*a.noise_sigma_axes)(i), (*truth.noise_sigma_axes)(i),
+                0.1 * (*truth.noise_sigma_axes)(i))
+        << i;
+  EXPECT_EQ(a.noise_sigma_source, "estimated");
+  // The report shows them.
+  const RunResult rep = run_magarray(
+      {"report", log.string(), "--calibration", pa.string(), "-o", (dir / "rep").string()});
+  ASSERT_EQ(rep.code, 0) << rep.err;
+  EXPECT_TRUE(contains(read_text(dir / "rep" / "index.md"), "noise σ per axis x, y, z"));
+  EXPECT_TRUE(contains(read_text(dir / "rep" / "index.html"), "noise σ per axis (x, y, z)"));
+  // What per-axis noise cannot be given with: exit 2, no file.
+  const std::vector<std::vector<std::string>> refused = {
+      {"--noise-model", "per-axis", "--method", "akf"},
+      {"--noise-model", "per-axis", "--method", "ls"},
+      {"--noise-model", "per-axis", "--noise-sigma", "1"},
+      {"--noise-model", "anisotropic"}};
+  for (const auto& extra : refused) {
+    std::vector<std::string> args = {"calibrate", log.string(), "-o", (dir / "no.json").string()};
+    args.insert(args.end(), extra.begin(), extra.end());
+    const RunResult e = run_magarray(args);
+    EXPECT_EQ(e.code, 2) << extra[extra.size() - 1] << ": " << e.err;
+    EXPECT_FALSE(fs::exists(dir / "no.json"));
+  }
+}
+
 TEST_F(Cli, DefaultFieldNormKeepsTheRawScale) {
   const fs::path out = dir / "c.json";
   const RunResult r =
