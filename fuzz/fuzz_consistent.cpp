@@ -5,7 +5,8 @@
 // [σx², σy², σz²: 3 f32 if bit 5][unit exponent] then ops (sample_stream.hpp; control tags:
 // 12 solve, 13 sample into the second estimator, 14 merge the second into the first, 15
 // reset). Mask bits 2-3 choose <float>, <double>, <float, double> or all three; bit 4 the
-// per-axis noise model.
+// per-axis noise model; bit 6 the full one (over bit 4), bit 7 its Σ given [6 f32: the upper
+// triangle, row by row] after the σ²s.
 #include "invariants.hpp"
 #include "sample_stream.hpp"
 
@@ -71,10 +72,19 @@ void check_solve(const ConsistentEstimator<S, T>& e) {
   MAGARRAY_FUZZ_CHECK(axes.allFinite() && axes.minCoeff() >= S(0));
   if (o.noise_variance_axes) MAGARRAY_FUZZ_CHECK(axes == *o.noise_variance_axes);
   if (o.noise_model == NoiseModel::isotropic) MAGARRAY_FUZZ_CHECK(axes(0) == axes(2));
-  Vector3<S> w;
+  Vector3<S> w = Vector3<S>::Zero();
   MAGARRAY_FUZZ_CHECK(e.noise_variance_axes(w) == Status::ok);
-  // per_axis: the same numbers; isotropic: σ² is t·s² in the summary, t/inv² here.
-  if (o.noise_model == NoiseModel::per_axis) MAGARRAY_FUZZ_CHECK(w == axes);
+  // per_axis, full: the same numbers; isotropic: σ² is t·s² in the summary, t/inv² here.
+  if (o.noise_model != NoiseModel::isotropic) MAGARRAY_FUZZ_CHECK(w == axes);
+  // Σ: finite, symmetric, its diagonal the axes'; the accessor's the summary's (but
+  // isotropic, as above); diagonal unless full.
+  const Matrix3<S>& c = sol.noise_covariance;
+  MAGARRAY_FUZZ_CHECK(c.allFinite() && c == c.transpose() && Vector3<S>(c.diagonal()) == axes);
+  Matrix3<S> cw = Matrix3<S>::Zero();
+  MAGARRAY_FUZZ_CHECK(e.noise_covariance(cw) == Status::ok);
+  if (o.noise_model != NoiseModel::isotropic) MAGARRAY_FUZZ_CHECK(cw == c);
+  if (o.noise_model != NoiseModel::full)
+    MAGARRAY_FUZZ_CHECK(c(0, 1) == S(0) && c(0, 2) == S(0) && c(1, 2) == S(0));
   MAGARRAY_FUZZ_CHECK(sol.roughness >= S(0) && sol.roughness <= S(E::max_roughness));
 }
 
@@ -120,6 +130,13 @@ void run(const std::uint8_t* data, std::size_t size) {
     Vector3<S> v;
     for (int i = 0; i < 3; ++i) v(i) = static_cast<S>(in.raw<float>());
     o.noise_variance_axes = v;
+  }
+  if (mask & 64u) o.noise_model = NoiseModel::full;
+  if (mask & 128u) {
+    Matrix3<S> c;
+    for (int i = 0; i < 3; ++i)
+      for (int j = i; j < 3; ++j) c(i, j) = c(j, i) = static_cast<S>(in.raw<float>());
+    o.noise_covariance = c;
   }
   fuzz::SampleDecoder<S> samples(in.u8());
   E a(o), b(o);

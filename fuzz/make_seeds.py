@@ -164,6 +164,12 @@ def consistent_seeds():
     head = bytes([16 | 32]) + f32(491.682) + f32(0.5) + f32(0.5) + f32(2.0)
     write_variants("tilt_per_axis_given", head + unit_exponent(0) + ops)
 
+    # A full noise covariance (mask bit 6), estimated, and given (bit 7: the upper triangle).
+    write_variants("tilt_full", bytes([64]) + f32(491.682) + unit_exponent(0) + ops)
+    cov = [0.5, 0.0, 0.0, 1.25, 0.75, 1.25]  # 45 degrees about x of diag(0.5, 0.5, 2)
+    head = bytes([64 | 128]) + f32(491.682) + b"".join(f32(v) for v in cov)
+    write_variants("tilt_full_given", head + unit_exponent(0) + ops)
+
 
 def rotation(rng, deg):
     """A small random rotation as an int8 quaternion (w large)."""

@@ -109,13 +109,13 @@ TYPED_TEST(AkfInformationTyped, RestoredFilterContinuesBitForBit) {
 }
 
 // A blob of an earlier format (version 3, the U-D form alone; version 4, the sums before
-// per-axis noise) is refused, not migrated.
+// per-axis noise; version 5, before a full noise covariance) is refused, not migrated.
 TYPED_TEST(AkfInformationTyped, ABlobOfAnEarlierVersionIsRefused) {
   using S = TypeParam;
   const auto run = test::paper_run<S>(1, 300, Source::array);
   Filter<S> f(test::akf_options<S>(run.F));
   ASSERT_EQ(test::feed(f, run.samples), Status::ok);
-  for (const std::uint16_t v : {std::uint16_t{3}, std::uint16_t{4}}) {
+  for (const std::uint16_t v : {std::uint16_t{3}, std::uint16_t{4}, std::uint16_t{5}}) {
     auto blob = test::state_blob(f);
     std::memcpy(blob.data() + 4, &v, sizeof v);  // the version follows the 4-byte magic
     const std::uint32_t crc = detail::crc32(blob.data(), blob.size() - 4);
@@ -123,7 +123,7 @@ TYPED_TEST(AkfInformationTyped, ABlobOfAnEarlierVersionIsRefused) {
     Filter<S> g(test::akf_options<S>(run.F));
     EXPECT_EQ(g.restore(blob.data(), blob.size()), Status::version_mismatch) << v;
   }
-  EXPECT_EQ(Filter<S>::state_version, 5);
+  EXPECT_EQ(Filter<S>::state_version, 6);
 }
 
 // Which form the options select, and the combinations refused.

@@ -53,6 +53,44 @@ TYPED_TEST(ArrayModelTest, NominalMountingIsUndoneBeforeAveraging) {
   EXPECT_GT(test::rel_err(*naive, field), 0.3);
 }
 
+TYPED_TEST(ArrayModelTest, AverageNoiseCovarianceFollowsTheMountings) {
+  // Each sensor's noise diag(vx, vy, vz) in its own frame; the board frame sees Cᵀ Σ C.
+  using S = TypeParam;
+  const Vector3<S> v(1, 2, 5);
+  const Matrix3<S> D = v.asDiagonal();
+  const Matrix3<S> I = Matrix3<S>::Identity();
+  Matrix3<S> Rz90;  // x → y
+  Rz90 << 0, -1, 0, 1, 0, 0, 0, 0, 1;
+  const S c = std::sqrt(S(0.5));
+  Matrix3<S> Rx45;  // mixes y and z
+  Rx45 << 1, 0, 0, 0, c, -c, 0, c, c;
+  // Identity mountings: the average of N has Σ/N.
+  const std::array<Matrix3<S>, 2> same = {I, I};
+  EXPECT_LE(
+      test::rel_err(average_noise_covariance(same.begin(), same.end(), D), Matrix3<S>(D / S(2))),
+      Tol<S>::rel);
+  // 90° about z swaps x and y; still diagonal.
+  const std::array<Matrix3<S>, 1> turned = {Rz90};
+  const Matrix3<S> t = average_noise_covariance(turned.begin(), turned.end(), D);
+  EXPECT_LE(test::rel_err(t, Matrix3<S>(Vector3<S>(2, 1, 5).asDiagonal())), Tol<S>::rel);
+  // 45° about x: yy = zz = (vy + vz)/2, yz = (vz − vy)/2.
+  const std::array<Matrix3<S>, 1> tilted = {Rx45};
+  Matrix3<S> expect;
+  expect << 1, 0, 0, 0, S(3.5), S(1.5), 0, S(1.5), S(3.5);
+  EXPECT_LE(test::rel_err(average_noise_covariance(tilted.begin(), tilted.end(), D), expect),
+            Tol<S>::rel);
+  EXPECT_TRUE(mounting_keeps_axes(I));
+  EXPECT_TRUE(mounting_keeps_axes(Rz90));
+  EXPECT_TRUE(mounting_keeps_axes(Matrix3<S>(Vector3<S>(1, -1, -1).asDiagonal())));
+  EXPECT_FALSE(mounting_keeps_axes(Rx45));
+  // The array's own: over its calibration set only (sensor 2, tilted, left out).
+  SensorArray<S, 3> array({I, Rz90, Rx45}, std::bitset<3>("011"));
+  const Matrix3<S> two = array.average_noise_covariance(D);
+  EXPECT_LE(test::rel_err(two, Matrix3<S>((D + t) / S(4))), Tol<S>::rel);
+  const std::array<Matrix3<S>, 0> none{};
+  EXPECT_EQ(average_noise_covariance(none.begin(), none.end(), D), Matrix3<S>::Zero());
+}
+
 TYPED_TEST(ArrayModelTest, RefusesEpochThatLacksASensorOfTheSet) {
   using S = TypeParam;
   SensorArray<S, 4> arr;

@@ -154,6 +154,48 @@ TYPED_TEST(CalibrateTest, EqualsAHandWrittenLoopOverEachEstimator) {
     }
 }
 
+TYPED_TEST(CalibrateTest, NoiseModelsReachTheEstimatorAndTheSummary) {
+  // The batch call with each noise model equals the estimator fed by hand (the robust pass
+  // keeps every clean sample), and reports the Σ the estimator used.
+  using S = TypeParam;
+  const S F = S(491.682);
+  sim::ScenarioParams p = sim::full_sphere_params(3000, 3);
+  p.noise_std_axes = Eigen::Vector3d(2.5, 2.5, 10.0);
+  const Eigen::Matrix3d Q =
+      Eigen::AngleAxisd(M_PI / 4, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  Samples<S> samples;  // seen through Rx(45°): Σ has a yz correlation
+  for (const auto& m : sim::generate<double, 1>(p).sensor(0))
+    samples.push_back((Q * m).template cast<S>());
+  for (const NoiseModel model : {NoiseModel::isotropic, NoiseModel::per_axis, NoiseModel::full}) {
+    SCOPED_TRACE(static_cast<int>(model));
+    CalibrateOptions<S> o = options(Method::consistent, F);
+    o.noise_model = model;
+    o.robust = false;  // its screen is isotropic: it could drop a sample of the 2% axis's tail
+    CalibrateSummary<S> s;
+    ASSERT_EQ(calibrate(o, samples.begin(), samples.end(), &s), Status::ok);
+    ConsistentEstimator<S> e(o.consistent_options(F));
+    for (const auto& m : samples) ASSERT_EQ(e.add(m), Status::ok);
+    typename ConsistentEstimator<S>::Summary h;
+    ASSERT_EQ(e.solve(h), Status::ok);
+    expect_same_calibration(s.calibration, h.calibration);
+    ASSERT_TRUE(s.noise_covariance && s.noise_variance_axes);
+    EXPECT_EQ(*s.noise_covariance, h.noise_covariance);
+    EXPECT_EQ(*s.noise_variance_axes, h.noise_variance_axes);
+    const bool off_diagonal = (*s.noise_covariance)(1, 2) != S(0);
+    EXPECT_EQ(off_diagonal, model == NoiseModel::full);
+  }
+  // A Σ is the consistent estimator's alone.
+  CalibrateOptions<S> ls = options(Method::least_squares, F);
+  ls.noise_covariance = Matrix3<S>::Identity();
+  EXPECT_EQ(ls.validate(), Status::invalid_argument);
+  CalibrateOptions<S> full = options(Method::consistent, F);
+  full.noise_model = NoiseModel::full;
+  full.noise_covariance = Matrix3<S>::Identity();
+  EXPECT_EQ(full.validate(), Status::ok);
+  full.noise_covariance->operator()(0, 0) = S(-1);
+  EXPECT_EQ(full.validate(), Status::invalid_argument);
+}
+
 TYPED_TEST(CalibrateTest, TheAkfInItsOwnFrameEqualsTheLibraryDefaultLoop) {
   // With akf_frame_from_data off and F given, one pass feeds the filter with its own options.
   using S = TypeParam;

@@ -102,11 +102,25 @@ struct PerAxisCase : EstimatorCase<E> {
   }
 };
 
+/// The consistent estimator with a full noise covariance (its shape from the second
+/// differences' outer products).
+template <class E>
+struct FullCase : EstimatorCase<E> {
+  using Scalar = typename E::Scalar;
+  using Other = FullCase<typename Rebound<E>::type>;
+  static typename E::Options options(double F, double sensor_range = 0) {
+    typename E::Options o = EstimatorCase<E>::options(F, sensor_range);
+    o.noise_model = NoiseModel::full;
+    return o;
+  }
+};
+
 using Cases = ::testing::Types<
     EstimatorCase<AdaptiveKalmanFilter<float>>, EstimatorCase<AdaptiveKalmanFilter<double>>,
     UdCase<AdaptiveKalmanFilter<float>>, UdCase<AdaptiveKalmanFilter<double>>,
     EstimatorCase<ConsistentEstimator<float>>, EstimatorCase<ConsistentEstimator<double>>,
     PerAxisCase<ConsistentEstimator<float>>, PerAxisCase<ConsistentEstimator<double>>,
+    FullCase<ConsistentEstimator<float>>, FullCase<ConsistentEstimator<double>>,
     BankCase<SensorBank<float, 3>>, BankCase<SensorBank<double, 4>>>;
 
 template <class C>

@@ -247,7 +247,7 @@ TYPED_TEST(ConsistentTest, PerAxisEstimatesEachAxisAndBeatsTheIsotropicFit) {
     feed(ls, d.sensor(0));
     typename ConsistentEstimator<S>::Summary s;
     ASSERT_EQ(pa.solve(s), Status::ok) << seed;
-    Vector3<S> v;
+    Vector3<S> v = Vector3<S>::Zero();
     ASSERT_EQ(pa.noise_variance_axes(v), Status::ok);
     EXPECT_EQ(v, s.noise_variance_axes);
     EXPECT_EQ(*pa.noise_variance(), s.noise_variance);
@@ -329,7 +329,7 @@ TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
   ASSERT_EQ(merged.merge(second), Status::ok);
   for (std::size_t k = 2500; k < data.size(); ++k)
     ASSERT_EQ(merged.add(data[k].template cast<S>()), Status::ok);
-  Vector3<S> a, b;
+  Vector3<S> a = Vector3<S>::Zero(), b = a;
   ASSERT_EQ(one.noise_variance_axes(a), Status::ok);
   ASSERT_EQ(merged.noise_variance_axes(b), Status::ok);
   // Two differences fewer (at the seam) in 2998: the ratios move by far less than 1%.
@@ -350,11 +350,205 @@ TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
     ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
     ASSERT_EQ(restored.add(data[k].template cast<S>()), Status::ok);
   }
-  Vector3<S> c, r;
+  Vector3<S> c = Vector3<S>::Zero(), r = c;
   ASSERT_EQ(first.noise_variance_axes(c), Status::ok);
   ASSERT_EQ(restored.noise_variance_axes(r), Status::ok);
   EXPECT_EQ(c, r);
   EXPECT_EQ(c, a);  // first saw every sample in order, as one did
+}
+
+// --- A full noise covariance (docs/design.md §4.5) -------------------------------------
+
+/// Rx(45°): the mounting that mixes y and z most.
+Eigen::Matrix3d tilt_x45() {
+  return Eigen::AngleAxisd(M_PI / 4, Eigen::Vector3d::UnitX()).toRotationMatrix();
+}
+
+/// The per-axis sphere of per_axis_sphere() seen through the mounting M (M maps the sensor
+/// frame into the frame of the samples): noise of covariance M diag(σ²) Mᵀ there.
+std::vector<Eigen::Vector3d> mixed(const std::vector<Eigen::Vector3d>& samples,
+                                   const Eigen::Matrix3d& M) {
+  std::vector<Eigen::Vector3d> out;
+  for (const auto& m : samples) out.push_back(M * m);
+  return out;
+}
+
+template <class S>
+typename ConsistentEstimator<S>::Options full_options(
+    std::optional<Matrix3<S>> given = std::nullopt) {
+  typename ConsistentEstimator<S>::Options o = options<S>();
+  o.noise_model = NoiseModel::full;
+  o.noise_covariance = given;
+  return o;
+}
+
+TEST(ConsistentMonomials, PairingTableHoldsEveryPairing) {
+  // Per monomial of degree d: C(d, 2) single pairs and, at degree 4, 3 double pairings;
+  // the unpaired factors are the monomial less the paired ones.
+  int singles[detail::kMonomials] = {}, doubles[detail::kMonomials] = {};
+  for (const detail::PairingTerm& t : detail::kPairingTermTable.t) {
+    const auto& e = detail::kMonomialExponents.e[t.target];
+    const auto& r = detail::kMonomialExponents.e[t.source];
+    int paired[3] = {0, 0, 0};
+    for (int k = 0; k < t.pairs; ++k) {
+      ++paired[t.axis[k][0]];
+      ++paired[t.axis[k][1]];
+    }
+    for (int a = 0; a < 3; ++a) EXPECT_EQ(r[a] + paired[a], e[a]) << int(t.target);
+    (t.pairs == 1 ? singles : doubles)[t.target]++;
+  }
+  for (int m = 0; m < detail::kMonomials; ++m) {
+    const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
+    const int d = e[0] + e[1] + e[2];
+    EXPECT_EQ(singles[m], d * (d - 1) / 2) << m;
+    EXPECT_EQ(doubles[m], d == 4 ? 3 : 0) << m;
+  }
+}
+
+TYPED_TEST(ConsistentTest, FullOptionsAreValidated) {
+  using S = TypeParam;
+  EXPECT_EQ(full_options<S>().validate(), Status::ok);
+  const Matrix3<S> c = (tilt_x45() * Eigen::Vector3d(1, 2, 4).asDiagonal() * tilt_x45().transpose())
+                           .template cast<S>();
+  EXPECT_EQ(full_options<S>(c).validate(), Status::ok);
+  EXPECT_EQ(full_options<S>(Matrix3<S>::Zero()).validate(), Status::ok);  // no noise
+  Matrix3<S> singular = Matrix3<S>::Zero();  // rank 1: positive semi-definite
+  singular.row(0) << 1, 1, 0;
+  singular.row(1) << 1, 1, 0;
+  EXPECT_EQ(full_options<S>(singular).validate(), Status::ok);
+  Matrix3<S> asym = c;
+  asym(0, 1) += S(0.1);
+  EXPECT_EQ(full_options<S>(asym).validate(), Status::invalid_argument);
+  Matrix3<S> indefinite = Matrix3<S>::Identity();
+  indefinite(2, 2) = S(-1);
+  EXPECT_EQ(full_options<S>(indefinite).validate(), Status::invalid_argument);
+  Matrix3<S> nan = c;
+  nan(1, 1) = std::numeric_limits<S>::quiet_NaN();
+  EXPECT_EQ(full_options<S>(nan).validate(), Status::invalid_argument);
+  // Each model reads its own noise: another's is refused.
+  auto o = full_options<S>();
+  o.noise_variance_axes = Vector3<S>(1, 1, 1);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
+  o = full_options<S>();
+  o.noise_variance = S(1);
+  EXPECT_EQ(o.validate(), Status::invalid_argument);
+  auto pa = per_axis_options<S>();
+  pa.noise_covariance = c;
+  EXPECT_EQ(pa.validate(), Status::invalid_argument);
+}
+
+TYPED_TEST(ConsistentTest, FullWithADiagonalCovarianceIsThePerAxisFit) {
+  // Isserlis' pairings with a diagonal Σ are the axes' Hermite polynomials.
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 4, {0.5, 0.5, 2.0}));
+  const Vector3<S> v(S(6.04), S(6.04), S(96.7));
+  ConsistentEstimator<S> axes(per_axis_options<S>(v)), full(full_options<S>(v.asDiagonal()));
+  feed(axes, d.sensor(0));
+  feed(full, d.sensor(0));
+  typename ConsistentEstimator<S>::Summary a, b;
+  ASSERT_EQ(axes.solve(a), Status::ok);
+  ASSERT_EQ(full.solve(b), Status::ok);
+  EXPECT_LE(test::rel_err(b.calibration.R, a.calibration.R), Tol<S>::loose);
+  EXPECT_LE(test::rel_err(b.calibration.b, a.calibration.b), Tol<S>::loose);
+  EXPECT_EQ(b.noise_variance_axes, v);
+  EXPECT_EQ(b.noise_covariance, Matrix3<S>(v.asDiagonal()));
+  EXPECT_EQ(a.noise_covariance, Matrix3<S>(v.asDiagonal()));
+}
+
+TYPED_TEST(ConsistentTest, FullEstimatesAMixedCovarianceAndBeatsTheDiagonalModel) {
+  // The per-axis sphere with σ = (0.5, 0.5, 2)% of F seen through Rx(45°): Σ has a yz
+  // correlation of 0.88. Seeds 1..5, M = 3000: Σ̂ within 10% (Frobenius) and roughness about
+  // 1 every seed; over the seeds R closer to the truth than the per-axis (diagonal) fit's,
+  // whose correction is wrong here, and than plain LS's.
+  using S = TypeParam;
+  const Eigen::Vector3d percent(0.5, 0.5, 2.0);
+  const Eigen::Vector3d sigma = percent * (kF / 100.0);
+  const Eigen::Matrix3d Q = tilt_x45();
+  const Eigen::Matrix3d truth_cov = Q * sigma.cwiseAbs2().asDiagonal() * Q.transpose();
+  double e_full = 0, e_diag = 0, e_ls = 0;
+  for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+    const auto d = sim::generate<double, 1>(per_axis_sphere(3000, seed, percent));
+    const auto samples = mixed(d.sensor(0), Q);
+    const Eigen::Matrix3d R = Q * d.truth.R_sensor(0) * Q.transpose();
+    ConsistentEstimator<S> full(full_options<S>()), diag(per_axis_options<S>()),
+        ls(ConsistentEstimator<S>::Options::least_squares(S(kF)));
+    feed(full, samples);
+    feed(diag, samples);
+    feed(ls, samples);
+    typename ConsistentEstimator<S>::Summary s;
+    ASSERT_EQ(full.solve(s), Status::ok) << seed;
+    Matrix3<S> c = Matrix3<S>::Zero();
+    ASSERT_EQ(full.noise_covariance(c), Status::ok);
+    EXPECT_EQ(c, s.noise_covariance);
+    EXPECT_EQ(s.noise_variance_axes, Vector3<S>(c.diagonal()));
+    EXPECT_EQ(*full.noise_variance(), s.noise_variance);
+    EXPECT_LE(test::rel_err(s.noise_covariance.template cast<double>().eval(), truth_cov), 0.1)
+        << seed;
+    EXPECT_NEAR(static_cast<double>(s.roughness), 1.0, 0.1) << seed;
+    const auto cd = diag.calibration();
+    const auto cl = ls.calibration();
+    ASSERT_TRUE(cd && cl);
+    e_full += static_cast<double>(error_R(s.calibration.R, R.cast<S>().eval()));
+    e_diag += static_cast<double>(error_R(cd->R, R.cast<S>().eval()));
+    e_ls += static_cast<double>(error_R(cl->R, R.cast<S>().eval()));
+    // The residual's noise std uses the whole Σ.
+    const Vector3<S> m = samples[7].template cast<S>();
+    const Vector3<S> g = s.calibration.R * (m - s.calibration.b);
+    const S F2 = S(kF) * S(kF);
+    EXPECT_NEAR(static_cast<double>(s.residual_std(m)),
+                static_cast<double>(S(2) * std::sqrt(g.dot(c * g)) / F2),
+                1e-6 * static_cast<double>(s.residual_std(m)));
+  }
+  EXPECT_LT(e_full, e_diag);
+  EXPECT_LT(e_full, 0.75 * e_ls);
+}
+
+TYPED_TEST(ConsistentTest, FullMergeAndRestoreKeepTheCrossProducts) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 2, {0.5, 0.5, 2.0}));
+  const auto data = mixed(d.sensor(0), tilt_x45().transpose());  // a yz correlation of 0.88
+  ConsistentEstimator<S> one(full_options<S>()), first(full_options<S>()),
+      second(full_options<S>());
+  for (std::size_t k = 0; k < data.size(); ++k) {
+    ASSERT_EQ(one.add(data[k].template cast<S>()), Status::ok);
+    if (k < 2500) {
+      ASSERT_EQ((k < 1500 ? first : second).add(data[k].template cast<S>()), Status::ok);
+    }
+  }
+  ConsistentEstimator<S> merged = first;
+  ASSERT_EQ(merged.merge(second), Status::ok);
+  for (std::size_t k = 2500; k < data.size(); ++k)
+    ASSERT_EQ(merged.add(data[k].template cast<S>()), Status::ok);
+  Matrix3<S> a = Matrix3<S>::Zero(), b = a;
+  ASSERT_EQ(one.noise_covariance(a), Status::ok);
+  ASSERT_EQ(merged.noise_covariance(b), Status::ok);
+  EXPECT_LE(test::rel_err(b, a), 1e-2);  // two differences fewer, at the seam
+  EXPECT_GT(static_cast<double>(a(1, 2)), 0.5 * static_cast<double>(a(1, 1)));
+  // A restored estimator continues bit for bit, cross products included.
+  std::vector<std::uint8_t> blob(ConsistentEstimator<S>::state_bytes);
+  for (std::size_t k = 1500; k < 2000; ++k)
+    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
+  ASSERT_EQ(first.save(blob.data(), blob.size()), Status::ok);
+  ConsistentEstimator<S> restored(options<S>());
+  ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(restored.options().noise_model, NoiseModel::full);
+  for (std::size_t k = 2000; k < data.size(); ++k) {
+    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
+    ASSERT_EQ(restored.add(data[k].template cast<S>()), Status::ok);
+  }
+  Matrix3<S> c = Matrix3<S>::Zero(), r = c;
+  ASSERT_EQ(first.noise_covariance(c), Status::ok);
+  ASSERT_EQ(restored.noise_covariance(r), Status::ok);
+  EXPECT_EQ(c, r);
+  EXPECT_EQ(c, a);
+  // A given Σ travels in the blob too.
+  const Matrix3<S> given = a;
+  ConsistentEstimator<S> g(full_options<S>(given));
+  ASSERT_EQ(g.add(data[0].template cast<S>()), Status::ok);
+  ASSERT_EQ(g.save(blob.data(), blob.size()), Status::ok);
+  ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
+  ASSERT_TRUE(restored.options().noise_covariance.has_value());
+  EXPECT_EQ(*restored.options().noise_covariance, given);
 }
 
 TEST(ConsistentNoise, FloatSamplesWithDoubleSolveResolveSmallNoise) {

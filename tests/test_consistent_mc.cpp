@@ -2,16 +2,21 @@
 // σ estimate, accuracy at M = 3000, consistency in M against the LS floor, covariances; and
 // per-axis noise on a sphere-like sensor against the per-axis bound.
 #include <magarray/akf.hpp>
+#include <magarray/array_model.hpp>
 #include <magarray/consistent.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/metrics.hpp>
 #include <magarray/sim/dataset.hpp>
+#include <magarray/sim/random.hpp>
 
 #include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <string>
 #include <vector>
 
 namespace magarray {
@@ -246,6 +251,119 @@ TEST(ConsistentMonteCarlo, PerAxisNoiseAgainstThePerAxisBound) {
       EXPECT_LE(m_est, 1.15 * m_given);
       EXPECT_LE(m_est, m_ls);
       for (int a = 0; a < 3; ++a) EXPECT_LE(median(sigma_error[a]), 0.15) << "axis " << a;
+    }
+  }
+}
+
+// The unified average of an array whose sensors, each with per-axis noise σ = (0.5, 0.5, 2)%
+// of F in its own frame, are mounted at other than 90°: the average's Σ is full in the board
+// frame (average_noise_covariance). Three boards of four sensors: mixed mountings, all on
+// one 45° bracket (yz correlation 0.88), and four symmetric 45° tilts (whose off-diagonals
+// nearly cancel). The full model with Σ estimated is compared with the same estimator given
+// the true Σ, the per-axis (diagonal) model, plain LS and the bound for the full Σ.
+TEST(ConsistentMonteCarlo, FullNoiseOfAnArrayAgainstTheBound) {
+  constexpr int kSeeds = 100;
+  const auto rot = [](double x, double y, double z) {
+    const double d = M_PI / 180;
+    return Eigen::Matrix3d(Eigen::AngleAxisd(z * d, Eigen::Vector3d::UnitZ()) *
+                           Eigen::AngleAxisd(y * d, Eigen::Vector3d::UnitY()) *
+                           Eigen::AngleAxisd(x * d, Eigen::Vector3d::UnitX()));
+  };
+  using Mountings = SensorArray<double, 4>::Mountings;
+  const std::vector<std::pair<const char*, Mountings>> boards = {
+      {"mixed", {Eigen::Matrix3d::Identity(), rot(45, 0, 0), rot(0, 45, 0), rot(30, 0, 60)}},
+      {"one 45-degree bracket", {rot(45, 0, 0), rot(45, 0, 0), rot(45, 0, 0), rot(45, 0, 0)}},
+      {"symmetric tilts", {rot(45, 0, 0), rot(0, 45, 0), rot(-45, 0, 0), rot(0, -45, 0)}}};
+  const Eigen::Vector3d sigma = Eigen::Vector3d(0.5, 0.5, 2.0) * (kF / 100.0);
+  for (const std::uint64_t M : {std::uint64_t{3000}, std::uint64_t{20000}}) {
+    for (const auto& [name, mounting] : boards) {
+      SensorArray<double, 4> array(mounting);
+      const Eigen::Matrix3d truth_cov =
+          array.average_noise_covariance(sigma.cwiseAbs2().asDiagonal());
+      double e2 = 0, g2 = 0, bound2 = 0;
+      std::vector<double> e_est, e_given, e_diag, e_ls, cov_error;
+      int failures = 0;
+      for (int seed = 1; seed <= kSeeds; ++seed) {
+        sim::ScenarioParams p = sim::full_sphere_params(M, static_cast<std::uint64_t>(seed));
+        p.C =
+            (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+        p.noise_std = 0.0;  // the sensors' own noise is drawn below
+        const auto d = sim::generate<double, 1>(p);
+        // Sensor i reads the board's ellipsoid turned into its frame, plus its own noise.
+        sim::NormalSampler rng(1000 + static_cast<std::uint64_t>(seed));
+        std::vector<Eigen::Vector3d> avg;
+        for (const auto& r : d.sensor(0)) {
+          Eigen::Matrix<double, 3, 4> readings;
+          for (int i = 0; i < 4; ++i) {
+            Eigen::Vector3d eta;
+            for (int a = 0; a < 3; ++a) eta(a) = rng() * sigma(a);
+            readings.col(i) = mounting[static_cast<std::size_t>(i)] * r + eta;
+          }
+          Eigen::Vector3d m;
+          ASSERT_EQ(array.average(readings, std::bitset<4>().set(), m), Status::ok);
+          avg.push_back(m);
+        }
+        std::vector<Eigen::Vector3d> u;
+        for (const auto& f : d.field_body) u.push_back(f.normalized());
+        const auto bound = crlb(d.truth.C_sensor(0), kF, truth_cov, u);
+        ASSERT_TRUE(bound.has_value());
+        const Eigen::Matrix3d R = d.truth.R_sensor(0);
+        const Eigen::Vector3d b = d.truth.b_sensor(0);
+        auto run = [&](ConsistentEstimator<double>::Options o,
+                       ConsistentEstimator<double>::Summary& s) {
+          o.field_norm = kF;
+          ConsistentEstimator<double> est(o);
+          for (const auto& m : avg) EXPECT_EQ(est.add(m), Status::ok);
+          return est.solve(s);
+        };
+        ConsistentEstimator<double>::Options o;
+        o.noise_model = NoiseModel::full;
+        ConsistentEstimator<double>::Summary est, given, diag, ls;
+        if (run(o, est) != Status::ok) {
+          ++failures;
+          continue;
+        }
+        o.noise_covariance = truth_cov;
+        ASSERT_EQ(run(o, given), Status::ok);
+        ConsistentEstimator<double>::Options od;
+        od.noise_model = NoiseModel::per_axis;
+        ASSERT_EQ(run(od, diag), Status::ok);
+        ASSERT_EQ(run(ConsistentEstimator<double>::Options::least_squares(kF), ls), Status::ok);
+        const double e = calibration_error(est.calibration, R, b).e_R;
+        const double eg = calibration_error(given.calibration, R, b).e_R;
+        e2 += e * e;
+        g2 += eg * eg;
+        bound2 += bound->rms_R() * bound->rms_R();
+        e_est.push_back(e);
+        e_given.push_back(eg);
+        e_diag.push_back(calibration_error(diag.calibration, R, b).e_R);
+        e_ls.push_back(calibration_error(ls.calibration, R, b).e_R);
+        cov_error.push_back((est.noise_covariance - truth_cov).norm() / truth_cov.norm());
+      }
+      const double ratio = std::sqrt(e2 / bound2), ratio_given = std::sqrt(g2 / bound2);
+      const double m_est = median(e_est), m_given = median(e_given), m_diag = median(e_diag),
+                   m_ls = median(e_ls);
+      std::printf(
+          "M %llu, %s (yz correlation %.2f): RMS e_R / CRLB %.4f (given the true Sigma %.4f); "
+          "median e_R %.6f, given %.6f (ratio %.4f), diagonal model %.6f, LS %.6f; Sigma "
+          "error (median, Frobenius) %.4f\n",
+          static_cast<unsigned long long>(M), name,
+          truth_cov(1, 2) / std::sqrt(truth_cov(1, 1) * truth_cov(2, 2)), ratio, ratio_given, m_est,
+          m_given, m_est / m_given, m_diag, m_ls, median(cov_error));
+      EXPECT_EQ(failures, 0);
+      // Estimating Σ costs at most 2% against knowing it; the gap to the bound (the ML's) is
+      // the adjusted least squares' own, largest on the bracket.
+      EXPECT_LE(ratio, 1.02 * ratio_given) << name;
+      EXPECT_LE(ratio, 1.2) << name;
+      EXPECT_LE(m_est, 1.15 * m_given) << name;
+      EXPECT_LE(m_est, m_ls) << name;
+      EXPECT_LE(median(cov_error), 0.15) << name;
+      // The diagonal model's bias shows once it outgrows the spread: at M = 20,000 on the
+      // correlated boards. Below that the two are alike.
+      EXPECT_LE(m_est, 1.02 * m_diag) << name;
+      if (M == 20000 && std::string(name) != "symmetric tilts") {
+        EXPECT_LT(m_est, 0.9 * m_diag) << name;
+      }
     }
   }
 }

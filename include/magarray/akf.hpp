@@ -446,7 +446,8 @@ class AdaptiveKalmanFilter {
   /// 3: Options::recentre_patience and its run of excursion refusals.
   /// 4: the information form (Options::form, gate_refresh, the sums and the gate's estimate).
   /// 5: the sums' own blob gained the consistent estimator's per-axis noise (version 2).
-  static constexpr std::uint16_t state_version = 5;
+  /// 6: the sums' own blob gained its full noise covariance (version 3).
+  static constexpr std::uint16_t state_version = 6;
   static constexpr std::uint32_t state_magic = 0x464B414Du;  // "MAKF" in little-endian bytes
   /// Size in bytes of a header: magic, version, scalar size, reserved byte, payload length.
   static constexpr std::size_t state_header_bytes = detail::BlobFormat::header_bytes;

@@ -536,7 +536,8 @@ class SensorBank {
   // --- Save / restore ---------------------------------------------------------------
   /// Format version of a saved state; a blob of another version is refused.
   /// 2: the sensors' estimator blobs gained per-axis noise (their version 2).
-  static constexpr std::uint16_t state_version = 2;
+  /// 3: and a full noise covariance (their version 3).
+  static constexpr std::uint16_t state_version = 3;
   static constexpr std::uint32_t state_magic = 0x4B42414Du;  // "MABK" in little-endian bytes
   /// Exact size of a saved state: header, options, mountings, every sensor's estimator (its
   /// own blob), the bank's counters, flags and sums, CRC-32 of the rest.
@@ -710,6 +711,7 @@ class SensorBank {
     return a.field_norm == b.field_norm && a.min_samples == b.min_samples &&
            a.sensor_range == b.sensor_range && a.noise_variance == b.noise_variance &&
            a.noise_model == b.noise_model && a.noise_variance_axes == b.noise_variance_axes &&
+           a.noise_covariance == b.noise_covariance &&
            a.excitation.min_least_spread == b.excitation.min_least_spread;
   }
 

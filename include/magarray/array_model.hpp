@@ -9,6 +9,7 @@
 
 #include <array>
 #include <bitset>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <optional>
@@ -70,6 +71,34 @@ bool is_mounting_rotation(const Matrix3<S>& M) {
 
 }  // namespace detail
 
+/// Noise covariance of the unified average of sensors with nominal mountings [first, last)
+/// (C_b^{b_i}, each a Matrix3<S>), each with covariance `sensor` in its own frame (docs/design.md
+/// §4.5): (1/N²) Σ_i C_iᵀ Σ C_i, board frame. Diagonal when every mounting keeps the axes
+/// (mounting_keeps_axes()) and Σ is, full otherwise. Zero for an empty range.
+template <class S, class It>
+Matrix3<S> average_noise_covariance(It first, It last, const Matrix3<S>& sensor) {
+  Matrix3<S> sum = Matrix3<S>::Zero();
+  S n = S(0);
+  for (; first != last; ++first, n += S(1)) {
+    const Matrix3<S>& C = *first;
+    sum.noalias() += C.transpose() * sensor * C;
+  }
+  return n > S(0) ? Matrix3<S>(detail::symmetrized(sum) / (n * n)) : Matrix3<S>::Zero();
+}
+
+/// True when M maps every axis onto an axis (a signed permutation, to mounting_tolerance()):
+/// such a mounting keeps a diagonal noise covariance diagonal.
+template <class S>
+bool mounting_keeps_axes(const Matrix3<S>& M) {
+  const S tol = detail::mounting_tolerance<S>();
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      const S a = std::abs(M(i, j));
+      if (!(a <= tol || std::abs(a - S(1)) <= tol)) return false;
+    }
+  return true;
+}
+
 /// An array of N sensors on one rigid board (eqs. 8-10). It rotates each reading
 /// into the board frame with the sensor's *nominal* mounting rotation, then
 /// averages over a fixed calibration set:
@@ -122,6 +151,17 @@ class SensorArray {
   const Mountings& mounting() const { return mounting_; }
   const Mask& calibration_set() const { return set_; }
   std::size_t set_size() const { return set_.count(); }
+
+  /// Noise covariance of the average over the current set, each sensor with covariance
+  /// `sensor` in its own frame (average_noise_covariance()), board frame, raw units².
+  Matrix3<S> average_noise_covariance(const Matrix3<S>& sensor) const {
+    std::array<Matrix3<S>, static_cast<std::size_t>(N)> in_set;
+    std::size_t n = 0;
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
+      if (set_[i]) in_set[n++] = mounting_[i];
+    return magarray::average_noise_covariance(
+        in_set.begin(), in_set.begin() + static_cast<std::ptrdiff_t>(n), sensor);
+  }
 
   /// Replace the calibration set. This starts a new unified calibration (its
   /// truth is that of the sensors kept), so it also resets the epoch counters.

@@ -139,6 +139,9 @@ struct CalibrateOptions {
   NoiseModel noise_model = NoiseModel::isotropic;
   /// Method::consistent, per_axis: (σx², σy², σz²), raw units², if known; empty: estimated.
   std::optional<Vector3<S>> noise_variance_axes;
+  /// Method::consistent, full: Σ of the samples, raw units², if known (the unified average
+  /// of an array: average_noise_covariance(), array_model.hpp); empty: estimated.
+  std::optional<Matrix3<S>> noise_covariance;
   /// Full scale of the sensor, raw units (≥ 0): a sample with any |component| ≥
   /// sensor_range is refused as saturated, and no pass uses it. 0 (default): no check.
   S sensor_range = S(0);
@@ -236,6 +239,7 @@ struct CalibrateOptions {
       o.noise_variance = noise_variance;
       o.noise_model = noise_model;
       o.noise_variance_axes = noise_variance_axes;
+      o.noise_covariance = noise_covariance;
     }
     o.min_samples = min_samples;
     o.sensor_range = sensor_range;
@@ -284,7 +288,7 @@ struct CalibrateOptions {
     if (method == Method::consistent) {
       const Status st = consistent_options(field_norm > S(0) ? field_norm : S(1)).validate();
       if (st != Status::ok) return st;
-    } else if (noise_model != NoiseModel::isotropic || noise_variance_axes) {
+    } else if (noise_model != NoiseModel::isotropic || noise_variance_axes || noise_covariance) {
       return Status::invalid_argument;  // per-axis noise is the consistent estimator's
     }
     if (!non_negative(sensor_range) || !non_negative(excitation.min_least_spread))
@@ -337,6 +341,9 @@ struct CalibrateSummary {
   std::optional<S> noise_variance;
   /// (σx², σy², σz²), raw units²: Method::consistent's (isotropic: σ² three times).
   std::optional<Vector3<S>> noise_variance_axes;
+  /// Σ, raw units²: Method::consistent's (ConsistentEstimator's Summary::noise_covariance:
+  /// full for NoiseModel::full, diagonal otherwise).
+  std::optional<Matrix3<S>> noise_covariance;
   Matrix3<S> covariance_b = Matrix3<S>::Zero();  ///< Cov(b̂), raw units² (the estimator's model)
   /// Cov(vec R̂), column-major, for the F of `calibration`
   Matrix9<S> covariance_R = Matrix9<S>::Zero();
@@ -442,6 +449,7 @@ void robust_passes(const CalibrateOptions<S>& options, Source& source,
   if (options.method != Method::consistent) eo.noise_variance.reset();
   eo.noise_model = NoiseModel::isotropic;  // a screen: the ratios need not be known yet
   eo.noise_variance_axes.reset();
+  eo.noise_covariance.reset();
   eo.excitation.min_least_spread = S(0);  // F may be a glitch-inflated spread: the fit checks
   std::array<S, J> r2;  // squared radii, decreasing from +∞; none but it without a spread
   r2[0] = std::numeric_limits<S>::infinity();
@@ -644,6 +652,7 @@ Status calibrate(const CalibrateOptions<S>& options, Source&& source,
     if (out.status == Status::ok && options.method == Method::consistent) {
       out.noise_variance = s.noise_variance;
       out.noise_variance_axes = s.noise_variance_axes;
+      out.noise_covariance = s.noise_covariance;
     }
   }
   out.fit_field_norm = F;

@@ -28,6 +28,19 @@ namespace magarray {
 
 namespace detail {
 
+/// A usable noise covariance: finite, with a non-negative diagonal, symmetric to 64 ε of its
+/// largest entry, and positive semi-definite to 64 ε of its largest eigenvalue (a given Σ is
+/// rounded arithmetic).
+template <class S>
+bool is_covariance(const Matrix3<S>& c) {
+  if (!all_finite(c) || !(c.diagonal().minCoeff() >= S(0))) return false;
+  const S tol = S(64) * std::numeric_limits<S>::epsilon() * c.cwiseAbs().maxCoeff();
+  if (!((c - c.transpose()).cwiseAbs().maxCoeff() <= tol)) return false;
+  const auto es = symmetric_eigen(Matrix3<S>(symmetrized(c)));
+  return es.converged && es.values(0) >= -S(64) * std::numeric_limits<S>::epsilon() *
+                                             std::max(S(0), es.values.maxCoeff());
+}
+
 /// Options of ConsistentEstimator<S, T> (docs/design.md §8).
 template <class S>
 struct ConsistentOptions {
@@ -44,6 +57,10 @@ struct ConsistentOptions {
   NoiseModel noise_model = NoiseModel::isotropic;
   /// per_axis: (σx², σy², σz²), raw units², if known. Empty: estimated.
   std::optional<Vector3<S>> noise_variance_axes;
+  /// full: Σ, raw units², if known (symmetric to rounding, positive semi-definite; its
+  /// symmetric part is used). Empty: estimated, its shape from the second differences'
+  /// outer products and its level from the data, as for per_axis.
+  std::optional<Matrix3<S>> noise_covariance;
   /// Fewest samples for a fit (never fewer than 10: 9 unknowns, plus one for σ²).
   std::uint64_t min_samples = 10;
   /// Full scale of the sensor, raw units (≥ 0): a sample with any |component| ≥
@@ -63,19 +80,23 @@ struct ConsistentOptions {
 
   /// Status::ok, or the first invalid option: invalid_field_norm (F not positive
   /// finite), invalid_argument (σ² negative or not finite, a negative or non-finite
-  /// sensor_range or excitation threshold, an unknown noise_model, a noise given for the
-  /// other model).
+  /// sensor_range or excitation threshold, an unknown noise_model, a noise given for
+  /// another model, a noise_covariance not symmetric positive semi-definite).
   Status validate() const {
     if (!(std::isfinite(field_norm) && field_norm > S(0))) return Status::invalid_field_norm;
     if (noise_variance && !(std::isfinite(*noise_variance) && *noise_variance >= S(0)))
       return Status::invalid_argument;
-    if (noise_model != NoiseModel::isotropic && noise_model != NoiseModel::per_axis)
+    if (noise_model != NoiseModel::isotropic && noise_model != NoiseModel::per_axis &&
+        noise_model != NoiseModel::full)
       return Status::invalid_argument;
-    if (noise_model == NoiseModel::per_axis ? noise_variance.has_value()
-                                            : noise_variance_axes.has_value())
+    if ((noise_variance && noise_model != NoiseModel::isotropic) ||
+        (noise_variance_axes && noise_model != NoiseModel::per_axis) ||
+        (noise_covariance && noise_model != NoiseModel::full))
       return Status::invalid_argument;
     if (noise_variance_axes &&
         !(detail::all_finite(*noise_variance_axes) && noise_variance_axes->minCoeff() >= S(0)))
+      return Status::invalid_argument;
+    if (noise_covariance && !detail::is_covariance(*noise_covariance))
       return Status::invalid_argument;
     if (!(std::isfinite(sensor_range) && sensor_range >= S(0))) return Status::invalid_argument;
     if (!(std::isfinite(excitation.min_least_spread) && excitation.min_least_spread >= S(0)))
@@ -96,7 +117,10 @@ struct ConsistentSummary {
   S noise_variance = S(0);       ///< σ² used (given, 0 for LS, or estimated), raw units²
   /// (σx², σy², σz²) used, raw units²; isotropic: σ² three times. noise_variance is their mean.
   Vector3<S> noise_variance_axes = Vector3<S>::Zero();
-  /// per_axis with the ratios estimated: the noise variance the second differences show
+  /// Σ used, raw units²: σ² I (isotropic), diag(noise_variance_axes) (per_axis), or the full
+  /// matrix (full), whose diagonal is noise_variance_axes.
+  Matrix3<S> noise_covariance = Matrix3<S>::Zero();
+  /// per_axis or full with the shape estimated: the noise variance the second differences show
   /// (mean over the axes of E[Δ²m̃_a]/6) over σ̄² of the fit. About 1 for white noise and a
   /// smooth motion; above max_roughness solve() refuses (rough_motion). Otherwise 0 (also
   /// when the noise is below the solve's resolution, about ε of T relative to the samples'
@@ -126,6 +150,9 @@ struct ConsistentSummary {
     const S F2 = calibration.field_norm * calibration.field_norm;
     const Vector3<S> g = calibration.R * (m - calibration.b);
     const Vector3<S>& v = noise_variance_axes;
+    const Matrix3<S>& c = noise_covariance;
+    if (c(0, 1) != S(0) || c(0, 2) != S(0) || c(1, 2) != S(0))
+      return S(2) * std::sqrt(std::max(S(0), g.dot(c * g))) / F2;
     if (v(0) == v(1) && v(1) == v(2)) return S(2) * std::sqrt(noise_variance) * g.norm() / F2;
     return S(2) * std::sqrt(g.cwiseAbs2().dot(v)) / F2;
   }
@@ -164,6 +191,11 @@ struct ConsistentMoments {
 /// from the samples' second differences Δ²m̃_k = m̃_k − 2 m̃_k−1 + m̃_k−2, whose variance per
 /// axis is 6 σa² plus the motion's, negligible for a continuous motion sampled densely
 /// (Summary::roughness checks it): six more sums, O(1) per sample.
+///
+/// Full noise covariance (noise_model = full): Σ = σ̄² Ρ with Ρ a symmetric shape of mean
+/// diagonal 1; the corrections are Isserlis' pairings (detail::kPairingTermTable) in place
+/// of the axes' Hermite polynomials, and Ρ comes from the second differences' outer
+/// products (three more sums, of the cross products).
 ///
 /// State: the 35 sums Σ u^α, |α| ≤ 4, of the preconditioned samples u = (m̃ − c)/s.
 /// The frame (c, s) follows the data (the samples' mean and RMS spread, re-fitted when
@@ -263,7 +295,7 @@ class ConsistentEstimator {
       st = detail::all_finite(m) ? Status::out_of_range : Status::non_finite_sample;
     else
       st = add_sample(m);
-    if (st == Status::ok && options_.noise_model == NoiseModel::per_axis) add_difference(m);
+    if (st == Status::ok && options_.noise_model != NoiseModel::isotropic) add_difference(m);
     rejections_.record(st);
     return st;
   }
@@ -290,7 +322,7 @@ class ConsistentEstimator {
   /// are transformed exactly into a common frame (the pooled mean and spread) and added,
   /// so a merge equals one pass over both streams up to rounding. Status::out_of_range
   /// (state unchanged) if the frames are so far apart that the transformed sums overflow.
-  /// The second differences (per_axis) of both add up, less the two across the seam; other
+  /// The second differences (per_axis, full) of both add up, less the two across the seam; other
   /// is taken as the later stream: the next add() continues its chain.
   Status merge(const ConsistentEstimator& other) {
     if (other.n_ == 0) return Status::ok;
@@ -307,6 +339,8 @@ class ConsistentEstimator {
       chain_ = other.chain_;
       d2_hi_ = other.d2_hi_;
       d2_lo_ = other.d2_lo_;
+      d2x_hi_ = other.d2x_hi_;
+      d2x_lo_ = other.d2x_lo_;
       d2_n_ = other.d2_n_;
       return Status::ok;
     }
@@ -329,10 +363,14 @@ class ConsistentEstimator {
     transform_total(bhi, blo, other.centre_, other.inv_scale_, c, inv);
     if (!(ahi.allFinite() && alo.allFinite() && bhi.allFinite() && blo.allFinite()))
       return Status::out_of_range;
-    Vector3<S> d2_hi = d2_hi_, d2_lo = d2_lo_;
+    Vector3<S> d2_hi = d2_hi_, d2_lo = d2_lo_, d2x_hi = d2x_hi_, d2x_lo = d2x_lo_;
     add_compensated(d2_hi, d2_lo, other.d2_hi_);
     d2_lo += other.d2_lo_;
-    if (!(detail::all_finite(d2_hi) && detail::all_finite(d2_lo))) return Status::out_of_range;
+    add_compensated(d2x_hi, d2x_lo, other.d2x_hi_);
+    d2x_lo += other.d2x_lo_;
+    if (!(detail::all_finite(d2_hi) && detail::all_finite(d2_lo) && detail::all_finite(d2x_hi) &&
+          detail::all_finite(d2x_lo)))
+      return Status::out_of_range;
     two_sum_into(ahi, alo, bhi);
     alo += blo;
     hi_ = ahi;
@@ -347,6 +385,8 @@ class ConsistentEstimator {
     // last samples are the chain the next add() continues.
     d2_hi_ = d2_hi;
     d2_lo_ = d2_lo;
+    d2x_hi_ = d2x_hi;
+    d2x_lo_ = d2x_lo;
     d2_n_ += other.d2_n_;
     recent_ = other.recent_;
     chain_ = other.chain_;
@@ -356,7 +396,8 @@ class ConsistentEstimator {
   // --- Save / restore ---------------------------------------------------------------
   /// Format version of a saved state; a blob of another version is refused.
   /// 2: per-axis noise (Options::noise_model, noise_variance_axes; the second differences).
-  static constexpr std::uint16_t state_version = 2;
+  /// 3: a full noise covariance (Options::noise_covariance; the differences' cross products).
+  static constexpr std::uint16_t state_version = 3;
   static constexpr std::uint32_t state_magic = 0x5343414Du;  // "MACS" in little-endian bytes
   /// Exact size of a saved state: header, options, sums and frame, the second differences,
   /// CRC-32 of the rest.
@@ -365,6 +406,7 @@ class ConsistentEstimator {
                                              8 + 4 +                                         //
                                              1 + 1 + 3 * sizeof(S) +                         //
                                              (6 + 6) * sizeof(S) + 1 + 8 +                   //
+                                             1 + (6 + 6) * sizeof(S) +                       //
                                              4;
 
   /// Writes the whole estimator (options included; not the rejection counts) into
@@ -392,6 +434,13 @@ class ConsistentEstimator {
       for (int i = 0; i < 3; ++i) w.put((*v)(i));
     w.put(chain_);
     w.put(d2_n_);
+    // 3: the given Σ (upper triangle, row by row) and the differences' cross products.
+    w.put(static_cast<std::uint8_t>(options_.noise_covariance.has_value()));
+    const Matrix3<S> cov = options_.noise_covariance.value_or(Matrix3<S>::Zero());
+    for (int i = 0; i < 3; ++i)
+      for (int j = i; j < 3; ++j) w.put(cov(i, j));
+    for (const Vector3<S>* v : {&d2x_hi_, &d2x_lo_})
+      for (int i = 0; i < 3; ++i) w.put((*v)(i));
     return blob_format().end(out, w);
   }
 
@@ -418,10 +467,18 @@ class ConsistentEstimator {
       for (int i = 0; i < 3; ++i) x(i) = r.get<S>();
     const auto chain = r.get<std::uint8_t>();
     const auto d2n = r.get<std::uint64_t>();
+    const auto has_cov = r.get<std::uint8_t>();
+    Matrix3<S> cov;
+    for (int i = 0; i < 3; ++i)
+      for (int j = i; j < 3; ++j) cov(i, j) = cov(j, i) = r.get<S>();
+    Vector3<S> x[2];  // d2x_hi_, d2x_lo_
+    for (Vector3<S>& y : x)
+      for (int i = 0; i < 3; ++i) y(i) = r.get<S>();
     MAGARRAY_ASSERT(r.size() == state_bytes - 4);
-    if (has_axes > 1) return Status::corrupt_state;
+    if (has_axes > 1 || has_cov > 1) return Status::corrupt_state;
     o.noise_model = static_cast<NoiseModel>(model);
     if (has_axes) o.noise_variance_axes = v[0];
+    if (has_cov) o.noise_covariance = cov;
     if (o.validate() != Status::ok) return Status::corrupt_state;
     const bool finite = detail::all_finite(c) && std::isfinite(sc) && std::isfinite(inv) &&
                         a[0].allFinite() && a[1].allFinite() && a[2].allFinite();
@@ -432,8 +489,8 @@ class ConsistentEstimator {
     // and at most one difference per sample after the chain's first two.
     const bool differences_valid = detail::all_finite(v[1]) && detail::all_finite(v[2]) &&
                                    detail::all_finite(v[3]) && detail::all_finite(v[4]) &&
-                                   (v[3] + v[4]).minCoeff() >= S(0) && chain <= 2 && chain <= n &&
-                                   d2n <= n;
+                                   (v[3] + v[4]).minCoeff() >= S(0) && detail::all_finite(x[0]) &&
+                                   detail::all_finite(x[1]) && chain <= 2 && chain <= n && d2n <= n;
     if (!differences_valid) return Status::corrupt_state;
     options_ = o;
     options_status_ = Status::ok;
@@ -449,6 +506,8 @@ class ConsistentEstimator {
     recent_[1] = v[2];
     d2_hi_ = v[3];
     d2_lo_ = v[4];
+    d2x_hi_ = x[0];
+    d2x_lo_ = x[1];
     chain_ = chain;
     d2_n_ = d2n;
     rejections_ = Rejections{};
@@ -490,13 +549,14 @@ class ConsistentEstimator {
   }
 
   /// σ² (raw units²): the given value, or the estimate from the data (the same for any valid F);
-  /// per_axis: the mean of the three. Status: the options' status (invalid_field_norm,
-  /// invalid_argument), too_few_samples, singular, not_converged, rough_motion.
+  /// per_axis and full: the mean of the three axes'. Status: the options' status
+  /// (invalid_field_norm, invalid_argument), too_few_samples, singular, not_converged,
+  /// rough_motion.
   Status noise_variance(S& out) const {
     Vector3<S> axes;
     const Status st = noise_variance_axes(axes);
     if (st == Status::ok)
-      out = options_.noise_model == NoiseModel::per_axis ? axes.mean() : axes(0);
+      out = options_.noise_model == NoiseModel::isotropic ? axes(0) : axes.mean();
     return st;
   }
   std::optional<S> noise_variance() const {
@@ -504,24 +564,36 @@ class ConsistentEstimator {
     if (noise_variance(v) != Status::ok) return std::nullopt;
     return v;
   }
-  /// (σx², σy², σz²), raw units²: given, or estimated (isotropic: σ² three times). The same
-  /// statuses as noise_variance().
+  /// (σx², σy², σz²), raw units²: given, or estimated (isotropic: σ² three times; full:
+  /// the diagonal of noise_covariance()). The same statuses as noise_variance().
   Status noise_variance_axes(Vector3<S>& out) const {
+    Matrix3<S> c;
+    const Status st = noise_covariance(c);
+    if (st == Status::ok) out = c.diagonal();
+    return st;
+  }
+  /// Σ, raw units²: given, or estimated (isotropic: σ² I; per_axis: diagonal). The same
+  /// statuses as noise_variance().
+  Status noise_covariance(Matrix3<S>& out) const {
     Status st = options_status_;
     if (st != Status::ok) return st;
     if (options_.noise_variance) {
-      out.setConstant(*options_.noise_variance);
+      out = Matrix3<S>::Identity() * *options_.noise_variance;
       return Status::ok;
     }
     if (options_.noise_variance_axes) {
-      out = *options_.noise_variance_axes;
+      out = options_.noise_variance_axes->asDiagonal();
+      return Status::ok;
+    }
+    if (options_.noise_covariance) {
+      out = detail::symmetrized(*options_.noise_covariance);
       return Status::ok;
     }
     Problem p;
     Noise nz;
     st = prepare_noise(p, nz);
     if (st != Status::ok) return st;
-    out = nz.raw_axes(inv_scale_);
+    out = nz.raw_covariance(inv_scale_);
     return Status::ok;
   }
 
@@ -557,12 +629,15 @@ class ConsistentEstimator {
   using Matrix9T = Matrix9<T>;
   using Vector9T = Vector9<T>;
 
-  /// The noise of one solve: axis a's variance in the frame is t·rho(a) (isotropic: rho = 1).
+  /// The noise of one solve: its covariance in the frame is t·rho (isotropic: rho = I;
+  /// per_axis: diagonal).
   struct Noise {
-    Vector3<T> rho = Vector3<T>::Ones();  // ratios σa²/σ̄², mean 1 (or the given variances)
-    T t = T(0);                           // σ̄²/s²
-    T roughness = T(0);                   // Summary::roughness (estimated ratios only)
-    Vector3<S> raw_axes(S inv) const { return (rho * (t / (T(inv) * T(inv)))).template cast<S>(); }
+    Matrix3<T> rho = Matrix3<T>::Identity();  // Σ/σ̄², mean diagonal 1
+    T t = T(0);                               // σ̄²/s²
+    T roughness = T(0);                       // Summary::roughness (estimated ratios only)
+    Matrix3<S> raw_covariance(S inv) const {
+      return (rho * (t / (T(inv) * T(inv)))).template cast<S>();
+    }
   };
 
   /// The corrected moments as a matrix polynomial Ψ(t) = P0 + t P1 + t² P2 in the frame's
@@ -843,34 +918,46 @@ class ConsistentEstimator {
     return st;
   }
 
-  /// nz.rho: ones (isotropic), the given variances over their mean, or the second
-  /// differences' over theirs. too_few_samples before minimum_samples differences.
+  /// nz.rho: I (isotropic), the given Σ over its mean diagonal, or the second differences'
+  /// (their squares; full: their outer products) over theirs. too_few_samples before
+  /// minimum_samples differences.
   Status noise_ratios(Noise& nz) const {
     if (options_status_ != Status::ok) return options_status_;
-    nz.rho.setOnes();
-    if (options_.noise_model != NoiseModel::per_axis) return Status::ok;
-    Vector3<T> v;
+    nz.rho.setIdentity();
+    if (options_.noise_model == NoiseModel::isotropic) return Status::ok;
+    Matrix3<T> v = Matrix3<T>::Zero();
     if (options_.noise_variance_axes) {
-      v = options_.noise_variance_axes->template cast<T>();
+      v.diagonal() = options_.noise_variance_axes->template cast<T>();
+    } else if (options_.noise_covariance) {
+      v = detail::symmetrized(*options_.noise_covariance).template cast<T>();
     } else {
       if (d2_n_ < minimum_samples) return Status::too_few_samples;
-      v = d2_hi_.template cast<T>() + d2_lo_.template cast<T>();
+      v.diagonal() = d2_hi_.template cast<T>() + d2_lo_.template cast<T>();
+      if (options_.noise_model == NoiseModel::full) {
+        const Vector3<T> x = d2x_hi_.template cast<T>() + d2x_lo_.template cast<T>();
+        v(0, 1) = v(1, 0) = x(0);
+        v(0, 2) = v(2, 0) = x(1);
+        v(1, 2) = v(2, 1) = x(2);
+      }
     }
-    const T mean = v.mean();
-    if (!std::isfinite(mean)) return Status::out_of_range;
+    const T mean = v.trace() / T(3);
+    if (!(std::isfinite(mean) && detail::all_finite(v))) return Status::out_of_range;
     if (mean > T(0)) nz.rho = v / mean;  // all zero: no noise, any ratios
     return Status::ok;
   }
 
   /// nz.t: given, or the smallest root; with estimated ratios, the roughness check.
   Status noise_level(const Problem& p, Noise& nz) const {
-    if (options_.noise_variance_axes) {
+    if (options_.noise_variance_axes || options_.noise_covariance) {
       const T iv = T(inv_scale_);
-      nz.t = options_.noise_variance_axes->template cast<T>().mean() * (iv * iv);
+      const T mean = options_.noise_variance_axes
+                         ? options_.noise_variance_axes->template cast<T>().mean()
+                         : options_.noise_covariance->template cast<T>().trace() / T(3);
+      nz.t = mean * (iv * iv);
       return std::isfinite(nz.t) ? Status::ok : Status::invalid_argument;
     }
     const Status st = noise_variance_frame(p, nz.t);
-    if (st != Status::ok || options_.noise_model != NoiseModel::per_axis) return st;
+    if (st != Status::ok || options_.noise_model == NoiseModel::isotropic) return st;
     // E[Δ²m̃_a²] = 6 σa² for white noise: the differences' mean variance over the fit's.
     const T iv = T(inv_scale_);
     const T shown =
@@ -890,7 +977,7 @@ class ConsistentEstimator {
     return nz.roughness <= static_cast<T>(max_roughness) ? Status::ok : Status::rough_motion;
   }
 
-  Status prepare_moments(Problem& p, const Vector3<T>& rho) const {
+  Status prepare_moments(Problem& p, const Matrix3<T>& shape) const {
     if (options_status_ != Status::ok) return options_status_;
     if (n_ < std::max(options_.min_samples, minimum_samples)) return Status::too_few_samples;
     Sums hi, lo;
@@ -898,15 +985,39 @@ class ConsistentEstimator {
     // Mean moments in the frame; hi + lo is rounded only in T.
     const Eigen::Array<T, 36, 1> mu =
         (hi.template cast<T>() + lo.template cast<T>()) / static_cast<T>(n_);
-    // Hermite-corrected mean moments as a polynomial in t: M0 + t M1 + t² M2. Axis a's
-    // variance is t·rho(a): a term taking 2k powers off axis a carries rho(a)^k.
+    std::array<T, detail::kMonomials> M[3];
+    if (options_.noise_model == NoiseModel::full)
+      full_corrections(mu, shape, M);
+    else
+      axis_corrections(mu, shape.diagonal(), M);
+    Matrix10T Q[3];
+    for (int q = 0; q < 3; ++q) detail::z_moment_matrix<T>(M[q], Q[q]);
+    p.raw0 = Q[0];
+    const Vector10T diag = Q[0].diagonal();
+    if (!(diag.allFinite() && diag.minCoeff() > T(0))) return Status::singular;
+    p.D = diag.cwiseSqrt().cwiseInverse();
+    p.P0 = p.D.asDiagonal() * Q[0] * p.D.asDiagonal();
+    p.P1 = p.D.asDiagonal() * Q[1] * p.D.asDiagonal();
+    p.P2 = p.D.asDiagonal() * Q[2] * p.D.asDiagonal();
+    // At t = E[u_i²]/shape(i, i) the diagonal entry 4(E[u_i²] − t·shape(i, i)) of the −2u_i
+    // column vanishes.
+    p.t_max = std::min({mu(detail::monomial_index(2, 0, 0)) / shape(0, 0),
+                        mu(detail::monomial_index(0, 2, 0)) / shape(1, 1),
+                        mu(detail::monomial_index(0, 0, 2)) / shape(2, 2)});
+    return Status::ok;
+  }
+
+  /// The corrected mean moments as a polynomial in t, M0 + t M1 + t² M2, for per-axis noise
+  /// (isotropic: rho = 1): axis a's variance is t·rho(a), and a term taking 2k powers off
+  /// axis a carries rho(a)^k (the axes' Hermite polynomials).
+  static void axis_corrections(const Eigen::Array<T, 36, 1>& mu, const Vector3<T>& rho,
+                               std::array<T, detail::kMonomials> (&M)[3]) {
     T rp[3][3];  // rho(a)^k
     for (int a = 0; a < 3; ++a) {
       rp[a][0] = T(1);
       rp[a][1] = rho(a);
       rp[a][2] = rho(a) * rho(a);
     }
-    std::array<T, detail::kMonomials> M[3];
     for (int m = 0; m < detail::kMonomials; ++m) {
       const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
       T acc[3] = {T(0), T(0), T(0)};
@@ -923,20 +1034,23 @@ class ConsistentEstimator {
           }
       for (int q = 0; q < 3; ++q) M[q][static_cast<std::size_t>(m)] = acc[q];
     }
-    Matrix10T Q[3];
-    for (int q = 0; q < 3; ++q) detail::z_moment_matrix<T>(M[q], Q[q]);
-    p.raw0 = Q[0];
-    const Vector10T diag = Q[0].diagonal();
-    if (!(diag.allFinite() && diag.minCoeff() > T(0))) return Status::singular;
-    p.D = diag.cwiseSqrt().cwiseInverse();
-    p.P0 = p.D.asDiagonal() * Q[0] * p.D.asDiagonal();
-    p.P1 = p.D.asDiagonal() * Q[1] * p.D.asDiagonal();
-    p.P2 = p.D.asDiagonal() * Q[2] * p.D.asDiagonal();
-    // At t = E[u_i²] the diagonal entry 4(E[u_i²] − t) of the −2u_i column vanishes.
-    p.t_max = std::min({mu(detail::monomial_index(2, 0, 0)) / rho(0),
-                        mu(detail::monomial_index(0, 2, 0)) / rho(1),
-                        mu(detail::monomial_index(0, 0, 2)) / rho(2)});
-    return Status::ok;
+  }
+
+  /// The same for a full covariance t·rho: each monomial less its Isserlis pairings, a
+  /// pairing of k pairs (a, b) carrying (−1)^k Π rho(a, b) and landing in M_k.
+  static void full_corrections(const Eigen::Array<T, 36, 1>& mu, const Matrix3<T>& rho,
+                               std::array<T, detail::kMonomials> (&M)[3]) {
+    for (int m = 0; m < detail::kMonomials; ++m) {
+      const auto i = static_cast<std::size_t>(m);
+      M[0][i] = mu(m);
+      M[1][i] = T(0);
+      M[2][i] = T(0);
+    }
+    for (const detail::PairingTerm& e : detail::kPairingTermTable.t) {
+      T c = -rho(e.axis[0][0], e.axis[0][1]);
+      if (e.pairs == 2) c *= -rho(e.axis[1][0], e.axis[1][1]);
+      M[e.pairs][e.target] += c * mu(e.source);
+    }
   }
 
   /// λ_min(Ψ(t)) (equilibrated) and its derivative vᵀ Ψ'(t) v (Hellmann-Feynman).
@@ -1046,11 +1160,20 @@ class ConsistentEstimator {
     out.noise_variance =
         options_.noise_variance ? *options_.noise_variance : static_cast<S>(t * s * s);
     if (options_.noise_model == NoiseModel::per_axis) {
-      out.noise_variance_axes =
-          options_.noise_variance_axes ? *options_.noise_variance_axes : nz.raw_axes(inv_scale_);
+      out.noise_variance_axes = options_.noise_variance_axes
+                                    ? *options_.noise_variance_axes
+                                    : Vector3<S>(nz.raw_covariance(inv_scale_).diagonal());
+      out.noise_variance = out.noise_variance_axes.mean();
+      out.noise_covariance = out.noise_variance_axes.asDiagonal();
+    } else if (options_.noise_model == NoiseModel::full) {
+      out.noise_covariance = options_.noise_covariance
+                                 ? Matrix3<S>(detail::symmetrized(*options_.noise_covariance))
+                                 : nz.raw_covariance(inv_scale_);
+      out.noise_variance_axes = out.noise_covariance.diagonal();
       out.noise_variance = out.noise_variance_axes.mean();
     } else {
       out.noise_variance_axes.setConstant(out.noise_variance);
+      out.noise_covariance = Matrix3<S>::Identity() * out.noise_variance;
     }
     out.roughness = static_cast<S>(nz.roughness);
     out.covariance_b = detail::symmetrized(cov_b).template cast<S>();
@@ -1072,10 +1195,11 @@ class ConsistentEstimator {
   std::uint32_t block_n_ = 0;
   /// The sums are weighted (the AKF sets it; not saved): normalize by Σ w, not the count.
   bool weighted_ = false;
-  // per_axis: the second differences Δ²m̃ of the accepted samples, raw units.
+  // per_axis, full: the second differences Δ²m̃ of the accepted samples, raw units.
   std::array<Vector3<S>, 2> recent_;  // the last two accepted samples, newest first
   std::uint8_t chain_ = 0;            // how many of recent_ hold samples
   Vector3<S> d2_hi_, d2_lo_;          // Σ (Δ²m̃)² per axis, compensated: hi + lo
+  Vector3<S> d2x_hi_, d2x_lo_;        // full: Σ Δ²m̃_x Δ²m̃_y, _x _z, _y _z, compensated
   std::uint64_t d2_n_ = 0;            // differences summed
 
   void reset_differences() {
@@ -1084,6 +1208,8 @@ class ConsistentEstimator {
     chain_ = 0;
     d2_hi_.setZero();
     d2_lo_.setZero();
+    d2x_hi_.setZero();
+    d2x_lo_.setZero();
     d2_n_ = 0;
   }
   /// An accepted sample m enters the chain; with two before it, its second difference is
@@ -1092,12 +1218,17 @@ class ConsistentEstimator {
   /// noise's).
   void add_difference(const Vector3<S>& m) {
     if (chain_ == 2) {
-      const Vector3<S> d2 = (m - S(2) * recent_[0] + recent_[1]).cwiseAbs2();
-      Vector3<S> hi = d2_hi_, lo = d2_lo_;
-      add_compensated(hi, lo, d2);
-      if (detail::all_finite(hi) && detail::all_finite(lo)) {
+      const Vector3<S> d = m - S(2) * recent_[0] + recent_[1];
+      Vector3<S> hi = d2_hi_, lo = d2_lo_, xhi = d2x_hi_, xlo = d2x_lo_;
+      add_compensated(hi, lo, d.cwiseAbs2());
+      if (options_.noise_model == NoiseModel::full)
+        add_compensated(xhi, xlo, Vector3<S>(d(0) * d(1), d(0) * d(2), d(1) * d(2)));
+      if (detail::all_finite(hi) && detail::all_finite(lo) && detail::all_finite(xhi) &&
+          detail::all_finite(xlo)) {
         d2_hi_ = hi;
         d2_lo_ = lo;
+        d2x_hi_ = xhi;
+        d2x_lo_ = xlo;
         ++d2_n_;
       } else {
         chain_ = 0;

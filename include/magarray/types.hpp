@@ -14,6 +14,10 @@ enum class NoiseModel : std::uint8_t {
   /// η ~ N(0, diag(σx², σy², σz²)) in the sensor's raw frame (where the noise is added):
   /// each axis its own σ, estimated with the fit unless given.
   per_axis,
+  /// η ~ N(0, Σ), Σ a full symmetric positive semi-definite 3x3 in the frame of the samples
+  /// fed: the unified average of an array whose sensors, each with per-axis noise, are
+  /// mounted at other than 90° to each other (docs/design.md §4.5). Consistent estimator only.
+  full,
 };
 
 template <class S>

@@ -89,6 +89,61 @@ constexpr FrameTerms make_frame_terms() {
 }
 inline constexpr FrameTerms kFrameTermTable = make_frame_terms();
 
+/// Isserlis' pairings of each monomial (docs/design.md §4.5, a full noise covariance): for
+/// u = μ + e, e ~ N(0, tΡ), the unbiased counterpart of μ^α is Σ over the sets of disjoint
+/// pairs of α's factors of (−t)^k Π_pairs Ρ(a, b) u^(α less the paired factors), k the
+/// number of pairs. With Ρ diagonal this is the product of the axes' Hermite polynomials.
+/// One entry per pairing with k ≥ 1, in monomial order (the k = 0 term is u^α itself):
+/// 6 of degree 2, 30 of degree 3, 135 of degree 4.
+struct PairingTerm {
+  std::uint8_t target = 0;                     ///< monomial_index(α)
+  std::uint8_t source = 0;                     ///< monomial_index of the unpaired factors
+  std::uint8_t pairs = 0;                      ///< k: 1 or 2
+  std::uint8_t axis[2][2] = {{0, 0}, {0, 0}};  ///< the pairs' axes (a, b)
+};
+inline constexpr int kPairingTerms = 171;
+struct PairingTerms {
+  std::array<PairingTerm, kPairingTerms> t{};
+};
+constexpr PairingTerms make_pairing_terms() {
+  PairingTerms f{};
+  int n = 0;
+  for (int m = 0; m < kMonomials; ++m) {
+    const auto& e = kMonomialExponents.e[static_cast<std::size_t>(m)];
+    int axis[4] = {0, 0, 0, 0};  // α's factors, one axis each
+    int d = 0;
+    for (int a = 0; a < 3; ++a)
+      for (int k = 0; k < e[static_cast<std::size_t>(a)]; ++k) axis[d++] = a;
+    for (int p = 0; p < d; ++p)
+      for (int q = p + 1; q < d; ++q) {
+        int rest[3] = {e[0], e[1], e[2]};
+        --rest[axis[p]];
+        --rest[axis[q]];
+        PairingTerm& t = f.t[static_cast<std::size_t>(n++)];
+        t.target = static_cast<std::uint8_t>(m);
+        t.source = static_cast<std::uint8_t>(monomial_index(rest[0], rest[1], rest[2]));
+        t.pairs = 1;
+        t.axis[0][0] = static_cast<std::uint8_t>(axis[p]);
+        t.axis[0][1] = static_cast<std::uint8_t>(axis[q]);
+      }
+    if (d == 4) {
+      constexpr int matching[3][4] = {{0, 1, 2, 3}, {0, 2, 1, 3}, {0, 3, 1, 2}};
+      for (const auto& mt : matching) {
+        PairingTerm& t = f.t[static_cast<std::size_t>(n++)];
+        t.target = static_cast<std::uint8_t>(m);
+        t.source = 0;
+        t.pairs = 2;
+        t.axis[0][0] = static_cast<std::uint8_t>(axis[mt[0]]);
+        t.axis[0][1] = static_cast<std::uint8_t>(axis[mt[1]]);
+        t.axis[1][0] = static_cast<std::uint8_t>(axis[mt[2]]);
+        t.axis[1][1] = static_cast<std::uint8_t>(axis[mt[3]]);
+      }
+    }
+  }
+  return f;
+}
+inline constexpr PairingTerms kPairingTermTable = make_pairing_terms();
+
 /// The 10 components of z = [x², h] with h the regressor of eq. (16):
 /// z = [x², y², z², −2x, −2y, −2z, 2xy, 2xz, 2yz, 1]; z·[1; x] = x² + h x = h x − y.
 inline constexpr int kZExponent[10][3] = {{2, 0, 0}, {0, 2, 0}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0},
