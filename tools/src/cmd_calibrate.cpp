@@ -11,6 +11,8 @@
 #include "progress.hpp"
 #include "quality.hpp"
 
+#include <magarray/array_model.hpp>
+
 #include <algorithm>
 #include <charconv>
 #include <cmath>
@@ -106,6 +108,13 @@ void run_calibrate(const CalibrateOptions& o) {
   // σ is per sensor; the unified average of N equal sensors has σ²/N (docs/design.md §2).
   if (o.noise_sigma) fin.options.noise_variance = (*o.noise_sigma) * (*o.noise_sigma) / N;
   if (per_axis) fin.options.noise_model = magarray::NoiseModel::per_axis;
+  // Sensors mounted at other than 90° to each other mix their axes' noise: the average's
+  // covariance is then full in the board frame (docs/design.md §4.5).
+  const bool mixed_axes =
+      per_axis && layout.array &&
+      std::any_of(fin.mounting.begin(), fin.mounting.end(),
+                  [](const Eigen::Matrix3d& M) { return !magarray::mounting_keeps_axes(M); });
+  if (mixed_axes) fin.options.noise_model = magarray::NoiseModel::full;
   progress.relabel(std::string("fitting (") + method_name(*method) + ")");
   fin.progress = &progress;
   const FitResult fr = fit(*method, fin);
@@ -141,6 +150,7 @@ void run_calibrate(const CalibrateOptions& o) {
     // The average of N sensors has Σ/N (its axes those of the board frame: docs/cli.md).
     if (per_axis && fs.noise_variance_axes)
       out.noise_sigma_axes = (fs.noise_variance_axes->cwiseMax(0.0) * N).cwiseSqrt();
+    if (mixed_axes && fs.noise_covariance) out.noise_covariance = *fs.noise_covariance * N;
   } else {
     out.noise_sigma = fs.quality.residual_sigma * std::sqrt(N);
     out.noise_sigma_source = "residual";
@@ -213,6 +223,15 @@ void run_calibrate(const CalibrateOptions& o) {
       std::fprintf(stderr, "  noise sigma per axis x %.4g, y %.4g, z %.4g%s per sensor (%s)\n",
                    (*out.noise_sigma_axes)(0), (*out.noise_sigma_axes)(1),
                    (*out.noise_sigma_axes)(2), u.c_str(), out.noise_sigma_source.c_str());
+    if (out.noise_covariance) {
+      // The correlations: how far the mountings mix the axes' noise.
+      const Eigen::Matrix3d& c = *out.noise_covariance;
+      const auto r = [&](int i, int j) { return c(i, j) / std::sqrt(c(i, i) * c(j, j)); };
+      std::fprintf(stderr,
+                   "  noise correlation (board frame; the mountings mix the sensors' axes) "
+                   "xy %.3f, xz %.3f, yz %.3f\n",
+                   r(0, 1), r(0, 2), r(1, 2));
+    }
     if (q.field_gravity_cos_std) {
       const double dip = dip_angle_deg(*q.field_gravity_cos_mean);
       std::fprintf(stderr,

@@ -3,6 +3,8 @@
 
 #include "errors.hpp"
 
+#include <magarray/consistent.hpp>
+
 #include <sys/stat.h>
 
 #include <cmath>
@@ -279,6 +281,7 @@ Json to_json(const CalibrationFile& c) {
   j["noise_sigma"] = c.noise_sigma ? Json(*c.noise_sigma) : Json(nullptr);
   j["noise_sigma_source"] = c.noise_sigma_source;
   if (c.noise_sigma_axes) j["noise_sigma_axes"] = json_of(*c.noise_sigma_axes);
+  if (c.noise_covariance) j["noise_covariance"] = json_of(*c.noise_covariance);
   j["sensors"] = c.sensors;
   Json s;
   s["rows"] = c.rows;
@@ -366,6 +369,12 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     if (!(v.minCoeff() >= 0)) bad(path, "/noise_sigma_axes", "a sigma is negative");
     c.noise_sigma_axes = v;
   }
+  if (j.contains("noise_covariance")) {
+    const Eigen::Matrix3d v = json_matrix3(j["noise_covariance"], path, "/noise_covariance");
+    if (!magarray::detail::is_covariance(v))
+      bad(path, "/noise_covariance", "not a symmetric positive semi-definite matrix");
+    c.noise_covariance = v;
+  }
   if (j.contains("noise_sigma_source") && j["noise_sigma_source"].is_string())
     c.noise_sigma_source = j["noise_sigma_source"].get<std::string>();
   if (j.contains("sensors"))
@@ -439,6 +448,7 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
                                 "Cinv",
                                 "noise_sigma",
                                 "noise_sigma_axes",
+                                "noise_covariance",
                                 "noise_sigma_source",
                                 "sensors",
                                 "samples",

@@ -57,6 +57,9 @@ struct CalibrationFile {
   std::optional<double> noise_sigma;  ///< per-sensor σ, data units (per-axis: RMS of the axes)
   /// Per-axis noise (--noise-model per-axis): each sensor's (σx, σy, σz), data units
   std::optional<Eigen::Vector3d> noise_sigma_axes;
+  /// --noise-model per-axis on an array whose mountings mix the axes: the covariance of one
+  /// sensor's noise as the board frame sees it (N times the average's, data units²)
+  std::optional<Eigen::Matrix3d> noise_covariance;
   std::string noise_sigma_source;  ///< "given", "estimated" or "residual"
   int sensors = 1;                 ///< sensors averaged into each sample
   std::uint64_t rows = 0, used = 0, rejected = 0;

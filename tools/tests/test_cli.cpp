@@ -5,7 +5,9 @@
 #include "fit.hpp"
 #include "json_io.hpp"
 
+#include <magarray/array_model.hpp>
 #include <magarray/metrics.hpp>
+#include <magarray/sim/random.hpp>
 #include <magarray/sim/scenario.hpp>
 
 #include <algorithm>
@@ -228,6 +230,7 @@ TEST_F(Cli, PerAxisNoiseIsEstimatedAndReported) {
   ASSERT_TRUE(a.noise_sigma_axes);
   EXPECT_FALSE(b.noise_sigma_axes);
   EXPECT_FALSE(parse_json_file(iso.string()).contains("noise_sigma_axes"));
+  EXPECT_FALSE(parse_json_file(pa.string()).contains("noise_covariance"));  // one sensor
   for (int i = 0; i < 3; ++i)
     EXPECT_NEAR((*a.noise_sigma_axes)(i), (*truth.noise_sigma_axes)(i),
                 0.1 * (*truth.noise_sigma_axes)(i))
@@ -252,6 +255,74 @@ TEST_F(Cli, PerAxisNoiseIsEstimatedAndReported) {
     EXPECT_EQ(e.code, 2) << extra[extra.size() - 1] << ": " << e.err;
     EXPECT_FALSE(fs::exists(dir / "no.json"));
   }
+}
+
+TEST_F(Cli, PerAxisNoiseOfAMixedArrayIsAFullCovariance) {
+  // Four sensors, three of them tilted by 45° on the board, each with σ = (2.5, 2.5, 10) in
+  // its own frame: the unified average's noise is correlated in the board frame. With the
+  // mountings given, --noise-model per-axis fits the full covariance and writes it (one
+  // sensor's, as the board frame sees it) within 15% of the truth.
+  const fs::path sim = dir / "arr.csv";
+  ASSERT_EQ(run_magarray({"simulate", "--scenario", "full-sphere", "--sensors", "4", "--samples",
+                          "3000", "--noise-sigma", "0", "--seed", "3", "--truth",
+                          (dir / "truth.json").string(), "-o", sim.string()})
+                .code,
+            0);
+  const double F = read_calibration((dir / "truth.json").string()).cal.field_norm;
+  const auto rx = [](double deg) {
+    return Eigen::Matrix3d(Eigen::AngleAxisd(deg * sim::deg, Eigen::Vector3d::UnitX()));
+  };
+  const std::vector<Eigen::Matrix3d> M = {Eigen::Matrix3d::Identity(), rx(45), rx(45),
+                                          rx(-45) * sim::rot_z(30 * sim::deg)};
+  const Eigen::Vector3d sigma(2.5, 2.5, 10.0);
+  std::vector<std::string> lines;
+  std::istringstream in(read_text(sim));
+  for (std::string l; std::getline(in, l);) lines.push_back(l);
+  std::string s = lines[0] + "\n";
+  sim::NormalSampler rng(17);
+  for (std::size_t k = 1; k < lines.size(); ++k) {
+    std::vector<double> v;
+    std::stringstream ls(lines[k]);
+    for (std::string c; std::getline(ls, c, ',');) v.push_back(std::stod(c));
+    ASSERT_EQ(v.size(), 13u);
+    s += num(v[0]);
+    for (std::size_t i = 0; i < 4; ++i) {
+      Eigen::Vector3d eta;
+      for (int a = 0; a < 3; ++a) eta(a) = rng() * sigma(a);
+      const Eigen::Vector3d m =
+          M[i] * Eigen::Vector3d(v[1 + 3 * i], v[2 + 3 * i], v[3 + 3 * i]) + eta;
+      for (int a = 0; a < 3; ++a) s += "," + num(m(a));
+    }
+    s += "\n";
+  }
+  write_text(dir / "mixed.csv", s);
+  Json mj;
+  mj["mounting"] = Json::array();
+  for (const auto& R : M) mj["mounting"].push_back(json_of(R));
+  write_text(dir / "mount.json", mj.dump());
+  const fs::path full = dir / "full.json";
+  const RunResult r = run_magarray({"calibrate", (dir / "mixed.csv").string(), "-o", full.string(),
+                                    "--noise-model", "per-axis", "--mounting",
+                                    (dir / "mount.json").string(), "--field-norm", num(F)});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_TRUE(contains(r.err, "noise correlation (board frame")) << r.err;
+  const CalibrationFile c = read_calibration(full.string());
+  ASSERT_TRUE(c.noise_covariance && c.noise_sigma_axes);
+  const Eigen::Matrix3d truth =
+      4.0 *
+      average_noise_covariance(M.begin(), M.end(), Eigen::Matrix3d(sigma.cwiseAbs2().asDiagonal()));
+  EXPECT_LE((*c.noise_covariance - truth).norm(), 0.15 * truth.norm())
+      << *c.noise_covariance << "\nagainst\n"
+      << truth;
+  EXPECT_LE(((*c.noise_sigma_axes).cwiseAbs2() - c.noise_covariance->diagonal()).norm(),
+            1e-9 * truth.norm());
+  // The isotropic fit of the same log writes no covariance.
+  const fs::path iso = dir / "iso.json";
+  ASSERT_EQ(run_magarray({"calibrate", (dir / "mixed.csv").string(), "-o", iso.string(),
+                          "--mounting", (dir / "mount.json").string(), "--field-norm", num(F)})
+                .code,
+            0);
+  EXPECT_FALSE(parse_json_file(iso.string()).contains("noise_covariance"));
 }
 
 TEST_F(Cli, DefaultFieldNormKeepsTheRawScale) {
