@@ -312,23 +312,33 @@ TYPED_TEST(ConsistentTest, PerAxisNeedsTenDifferences) {
   EXPECT_NE(pa.solve(s), Status::too_few_samples);
 }
 
-TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
-  using S = TypeParam;
-  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 2, {2.0, 0.5, 0.5}));
-  const auto data = d.sensor(0);
-  ConsistentEstimator<S> one(per_axis_options<S>()), first(per_axis_options<S>()),
-      second(per_axis_options<S>());
+/// `one` takes every sample; `first` samples [0, 1500); `merged` is `first` merged with an
+/// estimator of samples [1500, 2500), then takes the rest. The merge takes the second as
+/// the later stream: the samples after it continue its chain of differences. The three
+/// come with the options to use.
+template <class S>
+void split_and_merge(const std::vector<Eigen::Vector3d>& data, ConsistentEstimator<S>& one,
+                     ConsistentEstimator<S>& first, ConsistentEstimator<S>& merged) {
+  ConsistentEstimator<S> second(first.options());
   for (std::size_t k = 0; k < data.size(); ++k) {
     ASSERT_EQ(one.add(data[k].template cast<S>()), Status::ok);
     if (k < 2500) {
       ASSERT_EQ((k < 1500 ? first : second).add(data[k].template cast<S>()), Status::ok);
     }
   }
-  // The merge takes `second` as the later stream: the samples after it continue its chain.
-  ConsistentEstimator<S> merged = first;
+  merged = first;
   ASSERT_EQ(merged.merge(second), Status::ok);
   for (std::size_t k = 2500; k < data.size(); ++k)
     ASSERT_EQ(merged.add(data[k].template cast<S>()), Status::ok);
+}
+
+TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 2, {2.0, 0.5, 0.5}));
+  const auto data = d.sensor(0);
+  ConsistentEstimator<S> one(per_axis_options<S>()), first(per_axis_options<S>()),
+      merged(per_axis_options<S>());
+  split_and_merge(data, one, first, merged);
   Vector3<S> a = Vector3<S>::Zero(), b = a;
   ASSERT_EQ(one.noise_variance_axes(a), Status::ok);
   ASSERT_EQ(merged.noise_variance_axes(b), Status::ok);
@@ -508,17 +518,8 @@ TYPED_TEST(ConsistentTest, FullMergeAndRestoreKeepTheCrossProducts) {
   const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 2, {0.5, 0.5, 2.0}));
   const auto data = mixed(d.sensor(0), tilt_x45().transpose());  // a yz correlation of 0.88
   ConsistentEstimator<S> one(full_options<S>()), first(full_options<S>()),
-      second(full_options<S>());
-  for (std::size_t k = 0; k < data.size(); ++k) {
-    ASSERT_EQ(one.add(data[k].template cast<S>()), Status::ok);
-    if (k < 2500) {
-      ASSERT_EQ((k < 1500 ? first : second).add(data[k].template cast<S>()), Status::ok);
-    }
-  }
-  ConsistentEstimator<S> merged = first;
-  ASSERT_EQ(merged.merge(second), Status::ok);
-  for (std::size_t k = 2500; k < data.size(); ++k)
-    ASSERT_EQ(merged.add(data[k].template cast<S>()), Status::ok);
+      merged(full_options<S>());
+  split_and_merge(data, one, first, merged);
   Matrix3<S> a = Matrix3<S>::Zero(), b = a;
   ASSERT_EQ(one.noise_covariance(a), Status::ok);
   ASSERT_EQ(merged.noise_covariance(b), Status::ok);

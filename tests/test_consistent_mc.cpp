@@ -30,6 +30,30 @@ double median(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+/// The sphere-like sensor of the per-axis and full-noise cases, in full-sphere motion.
+sim::ScenarioParams sphere_like(std::uint64_t M, int seed) {
+  sim::ScenarioParams p = sim::full_sphere_params(M, static_cast<std::uint64_t>(seed));
+  p.C = (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+  return p;
+}
+
+/// The unit field directions of a data set, for the bounds.
+std::vector<Eigen::Vector3d> directions(const sim::Dataset<double, 1>& d) {
+  std::vector<Eigen::Vector3d> u;
+  for (const auto& f : d.field_body) u.push_back(f.normalized());
+  return u;
+}
+
+/// Every sample into a ConsistentEstimator<double> with options o at F = kF, then solve.
+Status solve_stream(ConsistentEstimator<double>::Options o,
+                    const std::vector<Eigen::Vector3d>& samples,
+                    ConsistentEstimator<double>::Summary& s) {
+  o.field_norm = kF;
+  ConsistentEstimator<double> est(o);
+  for (const auto& m : samples) EXPECT_EQ(est.add(m), Status::ok);
+  return est.solve(s);
+}
+
 /// One fit of a stream with estimator ConsistentEstimator<S, T>; errors against (R, b).
 struct Fit {
   Status status = Status::ok;
@@ -200,23 +224,17 @@ TEST(ConsistentMonteCarlo, PerAxisNoiseAgainstThePerAxisBound) {
       std::vector<double> e_est, e_given, e_ls, sigma_error[3];
       int failures = 0;
       for (int seed = 1; seed <= kSeeds; ++seed) {
-        sim::ScenarioParams p = sim::full_sphere_params(M, static_cast<std::uint64_t>(seed));
-        p.C =
-            (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+        sim::ScenarioParams p = sphere_like(M, seed);
         p.noise_std_axes = sigma;
         const auto d = sim::generate<double, 1>(p);
-        std::vector<Eigen::Vector3d> u;
-        for (const auto& f : d.field_body) u.push_back(f.normalized());
-        const auto bound = crlb_per_axis(d.truth.C_sensor(0), kF, sigma, u);
+        const auto bound = crlb_per_axis(d.truth.C_sensor(0), kF, sigma, directions(d));
         ASSERT_TRUE(bound.has_value());
         const Eigen::Matrix3d R = d.truth.R_sensor(0);
         const Eigen::Vector3d b = d.truth.b_sensor(0);
-        auto run = [&](ConsistentEstimator<double>::Options o,
+        const auto samples = d.sensor(0);
+        auto run = [&](const ConsistentEstimator<double>::Options& o,
                        ConsistentEstimator<double>::Summary& s) {
-          o.field_norm = kF;
-          ConsistentEstimator<double> est(o);
-          for (const auto& m : d.sensor(0)) EXPECT_EQ(est.add(m), Status::ok);
-          return est.solve(s);
+          return solve_stream(o, samples, s);
         };
         ConsistentEstimator<double>::Options o;
         o.noise_model = NoiseModel::per_axis;
@@ -284,9 +302,7 @@ TEST(ConsistentMonteCarlo, FullNoiseOfAnArrayAgainstTheBound) {
       std::vector<double> e_est, e_given, e_diag, e_ls, cov_error;
       int failures = 0;
       for (int seed = 1; seed <= kSeeds; ++seed) {
-        sim::ScenarioParams p = sim::full_sphere_params(M, static_cast<std::uint64_t>(seed));
-        p.C =
-            (Eigen::Matrix3d() << 1.0, 0.02, -0.01, 0.02, 0.95, 0.03, -0.01, 0.03, 1.05).finished();
+        sim::ScenarioParams p = sphere_like(M, seed);
         p.noise_std = 0.0;  // the sensors' own noise is drawn below
         const auto d = sim::generate<double, 1>(p);
         // Sensor i reads the board's ellipsoid turned into its frame, plus its own noise.
@@ -303,19 +319,12 @@ TEST(ConsistentMonteCarlo, FullNoiseOfAnArrayAgainstTheBound) {
           ASSERT_EQ(array.average(readings, std::bitset<4>().set(), m), Status::ok);
           avg.push_back(m);
         }
-        std::vector<Eigen::Vector3d> u;
-        for (const auto& f : d.field_body) u.push_back(f.normalized());
-        const auto bound = crlb(d.truth.C_sensor(0), kF, truth_cov, u);
+        const auto bound = crlb(d.truth.C_sensor(0), kF, truth_cov, directions(d));
         ASSERT_TRUE(bound.has_value());
         const Eigen::Matrix3d R = d.truth.R_sensor(0);
         const Eigen::Vector3d b = d.truth.b_sensor(0);
-        auto run = [&](ConsistentEstimator<double>::Options o,
-                       ConsistentEstimator<double>::Summary& s) {
-          o.field_norm = kF;
-          ConsistentEstimator<double> est(o);
-          for (const auto& m : avg) EXPECT_EQ(est.add(m), Status::ok);
-          return est.solve(s);
-        };
+        auto run = [&](const ConsistentEstimator<double>::Options& o,
+                       ConsistentEstimator<double>::Summary& s) { return solve_stream(o, avg, s); };
         ConsistentEstimator<double>::Options o;
         o.noise_model = NoiseModel::full;
         ConsistentEstimator<double>::Summary est, given, diag, ls;

@@ -296,6 +296,8 @@ TEST(ML, PerAxisNoiseRefusals) {
   o.max_noise_iterations = 0;
   refused(o, Status::invalid_argument);
   o = options();
+  o.noise_model = NoiseModel::full;  // the consistent estimator's alone
+  refused(o, Status::invalid_argument);
   o.noise_model = static_cast<NoiseModel>(7);
   refused(o, Status::invalid_argument);
 }
