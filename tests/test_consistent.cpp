@@ -3,11 +3,13 @@
 #include <magarray/magarray.hpp>  // umbrella only: it must provide consistent.hpp
 #include <magarray/sim/dataset.hpp>
 
+#include "akf_test_util.hpp"
 #include "test_util.hpp"
 
 #include <Eigen/QR>
 
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <vector>
 
@@ -415,6 +417,64 @@ TEST(ConsistentMonomials, PairingTableHoldsEveryPairing) {
   }
 }
 
+/// Σ over the sets of disjoint pairs of the factors f[i..] (unpaired flags in `used`) of
+/// Π_pairs (−t Ρ(a, b)) Π_unpaired u_a: the unbiased counterpart of the monomial, by direct
+/// enumeration (pair the first free factor with each later one, or leave it unpaired).
+double isserlis(const int* f, int d, bool* used, int i, const Eigen::Vector3d& u,
+                const Eigen::Matrix3d& rho, double t) {
+  while (i < d && used[i]) ++i;
+  if (i == d) return 1.0;
+  used[i] = true;
+  double sum = u(f[i]) * isserlis(f, d, used, i + 1, u, rho, t);
+  for (int j = i + 1; j < d; ++j) {
+    if (used[j]) continue;
+    used[j] = true;
+    sum += -t * rho(f[i], f[j]) * isserlis(f, d, used, i + 1, u, rho, t);
+    used[j] = false;
+  }
+  used[i] = false;
+  return sum;
+}
+
+TEST(ConsistentMonomials, PairingTableIsTheIsserlisExpansion) {
+  // At random points u, shapes Ρ (symmetric, with off-diagonals) and levels t: the table's
+  // polynomial, u^α + Σ_terms (−t)^k Π Ρ u^source, equals the direct expansion for each of
+  // the 35 monomials, and x²y² is the one written out in docs/design.md §4.5.
+  sim::NormalSampler rng(29);
+  for (int trial = 0; trial < 20; ++trial) {
+    const Eigen::Vector3d u(rng(), rng(), rng());
+    Eigen::Matrix3d A;
+    for (int i = 0; i < 9; ++i) A(i) = rng();
+    const Eigen::Matrix3d rho = A * A.transpose();
+    const double t = 0.1 + rng.uniform();
+    const auto mono = [&](int m) {
+      const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
+      return std::pow(u(0), e[0]) * std::pow(u(1), e[1]) * std::pow(u(2), e[2]);
+    };
+    double table[detail::kMonomials];
+    for (int m = 0; m < detail::kMonomials; ++m) table[m] = mono(m);
+    for (const detail::PairingTerm& p : detail::kPairingTermTable.t) {
+      double c = -t * rho(p.axis[0][0], p.axis[0][1]);
+      if (p.pairs == 2) c *= -t * rho(p.axis[1][0], p.axis[1][1]);
+      table[p.target] += c * mono(p.source);
+    }
+    for (int m = 0; m < detail::kMonomials; ++m) {
+      const auto& e = detail::kMonomialExponents.e[static_cast<std::size_t>(m)];
+      int f[4], d = 0;
+      for (int a = 0; a < 3; ++a)
+        for (int k = 0; k < e[static_cast<std::size_t>(a)]; ++k) f[d++] = a;
+      bool used[4] = {false, false, false, false};
+      const double direct = isserlis(f, d, used, 0, u, rho, t);
+      EXPECT_NEAR(table[m], direct, 1e-12 * (1 + std::abs(direct))) << trial << " " << m;
+    }
+    const double x = u(0), y = u(1);
+    const double x2y2 = x * x * y * y -
+                        t * (rho(0, 0) * y * y + rho(1, 1) * x * x + 4 * rho(0, 1) * x * y) +
+                        t * t * (rho(0, 0) * rho(1, 1) + 2 * rho(0, 1) * rho(0, 1));
+    EXPECT_NEAR(table[detail::monomial_index(2, 2, 0)], x2y2, 1e-12 * (1 + std::abs(x2y2)));
+  }
+}
+
 TYPED_TEST(ConsistentTest, FullOptionsAreValidated) {
   using S = TypeParam;
   EXPECT_EQ(full_options<S>().validate(), Status::ok);
@@ -542,14 +602,111 @@ TYPED_TEST(ConsistentTest, FullMergeAndRestoreKeepTheCrossProducts) {
   ASSERT_EQ(restored.noise_covariance(r), Status::ok);
   EXPECT_EQ(c, r);
   EXPECT_EQ(c, a);
-  // A given Σ travels in the blob too.
-  const Matrix3<S> given = a;
+  // A given Σ travels in the blob too, symmetrized: one asymmetric within the rounding that
+  // validate() accepts comes back as the estimator holds it, and the state bit for bit.
+  Matrix3<S> given = a;
+  given(0, 1) += S(4) * std::numeric_limits<S>::epsilon() * a.cwiseAbs().maxCoeff();
+  ASSERT_NE(given(0, 1), given(1, 0));
   ConsistentEstimator<S> g(full_options<S>(given));
+  ASSERT_EQ(g.options_status(), Status::ok);
+  ASSERT_TRUE(g.options().noise_covariance.has_value());
+  const Matrix3<S> held = *g.options().noise_covariance;
+  EXPECT_EQ(held, held.transpose());
+  EXPECT_LE(test::rel_err(held, given), 1e-5);
   ASSERT_EQ(g.add(data[0].template cast<S>()), Status::ok);
   ASSERT_EQ(g.save(blob.data(), blob.size()), Status::ok);
   ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
   ASSERT_TRUE(restored.options().noise_covariance.has_value());
-  EXPECT_EQ(*restored.options().noise_covariance, given);
+  EXPECT_EQ(*restored.options().noise_covariance, held);
+  EXPECT_EQ(test::state_blob(restored), test::state_blob(g));
+}
+
+TYPED_TEST(ConsistentTest, MergeAcrossNoiseModelsKeepsWhatEachCollects) {
+  // A per_axis stream has no cross products: merged into a full estimator it must not dilute
+  // the correlation (its differences do not join); merged into a per_axis one, a full stream's
+  // squares do.
+  using S = TypeParam;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 4, {0.5, 0.5, 2.0}));
+  const auto data = mixed(d.sensor(0), tilt_x45());  // a yz correlation of −0.88
+  const auto corr = [](const Matrix3<S>& c) {
+    return static_cast<double>(c(1, 2) / std::sqrt(c(1, 1) * c(2, 2)));
+  };
+  ConsistentEstimator<S> full(full_options<S>()), first(full_options<S>()),
+      other(per_axis_options<S>());
+  for (std::size_t k = 0; k < data.size(); ++k) {
+    ASSERT_EQ(full.add(data[k].template cast<S>()), Status::ok);
+    ASSERT_EQ((k < 1500 ? first : other).add(data[k].template cast<S>()), Status::ok);
+  }
+  Matrix3<S> whole = Matrix3<S>::Zero(), part = whole, merged = whole;
+  ASSERT_EQ(full.noise_covariance(whole), Status::ok);
+  ASSERT_EQ(first.noise_covariance(part), Status::ok);
+  ASSERT_GT(std::abs(corr(whole)), 0.8);
+  ConsistentEstimator<S> m = first;
+  ASSERT_EQ(m.merge(other), Status::ok);
+  EXPECT_EQ(m.count(), full.count());
+  ASSERT_EQ(m.noise_covariance(merged), Status::ok);
+  EXPECT_NEAR(corr(merged), corr(part), 1e-5);  // first's differences alone
+  ConsistentEstimator<S> empty(full_options<S>());
+  ASSERT_EQ(empty.merge(other), Status::ok);
+  ASSERT_EQ(empty.add(data[0].template cast<S>()), Status::ok);  // continues other's chain
+  // With no differences of its own a full estimator has no shape yet.
+  EXPECT_NE(empty.noise_covariance(merged), Status::ok);
+  // per_axis takes a full stream's squares: its ratios equal a one-pass per_axis fit's.
+  ConsistentEstimator<S> diag(per_axis_options<S>()), a(per_axis_options<S>()),
+      b(full_options<S>());
+  for (std::size_t k = 0; k < data.size(); ++k) {
+    ASSERT_EQ(diag.add(data[k].template cast<S>()), Status::ok);
+    ASSERT_EQ((k < 1500 ? a : b).add(data[k].template cast<S>()), Status::ok);
+  }
+  ASSERT_EQ(a.merge(b), Status::ok);
+  Vector3<S> va = Vector3<S>::Zero(), vd = va;
+  ASSERT_EQ(a.noise_variance_axes(va), Status::ok);
+  ASSERT_EQ(diag.noise_variance_axes(vd), Status::ok);
+  EXPECT_LE(test::rel_err(va, vd), 1e-2);  // two differences fewer, at the seam
+}
+
+TYPED_TEST(ConsistentTest, RestoreRefusesImpossibleDifferences) {
+  // A valid checksum over an impossible state: cross products that make D indefinite, or
+  // any cross product in a per_axis state; and another format version.
+  using S = TypeParam;
+  using E = ConsistentEstimator<S>;
+  const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 5, {0.5, 0.5, 2.0}));
+  const auto data = mixed(d.sensor(0), tilt_x45());
+  const auto with_crc = [](std::vector<std::uint8_t> b) {
+    const std::uint32_t crc = detail::crc32(b.data(), b.size() - 4);
+    std::memcpy(b.data() + b.size() - 4, &crc, 4);
+    return b;
+  };
+  // The cross products' hi parts (xy, xz, yz) are the six scalars before the CRC, then lo.
+  const std::size_t xy_at = E::state_bytes - 4 - 6 * sizeof(S);
+  for (const NoiseModel model : {NoiseModel::full, NoiseModel::per_axis}) {
+    E src(model == NoiseModel::full ? full_options<S>() : per_axis_options<S>());
+    feed(src, data);
+    const auto good = test::state_blob(src);
+    E dst(options<S>());
+    const auto untouched = test::state_blob(dst);
+    S xy;
+    std::memcpy(&xy, good.data() + xy_at, sizeof(S));
+    EXPECT_EQ(xy == S(0), model == NoiseModel::per_axis);
+    // D ≈ 6 (M − 2) Σ: a cross product of 10 (Dxx + Dyy) is a correlation far above 1.
+    const S huge = S(60) * S(data.size()) * S(kF * kF) * S(1e-2);
+    auto bad = good;
+    std::memcpy(bad.data() + xy_at, &huge, sizeof(S));
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
+    const S small = S(1e-3);  // possible for full, never written by per_axis
+    bad = good;
+    std::memcpy(bad.data() + xy_at, &small, sizeof(S));
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()),
+              model == NoiseModel::full ? Status::ok : Status::corrupt_state);
+    dst = E(options<S>());
+    EXPECT_EQ(test::state_blob(dst), untouched);
+    bad = good;
+    const std::uint16_t v2 = 2;
+    std::memcpy(bad.data() + 4, &v2, 2);
+    EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::version_mismatch);
+    EXPECT_EQ(test::state_blob(dst), untouched);
+    EXPECT_EQ(dst.restore(good.data(), good.size()), Status::ok);
+  }
 }
 
 TEST(ConsistentNoise, FloatSamplesWithDoubleSolveResolveSmallNoise) {

@@ -28,13 +28,14 @@ namespace magarray {
 
 namespace detail {
 
-/// A usable noise covariance: finite, with a non-negative diagonal, symmetric to 64 ε of its
+/// A usable noise covariance: finite, with a non-negative diagonal and symmetric to 64 ε of its
 /// largest entry, and positive semi-definite to 64 ε of its largest eigenvalue (a given Σ is
 /// rounded arithmetic).
 template <class S>
 bool is_covariance(const Matrix3<S>& c) {
-  if (!all_finite(c) || !(c.diagonal().minCoeff() >= S(0))) return false;
+  if (!all_finite(c)) return false;
   const S tol = S(64) * std::numeric_limits<S>::epsilon() * c.cwiseAbs().maxCoeff();
+  if (!(c.diagonal().minCoeff() >= -tol)) return false;
   if (!((c - c.transpose()).cwiseAbs().maxCoeff() <= tol)) return false;
   const auto es = symmetric_eigen(Matrix3<S>(symmetrized(c)));
   return es.converged && es.values(0) >= -S(64) * std::numeric_limits<S>::epsilon() *
@@ -243,6 +244,9 @@ class ConsistentEstimator {
   ConsistentEstimator() : ConsistentEstimator(Options{}) {}
   explicit ConsistentEstimator(const Options& options)
       : options_(options), options_status_(options.validate()) {
+    // Symmetric exactly, so that save() (its upper triangle) and restore() give it back.
+    if (options_status_ == Status::ok && options_.noise_covariance)
+      options_.noise_covariance = Matrix3<S>(detail::symmetrized(*options_.noise_covariance));
     reset();
   }
 
@@ -323,9 +327,20 @@ class ConsistentEstimator {
   /// so a merge equals one pass over both streams up to rounding. Status::out_of_range
   /// (state unchanged) if the frames are so far apart that the transformed sums overflow.
   /// The second differences (per_axis, full) of both add up, less the two across the seam; other
-  /// is taken as the later stream: the next add() continues its chain.
+  /// is taken as the later stream: the next add() continues its chain. Other's differences
+  /// join only when it collected what this one uses: an isotropic stream has none, a per_axis
+  /// one no cross products (a full estimator keeps its own rather than dilute them).
   Status merge(const ConsistentEstimator& other) {
     if (other.n_ == 0) return Status::ok;
+    const NoiseModel mine = options_.noise_model, theirs = other.options_.noise_model;
+    const bool differences_join =
+        mine == theirs || (mine == NoiseModel::per_axis && theirs == NoiseModel::full);
+    const Vector3<S> zero = Vector3<S>::Zero();
+    const Vector3<S>& o_d2_hi = differences_join ? other.d2_hi_ : zero;
+    const Vector3<S>& o_d2_lo = differences_join ? other.d2_lo_ : zero;
+    const Vector3<S>& o_d2x_hi = differences_join ? other.d2x_hi_ : zero;
+    const Vector3<S>& o_d2x_lo = differences_join ? other.d2x_lo_ : zero;
+    const std::uint64_t o_d2_n = differences_join ? other.d2_n_ : 0;
     if (n_ == 0) {
       block_ = other.block_;
       hi_ = other.hi_;
@@ -337,11 +352,11 @@ class ConsistentEstimator {
       block_n_ = other.block_n_;
       recent_ = other.recent_;
       chain_ = other.chain_;
-      d2_hi_ = other.d2_hi_;
-      d2_lo_ = other.d2_lo_;
-      d2x_hi_ = other.d2x_hi_;
-      d2x_lo_ = other.d2x_lo_;
-      d2_n_ = other.d2_n_;
+      d2_hi_ = o_d2_hi;
+      d2_lo_ = o_d2_lo;
+      d2x_hi_ = mine == NoiseModel::full ? o_d2x_hi : zero;
+      d2x_lo_ = mine == NoiseModel::full ? o_d2x_lo : zero;
+      d2_n_ = o_d2_n;
       return Status::ok;
     }
     Sums ahi, alo, bhi, blo;
@@ -364,10 +379,12 @@ class ConsistentEstimator {
     if (!(ahi.allFinite() && alo.allFinite() && bhi.allFinite() && blo.allFinite()))
       return Status::out_of_range;
     Vector3<S> d2_hi = d2_hi_, d2_lo = d2_lo_, d2x_hi = d2x_hi_, d2x_lo = d2x_lo_;
-    add_compensated(d2_hi, d2_lo, other.d2_hi_);
-    d2_lo += other.d2_lo_;
-    add_compensated(d2x_hi, d2x_lo, other.d2x_hi_);
-    d2x_lo += other.d2x_lo_;
+    add_compensated(d2_hi, d2_lo, o_d2_hi);
+    d2_lo += o_d2_lo;
+    if (mine == NoiseModel::full) {
+      add_compensated(d2x_hi, d2x_lo, o_d2x_hi);
+      d2x_lo += o_d2x_lo;
+    }
     if (!(detail::all_finite(d2_hi) && detail::all_finite(d2_lo) && detail::all_finite(d2x_hi) &&
           detail::all_finite(d2x_lo)))
       return Status::out_of_range;
@@ -387,7 +404,7 @@ class ConsistentEstimator {
     d2_lo_ = d2_lo;
     d2x_hi_ = d2x_hi;
     d2x_lo_ = d2x_lo;
-    d2_n_ += other.d2_n_;
+    d2_n_ += o_d2_n;
     recent_ = other.recent_;
     chain_ = other.chain_;
     return Status::ok;
@@ -492,6 +509,13 @@ class ConsistentEstimator {
                                    (v[3] + v[4]).minCoeff() >= S(0) && detail::all_finite(x[0]) &&
                                    detail::all_finite(x[1]) && chain <= 2 && chain <= n && d2n <= n;
     if (!differences_valid) return Status::corrupt_state;
+    // Their outer products sum to a positive semi-definite D (cross products: full only).
+    const Vector3<S> dd = v[3] + v[4], dx = x[0] + x[1];
+    Matrix3<S> D;
+    D << dd(0), dx(0), dx(1), dx(0), dd(1), dx(2), dx(1), dx(2), dd(2);
+    if (!(o.noise_model == NoiseModel::full || (dx.array() == S(0)).all()) ||
+        !detail::is_covariance(D))
+      return Status::corrupt_state;
     options_ = o;
     options_status_ = Status::ok;
     centre_ = c;

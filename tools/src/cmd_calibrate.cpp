@@ -226,7 +226,11 @@ void run_calibrate(const CalibrateOptions& o) {
     if (out.noise_covariance) {
       // The correlations: how far the mountings mix the axes' noise.
       const Eigen::Matrix3d& c = *out.noise_covariance;
-      const auto r = [&](int i, int j) { return c(i, j) / std::sqrt(c(i, i) * c(j, j)); };
+      // An axis without noise has no correlation: 0 rather than nan.
+      const auto r = [&](int i, int j) {
+        const double v = c(i, i) * c(j, j);
+        return v > 0 ? c(i, j) / std::sqrt(v) : 0.0;
+      };
       std::fprintf(stderr,
                    "  noise correlation (board frame; the mountings mix the sensors' axes) "
                    "xy %.3f, xz %.3f, yz %.3f\n",

@@ -373,6 +373,11 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     const Eigen::Matrix3d v = json_matrix3(j["noise_covariance"], path, "/noise_covariance");
     if (!magarray::detail::is_covariance(v))
       bad(path, "/noise_covariance", "not a symmetric positive semi-definite matrix");
+    // Both are written from one estimate: the sigmas are the diagonal's roots.
+    if (c.noise_sigma_axes &&
+        !(((*c.noise_sigma_axes).cwiseAbs2() - v.diagonal()).cwiseAbs().maxCoeff() <=
+          1e-9 * v.diagonal().maxCoeff()))
+      bad(path, "/noise_covariance", "its diagonal does not match /noise_sigma_axes squared");
     c.noise_covariance = v;
   }
   if (j.contains("noise_sigma_source") && j["noise_sigma_source"].is_string())

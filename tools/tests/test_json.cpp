@@ -34,6 +34,10 @@ CalibrationFile sample_file(sim::NormalSampler& rng) {
   c.cal = random_calibration(rng);
   c.noise_sigma = 0.0123456789012345;
   c.noise_sigma_source = "estimated";
+  Eigen::Matrix3d cov;
+  cov << 4.0, 0.5, -0.25, 0.5, 2.0, 0.125, -0.25, 0.125, 9.0;
+  c.noise_covariance = cov;
+  c.noise_sigma_axes = c.noise_covariance->diagonal().cwiseSqrt();
   c.sensors = 3;
   c.rows = 1000;
   c.used = 997;
@@ -68,6 +72,9 @@ TEST(CalibrationJson, RoundTripIsExact) {
     EXPECT_EQ(d.cal.Cinv, c.cal.Cinv);
     EXPECT_EQ(d.cal.field_norm, c.cal.field_norm);
     EXPECT_EQ(*d.noise_sigma, *c.noise_sigma);
+    ASSERT_TRUE(d.noise_covariance && d.noise_sigma_axes);
+    EXPECT_EQ(*d.noise_covariance, *c.noise_covariance);
+    EXPECT_EQ(*d.noise_sigma_axes, *c.noise_sigma_axes);
     EXPECT_EQ(d.sensors, 3);
     EXPECT_EQ(d.used, 997u);
     EXPECT_EQ(d.rejected_by_reason, c.rejected_by_reason);
@@ -116,6 +123,17 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
   EXPECT_EQ(err([](Json& j) { j["R"][0][0] = j["R"][0][0].get<double>() * 2; }),
             "c.json: /Cinv: does not match R (R must equal Cinvᵀ Cinv)");
   EXPECT_EQ(err([](Json& j) { j["field_norm"] = -1; }), "c.json: /field_norm: must be positive");
+  EXPECT_EQ(err([](Json& j) { j["noise_covariance"][0][1] = 0.75; }),
+            "c.json: /noise_covariance: not a symmetric positive semi-definite matrix");
+  EXPECT_EQ(err([](Json& j) {
+              j["noise_covariance"][0][1] = 3.0;  // |ρxy| > 1
+              j["noise_covariance"][1][0] = 3.0;
+            }),
+            "c.json: /noise_covariance: not a symmetric positive semi-definite matrix");
+  EXPECT_EQ(err([](Json& j) { j["noise_covariance"][2][2] = 16.0; }),
+            "c.json: /noise_covariance: its diagonal does not match /noise_sigma_axes squared");
+  EXPECT_EQ(err([](Json& j) { j["noise_covariance"][1][1] = "x"; }),
+            "c.json: /noise_covariance/1/1: expected a number, found '\"x\"'");
   EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }),
             "c.json: /per_sensor/1/b: expected 3 numbers");
   // Integers are range-checked, never truncated or converted from huge floats.
