@@ -24,10 +24,12 @@ target_link_options(magarray_fuzz_options INTERFACE -fsanitize=address,undefined
 # instrumentation; the program itself is not needed. Its estimators are those of the
 # tree; ML (Ceres) is left out: `method=ml` is then refused as in any build without Ceres.
 set(_tool ${PROJECT_SOURCE_DIR}/tools/src)
+include(${PROJECT_SOURCE_DIR}/cmake/MagarrayWmmCoefficients.cmake)
+magarray_wmm_coefficients(_wmm_source)
 add_library(magarray_fuzz_tool STATIC
   ${_tool}/atomic_file.cpp ${_tool}/axes_text.cpp ${_tool}/cli.cpp ${_tool}/cmd_calibrate.cpp ${_tool}/csv.cpp
   ${_tool}/export.cpp ${_tool}/fit.cpp ${_tool}/json_io.cpp ${_tool}/layout.cpp ${_tool}/log.cpp
-  ${_tool}/progress.cpp ${_tool}/quality.cpp ${_tool}/spool.cpp)
+  ${_tool}/progress.cpp ${_tool}/quality.cpp ${_tool}/spool.cpp ${_tool}/wmm.cpp ${_wmm_source})
 # read_log is instantiated for every sensor count 1..64: at -O1 under the sanitizers it is
 # the longest compile of the fuzz build, and its per-row work needs no optimizer.
 set_source_files_properties(${_tool}/log.cpp PROPERTIES COMPILE_OPTIONS -O0)

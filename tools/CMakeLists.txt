@@ -2,6 +2,9 @@
 # the library headers in include/ never see it.
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(CLI11 2.1 REQUIRED)
+include(${PROJECT_SOURCE_DIR}/cmake/MagarrayWmmCoefficients.cmake)
+# WMM2025's coefficients are built into the program, as NOAA publishes them (data/wmm/SOURCE.md).
+magarray_wmm_coefficients(magarray_wmm_source)
 
 add_library(magarray_tool STATIC
   src/atomic_file.cpp
@@ -24,7 +27,9 @@ add_library(magarray_tool STATIC
   src/spool.cpp
   src/stream.cpp
   src/quality.cpp
-  src/report_html.cpp)
+  src/report_html.cpp
+  src/wmm.cpp
+  ${magarray_wmm_source})
 target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(magarray_tool
   PUBLIC magarray::magarray nlohmann_json::nlohmann_json

@@ -209,6 +209,12 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   cal->add_option("--unit", co.unit,
                   "unit of the data, carried into the output: G, mG, uT, nT, mT, T or their "
                   "names (default: none; export then needs --gauss-per-unit)");
+  cal->add_option("--location", co.location,
+                  "LAT,LON[,ALT_M]: where the log was recorded (WGS84 degrees, metres above the "
+                  "ellipsoid; default 0): F is then the World Magnetic Model's (WMM2025), in the "
+                  "--unit given; the file records the dip and declination there");
+  cal->add_option("--date", co.date,
+                  "YYYY-MM-DD, with --location: the date of the log (default: today, UTC)");
   cal->add_option("--min-coverage", co.min_coverage,
                   "warn when the calibrated field visits less than this share of the directions "
                   "(0..1, default 0.4)")

@@ -10,6 +10,7 @@
 #include "log.hpp"
 #include "progress.hpp"
 #include "quality.hpp"
+#include "wmm.hpp"
 
 #include <magarray/array_model.hpp>
 
@@ -51,6 +52,50 @@ void count_rejections(const magarray::CalibrateSummary<double>& s,
     if (n > 0) by_reason[std::string("estimator: ") + what] += n;
 }
 
+/// --location LAT,LON[,ALT_M] and --date: the field model's values there (docs/cli.md, "The
+/// Earth field model"). InputError for a malformed location or date, or one outside the model.
+FieldModelAt field_model_at(const std::string& location, const std::optional<std::string>& date) {
+  std::vector<double> v;
+  std::size_t start = 0;
+  while (true) {
+    const std::size_t comma = location.find(',', start);
+    const std::string cell =
+        location.substr(start, comma == std::string::npos ? std::string::npos : comma - start);
+    double x = 0;
+    const char* end = cell.data() + cell.size();
+    const auto r = std::from_chars(cell.data(), end, x);
+    if (cell.empty() || r.ec != std::errc() || r.ptr != end || !std::isfinite(x))
+      throw InputError("--location: " + quote(location) +
+                       " is not LAT,LON or LAT,LON,ALT_M (decimal degrees, metres)");
+    v.push_back(x);
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
+  if (v.size() < 2 || v.size() > 3)
+    throw InputError("--location: " + quote(location) +
+                     " is not LAT,LON or LAT,LON,ALT_M (decimal degrees, metres)");
+  FieldModelAt l;
+  const MagneticModel& model = MagneticModel::wmm2025();
+  l.model = model.name();
+  l.latitude_deg = v[0];
+  l.longitude_deg = v[1];
+  l.altitude_m = v.size() == 3 ? v[2] : 0.0;
+  l.date = date.value_or(today_utc());
+  const double year = decimal_year(l.date, "--date");
+  GeomagneticField f;
+  try {
+    f = model.at(l.latitude_deg, l.longitude_deg, l.altitude_m, year);
+  } catch (const InputError& e) {
+    const bool out_of_date = year < model.epoch() || year >= model.valid_until();
+    throw InputError((out_of_date ? "--date " + l.date : "--location " + location) + ": " +
+                     e.what());
+  }
+  l.field_norm_nT = f.f;
+  l.inclination_deg = f.inclination_deg;
+  l.declination_deg = f.declination_deg;
+  return l;
+}
+
 }  // namespace
 
 void run_calibrate(const CalibrateOptions& o) {
@@ -78,6 +123,19 @@ void run_calibrate(const CalibrateOptions& o) {
     throw InputError("--unit: " + quote(o.unit) + " is not a known magnetic unit; accepted: " +
                      known_units() + " (or leave it out and give --gauss-per-unit at export)");
 
+  // The Earth field model: F in nT, converted to the data's unit.
+  if (o.date && !o.location) throw InputError("--date is the field model's date: give --location");
+  std::optional<FieldModelAt> location;
+  std::optional<double> field_norm = o.field_norm;
+  if (o.location) {
+    if (o.field_norm) throw InputError("--field-norm and --location both set F: give one of them");
+    if (o.unit.empty())
+      throw InputError(
+          "--location: the field model gives F in nT; give the data's --unit to convert it");
+    location = field_model_at(*o.location, o.date);
+    field_norm = location->field_norm_nT * 1e-5 / *gauss_per_unit(o.unit);  // nT → G → unit
+  }
+
   check_outputs({log, o.input.mounting.value_or("")}, {o.output});
 
   OpenedLog in(o.input);
@@ -104,7 +162,7 @@ void run_calibrate(const CalibrateOptions& o) {
   if (o.sensor_range) fin.options.sensor_range = *o.sensor_range;
   // F: the user's, or unknown (the library fits with a provisional F of the data's scale
   // and keeps the raw scale, det C̄⁻¹ = 1).
-  fin.options.field_norm = o.field_norm.value_or(0.0);
+  fin.options.field_norm = field_norm.value_or(0.0);
   // σ is per sensor; the unified average of N equal sensors has σ²/N (docs/design.md §2).
   if (o.noise_sigma) fin.options.noise_variance = (*o.noise_sigma) * (*o.noise_sigma) / N;
   if (per_axis) fin.options.noise_model = magarray::NoiseModel::per_axis;
@@ -128,7 +186,8 @@ void run_calibrate(const CalibrateOptions& o) {
   out.unit = o.unit;
   out.cal = fs.calibration;
   out.log_axes = in.read.axes;
-  out.field_norm_source = o.field_norm ? "given" : "unit determinant";
+  out.field_norm_source = location ? location->model : o.field_norm ? "given" : "unit determinant";
+  out.location = location;
   for (auto& sc : fr.per_sensor) {
     const auto cal = sc.cal.with_field_norm(out.cal.field_norm);
     if (!cal)
@@ -140,7 +199,21 @@ void run_calibrate(const CalibrateOptions& o) {
   const Fitness fitness = fitness_of(fs.quality, out.cal.field_norm, o.unit);
   out.quality->fitness = fitness.value;
   out.quality->fitness_unit = fitness.unit;
-  const std::string coverage = coverage_warning(o.min_coverage, fs.quality, fs.excitation);
+  std::string warnings = coverage_warning(o.min_coverage, fs.quality, fs.excitation);
+  if (location) {
+    // The model's F in the --unit against the data's own scale: far apart, the unit is wrong
+    // (raw-to-field gains of real parts are within a factor of 2 of 1 when the unit is right).
+    const double gain = std::cbrt(std::abs(out.cal.Cinv.determinant()));
+    if (!(gain >= 1.0 / 3.0 && gain <= 3.0)) {
+      char buf[320];
+      std::snprintf(buf, sizeof buf,
+                    "the field model's F is %.3g times the data's own scale: is --unit %s the "
+                    "data's unit?",
+                    gain, o.unit.c_str());
+      warnings += (warnings.empty() ? "" : "\nmagarray calibrate: warning: ") + std::string(buf);
+    }
+  }
+  const std::string& coverage = warnings;
   if (o.noise_sigma) {
     out.noise_sigma = *o.noise_sigma;
     out.noise_sigma_source = "given";
@@ -208,6 +281,13 @@ void run_calibrate(const CalibrateOptions& o) {
                    u.c_str(), fin.options.robust_threshold);
     std::fprintf(stderr, "  b = %s%s, F = %.6g%s (%s)\n", vec_text(out.cal.b).c_str(), u.c_str(),
                  out.cal.field_norm, u.c_str(), out.field_norm_source.c_str());
+    if (location)
+      std::fprintf(stderr,
+                   "  field model %s at %.6g, %.6g, %.6g m on %s: F %.1f nT, inclination %.2f "
+                   "deg, declination %.2f deg (east of true north)\n",
+                   location->model.c_str(), location->latitude_deg, location->longitude_deg,
+                   location->altitude_m, location->date.c_str(), location->field_norm_nT,
+                   location->inclination_deg, location->declination_deg);
     const Quality& q = *out.quality;
     std::fprintf(stderr, "  fitness: %.3g %s (RMS of |m| - F; |m| relative std %.3f%%): %s\n",
                  fitness.value, fitness.unit.empty() ? "data units" : fitness.unit.c_str(),
@@ -243,6 +323,12 @@ void run_calibrate(const CalibrateOptions& o) {
                    "I); cos(field, accelerometer) std %.5f over %llu samples\n",
                    dip, *q.field_gravity_cos_std,
                    static_cast<unsigned long long>(q.field_gravity_samples));
+      if (location)
+        std::fprintf(stderr,
+                     "  dip angle: the field model gives %.2f deg there (the accelerometer's "
+                     "misalignment to the magnetometer, not yet estimated, shifts the measured "
+                     "one)\n",
+                     location->inclination_deg);
     }
     if (o.unit.empty())
       std::fprintf(stderr,

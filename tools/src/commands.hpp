@@ -30,6 +30,9 @@ struct CalibrateOptions {
   std::optional<double> sensor_range;  ///< full scale, data units (refuses saturated readings)
   std::optional<std::uint64_t> max_samples;  ///< ml: thin to at most this many epochs
   std::string unit;
+  /// --location LAT,LON[,ALT_M] and --date YYYY-MM-DD: F (and the dip and declination) from
+  /// the World Magnetic Model (docs/cli.md, "The Earth field model").
+  std::optional<std::string> location, date;
   /// Direction coverage below which the summary warns (docs/cli.md, "Coverage"); 0..1.
   double min_coverage = default_min_coverage;
   bool quiet = false;

@@ -38,7 +38,9 @@ bool symmetric_cinv(const Calibration<double>& cal) {
   return (cal.Cinv - cal.Cinv.transpose()).norm() <= 1e-9 * cal.Cinv.norm();
 }
 
-bool field_norm_known(const std::string& field_norm_source) { return field_norm_source == "given"; }
+bool field_norm_known(const std::string& field_norm_source) {
+  return field_norm_source == "given" || field_norm_source.rfind("WMM", 0) == 0;
+}
 
 ArduPilotParams to_ardupilot(const Calibration<double>& cal, double k, bool field_norm_known) {
   ArduPilotParams p;

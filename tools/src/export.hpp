@@ -39,8 +39,9 @@ Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3
 /// COMPASS_SCALE values ArduPilot applies (COMPASS_MIN/MAX_SCALE_FACTOR, inclusive).
 inline constexpr double ardupilot_min_scale = 1.0 / 1.5, ardupilot_max_scale = 1.5;
 /// True when the calibration's F is a field strength and not the raw scale: its
-/// field_norm_source is "given" (calibrate --field-norm, simulate's truth). Anything else, an
-/// absent member included (files written before it existed), counts as not known.
+/// field_norm_source is "given" (calibrate --field-norm, simulate's truth) or a field model's
+/// ("WMM-2025": calibrate --location). Anything else, an absent member included (files written
+/// before it existed), counts as not known.
 bool field_norm_known(const std::string& field_norm_source);
 
 /// PX4 (calibration::Magnetometer::Correct): with raw field r in gauss,

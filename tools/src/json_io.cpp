@@ -1,7 +1,9 @@
 // The calibration JSON format (see json_io.hpp).
 #include "json_io.hpp"
 
+#include "commands.hpp"
 #include "errors.hpp"
+#include "wmm.hpp"
 
 #include <magarray/consistent.hpp>
 
@@ -282,6 +284,17 @@ Json to_json(const CalibrationFile& c) {
   j["noise_sigma_source"] = c.noise_sigma_source;
   if (c.noise_sigma_axes) j["noise_sigma_axes"] = json_of(*c.noise_sigma_axes);
   if (c.noise_covariance) j["noise_covariance"] = json_of(*c.noise_covariance);
+  if (c.location) {
+    const FieldModelAt& l = *c.location;
+    j["location"] = {{"model", l.model},
+                     {"latitude_deg", l.latitude_deg},
+                     {"longitude_deg", l.longitude_deg},
+                     {"altitude_m", l.altitude_m},
+                     {"date", l.date},
+                     {"field_norm_nT", l.field_norm_nT},
+                     {"inclination_deg", l.inclination_deg},
+                     {"declination_deg", l.declination_deg}};
+  }
   j["sensors"] = c.sensors;
   Json s;
   s["rows"] = c.rows;
@@ -441,6 +454,37 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
       c.per_sensor.push_back(s);
     }
   }
+  if (j.contains("location")) {
+    const Json& e = j["location"];
+    if (!e.is_object()) bad(path, "/location", "expected an object");
+    FieldModelAt l;
+    const auto at_key = [&](const char* key) -> const Json& {
+      if (!e.contains(key)) bad(path, "/location", std::string("missing member \"") + key + "\"");
+      return e[key];
+    };
+    const auto text = [&](const char* key) {
+      const Json& v = at_key(key);
+      if (!v.is_string()) bad(path, std::string("/location/") + key, "expected a string");
+      return v.get<std::string>();
+    };
+    const auto in_range = [&](const char* key, double lo, double hi) {
+      const std::string at = std::string("/location/") + key;
+      const double v = number_at(at_key(key), path, at);
+      if (!(v >= lo && v <= hi))
+        bad(path, at, "out of range [" + number_text(lo) + ", " + number_text(hi) + "]");
+      return v;
+    };
+    l.model = text("model");
+    l.date = text("date");
+    (void)decimal_year(l.date, path + ": /location/date");
+    l.latitude_deg = in_range("latitude_deg", -90, 90);
+    l.longitude_deg = in_range("longitude_deg", -180, 360);
+    l.altitude_m = in_range("altitude_m", -1000, 850000);
+    l.field_norm_nT = in_range("field_norm_nT", 1, 1e6);
+    l.inclination_deg = in_range("inclination_deg", -90, 90);
+    l.declination_deg = in_range("declination_deg", -180, 180);
+    c.location = l;
+  }
   if (j.contains("input") && j["input"].is_object()) c.input = j["input"];
   static const char* known[] = {"format",
                                 "version",
@@ -455,6 +499,7 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
                                 "noise_sigma_axes",
                                 "noise_covariance",
                                 "noise_sigma_source",
+                                "location",
                                 "sensors",
                                 "samples",
                                 "quality",

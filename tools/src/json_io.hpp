@@ -42,13 +42,24 @@ struct SensorCalibration {
   Calibration<double> cal;
 };
 
+/// The Earth field model's values where and when the log was recorded (calibrate
+/// --location): the place (WGS84), the date, and what the model gives there.
+struct FieldModelAt {
+  std::string model;  ///< "WMM-2025"
+  double latitude_deg = 0, longitude_deg = 0, altitude_m = 0;
+  std::string date;  ///< YYYY-MM-DD
+  double field_norm_nT = 0, inclination_deg = 0, declination_deg = 0;
+};
+
 /// Everything a calibration file holds. `cal` is the calibration of the
 /// samples fitted (the unified average for an array).
 struct CalibrationFile {
   int version = calibration_format_version;
   std::string method;
   std::string unit;
-  std::string field_norm_source;  ///< "given" or "unit determinant" (det Cinv = 1)
+  /// "given", "unit determinant" (det Cinv = 1) or the field model's name ("WMM-2025": F from
+  /// `location`)
+  std::string field_norm_source;
   Calibration<double> cal{};
   /// Set when the log's axes were given (--frame, --axes): `cal` is then in the board frame
   /// (x right, y forward, z up) and this is the map from the log's axes. Unset: `cal` is in
@@ -57,14 +68,15 @@ struct CalibrationFile {
   std::optional<double> noise_sigma;  ///< per-sensor σ, data units (per-axis: RMS of the axes)
   /// Per-axis noise (--noise-model per-axis): each sensor's (σx, σy, σz), data units
   std::optional<Eigen::Vector3d> noise_sigma_axes;
-  /// --noise-model per-axis on an array whose mountings mix the axes: the covariance of one
-  /// sensor's noise as the board frame sees it (N times the average's, data units²)
+  /// --noise-model per-axis on an array whose mountings mix the axes: the sensors' noise as
+  /// the board frame sees it, the mean of T_iᵀ Σ T_i (N times the average's, data units²)
   std::optional<Eigen::Matrix3d> noise_covariance;
   std::string noise_sigma_source;  ///< "given", "estimated" or "residual"
   int sensors = 1;                 ///< sensors averaged into each sample
   std::uint64_t rows = 0, used = 0, rejected = 0;
   std::map<std::string, std::uint64_t> rejected_by_reason;
   std::optional<Quality> quality;
+  std::optional<FieldModelAt> location;  ///< calibrate --location: the field model's values
   std::vector<SensorCalibration> per_sensor;
   Json input = Json::object();  ///< provenance: file, columns, ...
   Json extra = Json::object();  ///< further members written as they are (e.g. "scenario")

@@ -4,6 +4,8 @@ find_package(GTest REQUIRED)
 magarray_add_test(NAME test_tool_csv SOURCES test_csv.cpp LIBS magarray_tool LABELS cli)
 magarray_add_test(NAME test_tool_json SOURCES test_json.cpp LIBS magarray_tool LABELS cli)
 magarray_add_test(NAME test_tool_export SOURCES test_export.cpp LIBS magarray_tool LABELS cli)
+magarray_add_test(NAME test_tool_wmm SOURCES test_wmm.cpp LIBS magarray_tool LABELS cli)
+target_compile_definitions(test_tool_wmm PRIVATE MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
 
 magarray_add_test(NAME test_cli SOURCES test_cli.cpp test_frames.cpp LIBS magarray_tool LABELS cli TIMEOUT 900)
 target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>"

@@ -4,6 +4,7 @@
 #include "export.hpp"
 #include "fit.hpp"
 #include "json_io.hpp"
+#include "wmm.hpp"
 
 #include <magarray/array_model.hpp>
 #include <magarray/metrics.hpp>
@@ -253,6 +254,109 @@ TEST_F(Cli, PerAxisNoiseIsEstimatedAndReported) {
     args.insert(args.end(), extra.begin(), extra.end());
     const RunResult e = run_magarray(args);
     EXPECT_EQ(e.code, 2) << extra[extra.size() - 1] << ": " << e.err;
+    EXPECT_FALSE(fs::exists(dir / "no.json"));
+  }
+}
+
+TEST_F(Cli, LocationGivesTheFieldModelsNormInTheDataUnit) {
+  // --location and --date: F is WMM2025's there, converted from nT to the --unit; the file
+  // records the place, the date and the model's F, inclination and declination. The log is
+  // simulated at that F in mG and written in each unit.
+  const GeomagneticField f =
+      MagneticModel::wmm2025().at(-33.9, 18.4, 120, decimal_year("2027-04-20", "date"));
+  const fs::path log = dir / "loc.csv";
+  ASSERT_EQ(
+      run_magarray({"simulate", "--scenario", "full-sphere", "--sensors", "1", "--samples", "2000",
+                    "--seed", "4", "--field-norm", num(f.f / 100), "-o", log.string()})
+          .code,
+      0);
+  std::vector<std::string> lines;
+  std::istringstream text(read_text(log));
+  for (std::string l; std::getline(text, l);) lines.push_back(l);
+  for (const auto& [unit, per_nT] : std::vector<std::pair<std::string, double>>{
+           {"mG", 1e-2}, {"uT", 1e-3}, {"nT", 1.0}, {"G", 1e-5}}) {
+    const fs::path in = dir / ("loc_" + unit + ".csv"), out = dir / ("loc_" + unit + ".json");
+    std::string s = lines[0] + "\n";  // t,mx,my,mz
+    for (std::size_t k = 1; k < lines.size(); ++k) {
+      std::stringstream ls(lines[k]);
+      std::string cell;
+      std::getline(ls, cell, ',');
+      s += cell;
+      while (std::getline(ls, cell, ',')) s += "," + num(std::stod(cell) * per_nT * 100);
+      s += "\n";
+    }
+    write_text(in, s);
+    const RunResult r = run_magarray({"calibrate", in.string(), "-o", out.string(), "--location",
+                                      "-33.9,18.4,120", "--date", "2027-04-20", "--unit", unit});
+    ASSERT_EQ(r.code, 0) << r.err;
+    EXPECT_TRUE(contains(r.err, "field model WMM-2025 at -33.9, 18.4, 120 m on 2027-04-20"))
+        << r.err;
+    const CalibrationFile c = read_calibration(out.string());
+    EXPECT_NEAR(c.cal.field_norm, f.f * per_nT, 1e-12 * f.f * per_nT) << unit;
+    EXPECT_EQ(c.field_norm_source, "WMM-2025");
+    EXPECT_TRUE(field_norm_known(c.field_norm_source));
+    ASSERT_TRUE(c.location);
+    EXPECT_EQ(c.location->model, "WMM-2025");
+    EXPECT_EQ(c.location->date, "2027-04-20");
+    EXPECT_EQ(c.location->latitude_deg, -33.9);
+    EXPECT_EQ(c.location->longitude_deg, 18.4);
+    EXPECT_EQ(c.location->altitude_m, 120.0);
+    EXPECT_EQ(c.location->field_norm_nT, f.f);
+    EXPECT_EQ(c.location->inclination_deg, f.inclination_deg);
+    EXPECT_EQ(c.location->declination_deg, f.declination_deg);
+  }
+  // The altitude defaults to 0 and the date to today (UTC): refused once WMM2025 has expired.
+  const fs::path today = dir / "today.json";
+  const RunResult now = run_magarray({"calibrate", (dir / "loc_mG.csv").string(), "-o",
+                                      today.string(), "--location", "51.5,-0.1", "--unit", "mG"});
+  const double year = decimal_year(today_utc(), "today");
+  if (year < MagneticModel::wmm2025().valid_until()) {
+    ASSERT_EQ(now.code, 0) << now.err;
+    const CalibrationFile t = read_calibration(today.string());
+    ASSERT_TRUE(t.location);
+    EXPECT_EQ(t.location->altitude_m, 0.0);
+    EXPECT_EQ(t.location->date, today_utc());
+    EXPECT_FALSE(contains(now.err, "warning")) << now.err;  // F of 0.49 G on data of 0.25
+  } else {
+    EXPECT_EQ(now.code, 2);
+    EXPECT_TRUE(contains(now.err, "WMM-2025 is valid from")) << now.err;
+  }
+  // The wrong unit (mG data said to be in uT): F about a tenth of the data's scale, a warning.
+  const RunResult wrong =
+      run_magarray({"calibrate", (dir / "loc_mG.csv").string(), "-o", (dir / "wrong.json").string(),
+                    "--location", "-33.9,18.4,120", "--date", "2027-04-20", "--unit", "uT"});
+  ASSERT_EQ(wrong.code, 0) << wrong.err;
+  EXPECT_TRUE(contains(wrong.err, "warning: the field model's F is 0.0")) << wrong.err;  // ~0.1
+  EXPECT_TRUE(contains(wrong.err, "times the data's own scale: is --unit uT the data's unit?"))
+      << wrong.err;
+  // Refused, exit 2 and no file: no unit, F twice, a date without a place, malformed or
+  // out-of-model places and dates.
+  const std::vector<std::pair<std::vector<std::string>, std::string>> refused = {
+      {{"--location", "10,20"},
+       "--location: the field model gives F in nT; give the data's --unit"},
+      {{"--location", "10,20", "--unit", "mG", "--field-norm", "500"},
+       "--field-norm and --location both set F"},
+      {{"--date", "2026-01-01", "--unit", "mG"},
+       "--date is the field model's date: give --location"},
+      {{"--location", "10", "--unit", "mG"}, "is not LAT,LON or LAT,LON,ALT_M"},
+      {{"--location", "10,20,30,40", "--unit", "mG"}, "is not LAT,LON or LAT,LON,ALT_M"},
+      {{"--location", "10,,20", "--unit", "mG"}, "is not LAT,LON or LAT,LON,ALT_M"},
+      {{"--location", "10,east", "--unit", "mG"}, "is not LAT,LON or LAT,LON,ALT_M"},
+      {{"--location", "nan,20", "--unit", "mG"}, "is not LAT,LON or LAT,LON,ALT_M"},
+      {{"--location", "91,20", "--unit", "mG", "--date", "2026-01-01"},
+       "--location 91,20: latitude must be in [-90, 90] degrees"},
+      {{"--location", "10,20,900000", "--unit", "mG", "--date", "2026-01-01"},
+       "--location 10,20,900000: height must be in [-1 km, 850 km]"},
+      {{"--location", "10,20", "--unit", "mG", "--date", "2031-01-01"},
+       "--date 2031-01-01: WMM-2025 is valid from 2025-01-01 to 2029-12-31"},
+      {{"--location", "10,20", "--unit", "mG", "--date", "2026-02-30"},
+       "--date: '2026-02-30' is not a date YYYY-MM-DD"}};
+  for (const auto& [extra, message] : refused) {
+    std::vector<std::string> args = {"calibrate", log.string(), "-o", (dir / "no.json").string()};
+    args.insert(args.end(), extra.begin(), extra.end());
+    const RunResult e = run_magarray(args);
+    EXPECT_EQ(e.code, 2) << message << ": " << e.err;
+    EXPECT_TRUE(contains(e.err, message)) << e.err;
     EXPECT_FALSE(fs::exists(dir / "no.json"));
   }
 }

@@ -166,6 +166,7 @@ TEST(Export, WarningsForValuesTheAutopilotRefuses) {
 TEST(Export, ScaleIsOneOnlyWhenTheFieldNormIsAField) {
   // Where F came from, as the calibration file records it.
   EXPECT_TRUE(field_norm_known("given"));
+  EXPECT_TRUE(field_norm_known("WMM-2025"));  // calibrate --location
   for (const char* s : {"unit determinant", "", "Given", "location?"})
     EXPECT_FALSE(field_norm_known(s)) << s;
   CalibrationFile c;

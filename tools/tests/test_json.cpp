@@ -38,6 +38,7 @@ CalibrationFile sample_file(sim::NormalSampler& rng) {
   cov << 4.0, 0.5, -0.25, 0.5, 2.0, 0.125, -0.25, 0.125, 9.0;
   c.noise_covariance = cov;
   c.noise_sigma_axes = c.noise_covariance->diagonal().cwiseSqrt();
+  c.location = FieldModelAt{"WMM-2025", -33.9, 18.4, 120.0, "2027-04-20", 24941.6, -64.54, -26.89};
   c.sensors = 3;
   c.rows = 1000;
   c.used = 997;
@@ -75,6 +76,11 @@ TEST(CalibrationJson, RoundTripIsExact) {
     ASSERT_TRUE(d.noise_covariance && d.noise_sigma_axes);
     EXPECT_EQ(*d.noise_covariance, *c.noise_covariance);
     EXPECT_EQ(*d.noise_sigma_axes, *c.noise_sigma_axes);
+    ASSERT_TRUE(d.location);
+    EXPECT_EQ(d.location->model, "WMM-2025");
+    EXPECT_EQ(d.location->date, "2027-04-20");
+    EXPECT_EQ(d.location->latitude_deg, -33.9);
+    EXPECT_EQ(d.location->declination_deg, -26.89);
     EXPECT_EQ(d.sensors, 3);
     EXPECT_EQ(d.used, 997u);
     EXPECT_EQ(d.rejected_by_reason, c.rejected_by_reason);
@@ -134,6 +140,17 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
             "c.json: /noise_covariance: its diagonal does not match /noise_sigma_axes squared");
   EXPECT_EQ(err([](Json& j) { j["noise_covariance"][1][1] = "x"; }),
             "c.json: /noise_covariance/1/1: expected a number, found '\"x\"'");
+  EXPECT_EQ(err([](Json& j) { j["location"]["latitude_deg"] = 91; }),
+            "c.json: /location/latitude_deg: out of range [-90, 90]");
+  EXPECT_EQ(err([](Json& j) { j["location"].erase("date"); }),
+            "c.json: /location: missing member \"date\"");
+  EXPECT_EQ(err([](Json& j) { j["location"]["date"] = "2027-04-31"; }),
+            "c.json: /location/date: '2027-04-31' is not a date YYYY-MM-DD");
+  EXPECT_EQ(err([](Json& j) { j["location"]["model"] = 3; }),
+            "c.json: /location/model: expected a string");
+  EXPECT_EQ(err([](Json& j) { j["location"]["field_norm_nT"] = -5; }),
+            "c.json: /location/field_norm_nT: out of range [1, 1e+06]");
+  EXPECT_EQ(err([](Json& j) { j["location"] = 4; }), "c.json: /location: expected an object");
   EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }),
             "c.json: /per_sensor/1/b: expected 3 numbers");
   // Integers are range-checked, never truncated or converted from huge floats.
