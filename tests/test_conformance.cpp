@@ -89,31 +89,23 @@ struct UdCase : EstimatorCase<E> {
   }
 };
 
-/// The consistent estimator with per-axis noise (ratios from the second differences, which
-/// are state too: saved, restored, untouched by a refusal).
-template <class E>
-struct PerAxisCase : EstimatorCase<E> {
+/// The consistent estimator with another noise model: per_axis (ratios from the second
+/// differences, which are state too: saved, restored, untouched by a refusal) or full (its
+/// shape from the second differences' outer products).
+template <class E, NoiseModel model>
+struct NoiseModelCase : EstimatorCase<E> {
   using Scalar = typename E::Scalar;
-  using Other = PerAxisCase<typename Rebound<E>::type>;
+  using Other = NoiseModelCase<typename Rebound<E>::type, model>;
   static typename E::Options options(double F, double sensor_range = 0) {
     typename E::Options o = EstimatorCase<E>::options(F, sensor_range);
-    o.noise_model = NoiseModel::per_axis;
+    o.noise_model = model;
     return o;
   }
 };
-
-/// The consistent estimator with a full noise covariance (its shape from the second
-/// differences' outer products).
 template <class E>
-struct FullCase : EstimatorCase<E> {
-  using Scalar = typename E::Scalar;
-  using Other = FullCase<typename Rebound<E>::type>;
-  static typename E::Options options(double F, double sensor_range = 0) {
-    typename E::Options o = EstimatorCase<E>::options(F, sensor_range);
-    o.noise_model = NoiseModel::full;
-    return o;
-  }
-};
+using PerAxisCase = NoiseModelCase<E, NoiseModel::per_axis>;
+template <class E>
+using FullCase = NoiseModelCase<E, NoiseModel::full>;
 
 using Cases = ::testing::Types<
     EstimatorCase<AdaptiveKalmanFilter<float>>, EstimatorCase<AdaptiveKalmanFilter<double>>,

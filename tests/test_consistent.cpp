@@ -334,6 +334,23 @@ void split_and_merge(const std::vector<Eigen::Vector3d>& data, ConsistentEstimat
     ASSERT_EQ(merged.add(data[k].template cast<S>()), Status::ok);
 }
 
+/// Adds samples [1500, 2000) to `first`, saves it, restores the blob into `restored` and feeds
+/// both the rest of `data`: the restored estimator continues bit for bit.
+template <class S>
+void save_restore_continue(const std::vector<Eigen::Vector3d>& data, ConsistentEstimator<S>& first,
+                           ConsistentEstimator<S>& restored) {
+  for (std::size_t k = 1500; k < 2000; ++k)
+    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
+  const auto blob = test::state_blob(first);
+  ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
+  EXPECT_EQ(restored.options().noise_model, first.options().noise_model);
+  for (std::size_t k = 2000; k < data.size(); ++k) {
+    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
+    ASSERT_EQ(restored.add(data[k].template cast<S>()), Status::ok);
+  }
+  EXPECT_EQ(test::state_blob(restored), test::state_blob(first));
+}
+
 TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
   using S = TypeParam;
   const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 2, {2.0, 0.5, 0.5}));
@@ -351,17 +368,9 @@ TYPED_TEST(ConsistentTest, PerAxisMergeAndRestoreKeepTheDifferences) {
   ASSERT_EQ(merged.solve(ms), Status::ok);
   EXPECT_NEAR(static_cast<double>(ms.roughness), 1.0, 0.1);
   // A restored estimator continues bit for bit, second differences included.
-  std::vector<std::uint8_t> blob(ConsistentEstimator<S>::state_bytes);
-  for (std::size_t k = 1500; k < 2000; ++k)
-    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
-  ASSERT_EQ(first.save(blob.data(), blob.size()), Status::ok);
   ConsistentEstimator<S> restored(options<S>());
-  ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
+  save_restore_continue(data, first, restored);
   EXPECT_EQ(restored.options().noise_model, NoiseModel::per_axis);
-  for (std::size_t k = 2000; k < data.size(); ++k) {
-    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
-    ASSERT_EQ(restored.add(data[k].template cast<S>()), Status::ok);
-  }
   Vector3<S> c = Vector3<S>::Zero(), r = c;
   ASSERT_EQ(first.noise_variance_axes(c), Status::ok);
   ASSERT_EQ(restored.noise_variance_axes(r), Status::ok);
@@ -586,17 +595,9 @@ TYPED_TEST(ConsistentTest, FullMergeAndRestoreKeepTheCrossProducts) {
   EXPECT_LE(test::rel_err(b, a), 1e-2);  // two differences fewer, at the seam
   EXPECT_GT(static_cast<double>(a(1, 2)), 0.5 * static_cast<double>(a(1, 1)));
   // A restored estimator continues bit for bit, cross products included.
-  std::vector<std::uint8_t> blob(ConsistentEstimator<S>::state_bytes);
-  for (std::size_t k = 1500; k < 2000; ++k)
-    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
-  ASSERT_EQ(first.save(blob.data(), blob.size()), Status::ok);
   ConsistentEstimator<S> restored(options<S>());
-  ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
+  save_restore_continue(data, first, restored);
   EXPECT_EQ(restored.options().noise_model, NoiseModel::full);
-  for (std::size_t k = 2000; k < data.size(); ++k) {
-    ASSERT_EQ(first.add(data[k].template cast<S>()), Status::ok);
-    ASSERT_EQ(restored.add(data[k].template cast<S>()), Status::ok);
-  }
   Matrix3<S> c = Matrix3<S>::Zero(), r = c;
   ASSERT_EQ(first.noise_covariance(c), Status::ok);
   ASSERT_EQ(restored.noise_covariance(r), Status::ok);
@@ -614,7 +615,7 @@ TYPED_TEST(ConsistentTest, FullMergeAndRestoreKeepTheCrossProducts) {
   EXPECT_EQ(held, held.transpose());
   EXPECT_LE(test::rel_err(held, given), 1e-5);
   ASSERT_EQ(g.add(data[0].template cast<S>()), Status::ok);
-  ASSERT_EQ(g.save(blob.data(), blob.size()), Status::ok);
+  const auto blob = test::state_blob(g);
   ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
   ASSERT_TRUE(restored.options().noise_covariance.has_value());
   EXPECT_EQ(*restored.options().noise_covariance, held);

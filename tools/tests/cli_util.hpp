@@ -1,6 +1,8 @@
 // Helpers for the command-line tests: run `magarray`, read and write files, temp dirs.
 #pragma once
 
+#include "errors.hpp"
+
 #include <gtest/gtest.h>
 
 #include <sys/wait.h>
@@ -27,6 +29,17 @@
 namespace magarray::tool::test {
 
 namespace fs = std::filesystem;
+
+/// The InputError message `f` throws ("" when it does not throw).
+template <class F>
+std::string error_of(F&& f) {
+  try {
+    f();
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  return "";
+}
 
 struct RunResult {
   int code = -1;

@@ -9,17 +9,6 @@
 namespace magarray::tool::test {
 namespace {
 
-/// The InputError message `f` throws ("" when it does not throw).
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  return "";
-}
-
 class CsvTest : public ::testing::Test {
  protected:
   TempDir dir;

@@ -8,16 +8,6 @@
 namespace magarray::tool::test {
 namespace {
 
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  return "";
-}
-
 Calibration<double> random_calibration(sim::NormalSampler& rng) {
   Eigen::Matrix3d A;
   for (int i = 0; i < 9; ++i) A(i / 3, i % 3) = rng();

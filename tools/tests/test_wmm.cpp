@@ -12,16 +12,6 @@
 namespace magarray::tool::test {
 namespace {
 
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  return "";
-}
-
 const std::string kData = MAGARRAY_DATA_DIR;
 
 TEST(Wmm, HeaderAndDegree) {
