@@ -122,6 +122,7 @@ MagneticModel MagneticModel::parse(const std::string& text, const std::string& o
   }
   if (!header) throw InputError(origin + ": no header line (epoch and name)");
   if (!closed) throw InputError(origin + ":" + std::to_string(lineno) + ": no closing line of 9s");
+  if (m.degree_ == 0) throw InputError(origin + ": no coefficients");
   for (int n = 1; n <= m.degree_; ++n)
     for (int k = 0; k <= n; ++k)
       if (!seen[static_cast<std::size_t>(n)][static_cast<std::size_t>(k)])

@@ -121,6 +121,10 @@ TEST(Wmm, CoefficientFileIsValidated) {
             "w.cof:91: no closing line of 9s");
   EXPECT_EQ(error_of([&] { (void)MagneticModel::parse("", "w.cof"); }),
             "w.cof: no header line (epoch and name)");
+  EXPECT_EQ(error_of([&] { (void)MagneticModel::parse("2025.0 WMM-2025\n999999999\n", "w.cof"); }),
+            "w.cof: no coefficients");
+  EXPECT_EQ(error_of([&] { (void)MagneticModel::parse("2225.0 WMM-2225\n", "w.cof"); }),
+            "w.cof:1:1: epoch 2225.0 out of range [1900, 2100]");
 }
 
 TEST(Wmm, DecimalYearIsNoaasConvention) {
