@@ -504,6 +504,10 @@ TYPED_TEST(ConsistentTest, FullOptionsAreValidated) {
   Matrix3<S> nan = c;
   nan(1, 1) = std::numeric_limits<S>::quiet_NaN();
   EXPECT_EQ(full_options<S>(nan).validate(), Status::invalid_argument);
+  // Finite, but its symmetrized form overflows (a variance near the scalar's largest).
+  const Matrix3<S> huge = Matrix3<S>::Identity() * (std::numeric_limits<S>::max() / S(1.5));
+  EXPECT_EQ(full_options<S>(huge).validate(), Status::invalid_argument);
+  EXPECT_EQ(full_options<S>(Matrix3<S>(huge / S(4))).validate(), Status::ok);
   // Each model reads its own noise: another's is refused.
   auto o = full_options<S>();
   o.noise_variance_axes = Vector3<S>(1, 1, 1);
@@ -603,22 +607,20 @@ TYPED_TEST(ConsistentTest, FullMergeAndRestoreKeepTheCrossProducts) {
   ASSERT_EQ(restored.noise_covariance(r), Status::ok);
   EXPECT_EQ(c, r);
   EXPECT_EQ(c, a);
-  // A given Σ travels in the blob too, symmetrized: one asymmetric within the rounding that
-  // validate() accepts comes back as the estimator holds it, and the state bit for bit.
+  // A given Σ travels in the blob too, as given: one asymmetric within the rounding that
+  // validate() accepts comes back unchanged, and the state bit for bit.
   Matrix3<S> given = a;
   given(0, 1) += S(4) * std::numeric_limits<S>::epsilon() * a.cwiseAbs().maxCoeff();
   ASSERT_NE(given(0, 1), given(1, 0));
   ConsistentEstimator<S> g(full_options<S>(given));
   ASSERT_EQ(g.options_status(), Status::ok);
   ASSERT_TRUE(g.options().noise_covariance.has_value());
-  const Matrix3<S> held = *g.options().noise_covariance;
-  EXPECT_EQ(held, held.transpose());
-  EXPECT_LE(test::rel_err(held, given), 1e-5);
+  EXPECT_EQ(*g.options().noise_covariance, given);
   ASSERT_EQ(g.add(data[0].template cast<S>()), Status::ok);
   const auto blob = test::state_blob(g);
   ASSERT_EQ(restored.restore(blob.data(), blob.size()), Status::ok);
   ASSERT_TRUE(restored.options().noise_covariance.has_value());
-  EXPECT_EQ(*restored.options().noise_covariance, held);
+  EXPECT_EQ(*restored.options().noise_covariance, given);
   EXPECT_EQ(test::state_blob(restored), test::state_blob(g));
 }
 

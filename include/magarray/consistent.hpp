@@ -28,16 +28,17 @@ namespace magarray {
 
 namespace detail {
 
-/// A usable noise covariance: finite, with a non-negative diagonal and symmetric to 64 ε of its
-/// largest entry, and positive semi-definite to 64 ε of its largest eigenvalue (a given Σ is
-/// rounded arithmetic).
+/// A usable noise covariance: finite (its symmetrized form too: no entry near the scalar's
+/// overflow), with a non-negative diagonal and symmetric to 64 ε of its largest entry, and
+/// positive semi-definite to 64 ε of its largest eigenvalue (a given Σ is rounded arithmetic).
 template <class S>
 bool is_covariance(const Matrix3<S>& c) {
-  if (!all_finite(c)) return false;
+  const Matrix3<S> s = symmetrized(c);
+  if (!all_finite(c) || !all_finite(s)) return false;
   const S tol = S(64) * std::numeric_limits<S>::epsilon() * c.cwiseAbs().maxCoeff();
   if (!(c.diagonal().minCoeff() >= -tol)) return false;
   if (!((c - c.transpose()).cwiseAbs().maxCoeff() <= tol)) return false;
-  const auto es = symmetric_eigen(Matrix3<S>(symmetrized(c)));
+  const auto es = symmetric_eigen(s);
   return es.converged && es.values(0) >= -S(64) * std::numeric_limits<S>::epsilon() *
                                              std::max(S(0), es.values.maxCoeff());
 }
@@ -244,9 +245,6 @@ class ConsistentEstimator {
   ConsistentEstimator() : ConsistentEstimator(Options{}) {}
   explicit ConsistentEstimator(const Options& options)
       : options_(options), options_status_(options.validate()) {
-    // Symmetric exactly, so that save() (its upper triangle) and restore() give it back.
-    if (options_status_ == Status::ok && options_.noise_covariance)
-      options_.noise_covariance = Matrix3<S>(detail::symmetrized(*options_.noise_covariance));
     reset();
   }
 
@@ -423,7 +421,7 @@ class ConsistentEstimator {
                                              8 + 4 +                                         //
                                              1 + 1 + 3 * sizeof(S) +                         //
                                              (6 + 6) * sizeof(S) + 1 + 8 +                   //
-                                             1 + (6 + 6) * sizeof(S) +                       //
+                                             1 + (9 + 6) * sizeof(S) +                       //
                                              4;
 
   /// Writes the whole estimator (options included; not the rejection counts) into
@@ -451,11 +449,12 @@ class ConsistentEstimator {
       for (int i = 0; i < 3; ++i) w.put((*v)(i));
     w.put(chain_);
     w.put(d2_n_);
-    // 3: the given Σ (upper triangle, row by row) and the differences' cross products.
+    // 3: the given Σ (all nine entries, row by row: validate() allows rounding asymmetry,
+    // and a restored estimator holds it as given) and the differences' cross products.
     w.put(static_cast<std::uint8_t>(options_.noise_covariance.has_value()));
     const Matrix3<S> cov = options_.noise_covariance.value_or(Matrix3<S>::Zero());
     for (int i = 0; i < 3; ++i)
-      for (int j = i; j < 3; ++j) w.put(cov(i, j));
+      for (int j = 0; j < 3; ++j) w.put(cov(i, j));
     for (const Vector3<S>* v : {&d2x_hi_, &d2x_lo_})
       for (int i = 0; i < 3; ++i) w.put((*v)(i));
     return blob_format().end(out, w);
@@ -487,7 +486,7 @@ class ConsistentEstimator {
     const auto has_cov = r.get<std::uint8_t>();
     Matrix3<S> cov;
     for (int i = 0; i < 3; ++i)
-      for (int j = i; j < 3; ++j) cov(i, j) = cov(j, i) = r.get<S>();
+      for (int j = 0; j < 3; ++j) cov(i, j) = r.get<S>();
     Vector3<S> x[2];  // d2x_hi_, d2x_lo_
     for (Vector3<S>& y : x)
       for (int i = 0; i < 3; ++i) y(i) = r.get<S>();
