@@ -669,8 +669,8 @@ TYPED_TEST(ConsistentTest, MergeAcrossNoiseModelsKeepsWhatEachCollects) {
 }
 
 TYPED_TEST(ConsistentTest, RestoreRefusesImpossibleDifferences) {
-  // A valid checksum over an impossible state: cross products that make D indefinite, or
-  // any cross product in a per_axis state; and another format version.
+  // A valid checksum over an impossible state: a non-finite cross product, or any cross
+  // product in a per_axis state; and another format version.
   using S = TypeParam;
   using E = ConsistentEstimator<S>;
   const auto d = sim::generate<double, 1>(per_axis_sphere(3000, 5, {0.5, 0.5, 2.0}));
@@ -691,10 +691,9 @@ TYPED_TEST(ConsistentTest, RestoreRefusesImpossibleDifferences) {
     S xy;
     std::memcpy(&xy, good.data() + xy_at, sizeof(S));
     EXPECT_EQ(xy == S(0), model == NoiseModel::per_axis);
-    // D ≈ 6 (M − 2) Σ: a cross product of 10 (Dxx + Dyy) is a correlation far above 1.
-    const S huge = S(60) * S(data.size()) * S(kF * kF) * S(1e-2);
+    const S nan = std::numeric_limits<S>::quiet_NaN();
     auto bad = good;
-    std::memcpy(bad.data() + xy_at, &huge, sizeof(S));
+    std::memcpy(bad.data() + xy_at, &nan, sizeof(S));
     EXPECT_EQ(dst.restore(with_crc(bad).data(), bad.size()), Status::corrupt_state);
     const S small = S(1e-3);  // possible for full, never written by per_axis
     bad = good;

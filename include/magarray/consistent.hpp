@@ -508,12 +508,10 @@ class ConsistentEstimator {
                                    (v[3] + v[4]).minCoeff() >= S(0) && detail::all_finite(x[0]) &&
                                    detail::all_finite(x[1]) && chain <= 2 && chain <= n && d2n <= n;
     if (!differences_valid) return Status::corrupt_state;
-    // Their outer products sum to a positive semi-definite D (cross products: full only).
-    const Vector3<S> dd = v[3] + v[4], dx = x[0] + x[1];
-    Matrix3<S> D;
-    D << dd(0), dx(0), dx(1), dx(0), dd(1), dx(2), dx(1), dx(2), dd(2);
-    if (!(o.noise_model == NoiseModel::full || (dx.array() == S(0)).all()) ||
-        !detail::is_covariance(D))
+    // Cross products are full's alone. (Not required: D positive semi-definite, as rounded
+    // sums of samples near the scalar's range can leave it indefinite.)
+    if (!(o.noise_model == NoiseModel::full ||
+          ((x[0].array() == S(0)).all() && (x[1].array() == S(0)).all())))
       return Status::corrupt_state;
     options_ = o;
     options_status_ = Status::ok;
