@@ -32,6 +32,22 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(!o.max_samples || *o.max_samples >= 20);
       MAGARRAY_FUZZ_CHECK(o.min_coverage >= 0 && o.min_coverage <= 1);
       MAGARRAY_FUZZ_CHECK(!o.input.log.empty() && !o.output.empty());
+      MAGARRAY_FUZZ_CHECK(!o.rest_norm_spread ||
+                          (*o.rest_norm_spread >= 0 && *o.rest_norm_spread <= 1));
+      MAGARRAY_FUZZ_CHECK(!o.rest_direction_rms ||
+                          (*o.rest_direction_rms >= 0 && *o.rest_direction_rms <= 2));
+      break;
+    }
+    case Command::heading: {
+      const HeadingOptions& o = cl.heading;
+      MAGARRAY_FUZZ_CHECK(!o.input.log.empty() && !o.output.empty() && !o.calibration.empty());
+      MAGARRAY_FUZZ_CHECK(!o.declination_deg ||
+                          (*o.declination_deg >= -180 && *o.declination_deg <= 180));
+      MAGARRAY_FUZZ_CHECK(!(o.declination_deg && o.magnetic));
+      MAGARRAY_FUZZ_CHECK(!o.rest_norm_spread ||
+                          (*o.rest_norm_spread >= 0 && *o.rest_norm_spread <= 1));
+      MAGARRAY_FUZZ_CHECK(!o.rest_direction_rms ||
+                          (*o.rest_direction_rms >= 0 && *o.rest_direction_rms <= 2));
       break;
     }
     case Command::simulate: {

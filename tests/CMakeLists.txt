@@ -48,6 +48,14 @@ magarray_add_test(NAME test_consistent_long SOURCES test_consistent_long.cpp LAB
 # 10^8 full-sphere samples each for the float AKF and the float consistent estimator,
 # against double runs on the same samples.
 magarray_add_test(NAME test_long_run SOURCES test_long_run.cpp LABELS long TIMEOUT 1800)
+# The magnetometer-to-accelerometer alignment and dip: recovery, the bound by Monte Carlo
+# (100 seeds of 2800 static pairs: about 1 s), the contract (replaces operator new, to count
+# allocations); the tilt-compensated heading and its 1σ.
+magarray_add_test(NAME test_alignment SOURCES test_alignment.cpp)
+magarray_add_test(NAME test_heading SOURCES test_heading.cpp)
+# Rest detection, the accelerometer's calibration, alignment and heading on the dwell
+# simulation (50 seeds each of two attitude sets).
+magarray_add_test(NAME test_dwells SOURCES test_dwells.cpp)
 # Array health on the paper's scenario (release about 1 s, sanitizers about 10 s).
 magarray_add_test(NAME test_array_health SOURCES test_array_health.cpp)
 # Refusals of hostile or degenerate arguments to the library (also under the sanitizers).
@@ -99,3 +107,10 @@ if(TARGET magarray::ceres)
     magarray_add_test(NAME test_ml_array_mc SOURCES test_ml_array_mc.cpp LIBS magarray::ceres LABELS long)
   endif()
 endif()
+
+# Real recordings: data/ckexplorer-accmag (in the repository) and sunsided-hmc5883l, read
+# from ../shared/data/real beside the checkout (EUPL-1.2: never copied here).
+magarray_add_test(NAME test_real_alignment SOURCES test_real_alignment.cpp LABELS real)
+target_compile_definitions(test_real_alignment PRIVATE
+  MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
+  MAGARRAY_SHARED_REAL_DIR="${PROJECT_SOURCE_DIR}/../shared/data/real")

@@ -13,12 +13,14 @@ add_library(magarray_tool STATIC
   src/cmd_apply.cpp
   src/cmd_calibrate.cpp
   src/cmd_export.cpp
+  src/cmd_heading.cpp
   src/cmd_live.cpp
   src/cmd_report.cpp
   src/cmd_simulate.cpp
   src/csv.cpp
   src/export.cpp
   src/fit.cpp
+  src/imu.cpp
   src/json_io.cpp
   src/layout.cpp
   src/live.cpp

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <magarray/akf.hpp>
+#include <magarray/alignment.hpp>
 #include <magarray/array_health.hpp>
 #include <magarray/array_model.hpp>
 #include <magarray/axes.hpp>
@@ -12,6 +13,8 @@
 #include <magarray/ellipsoid.hpp>
 #include <magarray/excitation.hpp>
 #include <magarray/factorization.hpp>
+#include <magarray/heading.hpp>
 #include <magarray/metrics.hpp>
+#include <magarray/static_detector.hpp>
 #include <magarray/status.hpp>
 #include <magarray/types.hpp>

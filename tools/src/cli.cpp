@@ -126,6 +126,22 @@ void add_calibrated_log(CLI::App* command, LogInput& in, std::string& calibratio
       ->check(path_name);
 }
 
+/// The rest detector's thresholds (docs/cli.md, "Accelerometer and alignment").
+void add_rest_options(CLI::App* command, std::optional<double>& norm_spread,
+                      std::optional<double>& direction_rms) {
+  command
+      ->add_option("--rest-norm-spread", norm_spread,
+                   "at rest: the std of |a| over a 25-sample window, relative to its mean, at "
+                   "most this (default 0.01)")
+      ->check(real(0, false, 1, false));
+  command
+      ->add_option("--rest-direction-rms", direction_rms,
+                   "at rest: the RMS angle of the window's accelerometer directions from their "
+                   "mean at most this, radians (default 0.01; 2 switches the check off, for "
+                   "hand-held logs without pauses)")
+      ->check(real(0, false, 2, false));
+}
+
 /// `live`: its options, registered in one place.
 CLI::App* add_live(CLI::App& app, LiveOptions& lo) {
   auto* live = app.add_subcommand(
@@ -219,6 +235,7 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "warn when the calibrated field visits less than this share of the directions "
                   "(0..1, default 0.4)")
       ->check(real(0, false, 1, false));
+  add_rest_options(cal, co.rest_norm_spread, co.rest_direction_rms);
   cal->add_flag("-q,--quiet", co.quiet, "no summary on stderr");
 
   ApplyOptions& ao = cl.apply;
@@ -227,6 +244,25 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   apply->add_option("-o,--output", ao.output, "CSV to write (- for stdout)")
       ->required()
       ->check(path_name);
+
+  HeadingOptions& ho = cl.heading;
+  auto* head = app.add_subcommand(
+      "heading",
+      "Write the tilt-compensated heading of each row, with its 1 sigma, from a calibration "
+      "with accelerometer and alignment blocks");
+  add_calibrated_log(head, ho.input, ho.calibration);
+  head->add_option("-o,--output", ho.output,
+                   "CSV to write (- for stdout): heading_deg,heading_std_deg, one row per log row")
+      ->required()
+      ->check(path_name);
+  head->add_option("--declination", ho.declination_deg,
+                   "declination, degrees east of true north, for true heading (default: the "
+                   "calibration's location, else magnetic heading)")
+      ->check(real(-180, false, 180, false));
+  head->add_flag("--magnetic", ho.magnetic,
+                 "magnetic heading even when the calibration has a location");
+  head->get_option("--magnetic")->excludes("--declination");
+  add_rest_options(head, ho.rest_norm_spread, ho.rest_direction_rms);
 
   SimulateOptions& so = cl.simulate;
   auto* simc = app.add_subcommand(
@@ -330,6 +366,7 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   }
   cl.command = *cal     ? Command::calibrate
                : *apply ? Command::apply
+               : *head  ? Command::heading
                : *simc  ? Command::simulate
                : *rep   ? Command::report
                : *exp   ? Command::export_

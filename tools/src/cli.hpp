@@ -9,13 +9,14 @@
 namespace magarray::tool {
 
 /// Which command the command line names.
-enum class Command { none, calibrate, apply, simulate, report, export_, live };
+enum class Command { none, calibrate, apply, heading, simulate, report, export_, live };
 
 /// Every command's options, filled by parse_command_line().
 struct CommandLine {
   Command command = Command::none;
   CalibrateOptions calibrate;
   ApplyOptions apply;
+  HeadingOptions heading;
   SimulateOptions simulate;
   ReportOptions report;
   ExportOptions export_;

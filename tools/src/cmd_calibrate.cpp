@@ -5,6 +5,7 @@
 #include "errors.hpp"
 #include "export.hpp"
 #include "fit.hpp"
+#include "imu.hpp"
 #include "json_io.hpp"
 #include "layout.hpp"
 #include "log.hpp"
@@ -213,6 +214,49 @@ void run_calibrate(const CalibrateOptions& o) {
       warnings += (warnings.empty() ? "" : "\nmagarray calibrate: warning: ") + std::string(buf);
     }
   }
+  // The accelerometer and the alignment, from the samples at rest (docs/cli.md).
+  std::optional<ImuFit> imu;
+  if (layout.acc) {
+    StaticOptions<double> rest;
+    if (o.rest_norm_spread) rest.max_norm_spread = *o.rest_norm_spread;
+    if (o.rest_direction_rms) rest.max_direction_rms = *o.rest_direction_rms;
+    imu = fit_imu(epochs, out.cal, rest);
+    out.accelerometer = imu->accelerometer;
+    out.alignment = imu->alignment;
+    const auto add_warning = [&](const std::string& w) {
+      warnings += (warnings.empty() ? "" : "\nmagarray calibrate: warning: ") + w;
+    };
+    if (!imu->why_not.empty())
+      add_warning(std::string("no ") +
+                  (imu->accelerometer ? "alignment" : "accelerometer or alignment") +
+                  " block: " + imu->why_not);
+    if (out.alignment && out.alignment->ambiguous)
+      add_warning(
+          "the alignment is ambiguous: the board's verticals at rest all lie in one plane "
+          "(tilted about one axis only), which leaves a half turn open; add rests tilted "
+          "about another axis");
+    if (out.alignment && location) {
+      // The estimated dip against the model's: beyond 3 sigma (the estimate's and about 0.3
+      // deg for the model and the crust), a local disturbance; of the other sign, a frame.
+      const double I = location->inclination_deg, d = out.alignment->dip_deg;
+      const double sigma = std::hypot(out.alignment->dip_std_deg, 0.3);
+      char buf[400];
+      if (d * I < 0 && std::abs(I) > 3 * sigma) {
+        std::snprintf(buf, sizeof buf,
+                      "the dip is %.2f deg but the field model gives %.2f deg there: the sign "
+                      "is reversed. Does the accelerometer report gravity instead of the "
+                      "specific force (+1 g up at rest), or is a magnetometer axis inverted?",
+                      d, I);
+        add_warning(buf);
+      } else if (std::abs(d - I) > 3 * sigma) {
+        std::snprintf(buf, sizeof buf,
+                      "the dip is %.2f deg but the field model gives %.2f deg there (%.1f "
+                      "sigma): a local disturbance (iron, a vehicle, a building)?",
+                      d, I, std::abs(d - I) / sigma);
+        add_warning(buf);
+      }
+    }
+  }
   const std::string& coverage = warnings;
   if (o.noise_sigma) {
     out.noise_sigma = *o.noise_sigma;
@@ -324,12 +368,27 @@ void run_calibrate(const CalibrateOptions& o) {
                    dip, *q.field_gravity_cos_std,
                    static_cast<unsigned long long>(q.field_gravity_samples));
       if (location)
-        std::fprintf(stderr,
-                     "  dip angle: the field model gives %.2f deg there (the accelerometer's "
-                     "misalignment to the magnetometer, not yet estimated, shifts the measured "
-                     "one)\n",
+        std::fprintf(stderr, "  dip angle: the field model gives %.2f deg there\n",
                      location->inclination_deg);
     }
+    if (imu)
+      std::fprintf(stderr, "  at rest: %llu of %llu samples with an accelerometer reading\n",
+                   static_cast<unsigned long long>(imu->at_rest),
+                   static_cast<unsigned long long>(imu->with_acc));
+    if (out.accelerometer)
+      std::fprintf(stderr,
+                   "  accelerometer: b = %s (raw units), noise sigma %.3g raw units, from %llu "
+                   "samples at rest\n",
+                   vec_text(out.accelerometer->cal.b).c_str(), out.accelerometer->noise_sigma,
+                   static_cast<unsigned long long>(out.accelerometer->samples));
+    if (out.alignment)
+      std::fprintf(stderr,
+                   "  alignment (%s): %.3f +- %.3f deg between the magnetometer's and the "
+                   "accelerometer's calibrated frames; dip %.3f +- %.3f deg (1 sigma, from %llu "
+                   "pairs at rest)\n",
+                   out.alignment->method.c_str(), out.alignment->angle_deg,
+                   out.alignment->angle_std_deg, out.alignment->dip_deg, out.alignment->dip_std_deg,
+                   static_cast<unsigned long long>(out.alignment->pairs));
     if (o.unit.empty())
       std::fprintf(stderr,
                    "  unit: none given; export will need one (--unit at calibrate or "

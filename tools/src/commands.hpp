@@ -35,7 +35,20 @@ struct CalibrateOptions {
   std::optional<std::string> location, date;
   /// Direction coverage below which the summary warns (docs/cli.md, "Coverage"); 0..1.
   double min_coverage = default_min_coverage;
+  /// Rest detection for the accelerometer and the alignment (docs/cli.md, "Accelerometer
+  /// and alignment"): the library's defaults unless given.
+  std::optional<double> rest_norm_spread, rest_direction_rms;
   bool quiet = false;
+};
+
+struct HeadingOptions {
+  LogInput input;
+  std::string calibration, output;
+  /// Declination, degrees east of true north: true heading. Default: the calibration's
+  /// location block, else magnetic heading.
+  std::optional<double> declination_deg;
+  bool magnetic = false;  ///< magnetic heading even when the calibration has a location
+  std::optional<double> rest_norm_spread, rest_direction_rms;
 };
 
 struct ApplyOptions {
@@ -89,6 +102,7 @@ struct LiveOptions {
 
 void run_calibrate(const CalibrateOptions& o);
 void run_apply(const ApplyOptions& o);
+void run_heading(const HeadingOptions& o);
 void run_simulate(const SimulateOptions& o);
 void run_report(const ReportOptions& o);
 void run_export(const ExportOptions& o);

@@ -7,6 +7,8 @@
 
 #include <magarray/consistent.hpp>
 
+#include <Eigen/Geometry>
+
 #include <sys/stat.h>
 
 #include <cmath>
@@ -295,6 +297,26 @@ Json to_json(const CalibrationFile& c) {
                      {"inclination_deg", l.inclination_deg},
                      {"declination_deg", l.declination_deg}};
   }
+  if (c.accelerometer) {
+    const AccelerometerBlock& a = *c.accelerometer;
+    Json e = calibration_members(a.cal);
+    e["unit"] = "g";
+    e["noise_sigma"] = a.noise_sigma;
+    e["samples"] = a.samples;
+    j["accelerometer"] = e;
+  }
+  if (c.alignment) {
+    const AlignmentBlock& a = *c.alignment;
+    j["alignment"] = {{"method", a.method},
+                      {"rotation", json_of(a.rotation)},
+                      {"angle_deg", a.angle_deg},
+                      {"angle_std_deg", a.angle_std_deg},
+                      {"dip_deg", a.dip_deg},
+                      {"dip_std_deg", a.dip_std_deg},
+                      {"rotation_covariance", json_of(a.rotation_covariance)},
+                      {"pairs", a.pairs},
+                      {"ambiguous", a.ambiguous}};
+  }
   j["sensors"] = c.sensors;
   Json s;
   s["rows"] = c.rows;
@@ -485,6 +507,70 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
     l.declination_deg = in_range("declination_deg", -180, 180);
     c.location = l;
   }
+  if (j.contains("accelerometer")) {
+    const Json& e = j["accelerometer"];
+    if (!e.is_object()) bad(path, "/accelerometer", "expected an object");
+    AccelerometerBlock a;
+    a.cal = calibration_at(e, path, "/accelerometer");
+    if (a.cal.field_norm != 1.0)
+      bad(path, "/accelerometer/field_norm", "must be 1 (the specific force in g)");
+    if (!e.contains("unit") || !e["unit"].is_string() || e["unit"].get<std::string>() != "g")
+      bad(path, "/accelerometer/unit", "must be \"g\"");
+    if (e.contains("noise_sigma")) {
+      a.noise_sigma = number_at(e["noise_sigma"], path, "/accelerometer/noise_sigma");
+      if (!(a.noise_sigma >= 0)) bad(path, "/accelerometer/noise_sigma", "must not be negative");
+    }
+    if (e.contains("samples")) a.samples = count_at(e["samples"], path, "/accelerometer/samples");
+    c.accelerometer = a;
+  }
+  if (j.contains("alignment")) {
+    const Json& e = j["alignment"];
+    if (!e.is_object()) bad(path, "/alignment", "expected an object");
+    if (!c.accelerometer)
+      bad(path, "/alignment",
+          "given without /accelerometer (the rotation maps into its calibrated frame)");
+    const auto at_key = [&](const char* key) -> const Json& {
+      if (!e.contains(key)) bad(path, "/alignment", std::string("missing member \"") + key + "\"");
+      return e[key];
+    };
+    AlignmentBlock a;
+    const Json& m = at_key("method");
+    if (!m.is_string()) bad(path, "/alignment/method", "expected a string");
+    a.method = m.get<std::string>();
+    a.rotation = json_matrix3(at_key("rotation"), path, "/alignment/rotation");
+    // A proper rotation, to the printed digits (17 significant digits are written).
+    if (!((a.rotation.transpose() * a.rotation - Eigen::Matrix3d::Identity()).norm() <= 1e-9) ||
+        !(a.rotation.determinant() > 0))
+      bad(path, "/alignment/rotation", "not a proper rotation (orthonormal, determinant +1)");
+    const double angle = Eigen::AngleAxisd(a.rotation).angle() * 180 / 3.14159265358979323846;
+    a.angle_deg = number_at(at_key("angle_deg"), path, "/alignment/angle_deg");
+    if (!(std::abs(a.angle_deg - angle) <= 1e-6))
+      bad(path, "/alignment/angle_deg", "is not the rotation's angle (" + number_text(angle) + ")");
+    a.dip_deg = number_at(at_key("dip_deg"), path, "/alignment/dip_deg");
+    if (!(a.dip_deg >= -90 && a.dip_deg <= 90))
+      bad(path, "/alignment/dip_deg", "out of range [-90, 90]");
+    const auto non_negative = [&](const char* key) {
+      const std::string at = std::string("/alignment/") + key;
+      const double v = number_at(at_key(key), path, at);
+      if (!(v >= 0)) bad(path, at, "must not be negative");
+      return v;
+    };
+    a.dip_std_deg = non_negative("dip_std_deg");
+    if (e.contains("angle_std_deg")) a.angle_std_deg = non_negative("angle_std_deg");
+    if (e.contains("rotation_covariance")) {
+      a.rotation_covariance =
+          json_matrix3(e["rotation_covariance"], path, "/alignment/rotation_covariance");
+      if (!magarray::detail::is_covariance(a.rotation_covariance))
+        bad(path, "/alignment/rotation_covariance",
+            "not a symmetric positive semi-definite matrix");
+    }
+    if (e.contains("pairs")) a.pairs = count_at(e["pairs"], path, "/alignment/pairs");
+    if (e.contains("ambiguous")) {
+      if (!e["ambiguous"].is_boolean()) bad(path, "/alignment/ambiguous", "expected true or false");
+      a.ambiguous = e["ambiguous"].get<bool>();
+    }
+    c.alignment = a;
+  }
   if (j.contains("input") && j["input"].is_object()) c.input = j["input"];
   static const char* known[] = {"format",
                                 "version",
@@ -500,6 +586,8 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
                                 "noise_covariance",
                                 "noise_sigma_source",
                                 "location",
+                                "accelerometer",
+                                "alignment",
                                 "sensors",
                                 "samples",
                                 "quality",

@@ -51,6 +51,27 @@ struct FieldModelAt {
   double field_norm_nT = 0, inclination_deg = 0, declination_deg = 0;
 };
 
+/// The accelerometer's own calibration (calibrate with ax,ay,az): apply() gives the specific
+/// force in g (field_norm 1), in the board frame when the log's axes were given.
+struct AccelerometerBlock {
+  Calibration<double> cal{};
+  double noise_sigma = 0;     ///< per-axis σ of the raw accelerometer, its raw units
+  std::uint64_t samples = 0;  ///< samples at rest it was fitted on
+};
+
+/// The rotation from the calibrated magnetometer frame into the calibrated accelerometer
+/// frame, and the dip (docs/design.md §4.6).
+struct AlignmentBlock {
+  Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
+  /// Cov of the rotation error φ (R_true = exp([φ]×) R), rad², accelerometer frame.
+  Eigen::Matrix3d rotation_covariance = Eigen::Matrix3d::Zero();
+  double angle_deg = 0, angle_std_deg = 0;  ///< rotation angle of R and √tr Cov φ
+  double dip_deg = 0, dip_std_deg = 0;      ///< δ, positive below the horizontal
+  std::string method = "streaming";         ///< "streaming" (AlignmentEstimator)
+  std::uint64_t pairs = 0;                  ///< static pairs it was fitted on
+  bool ambiguous = false;                   ///< coplanar verticals: a half turn left open
+};
+
 /// Everything a calibration file holds. `cal` is the calibration of the
 /// samples fitted (the unified average for an array).
 struct CalibrationFile {
@@ -77,6 +98,8 @@ struct CalibrationFile {
   std::map<std::string, std::uint64_t> rejected_by_reason;
   std::optional<Quality> quality;
   std::optional<FieldModelAt> location;  ///< calibrate --location: the field model's values
+  std::optional<AccelerometerBlock> accelerometer;  ///< with ax,ay,az and samples at rest
+  std::optional<AlignmentBlock> alignment;          ///< only with `accelerometer`
   std::vector<SensorCalibration> per_sensor;
   Json input = Json::object();  ///< provenance: file, columns, ...
   Json extra = Json::object();  ///< further members written as they are (e.g. "scenario")

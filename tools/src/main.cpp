@@ -1,4 +1,5 @@
-// The `magarray` command-line program: calibrate, apply, simulate, report, export, live.
+// The `magarray` command-line program: calibrate, apply, heading, simulate, report, export,
+// live.
 #include "atomic_file.hpp"
 #include "cli.hpp"
 #include "commands.hpp"
@@ -36,6 +37,7 @@ int main(int argc, char** argv) {
     switch (cl.command) {
       case Command::calibrate: run_calibrate(cl.calibrate); break;
       case Command::apply: run_apply(cl.apply); break;
+      case Command::heading: run_heading(cl.heading); break;
       case Command::simulate: run_simulate(cl.simulate); break;
       case Command::report: run_report(cl.report); break;
       case Command::export_: run_export(cl.export_); break;

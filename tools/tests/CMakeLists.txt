@@ -12,6 +12,12 @@ target_compile_definitions(test_cli PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:mag
   MAGARRAY_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
 add_dependencies(test_cli magarray_cli)
 
+# calibrate with accelerometer columns (the accelerometer and alignment blocks) and
+# `magarray heading`, on the dwell simulation (8 seeds of 7000 rows: a few seconds).
+magarray_add_test(NAME test_cli_heading SOURCES test_cli_heading.cpp LIBS magarray_tool LABELS cli)
+target_compile_definitions(test_cli_heading PRIVATE MAGARRAY_CLI_PATH="$<TARGET_FILE:magarray_cli>")
+add_dependencies(test_cli_heading magarray_cli)
+
 # `magarray live`: streams through standard input (test_cli_live), the terminal view through
 # tmux (test_live_tmux.py, exit code 77: skipped when tmux is missing, but under CI=true) and a
 # serial device (test_live_serial.py).

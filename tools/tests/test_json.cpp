@@ -5,6 +5,8 @@
 
 #include <magarray/sim/random.hpp>
 
+#include <Eigen/Geometry>
+
 namespace magarray::tool::test {
 namespace {
 
@@ -44,6 +46,21 @@ CalibrationFile sample_file(sim::NormalSampler& rng) {
   q.field_gravity_samples = 990;
   c.quality = q;
   for (int i = 0; i < 3; ++i) c.per_sensor.push_back({i, random_calibration(rng)});
+  AccelerometerBlock acc;
+  acc.cal = *random_calibration(rng).with_field_norm(1.0);
+  acc.noise_sigma = 0.0021;
+  acc.samples = 2800;
+  c.accelerometer = acc;
+  AlignmentBlock al;
+  al.rotation =
+      Eigen::AngleAxisd(0.035, Eigen::Vector3d(1, -2, 0.5).normalized()).toRotationMatrix();
+  al.angle_deg = Eigen::AngleAxisd(al.rotation).angle() * 180 / 3.14159265358979323846;
+  al.angle_std_deg = 0.0146;
+  al.dip_deg = 47.5012;
+  al.dip_std_deg = 0.0049;
+  al.rotation_covariance << 2e-8, 1e-9, 0, 1e-9, 3e-8, -2e-9, 0, -2e-9, 4e-8;
+  al.pairs = 2800;
+  c.alignment = al;
   c.input["file"] = "log.csv";
   c.extra["scenario"] = Json{{"name", "paper"}};
   return c;
@@ -80,6 +97,15 @@ TEST(CalibrationJson, RoundTripIsExact) {
     ASSERT_EQ(d.per_sensor.size(), 3u);
     EXPECT_EQ(d.per_sensor[2].cal.R, c.per_sensor[2].cal.R);
     EXPECT_EQ(d.extra["scenario"]["name"], "paper");
+    ASSERT_TRUE(d.accelerometer && d.alignment);
+    EXPECT_EQ(d.accelerometer->cal.Cinv, c.accelerometer->cal.Cinv);
+    EXPECT_EQ(d.accelerometer->cal.b, c.accelerometer->cal.b);
+    EXPECT_EQ(d.accelerometer->noise_sigma, 0.0021);
+    EXPECT_EQ(d.alignment->rotation, c.alignment->rotation);
+    EXPECT_EQ(d.alignment->rotation_covariance, c.alignment->rotation_covariance);
+    EXPECT_EQ(d.alignment->dip_deg, 47.5012);
+    EXPECT_EQ(d.alignment->method, "streaming");
+    EXPECT_EQ(d.alignment->pairs, 2800u);
     // And the text is stable: writing what was read gives the same bytes.
     EXPECT_EQ(pretty_json(to_json(d)), text);
   }
@@ -141,6 +167,36 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
   EXPECT_EQ(err([](Json& j) { j["location"]["field_norm_nT"] = -5; }),
             "c.json: /location/field_norm_nT: out of range [1, 1e+06]");
   EXPECT_EQ(err([](Json& j) { j["location"] = 4; }), "c.json: /location: expected an object");
+  // The accelerometer and alignment blocks (docs/cli.md, "Accelerometer and alignment").
+  EXPECT_EQ(err([](Json& j) { j["accelerometer"]["field_norm"] = 9.81; }),
+            "c.json: /accelerometer/field_norm: must be 1 (the specific force in g)");
+  EXPECT_EQ(err([](Json& j) { j["accelerometer"]["unit"] = "m/s^2"; }),
+            "c.json: /accelerometer/unit: must be \"g\"");
+  EXPECT_EQ(err([](Json& j) { j["accelerometer"]["noise_sigma"] = -1; }),
+            "c.json: /accelerometer/noise_sigma: must not be negative");
+  EXPECT_EQ(err([](Json& j) { j.erase("accelerometer"); }),
+            "c.json: /alignment: given without /accelerometer (the rotation maps into its "
+            "calibrated frame)");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["rotation"][0][0] = 1.5; }),
+            "c.json: /alignment/rotation: not a proper rotation (orthonormal, determinant +1)");
+  EXPECT_EQ(err([](Json& j) {  // a reflection: orthonormal, determinant −1
+              for (int i = 0; i < 3; ++i)
+                j["alignment"]["rotation"][i][2] = -j["alignment"]["rotation"][i][2].get<double>();
+            }),
+            "c.json: /alignment/rotation: not a proper rotation (orthonormal, determinant +1)");
+  EXPECT_TRUE(contains(err([](Json& j) { j["alignment"]["angle_deg"] = 5.0; }),
+                       "c.json: /alignment/angle_deg: is not the rotation's angle"));
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["dip_deg"] = 91; }),
+            "c.json: /alignment/dip_deg: out of range [-90, 90]");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["dip_std_deg"] = -0.1; }),
+            "c.json: /alignment/dip_std_deg: must not be negative");
+  EXPECT_EQ(err([](Json& j) { j["alignment"].erase("method"); }),
+            "c.json: /alignment: missing member \"method\"");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["rotation_covariance"][0][0] = -1; }),
+            "c.json: /alignment/rotation_covariance: not a symmetric positive semi-definite "
+            "matrix");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["ambiguous"] = 1; }),
+            "c.json: /alignment/ambiguous: expected true or false");
   EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }),
             "c.json: /per_sensor/1/b: expected 3 numbers");
   // Integers are range-checked, never truncated or converted from huge floats.

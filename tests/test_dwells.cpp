@@ -1,0 +1,256 @@
+// The heading pipeline on the dwell simulation (sim/dwells.hpp): rest detection, the
+// accelerometer's calibration against its bound, the alignment and dip from calibrated
+// static pairs, and the heading against the truth.
+#include <magarray/alignment.hpp>
+#include <magarray/consistent.hpp>
+#include <magarray/crlb.hpp>
+#include <magarray/heading.hpp>
+#include <magarray/metrics.hpp>
+#include <magarray/sim/dwells.hpp>
+#include <magarray/static_detector.hpp>
+
+#include "test_util.hpp"
+
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <optional>
+#include <vector>
+
+namespace magarray {
+namespace {
+
+using sim::deg;
+
+std::vector<sim::DwellSample> run_of(const sim::DwellParams& p, sim::DwellTruth& truth) {
+  sim::DwellScenario sc(p);
+  truth = sc.truth();
+  std::vector<sim::DwellSample> out;
+  sim::DwellSample s;
+  while (sc.next(s)) out.push_back(s);
+  return out;
+}
+
+/// The samples the detector calls at rest (each the centre of a window at rest).
+std::vector<bool> detect(const std::vector<sim::DwellSample>& run) {
+  StaticDetector<double> det;
+  std::vector<bool> rest(run.size(), false);
+  for (const auto& s : run) {
+    EXPECT_EQ(det.add(s.accel), Status::ok);
+    if (det.at_rest()) rest[det.centre()] = true;
+  }
+  return rest;
+}
+
+double wrapped(double a) { return std::remainder(a, 2 * 3.14159265358979323846); }
+
+// The detector finds the dwells and not the moves: of the dwell samples a whole window
+// inside their dwell, at least 95% are at rest; of the moving samples, none.
+TEST(Dwells, DetectorFindsTheDwells) {
+  for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+    sim::DwellParams p;
+    p.seed = seed;
+    sim::DwellTruth truth;
+    const auto run = run_of(p, truth);
+    const auto rest = detect(run);
+    const int per = p.dwell_samples + p.move_samples;
+    const int window = static_cast<int>(StaticOptions<double>().window);
+    std::uint64_t dwell = 0, found = 0, moving = 0, false_rest = 0;
+    for (std::size_t k = 0; k < run.size(); ++k) {
+      const int j = static_cast<int>(k % static_cast<std::size_t>(per));
+      // Dwell samples with a whole window of the dwell around them.
+      const int half = (window - 1) / 2;
+      if (run[k].at_rest && j >= half && j + half < p.dwell_samples) {
+        ++dwell;
+        found += rest[k];
+      }
+      if (!run[k].at_rest) {
+        ++moving;
+        false_rest += rest[k];
+      }
+    }
+    EXPECT_GE(static_cast<double>(found), 0.95 * static_cast<double>(dwell)) << seed;
+    EXPECT_EQ(false_rest, 0u) << seed << " of " << moving;
+  }
+}
+
+// The refusals leave the window as it was; invalid options refuse everything.
+TEST(Dwells, DetectorRefusals) {
+  StaticDetector<float, 8> det;
+  EXPECT_EQ(det.options_status(), Status::invalid_argument);  // window 25 > capacity 8
+  StaticOptions<float> o;
+  o.window = 4;
+  StaticDetector<float, 8> d(o);
+  ASSERT_EQ(d.options_status(), Status::ok);
+  for (int i = 0; i < 4; ++i) ASSERT_EQ(d.add(Vector3<float>(0, 0, 1)), Status::ok);
+  EXPECT_TRUE(d.at_rest());
+  EXPECT_EQ(d.add(Vector3<float>(std::numeric_limits<float>::quiet_NaN(), 0, 1)),
+            Status::non_finite_sample);
+  EXPECT_EQ(d.add(Vector3<float>::Zero()), Status::out_of_range);
+  EXPECT_TRUE(d.at_rest());
+  EXPECT_EQ(d.add(Vector3<float>(0, 1, 0)), Status::ok);  // turned: no longer at rest
+  EXPECT_FALSE(d.at_rest());
+  EXPECT_GT(d.figures().direction_rms, 0.5f);
+  // A gyroscope over its threshold makes a still accelerometer not at rest.
+  StaticDetector<float, 8> g(o);
+  for (int i = 0; i < 4; ++i)
+    ASSERT_EQ(g.add(Vector3<float>(0, 0, 1), Vector3<float>(0, 0.2f, 0)), Status::ok);
+  EXPECT_FALSE(g.at_rest());
+  EXPECT_NEAR(g.figures().rate_rms, 0.2f, 1e-6f);
+  for (float bad : {-1.0f, std::numeric_limits<float>::infinity()}) {
+    StaticOptions<float> b = o;
+    b.max_direction_rms = bad;
+    EXPECT_EQ(b.validate(8), Status::invalid_argument);
+  }
+}
+
+struct Pipeline {
+  Calibration<double> mag, accel;
+  Alignment<double> alignment;
+  std::uint64_t static_pairs = 0;
+};
+
+/// Magnetometer: the consistent estimator on every sample. Accelerometer: the consistent
+/// estimator with F = 1 g on the samples at rest, unless `accel` is given. Alignment: from
+/// the calibrated pairs at rest. The first refusal, or ok.
+Status calibrate(const std::vector<sim::DwellSample>& run, const std::vector<bool>& rest, double F,
+                 const std::optional<Calibration<double>>& accel, Pipeline& out) {
+  ConsistentEstimator<double>::Options om, oa;
+  om.field_norm = F;
+  oa.field_norm = 1.0;
+  ConsistentEstimator<double> em(om), ea(oa);
+  for (std::size_t k = 0; k < run.size(); ++k) {
+    if (const Status st = em.add(run[k].mag); st != Status::ok) return st;
+    if (rest[k])
+      if (const Status st = ea.add(run[k].accel); st != Status::ok) return st;
+  }
+  ConsistentEstimator<double>::Summary sm, sa;
+  if (const Status st = em.solve(sm); st != Status::ok) return st;
+  out.mag = sm.calibration;
+  if (accel) {
+    out.accel = *accel;
+  } else {
+    if (const Status st = ea.solve(sa); st != Status::ok) return st;
+    out.accel = sa.calibration;
+  }
+  AlignmentEstimator<double> al;
+  for (std::size_t k = 0; k < run.size(); ++k)
+    if (rest[k])
+      if (const Status st = al.add(out.mag.apply(run[k].mag), out.accel.apply(run[k].accel));
+          st != Status::ok)
+        return st;
+  AlignmentSummary<double> s;
+  if (const Status st = al.solve(s); st != Status::ok) return st;
+  out.alignment = s.alignment;
+  out.static_pairs = al.count();
+  return Status::ok;
+}
+
+// Monte Carlo, seeds 1..50 of the full-sphere dwells (70 dwells of 40 samples at rest,
+// σm = 0.4% of F, σa = 2 mg, a 2° misalignment):
+//  - the accelerometer's e_R and e_b RMS are within 1.2× their Cramér–Rao bound;
+//  - the alignment is within 0.1° and the dip within 0.05° (RMS);
+//  - the RMS heading over the samples at rest is within 1.15× that of the same formula with
+//    the true calibrations and alignment.
+TEST(Dwells, PipelineMeetsItsTargets) {
+  for (const sim::DwellAttitudes kind :
+       {sim::DwellAttitudes::full_sphere, sim::DwellAttitudes::tilt20}) {
+    double se_R = 0, se_b = 0, crlb_R = 0, crlb_b = 0, se_rot = 0, se_dip = 0, se_h = 0,
+           se_h_true = 0, reported_rot = 0;
+    std::uint64_t headings = 0;
+    const int seeds = 50;
+    for (int seed = 1; seed <= seeds; ++seed) {
+      sim::DwellParams p;
+      p.seed = static_cast<std::uint64_t>(seed);
+      p.attitudes = kind;
+      sim::DwellTruth t;
+      const auto run = run_of(p, t);
+      const auto rest = detect(run);
+      const Eigen::Matrix3d R_a = (t.C_a * t.C_a.transpose()).inverse();
+      Calibration<double> true_mag, true_accel;
+      ASSERT_EQ(Calibration<double>::from_ellipsoid((t.C_m * t.C_m.transpose()).inverse(), t.b_m,
+                                                    p.field_norm, true_mag),
+                Status::ok);
+      ASSERT_EQ(Calibration<double>::from_ellipsoid(R_a, t.b_a, 1.0, true_accel), Status::ok);
+      Pipeline est;
+      if (kind == sim::DwellAttitudes::tilt20) {
+        // ±20° of tilt leaves the accelerometer's directions on a cap about the vertical:
+        // its ellipsoid is refused (weak_excitation); the alignment takes the true one.
+        ASSERT_EQ(calibrate(run, rest, p.field_norm, std::nullopt, est), Status::weak_excitation);
+        ASSERT_EQ(calibrate(run, rest, p.field_norm, true_accel, est), Status::ok) << seed;
+      } else {
+        ASSERT_EQ(calibrate(run, rest, p.field_norm, std::nullopt, est), Status::ok) << seed;
+      }
+      if (kind == sim::DwellAttitudes::full_sphere) {
+        // The accelerometer against its bound, over the directions it was fed.
+        std::vector<Eigen::Vector3d> dirs;
+        for (std::size_t k = 0; k < run.size(); ++k)
+          if (rest[k]) dirs.push_back(run[k].attitude.transpose() * Eigen::Vector3d::UnitZ());
+        const auto bound = crlb<double>(t.C_a, 1.0, p.accel_noise, dirs);
+        ASSERT_TRUE(bound.has_value());
+        se_R += std::pow(error_R<double>(est.accel.R, R_a), 2);
+        se_b += std::pow(error_b<double>(est.accel.b, t.b_a, 1.0), 2);
+        crlb_R += std::pow(bound->rms_R(), 2);
+        crlb_b += std::pow(bound->rms_b(), 2);
+      }
+      // The alignment against the truth's (between the two symmetric-root frames).
+      const Eigen::AngleAxisd e(t.alignment * est.alignment.rotation.transpose());
+      se_rot += e.angle() * e.angle();
+      se_dip += std::pow(est.alignment.dip - t.dip, 2);
+      reported_rot += std::pow(est.alignment.angle_std(), 2);
+      // Heading of the accelerometer's calibrated frame's forward axis (the IMU frame).
+      const Eigen::Matrix3d P_a = sim::symmetric_root_rotation(t.C_a);
+      const double D = p.declination_deg * deg;
+      for (std::size_t k = 0; k < run.size(); ++k) {
+        if (!rest[k]) continue;
+        const Eigen::Vector3d fwd = run[k].attitude * P_a.transpose() * Eigen::Vector3d::UnitY();
+        const double truth = std::atan2(fwd(0), fwd(1));
+        Heading<double> h, h_true;
+        ASSERT_EQ(tilt_compensated_heading(est.accel.apply(run[k].accel), est.mag.apply(run[k].mag),
+                                           est.alignment, D, {}, h),
+                  Status::ok);
+        ASSERT_EQ(tilt_compensated_heading<double>(true_accel.apply(run[k].accel),
+                                                   true_mag.apply(run[k].mag), t.alignment, D, {},
+                                                   h_true),
+                  Status::ok);
+        se_h += std::pow(wrapped(h.heading - truth), 2);
+        se_h_true += std::pow(wrapped(h_true.heading - truth), 2);
+        ++headings;
+      }
+    }
+    const double rms_R = std::sqrt(se_R / seeds), rms_b = std::sqrt(se_b / seeds);
+    const double b_R = std::sqrt(crlb_R / seeds), b_b = std::sqrt(crlb_b / seeds);
+    const double rot = std::sqrt(se_rot / seeds) / deg, dip = std::sqrt(se_dip / seeds) / deg;
+    const double h = std::sqrt(se_h / static_cast<double>(headings)) / deg;
+    const double h_true = std::sqrt(se_h_true / static_cast<double>(headings)) / deg;
+    if (kind == sim::DwellAttitudes::full_sphere)
+      std::printf(
+          "full sphere: accel e_R RMS %.3e (bound %.3e, ratio %.3f), e_b RMS %.3e "
+          "(bound %.3e, ratio %.3f)\n",
+          rms_R, b_R, rms_R / b_R, rms_b, b_b, rms_b / b_b);
+    else
+      std::printf(
+          "+-20 deg tilt: the accelerometer's ellipsoid is refused (weak_excitation); "
+          "the rest with its true calibration\n");
+    std::printf(
+        "  alignment RMS %.4f deg (reported 1 sigma %.4f), dip RMS %.4f deg; static "
+        "heading RMS %.4f deg, with the true parameters %.4f deg (ratio %.3f)\n",
+        rot, std::sqrt(reported_rot / seeds) / deg, dip, h, h_true, h / h_true);
+    if (kind == sim::DwellAttitudes::tilt20) {
+      // The targets are for the full sphere; at ±20° the alignment and the heading
+      // still meet theirs, the dip (0.11°, from the weaker magnetometer fit) does not.
+      EXPECT_LT(rot, 0.1);
+      EXPECT_LT(h / h_true, 1.15);
+    }
+    if (kind == sim::DwellAttitudes::full_sphere) {
+      EXPECT_LT(rms_R / b_R, 1.2);
+      EXPECT_LT(rms_b / b_b, 1.2);
+      EXPECT_LT(rot, 0.1);
+      EXPECT_LT(dip, 0.05);
+      EXPECT_LT(h / h_true, 1.15);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace magarray
