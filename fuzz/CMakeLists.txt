@@ -28,7 +28,7 @@ include(${PROJECT_SOURCE_DIR}/cmake/MagarrayWmmCoefficients.cmake)
 magarray_wmm_coefficients(_wmm_source)
 add_library(magarray_fuzz_tool STATIC
   ${_tool}/atomic_file.cpp ${_tool}/axes_text.cpp ${_tool}/cli.cpp ${_tool}/cmd_calibrate.cpp ${_tool}/csv.cpp
-  ${_tool}/export.cpp ${_tool}/fit.cpp ${_tool}/json_io.cpp ${_tool}/layout.cpp ${_tool}/log.cpp
+  ${_tool}/export.cpp ${_tool}/fit.cpp ${_tool}/imu.cpp ${_tool}/json_io.cpp ${_tool}/layout.cpp ${_tool}/log.cpp
   ${_tool}/progress.cpp ${_tool}/quality.cpp ${_tool}/spool.cpp ${_tool}/wmm.cpp ${_wmm_source})
 # read_log is instantiated for every sensor count 1..64: at -O1 under the sanitizers it is
 # the longest compile of the fuzz build, and its per-row work needs no optimizer.
@@ -37,7 +37,8 @@ target_include_directories(magarray_fuzz_tool PUBLIC ${_tool})
 target_link_libraries(magarray_fuzz_tool PUBLIC magarray::magarray nlohmann_json::nlohmann_json
   magarray_fuzz_options PRIVATE CLI11::CLI11)
 
-set(MAGARRAY_FUZZERS fuzz_csv fuzz_json fuzz_cli fuzz_akf fuzz_consistent fuzz_array)
+set(MAGARRAY_FUZZERS fuzz_csv fuzz_json fuzz_cli fuzz_akf fuzz_consistent fuzz_array
+  fuzz_alignment)
 foreach(name ${MAGARRAY_FUZZERS})
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE magarray::magarray magarray_fuzz_options magarray_dev_options)

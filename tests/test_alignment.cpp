@@ -149,17 +149,21 @@ TEST(AlignmentMonteCarlo, SitsAtTheBoundAndReportsIt) {
     double se_rot = 0, se_dip = 0, crlb_rot = 0, crlb_dip = 0, rep_rot = 0, rep_dip = 0, res = 0,
            sum_dip = 0;
     const int seeds = 200;
+    Eigen::Vector3d se_axis = Eigen::Vector3d::Zero(), crlb_axis = Eigen::Vector3d::Zero();
     for (int seed = 1; seed <= seeds; ++seed) {
       const Dwells d = make_dwells(static_cast<std::uint64_t>(seed), kind);
       AlignmentEstimator<double> e;
       ASSERT_EQ(feed(e, d), Status::ok);
       AlignmentSummary<double> s;
       ASSERT_EQ(e.solve(s), Status::ok) << seed;
-      se_rot += rotation_error(d.R_true, s.alignment.rotation).squaredNorm();
+      const Eigen::Vector3d phi = rotation_error(d.R_true, s.alignment.rotation);
+      se_rot += phi.squaredNorm();
+      se_axis += phi.cwiseAbs2();
       se_dip += std::pow(s.alignment.dip - d.dip, 2);
       sum_dip += s.alignment.dip - d.dip;
       const Eigen::Matrix4d C = bound(d, 0.004, 0.002);
       crlb_rot += C.topLeftCorner<3, 3>().trace();
+      crlb_axis += C.diagonal().head<3>();
       crlb_dip += C(3, 3);
       rep_rot += std::pow(s.alignment.angle_std(), 2);
       rep_dip += std::pow(s.alignment.dip_std(), 2);
@@ -179,6 +183,12 @@ TEST(AlignmentMonteCarlo, SitsAtTheBoundAndReportsIt) {
     // Below the bound by more than 4 standard errors of an RMS over 200 seeds (5%): the
     // bound, or the error, would be wrong.
     EXPECT_GT(rms_rot / b_rot, 0.8) << k;
+    // Per diagonal, as the ellipsoid's bound is checked: each axis of φ within 20%.
+    for (int i = 0; i < 3; ++i) {
+      const double ratio = std::sqrt(se_axis(i) / crlb_axis(i));
+      std::printf("  rotation axis %d: RMS/CRLB %.3f\n", i, ratio);
+      EXPECT_NEAR(ratio, 1.0, 0.2) << k << " axis " << i;
+    }
     EXPECT_GT(rms_dip / b_dip, 0.8) << k;
     const double mean_dip = sum_dip / seeds;
     std::printf("  dip: mean error %.2e rad, standard error %.2e\n", mean_dip,
