@@ -125,8 +125,15 @@ void run(const std::uint8_t* data, std::size_t size) {
       }
       case 2: check_solve(e, last_m, last_a); break;
       case 3: {
+        // An estimator's own blob restores, unless its options are invalid (which no
+        // blob carries: restore refuses them).
         const auto b = blob_of(e);
-        MAGARRAY_FUZZ_CHECK(f.restore(b.data(), b.size()) == Status::ok);
+        const Status st = f.restore(b.data(), b.size());
+        if (e.options_status() != Status::ok) {
+          MAGARRAY_FUZZ_CHECK(st == Status::corrupt_state);
+          break;
+        }
+        MAGARRAY_FUZZ_CHECK(st == Status::ok);
         MAGARRAY_FUZZ_CHECK(blob_of(f) == b && f.count() == e.count());
         break;
       }

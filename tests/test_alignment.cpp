@@ -375,10 +375,23 @@ TYPED_TEST(AlignmentTest, RefusedPairsLeaveTheStateBitIdenticalAndAreCounted) {
       EXPECT_EQ(e.add(m, bad), Status::non_finite_sample);
       non_finite += 2;
       EXPECT_EQ(e.add(Vector3<S>::Zero(), a), Status::out_of_range);
-      EXPECT_EQ(e.add(m, Vector3<S>::Constant(big)), Status::out_of_range);
+      EXPECT_EQ(e.add(m, Vector3<S>::Zero()), Status::out_of_range);
       range += 2;
       EXPECT_EQ(blob_of(e), before) << k;
     }
+  }
+  // Any scale is a direction: the largest and the subnormal vectors are taken, as unit
+  // vectors (a state the restore checks accept).
+  AlignmentEstimator<S> scales;
+  const S tiny = std::numeric_limits<S>::denorm_min();
+  EXPECT_EQ(scales.add(Vector3<S>::Constant(big), Vector3<S>(tiny, tiny, S(0))), Status::ok);
+  EXPECT_EQ(scales.add(Vector3<S>(tiny, S(0), -tiny), Vector3<S>(big, -big, big)), Status::ok);
+  {
+    const auto b = blob_of(scales);
+    AlignmentEstimator<S> back;
+    EXPECT_EQ(back.restore(b.data(), b.size()), Status::ok);
+    const auto M = scales.moments();
+    EXPECT_NEAR(static_cast<double>(M.template topLeftCorner<9, 9>().trace()), 2.0, 1e-5);
   }
   EXPECT_EQ(e.rejections().non_finite, non_finite);
   EXPECT_EQ(e.rejections().out_of_range, range);

@@ -262,8 +262,7 @@ class AlignmentEstimator {
 
   /// Feeds one static pair: m the calibrated magnetometer vector, a the calibrated
   /// accelerometer vector (specific force, pointing up at rest). Refused, changing nothing:
-  /// the options' status, non_finite_sample, out_of_range (a vector of zero length, or one
-  /// whose length overflows).
+  /// the options' status, non_finite_sample, out_of_range (a vector of zero length).
   Status add(const Vector3<S>& m, const Vector3<S>& a) {
     const Status st = add_pair(m, a);
     rejections_.record(st);
@@ -407,10 +406,8 @@ class AlignmentEstimator {
   Status add_pair(const Vector3<S>& m, const Vector3<S>& a) {
     if (options_status_ != Status::ok) return options_status_;
     if (!detail::all_finite(m) || !detail::all_finite(a)) return Status::non_finite_sample;
-    const S nm = m.stableNorm(), na = a.stableNorm();
-    if (!(nm > S(0) && na > S(0) && std::isfinite(nm) && std::isfinite(na)))
-      return Status::out_of_range;
-    const Vector3<S> mu = m / nm, au = a / na;
+    Vector3<S> mu, au;
+    if (!unit(m, mu) || !unit(a, au)) return Status::out_of_range;
     Eigen::Matrix<S, 10, 1> v;
     for (int j = 0; j < 3; ++j)
       for (int i = 0; i < 3; ++i) v(3 * j + i) = au(i) * mu(j);  // vec(â m̂ᵀ), column-major
@@ -422,6 +419,17 @@ class AlignmentEstimator {
     two_sum_into(hi_, lo_, x);
     ++n_;
     return Status::ok;
+  }
+
+  /// v/|v|, a unit vector to rounding whatever v's scale: v is first divided by its largest
+  /// |component| (a subnormal v divided by its norm alone is not unit: (1, 1, 0)·ulp has a
+  /// norm that rounds to 1 ulp). False for a zero vector.
+  static bool unit(const Vector3<S>& v, Vector3<S>& u) {
+    const S big = v.cwiseAbs().maxCoeff();
+    if (!(big > S(0) && std::isfinite(big))) return false;
+    u = v / big;
+    u /= u.norm();  // |u| in [1, √3] before: no overflow, no loss
+    return true;
   }
 
   /// hi + lo += b, exactly to the rounding of the pair (TwoSum, then Fast2Sum renormalizes

@@ -44,8 +44,9 @@ struct HeadingUncertainty {
 ///   E = w × u (east, of length cos δ),  N = u × E (north),  ψ = atan2(E_y, N_y) + D.
 /// No Euler angles: the result holds at any roll and pitch short of the forward axis
 /// pointing straight up or down. The 1σ is first-order propagation of `uncertainty`.
-/// Refused (out left untouched): non_finite_sample; out_of_range (a or m of zero length);
-/// singular (the field is vertical, or the forward axis is: no heading exists).
+/// Refused (out left untouched): non_finite_sample; out_of_range (a or m of zero length, or
+/// a 1σ beyond the scalar's range); singular (the field is vertical, or the forward axis
+/// is: no heading exists).
 /// No heap; float and double.
 template <class S>
 Status tilt_compensated_heading(const Vector3<S>& a, const Vector3<S>& m, const Matrix3<S>& R,
@@ -54,12 +55,16 @@ Status tilt_compensated_heading(const Vector3<S>& a, const Vector3<S>& m, const 
   if (!detail::all_finite(a) || !detail::all_finite(m) || !detail::all_finite(R) ||
       !std::isfinite(declination))
     return Status::non_finite_sample;
-  const S na = a.stableNorm();
-  const S nm = m.stableNorm();
-  if (!(na > S(0) && nm > S(0) && std::isfinite(na) && std::isfinite(nm)))
-    return Status::out_of_range;
-  const Vector3<S> u = a / na;
-  const Vector3<S> w = R * (m / nm);  // unit: the heading does not depend on |m|
+  // Each vector divided by its largest |component| first: any scale, subnormal or near the
+  // largest, then normalizes without overflow or loss (the covariances scale alike).
+  const S ba = a.cwiseAbs().maxCoeff();
+  const S bm = m.cwiseAbs().maxCoeff();
+  if (!(ba > S(0) && bm > S(0))) return Status::out_of_range;
+  const Vector3<S> as = a / ba, ms = m / bm;
+  const S na = as.norm(), nm = ms.norm();  // in [1, √3]
+  const Vector3<S> u = as / na;
+  const Vector3<S> mh = ms / nm;
+  const Vector3<S> w = R * mh;  // unit: the heading does not depend on |m|
   const Vector3<S> E = w.cross(u);
   const Vector3<S> N = u.cross(E);
   const S y = E(1), x = N(1);
@@ -74,15 +79,18 @@ Status tilt_compensated_heading(const Vector3<S>& a, const Vector3<S>& m, const 
   const Vector3<S> dx_dw = ey - u(1) * u, dx_du = -(u(1) * w + w.dot(u) * ey);
   const Vector3<S> g_w = (x * dy_dw - y * dx_dw) / r2;
   const Vector3<S> g_u = (x * dy_du - y * dx_du) / r2;
-  // Through the normalizations: du/da = (I − u uᵀ)/|a|; dw/dm = R (I − m̂ m̂ᵀ)/|m|;
-  // and the alignment's error, w → exp([φ]×) w ≈ w − [w]× φ.
+  // Through the normalizations of the scaled vectors: du/das = (I − u uᵀ)/|as| (and as = a/ba:
+  // Cov(as) = Cov(a)/ba²); dw/dms = R (I − m̂ m̂ᵀ)/|ms|; and the alignment's error,
+  // w → exp([φ]×) w ≈ w − [w]× φ.
   const Vector3<S> g_a = (g_u - u * u.dot(g_u)) / na;
-  const Vector3<S> mh = m / nm;
   const Vector3<S> Rt_gw = R.transpose() * g_w;
   const Vector3<S> g_m = (Rt_gw - mh * mh.dot(Rt_gw)) / nm;
   const Vector3<S> g_phi = w.cross(g_w);
-  const S var = g_a.dot(uncertainty.accel * g_a) + g_m.dot(uncertainty.mag * g_m) +
+  const Matrix3<S> cov_a = uncertainty.accel / ba / ba, cov_m = uncertainty.mag / bm / bm;
+  const S var = g_a.dot(cov_a * g_a) + g_m.dot(cov_m * g_m) +
                 g_phi.dot(uncertainty.rotation * g_phi) + uncertainty.declination;
+  // A variance beyond the scalar's range: a covariance far larger than its vector.
+  if (!std::isfinite(var)) return Status::out_of_range;
   const S two_pi = S(2) * S(EIGEN_PI);
   S psi = std::atan2(y, x) + declination;
   psi = std::fmod(psi, two_pi);
