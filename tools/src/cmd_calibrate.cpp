@@ -226,10 +226,6 @@ void run_calibrate(const CalibrateOptions& o) {
     const auto add_warning = [&](const std::string& w) {
       warnings += (warnings.empty() ? "" : "\nmagarray calibrate: warning: ") + w;
     };
-    if (!imu->why_not.empty())
-      add_warning(std::string("no ") +
-                  (imu->accelerometer ? "alignment" : "accelerometer or alignment") +
-                  " block: " + imu->why_not);
     if (out.alignment && out.alignment->ambiguous)
       add_warning(
           "the alignment is ambiguous: the board's verticals at rest all lie in one plane "
@@ -375,6 +371,12 @@ void run_calibrate(const CalibrateOptions& o) {
       std::fprintf(stderr, "  at rest: %llu of %llu samples with an accelerometer reading\n",
                    static_cast<unsigned long long>(imu->at_rest),
                    static_cast<unsigned long long>(imu->with_acc));
+    // Not a warning: the magnetometer's calibration stands; the blocks are extras a log
+    // without rests on several sides does not give.
+    if (imu && !imu->why_not.empty())
+      std::fprintf(stderr, "  no %s block: %s\n",
+                   imu->accelerometer ? "alignment" : "accelerometer or alignment",
+                   imu->why_not.c_str());
     if (out.accelerometer)
       std::fprintf(stderr,
                    "  accelerometer: b = %s (raw units), noise sigma %.3g raw units, from %llu "
