@@ -2,6 +2,7 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/detail/compensated_sum.hpp>
 #include <magarray/detail/ldlt.hpp>
 #include <magarray/detail/state_blob.hpp>
 #include <magarray/detail/symmetric_eigen.hpp>
@@ -274,8 +275,8 @@ class AlignmentEstimator {
   Status merge(const AlignmentEstimator& other) {
     if (options_status_ != Status::ok) return options_status_;
     if (!same_options(other.options_)) return Status::size_mismatch;
-    two_sum_into(hi_, lo_, other.hi_);
-    two_sum_into(hi_, lo_, other.lo_);
+    detail::compensated_add(hi_, lo_, other.hi_);
+    detail::compensated_add(hi_, lo_, other.lo_);
     n_ += other.n_;
     return Status::ok;
   }
@@ -416,7 +417,7 @@ class AlignmentEstimator {
     int k = 0;
     for (int i = 0; i < 10; ++i)
       for (int j = i; j < 10; ++j) x(k++) = v(i) * v(j);
-    two_sum_into(hi_, lo_, x);
+    detail::compensated_add(hi_, lo_, x);
     ++n_;
     return Status::ok;
   }
@@ -430,17 +431,6 @@ class AlignmentEstimator {
     u = v / big;
     u /= u.norm();  // |u| in [1, √3] before: no overflow, no loss
     return true;
-  }
-
-  /// hi + lo += b, exactly to the rounding of the pair (TwoSum, then Fast2Sum renormalizes
-  /// so that lo stays below half an ulp of hi; as the consistent estimator's sums).
-  static void two_sum_into(Sums& hi, Sums& lo, const Sums& b) {
-    const Sums s = hi + b;
-    const Sums bb = s - hi;
-    const Sums l = lo + ((hi - (s - bb)) + (b - bb));
-    const Sums t = s + l;
-    lo = l - (t - s);
-    hi = t;
   }
 
   Status solve_fit(Summary& out) const {

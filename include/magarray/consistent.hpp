@@ -3,6 +3,7 @@
 #pragma once
 
 #include <magarray/config.hpp>
+#include <magarray/detail/compensated_sum.hpp>
 #include <magarray/detail/monomials.hpp>
 #include <magarray/detail/state_blob.hpp>
 #include <magarray/detail/symmetric_eigen.hpp>
@@ -377,16 +378,16 @@ class ConsistentEstimator {
     if (!(ahi.allFinite() && alo.allFinite() && bhi.allFinite() && blo.allFinite()))
       return Status::out_of_range;
     Vector3<S> d2_hi = d2_hi_, d2_lo = d2_lo_, d2x_hi = d2x_hi_, d2x_lo = d2x_lo_;
-    add_compensated(d2_hi, d2_lo, o_d2_hi);
+    detail::compensated_add(d2_hi, d2_lo, o_d2_hi);
     d2_lo += o_d2_lo;
     if (mine == NoiseModel::full) {
-      add_compensated(d2x_hi, d2x_lo, o_d2x_hi);
+      detail::compensated_add(d2x_hi, d2x_lo, o_d2x_hi);
       d2x_lo += o_d2x_lo;
     }
     if (!(detail::all_finite(d2_hi) && detail::all_finite(d2_lo) && detail::all_finite(d2x_hi) &&
           detail::all_finite(d2x_lo)))
       return Status::out_of_range;
-    two_sum_into(ahi, alo, bhi);
+    detail::compensated_add(ahi, alo, bhi);
     alo += blo;
     hi_ = ahi;
     lo_ = alo;
@@ -799,22 +800,9 @@ class ConsistentEstimator {
     return p;
   }
 
-  /// hi += b exactly as hi + lo (TwoSum, branch-free, elementwise), then renormalized
-  /// (Fast2Sum, exact as |hi| ≥ |lo|) so that |lo| ≤ ulp(hi)/2: otherwise lo, a plain sum
-  /// of every fold's rounding error, grows until its own rounding matters (in float from
-  /// about 2²⁴ samples on: 30 ulps of the total at 3·10⁷ samples).
-  static void two_sum_into(Sums& hi, Sums& lo, const Sums& b) {
-    const Sums s = hi + b;
-    const Sums bb = s - hi;
-    const Sums l = lo + ((hi - (s - bb)) + (b - bb));
-    const Sums t = s + l;
-    lo = l - (t - s);
-    hi = t;
-  }
-
   void flush() {
     if (block_n_ == 0) return;
-    two_sum_into(hi_, lo_, block_);
+    detail::compensated_add(hi_, lo_, block_);
     block_.setZero();
     block_n_ = 0;
   }
@@ -823,7 +811,7 @@ class ConsistentEstimator {
   void folded(Sums& hi, Sums& lo) const {
     hi = hi_;
     lo = lo_;
-    if (block_n_ != 0) two_sum_into(hi, lo, block_);
+    if (block_n_ != 0) detail::compensated_add(hi, lo, block_);
   }
 
   static Vector3<S> first_moments(const Sums& s) { return Vector3<S>(s(1), s(2), s(3)); }
@@ -1241,9 +1229,9 @@ class ConsistentEstimator {
     if (chain_ == 2) {
       const Vector3<S> d = m - S(2) * recent_[0] + recent_[1];
       Vector3<S> hi = d2_hi_, lo = d2_lo_, xhi = d2x_hi_, xlo = d2x_lo_;
-      add_compensated(hi, lo, d.cwiseAbs2());
+      detail::compensated_add(hi, lo, d.cwiseAbs2());
       if (options_.noise_model == NoiseModel::full)
-        add_compensated(xhi, xlo, Vector3<S>(d(0) * d(1), d(0) * d(2), d(1) * d(2)));
+        detail::compensated_add(xhi, xlo, Vector3<S>(d(0) * d(1), d(0) * d(2), d(1) * d(2)));
       if (detail::all_finite(hi) && detail::all_finite(lo) && detail::all_finite(xhi) &&
           detail::all_finite(xlo)) {
         d2_hi_ = hi;
@@ -1258,17 +1246,6 @@ class ConsistentEstimator {
     recent_[1] = recent_[0];
     recent_[0] = m;
     if (chain_ < 2) ++chain_;
-  }
-  /// hi + lo += b, elementwise (TwoSum), renormalized as two_sum_into() does.
-  static void add_compensated(Vector3<S>& hi, Vector3<S>& lo, const Vector3<S>& b) {
-    for (int i = 0; i < 3; ++i) {
-      const S s = hi(i) + b(i);
-      const S bb = s - hi(i);
-      const S l = lo(i) + ((hi(i) - (s - bb)) + (b(i) - bb));
-      const S t = s + l;
-      lo(i) = l - (t - s);
-      hi(i) = t;
-    }
   }
 };
 
