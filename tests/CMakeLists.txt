@@ -98,6 +98,15 @@ if(TARGET magarray::ceres)
   # Single-sensor and joint array solvers in one file: each Ceres/Eigen translation unit
   # costs minutes in the sanitizer build.
   magarray_add_test(NAME test_ml SOURCES test_ml.cpp LIBS magarray::ceres)
+  # The joint ML of both ellipsoids, the alignment and the dip; its 200-seed Monte Carlo
+  # against the joint bound (release about 2 min) is the same executable, labelled long.
+  magarray_add_test(NAME test_ml_alignment SOURCES test_ml_alignment.cpp LIBS magarray::ceres
+    ARGS --gtest_filter=-*MLAlignmentLong.*)
+  if(NOT MAGARRAY_SANITIZE)
+    add_test(NAME test_ml_alignment_long COMMAND test_ml_alignment --gtest_brief=1
+      --gtest_filter=*MLAlignmentLong.*)
+    set_tests_properties(test_ml_alignment_long PROPERTIES LABELS "unit;long" TIMEOUT 1800)
+  endif()
   # Monte Carlo acceptance studies (release: about 30 s, 30 s and 10 s). The sanitizer
   # pass never runs `long` tests, so it does not build them either (each costs minutes
   # of compilation with ASan + UBSan).

@@ -3,6 +3,7 @@
 #include "heap_counter.hpp"  // first: before Eigen
 
 #include <magarray/alignment.hpp>
+#include <magarray/alignment_crlb.hpp>
 #include <magarray/heading.hpp>
 #include <magarray/sim/scenario.hpp>
 
@@ -137,6 +138,90 @@ TYPED_TEST(AlignmentTest, NoiseFreePairsGiveTheTruth) {
         0, 10 * tol);
     EXPECT_GT(static_cast<double>(s.alignment.rotation.determinant()), 0);
   }
+}
+
+// The joint bound (alignment_crlb.hpp) carries the calibrations' uncertainty: its (φ, δ)
+// block is at least the bound for given calibrations (their difference positive
+// semi-definite, and larger in trace), it scales as σ², and it is refused where no bound
+// exists. Float agrees with double.
+TYPED_TEST(AlignmentTest, JointBoundHoldsTheCalibrationsUncertainty) {
+  using S = TypeParam;
+  const Dwells d = make_dwells(11, Attitudes::full_sphere, 47.5, 2.0, 70, 1, 0, 0);
+  const double F = 491.7, c = 1.3, sigma_m = 0.004 * F, sigma_a = 0.002;
+  std::vector<StaticPair<S>> pairs;
+  for (std::size_t k = 0; k < d.m_true.size(); ++k)
+    for (int j = 0; j < 40; ++j) pairs.push_back({d.m_true[k].cast<S>(), d.a_true[k].cast<S>()});
+  sim::NormalSampler rng(5);
+  std::vector<Vector3<S>> moving;
+  for (int k = 0; k < 2000; ++k) moving.push_back(test::random_unit(rng).cast<S>());
+  JointAlignmentModel<S> m;
+  m.C_m = Matrix3<S>::Identity() * S(c);
+  m.field_norm = S(F);
+  m.sigma_m = S(sigma_m);
+  m.C_a = Matrix3<S>::Identity();
+  m.sigma_a = S(sigma_a);
+  m.rotation = d.R_true.cast<S>();
+  m.dip = S(d.dip);
+  const auto joint = joint_alignment_crlb(m, pairs, moving);
+  ASSERT_TRUE(joint.has_value());
+  // The bound for given calibrations: unit-vector noise σm/(c F) and σa.
+  Eigen::Matrix4d I = Eigen::Matrix4d::Zero();
+  for (std::size_t k = 0; k < d.m_true.size(); ++k)
+    I += 40 * alignment_information<double>(d.R_true, d.dip, d.m_true[k], d.a_true[k],
+                                            sigma_m / (c * F), sigma_a);
+  const Eigen::Matrix4d given = I.ldlt().solve(Eigen::Matrix4d::Identity());
+  const Eigen::Matrix4d diff = joint->alignment().template cast<double>() - given;
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix4d> es(0.5 * (diff + diff.transpose()));
+  const double tol = std::is_same_v<S, float> ? 1e-3 : 1e-9;
+  EXPECT_GT(es.eigenvalues().minCoeff(), -tol * given.trace());
+  EXPECT_GT(diff.trace(), 0.01 * given.trace());  // 4.6% here: far beyond rounding
+  EXPECT_GT(joint->magnetometer.rms_R(), S(0));
+  EXPECT_GT(joint->accelerometer.rms_b(), S(0));
+  // σ twice as large: four times the covariance.
+  JointAlignmentModel<S> m2 = m;
+  m2.sigma_m *= S(2);
+  m2.sigma_a *= S(2);
+  const auto joint2 = joint_alignment_crlb(m2, pairs, moving);
+  ASSERT_TRUE(joint2.has_value());
+  EXPECT_NEAR(static_cast<double>(joint2->covariance.trace() / joint->covariance.trace()), 4.0,
+              4 * tol);
+  if constexpr (std::is_same_v<S, float>) {
+    JointAlignmentModel<double> md;
+    md.C_m = m.C_m.template cast<double>();
+    md.field_norm = F;
+    md.sigma_m = sigma_m;
+    md.C_a = Eigen::Matrix3d::Identity();
+    md.sigma_a = sigma_a;
+    md.rotation = d.R_true;
+    md.dip = d.dip;
+    std::vector<StaticPair<double>> pd;
+    for (const auto& p : pairs)
+      pd.push_back({p.m.template cast<double>(), p.a.template cast<double>()});
+    std::vector<Eigen::Vector3d> mv;
+    for (const auto& v : moving) mv.push_back(v.template cast<double>());
+    const auto jd = joint_alignment_crlb(md, pd, mv);
+    ASSERT_TRUE(jd.has_value());
+    const Eigen::Vector4d rel = (joint->alignment().diagonal().template cast<double>().array() /
+                                     jd->alignment().diagonal().array() -
+                                 1.0)
+                                    .abs();
+    EXPECT_LT(rel.maxCoeff(), 1e-2);
+  }
+  // No bound: σ zero, a vertical field, a zero direction, all verticals alike.
+  JointAlignmentModel<S> bad = m;
+  bad.sigma_a = S(0);
+  EXPECT_FALSE(joint_alignment_crlb(bad, pairs, moving).has_value());
+  bad = m;
+  bad.dip = S(90 * deg);
+  EXPECT_FALSE(joint_alignment_crlb(bad, pairs, moving).has_value());
+  auto zero = pairs;
+  zero[3].m.setZero();
+  EXPECT_FALSE(joint_alignment_crlb(m, zero, moving).has_value());
+  const Dwells flat = make_dwells(11, Attitudes::yaw_only, 47.5, 2.0, 70, 1, 0, 0);
+  std::vector<StaticPair<S>> level;
+  for (std::size_t k = 0; k < flat.m_true.size(); ++k)
+    level.push_back({flat.m_true[k].cast<S>(), flat.a_true[k].cast<S>()});
+  EXPECT_FALSE(joint_alignment_crlb(m, level, moving).has_value());
 }
 
 // Monte Carlo, 200 seeds: the estimator sits at the Cramér–Rao bound for given calibrations

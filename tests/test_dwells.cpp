@@ -9,6 +9,7 @@
 #include <magarray/sim/dwells.hpp>
 #include <magarray/static_detector.hpp>
 
+#include "dwell_pipeline.hpp"
 #include "test_util.hpp"
 
 #include <cmath>
@@ -21,26 +22,10 @@ namespace magarray {
 namespace {
 
 using sim::deg;
-
-std::vector<sim::DwellSample> run_of(const sim::DwellParams& p, sim::DwellTruth& truth) {
-  sim::DwellScenario sc(p);
-  truth = sc.truth();
-  std::vector<sim::DwellSample> out;
-  sim::DwellSample s;
-  while (sc.next(s)) out.push_back(s);
-  return out;
-}
-
-/// The samples the detector calls at rest (each the centre of a window at rest).
-std::vector<bool> detect(const std::vector<sim::DwellSample>& run) {
-  StaticDetector<double> det;
-  std::vector<bool> rest(run.size(), false);
-  for (const auto& s : run) {
-    EXPECT_EQ(det.add(s.accel), Status::ok);
-    if (det.at_rest()) rest[det.centre()] = true;
-  }
-  return rest;
-}
+using test::calibrate;
+using test::detect;
+using test::Pipeline;
+using test::run_of;
 
 double wrapped(double a) { return std::remainder(a, 2 * 3.14159265358979323846); }
 
@@ -104,57 +89,22 @@ TEST(Dwells, DetectorRefusals) {
   }
 }
 
-struct Pipeline {
-  Calibration<double> mag, accel;
-  Alignment<double> alignment;
-  std::uint64_t static_pairs = 0;
-};
-
-/// Magnetometer: the consistent estimator on every sample. Accelerometer: the consistent
-/// estimator with F = 1 g on the samples at rest, unless `accel` is given. Alignment: from
-/// the calibrated pairs at rest. The first refusal, or ok.
-Status calibrate(const std::vector<sim::DwellSample>& run, const std::vector<bool>& rest, double F,
-                 const std::optional<Calibration<double>>& accel, Pipeline& out) {
-  ConsistentEstimator<double>::Options om, oa;
-  om.field_norm = F;
-  oa.field_norm = 1.0;
-  ConsistentEstimator<double> em(om), ea(oa);
-  for (std::size_t k = 0; k < run.size(); ++k) {
-    if (const Status st = em.add(run[k].mag); st != Status::ok) return st;
-    if (rest[k])
-      if (const Status st = ea.add(run[k].accel); st != Status::ok) return st;
-  }
-  ConsistentEstimator<double>::Summary sm, sa;
-  if (const Status st = em.solve(sm); st != Status::ok) return st;
-  out.mag = sm.calibration;
-  if (accel) {
-    out.accel = *accel;
-  } else {
-    if (const Status st = ea.solve(sa); st != Status::ok) return st;
-    out.accel = sa.calibration;
-  }
-  AlignmentEstimator<double> al;
-  for (std::size_t k = 0; k < run.size(); ++k)
-    if (rest[k])
-      if (const Status st = al.add(out.mag.apply(run[k].mag), out.accel.apply(run[k].accel));
-          st != Status::ok)
-        return st;
-  AlignmentSummary<double> s;
-  if (const Status st = al.solve(s); st != Status::ok) return st;
-  out.alignment = s.alignment;
-  out.static_pairs = al.count();
-  return Status::ok;
-}
-
 // Monte Carlo, seeds 1..50 of the full-sphere dwells (70 dwells of 40 samples at rest,
-// σm = 0.4% of F, σa = 2 mg, a 2° misalignment):
+// σm = 0.4% of F, σa = 2 mg, a 2° misalignment), for one magnetometer and for the unified
+// average of the paper's 32:
 //  - the accelerometer's e_R and e_b RMS are within 1.2× their Cramér–Rao bound;
 //  - the alignment is within 0.1° and the dip within 0.05° (RMS);
 //  - the RMS heading over the samples at rest is within 1.15× that of the same formula with
 //    the true calibrations and alignment.
 TEST(Dwells, PipelineMeetsItsTargets) {
-  for (const sim::DwellAttitudes kind :
-       {sim::DwellAttitudes::full_sphere, sim::DwellAttitudes::tilt20}) {
+  struct Case {
+    sim::DwellAttitudes kind;
+    int sensors;
+  };
+  for (const Case c :
+       {Case{sim::DwellAttitudes::full_sphere, 1}, Case{sim::DwellAttitudes::tilt20, 1},
+        Case{sim::DwellAttitudes::full_sphere, 32}, Case{sim::DwellAttitudes::tilt20, 32}}) {
+    const sim::DwellAttitudes kind = c.kind;
     double se_R = 0, se_b = 0, crlb_R = 0, crlb_b = 0, se_rot = 0, se_dip = 0, se_h = 0,
            se_h_true = 0, reported_rot = 0;
     std::uint64_t headings = 0;
@@ -163,6 +113,7 @@ TEST(Dwells, PipelineMeetsItsTargets) {
       sim::DwellParams p;
       p.seed = static_cast<std::uint64_t>(seed);
       p.attitudes = kind;
+      p.sensors = c.sensors;
       sim::DwellTruth t;
       const auto run = run_of(p, t);
       const auto rest = detect(run);
@@ -223,14 +174,17 @@ TEST(Dwells, PipelineMeetsItsTargets) {
     const double rot = std::sqrt(se_rot / seeds) / deg, dip = std::sqrt(se_dip / seeds) / deg;
     const double h = std::sqrt(se_h / static_cast<double>(headings)) / deg;
     const double h_true = std::sqrt(se_h_true / static_cast<double>(headings)) / deg;
+    std::printf("%d magnetometer%s (%s):\n", c.sensors,
+                c.sensors > 1 ? "s, their unified average" : "",
+                kind == sim::DwellAttitudes::full_sphere ? "full sphere" : "+-20 deg tilt");
     if (kind == sim::DwellAttitudes::full_sphere)
       std::printf(
-          "full sphere: accel e_R RMS %.3e (bound %.3e, ratio %.3f), e_b RMS %.3e "
+          "  full sphere: accel e_R RMS %.3e (bound %.3e, ratio %.3f), e_b RMS %.3e "
           "(bound %.3e, ratio %.3f)\n",
           rms_R, b_R, rms_R / b_R, rms_b, b_b, rms_b / b_b);
     else
       std::printf(
-          "+-20 deg tilt: the accelerometer's ellipsoid is refused (weak_excitation); "
+          "  +-20 deg tilt: the accelerometer's ellipsoid is refused (weak_excitation); "
           "the rest with its true calibration\n");
     std::printf(
         "  alignment RMS %.4f deg (reported 1 sigma %.4f), dip RMS %.4f deg; static "

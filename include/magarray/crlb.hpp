@@ -115,6 +115,22 @@ Matrix9<S> symmetric_gauge_information(const Matrix3<S>& G_inv, const Range& dir
 
 namespace detail {
 
+/// Dᵀ, D = ∂(vec R, b)/∂(g, β) for the symmetric parametrization (R = G⁻², b = F β): the
+/// delta method's map from Cov(g, β) to Cov(vec R, b) (also used by the joint alignment
+/// bound, alignment_crlb.hpp).
+template <class S>
+Eigen::Matrix<S, 9, 12> calibration_jacobian_transpose(const Matrix3<S>& G_inv, S field_norm) {
+  const Matrix3<S> R = G_inv * G_inv;
+  Eigen::Matrix<S, 9, 12> Dt = Eigen::Matrix<S, 9, 12>::Zero();
+  for (int j = 0; j < 6; ++j) {
+    const Matrix3<S> E = symmetric_basis<S>(j);
+    const Matrix3<S> dR = -(R * E * G_inv + G_inv * E * R);
+    Dt.row(j).template head<9>() = Eigen::Map<const RowVector9<S>>(dR.data());
+  }
+  Dt.template block<3, 3>(6, 9) = field_norm * Matrix3<S>::Identity();
+  return Dt;
+}
+
 /// crlb() for noise σ² Σ̃ (Σ̃ = I when `noise` is null): Cov = (σ/F)² D info⁻¹ Dᵀ.
 template <class S, class Range>
 std::optional<CalibrationCovariance<S>> crlb_scaled(const Matrix3<S>& C, S field_norm, S sigma,
@@ -137,15 +153,7 @@ std::optional<CalibrationCovariance<S>> crlb_scaled(const Matrix3<S>& C, S field
   if (count < 9) return std::nullopt;
   const Eigen::LLT<Matrix9<S>, Eigen::Lower> llt(info);  // reads the lower triangle only
   if (llt.info() != Eigen::Success) return std::nullopt;
-  // D: ∂(vec R, b)/∂(g, β) with R = G⁻², b = F β.
-  const Matrix3<S> R = G_inv * G_inv;
-  Eigen::Matrix<S, 9, 12> Dt = Eigen::Matrix<S, 9, 12>::Zero();
-  for (int j = 0; j < 6; ++j) {
-    const Matrix3<S> E = symmetric_basis<S>(j);
-    const Matrix3<S> dR = -(R * E * G_inv + G_inv * E * R);
-    Dt.row(j).template head<9>() = Eigen::Map<const RowVector9<S>>(dR.data());
-  }
-  Dt.template block<3, 3>(6, 9) = field_norm * Matrix3<S>::Identity();
+  const Eigen::Matrix<S, 9, 12> Dt = calibration_jacobian_transpose(G_inv, field_norm);
   // Cov = (σ/F)² D info⁻¹ Dᵀ = (σ/F)² Xᵀ X with X = L⁻¹ Dᵀ.
   const Eigen::Matrix<S, 9, 12> X = llt.matrixL().solve(Dt);
   const S s = sigma / field_norm;

@@ -236,6 +236,11 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "(0..1, default 0.4)")
       ->check(real(0, false, 1, false));
   add_rest_options(cal, co.rest_norm_spread, co.rest_direction_rms);
+  cal->add_option("--alignment-method", co.alignment_method,
+                  "with accelerometer columns: streaming (the alignment given the "
+                  "calibrations) or ml (refined jointly with both ellipsoids; needs a build "
+                  "with Ceres). Default: ml when built with Ceres, else streaming")
+      ->check(CLI::IsMember({"streaming", "ml"}));
   cal->add_flag("-q,--quiet", co.quiet, "no summary on stderr");
 
   ApplyOptions& ao = cl.apply;

@@ -105,6 +105,10 @@ void run_calibrate(const CalibrateOptions& o) {
   if (!method)
     throw InputError("--method: unknown method " + quote(o.method) + " (akf, consistent, ml, ls)");
   require_available(*method);  // before any file is read
+  if (o.alignment_method == std::optional<std::string>("ml") && !have_alignment_ml())
+    throw InputError(
+        "--alignment-method ml is not available in this build (it was built without Ceres, "
+        "magarray/ceres/); use --alignment-method streaming");
   if (o.field_norm && !(std::isfinite(*o.field_norm) && *o.field_norm > 0))
     throw InputError("--field-norm must be a positive number");
   if (o.noise_sigma && !(std::isfinite(*o.noise_sigma) && *o.noise_sigma >= 0))
@@ -141,6 +145,9 @@ void run_calibrate(const CalibrateOptions& o) {
 
   OpenedLog in(o.input);
   const Layout& layout = in.layout;
+  if (o.alignment_method && !layout.acc)
+    throw InputError("--alignment-method: " + display_name(log) +
+                     " has no accelerometer columns (ax,ay,az): there is no alignment to fit");
   const bool long_work = *method == Method::ml || estimate_rows(log) > progress_rows_threshold;
   Progress progress("reading " + display_name(log), long_work && stderr_is_tty());
   in.read.progress = &progress;
@@ -217,10 +224,16 @@ void run_calibrate(const CalibrateOptions& o) {
   // The accelerometer and the alignment, from the samples at rest (docs/cli.md).
   std::optional<ImuFit> imu;
   if (layout.acc) {
-    StaticOptions<double> rest;
-    if (o.rest_norm_spread) rest.max_norm_spread = *o.rest_norm_spread;
-    if (o.rest_direction_rms) rest.max_direction_rms = *o.rest_direction_rms;
-    imu = fit_imu(epochs, out.cal, rest);
+    ImuOptions io;
+    if (o.rest_norm_spread) io.rest.max_norm_spread = *o.rest_norm_spread;
+    if (o.rest_direction_rms) io.rest.max_direction_rms = *o.rest_direction_rms;
+    io.ml = o.alignment_method ? *o.alignment_method == "ml" : have_alignment_ml();
+    // σ of the samples fitted (the unified average for an array); isotropic: the RMS of the
+    // axes for a per-axis fit.
+    io.mag_noise_std = fs.noise_variance ? std::sqrt(std::max(0.0, *fs.noise_variance))
+                                         : fs.quality.residual_sigma;
+    io.max_samples = o.max_samples.value_or(default_ml_max_samples(1) / 2);
+    imu = fit_imu(epochs, out.cal, io);
     out.accelerometer = imu->accelerometer;
     out.alignment = imu->alignment;
     const auto add_warning = [&](const std::string& w) {
@@ -377,6 +390,8 @@ void run_calibrate(const CalibrateOptions& o) {
       std::fprintf(stderr, "  no %s block: %s\n",
                    imu->accelerometer ? "alignment" : "accelerometer or alignment",
                    imu->why_not.c_str());
+    if (imu && !imu->ml_note.empty())
+      std::fprintf(stderr, "  alignment: %s\n", imu->ml_note.c_str());
     if (out.accelerometer)
       std::fprintf(stderr,
                    "  accelerometer: b = %s (raw units), noise sigma %.3g raw units, from %llu "

@@ -38,6 +38,9 @@ struct CalibrateOptions {
   /// Rest detection for the accelerometer and the alignment (docs/cli.md, "Accelerometer
   /// and alignment"): the library's defaults unless given.
   std::optional<double> rest_norm_spread, rest_direction_rms;
+  /// "streaming" or "ml" (the joint ML, refining the streaming estimate); default ml when
+  /// the build has Ceres, else streaming.
+  std::optional<std::string> alignment_method;
   bool quiet = false;
 };
 

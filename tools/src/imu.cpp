@@ -6,6 +6,10 @@
 
 #include <magarray/alignment.hpp>
 #include <magarray/consistent.hpp>
+#include <magarray/factorization.hpp>
+#ifdef MAGARRAY_TOOL_HAVE_CERES
+#include <magarray/ceres/ml_alignment.hpp>
+#endif
 
 #include <cmath>
 
@@ -13,6 +17,70 @@ namespace magarray::tool {
 
 namespace {
 constexpr double kDeg = 3.14159265358979323846 / 180.0;
+
+AlignmentBlock block_of(const Alignment<double>& al, const char* method, std::uint64_t pairs) {
+  AlignmentBlock b;
+  b.rotation = al.rotation;
+  b.rotation_covariance = al.covariance.topLeftCorner<3, 3>();
+  b.angle_deg = al.angle() / kDeg;
+  b.angle_std_deg = al.angle_std() / kDeg;
+  b.dip_deg = al.dip / kDeg;
+  b.dip_std_deg = al.dip_std() / kDeg;
+  b.method = method;
+  b.pairs = pairs;
+  return b;
+}
+
+#ifdef MAGARRAY_TOOL_HAVE_CERES
+/// The joint ML from the streaming estimates, on the store thinned to max_samples epochs.
+/// Empty, with the reason in `note`, when it is refused.
+std::optional<AlignmentMLResult> refine(EpochStore& epochs, const std::vector<Eigen::Vector3d>& acc,
+                                        const std::vector<bool>& flags,
+                                        const AlignmentMLStart& start, double accel_sigma,
+                                        const ImuOptions& o, std::string& note) {
+  if (!(o.mag_noise_std > 0) || !(accel_sigma > 0)) {
+    note =
+        "the joint maximum-likelihood refinement needs the noise of both sensors, and one "
+        "is estimated at zero";
+    return std::nullopt;
+  }
+  const std::uint64_t total = epochs.size();
+  const std::uint64_t cap = o.max_samples > 0 ? o.max_samples : total;
+  const std::uint64_t stride = total > cap ? (total + cap - 1) / cap : 1;
+  std::vector<Eigen::Vector3d> m, a;
+  std::vector<bool> rest;
+  std::uint64_t k = 0;
+  epochs.rewind();
+  while (const double* r = epochs.next()) {
+    if (k % stride == 0) {
+      m.push_back(EpochStore::sample(r));
+      a.push_back(acc[k]);
+      rest.push_back(flags[k]);
+    }
+    ++k;
+  }
+  AlignmentMLOptions mo;
+  mo.field_norm = start.magnetometer.field_norm;
+  mo.mag_noise_std = o.mag_noise_std;
+  mo.accel_noise_std = accel_sigma;
+  AlignmentMLResult res = ml_calibrate_alignment(m, a, rest, start, mo);
+  if (res.status != Status::ok) {
+    note = std::string("the joint maximum-likelihood refinement was refused (") +
+           to_string(res.status) + "): the streaming estimate is kept";
+    return std::nullopt;
+  }
+  return res;
+}
+#endif
+
+}  // namespace
+
+bool have_alignment_ml() {
+#ifdef MAGARRAY_TOOL_HAVE_CERES
+  return true;
+#else
+  return false;
+#endif
 }
 
 std::vector<bool> rest_flags(const std::vector<Eigen::Vector3d>& acc,
@@ -29,8 +97,8 @@ std::vector<bool> rest_flags(const std::vector<Eigen::Vector3d>& acc,
   return flags;
 }
 
-ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag,
-               const StaticOptions<double>& rest) {
+ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag, const ImuOptions& options) {
+  const StaticOptions<double>& rest = options.rest;
   ImuFit f;
   std::vector<Eigen::Vector3d> acc;
   acc.reserve(epochs.size());
@@ -83,15 +151,25 @@ ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag,
                      : "");
     return f;
   }
-  AlignmentBlock b;
-  b.rotation = s.alignment.rotation;
-  b.rotation_covariance = s.alignment.covariance.topLeftCorner<3, 3>();
-  b.angle_deg = s.alignment.angle() / kDeg;
-  b.angle_std_deg = s.alignment.angle_std() / kDeg;
-  b.dip_deg = s.alignment.dip / kDeg;
-  b.dip_std_deg = s.alignment.dip_std() / kDeg;
-  b.pairs = al.count();
+  AlignmentBlock b = block_of(s.alignment, "streaming", al.count());
   b.ambiguous = s.ambiguous;
+#ifdef MAGARRAY_TOOL_HAVE_CERES
+  if (options.ml) {
+    if (const auto res = refine(epochs, acc, flags, AlignmentMLStart{mag, a.cal, s.alignment},
+                                a.noise_sigma, options, f.ml_note)) {
+      // The ML's R maps its own calibrated magnetometer frame; the file's calibration is
+      // `mag`'s: R Q, Q the rotation between the two calibrated frames (Q m = the ML's
+      // calibrated vector for `mag`'s m, to the calibrations' difference). φ is on the left:
+      // its covariance stays.
+      Alignment<double> al_ml = *res->alignment;
+      al_ml.rotation = polar_rotation<double>(
+          Eigen::Matrix3d(al_ml.rotation * res->magnetometer->Cinv * mag.Cinv.inverse()));
+      b = block_of(al_ml, "ml", res->pairs);
+      b.ambiguous = s.ambiguous;
+      f.accelerometer->cal = *res->accelerometer;
+    }
+  }
+#endif
   f.alignment = b;
   return f;
 }

@@ -1,6 +1,7 @@
 // `magarray calibrate` with accelerometer columns (the accelerometer and alignment blocks)
 // and `magarray heading`, driven as a user would, on logs of the dwell simulation.
 #include "cli_util.hpp"
+#include "imu.hpp"
 #include "json_io.hpp"
 
 #include <magarray/heading.hpp>
@@ -64,80 +65,89 @@ double wrapped_deg(double a) { return std::remainder(a, 360.0); }
 // accelerometer (2 mg), a 2° misalignment, 70 dwells at random attitudes with moves between
 // them. Seeds 1..8: alignment error ≤ 0.1°, dip error ≤ 0.05°, and the RMS of the static
 // headings ≤ 1.15× that of the same formula with the true parameters; the error bar honest
-// (the RMS heading error within 20% of the RMS predicted 1σ).
+// (the RMS heading error within 20% of the RMS predicted 1σ). For each alignment method
+// (streaming, and ml in a build with Ceres, its default there).
 TEST(CliHeading, DwellsMeetTheTargets) {
   TempDir dir;
-  double se_rot = 0, se_dip = 0, se_h = 0, se_true = 0, sv = 0;
-  std::uint64_t n_h = 0;
-  const int seeds = 8;
-  for (int seed = 1; seed <= seeds; ++seed) {
-    sim::DwellParams p;
-    p.seed = static_cast<std::uint64_t>(seed);
-    sim::DwellTruth t;
-    const fs::path log = dir / ("dwells" + std::to_string(seed) + ".csv");
-    const auto run = write_log(p, log, t);
-    const fs::path cal = dir / ("cal" + std::to_string(seed) + ".json");
-    const RunResult r = run_magarray(
-        {"calibrate", log.string(), "-o", cal.string(), "--field-norm", "491.682", "--unit", "mG"});
-    ASSERT_EQ(r.code, 0) << r.err;
-    EXPECT_NE(r.err.find("alignment (streaming):"), std::string::npos) << r.err;
-    const CalibrationFile c = read_calibration(cal.string());
-    ASSERT_TRUE(c.accelerometer && c.alignment) << r.err;
-    EXPECT_EQ(c.accelerometer->cal.field_norm, 1.0);
-    const Eigen::AngleAxisd e(t.alignment * c.alignment->rotation.transpose());
-    se_rot += e.angle() * e.angle();
-    se_dip += std::pow(c.alignment->dip_deg * deg - t.dip, 2);
+  std::vector<std::string> methods = {"streaming"};
+  if (have_alignment_ml()) methods.push_back("ml");
+  for (const std::string& method : methods) {
+    double se_rot = 0, se_dip = 0, se_h = 0, se_true = 0, sv = 0;
+    std::uint64_t n_h = 0;
+    const int seeds = 8;
+    for (int seed = 1; seed <= seeds; ++seed) {
+      sim::DwellParams p;
+      p.seed = static_cast<std::uint64_t>(seed);
+      sim::DwellTruth t;
+      const fs::path log = dir / ("dwells" + std::to_string(seed) + ".csv");
+      const auto run = write_log(p, log, t);
+      const fs::path cal = dir / ("cal" + std::to_string(seed) + ".json");
+      std::vector<std::string> args = {"calibrate",    log.string(), "-o",     cal.string(),
+                                       "--field-norm", "491.682",    "--unit", "mG"};
+      // The default is ml where the build has it.
+      if (method == "streaming") args.insert(args.end(), {"--alignment-method", "streaming"});
+      const RunResult r = run_magarray(args);
+      ASSERT_EQ(r.code, 0) << r.err;
+      EXPECT_NE(r.err.find("alignment (" + method + "):"), std::string::npos) << r.err;
+      const CalibrationFile c = read_calibration(cal.string());
+      ASSERT_TRUE(c.accelerometer && c.alignment) << r.err;
+      EXPECT_EQ(c.alignment->method, method);
+      EXPECT_EQ(c.accelerometer->cal.field_norm, 1.0);
+      const Eigen::AngleAxisd e(t.alignment * c.alignment->rotation.transpose());
+      se_rot += e.angle() * e.angle();
+      se_dip += std::pow(c.alignment->dip_deg * deg - t.dip, 2);
 
-    const fs::path out = dir / ("heading" + std::to_string(seed) + ".csv");
-    const RunResult h = run_magarray(
-        {"heading", log.string(), "-c", cal.string(), "-o", out.string(), "--declination", "-5.9"});
-    ASSERT_EQ(h.code, 0) << h.err;
-    const auto rows = read_headings(out);
-    ASSERT_EQ(rows.size(), run.size());
-    // The same formula with the true calibrations and alignment, on the same rows.
-    Calibration<double> true_mag, true_acc;
-    ASSERT_EQ(Calibration<double>::from_ellipsoid((t.C_m * t.C_m.transpose()).inverse(), t.b_m,
-                                                  p.field_norm, true_mag),
-              Status::ok);
-    ASSERT_EQ(Calibration<double>::from_ellipsoid((t.C_a * t.C_a.transpose()).inverse(), t.b_a, 1.0,
-                                                  true_acc),
-              Status::ok);
-    const Eigen::Matrix3d P_a = sim::symmetric_root_rotation(t.C_a);
-    std::uint64_t moving_with_heading = 0;
-    for (std::size_t k = 0; k < run.size(); ++k) {
-      if (!rows[k]) continue;
-      if (!run[k].at_rest) {
-        ++moving_with_heading;
-        continue;
+      const fs::path out = dir / ("heading" + std::to_string(seed) + ".csv");
+      const RunResult h = run_magarray({"heading", log.string(), "-c", cal.string(), "-o",
+                                        out.string(), "--declination", "-5.9"});
+      ASSERT_EQ(h.code, 0) << h.err;
+      const auto rows = read_headings(out);
+      ASSERT_EQ(rows.size(), run.size());
+      // The same formula with the true calibrations and alignment, on the same rows.
+      Calibration<double> true_mag, true_acc;
+      ASSERT_EQ(Calibration<double>::from_ellipsoid((t.C_m * t.C_m.transpose()).inverse(), t.b_m,
+                                                    p.field_norm, true_mag),
+                Status::ok);
+      ASSERT_EQ(Calibration<double>::from_ellipsoid((t.C_a * t.C_a.transpose()).inverse(), t.b_a,
+                                                    1.0, true_acc),
+                Status::ok);
+      const Eigen::Matrix3d P_a = sim::symmetric_root_rotation(t.C_a);
+      std::uint64_t moving_with_heading = 0;
+      for (std::size_t k = 0; k < run.size(); ++k) {
+        if (!rows[k]) continue;
+        if (!run[k].at_rest) {
+          ++moving_with_heading;
+          continue;
+        }
+        const Eigen::Vector3d fwd = run[k].attitude * P_a.transpose() * Eigen::Vector3d::UnitY();
+        const double truth = std::atan2(fwd(0), fwd(1)) / deg;
+        Heading<double> ht;
+        ASSERT_EQ(tilt_compensated_heading<double>(true_acc.apply(run[k].accel),
+                                                   true_mag.apply(run[k].mag), t.alignment,
+                                                   -5.9 * deg, {}, ht),
+                  Status::ok);
+        se_h += std::pow(wrapped_deg(rows[k]->first - truth), 2);
+        se_true += std::pow(wrapped_deg(ht.heading / deg - truth), 2);
+        sv += rows[k]->second * rows[k]->second;
+        ++n_h;
       }
-      const Eigen::Vector3d fwd = run[k].attitude * P_a.transpose() * Eigen::Vector3d::UnitY();
-      const double truth = std::atan2(fwd(0), fwd(1)) / deg;
-      Heading<double> ht;
-      ASSERT_EQ(
-          tilt_compensated_heading<double>(true_acc.apply(run[k].accel), true_mag.apply(run[k].mag),
-                                           t.alignment, -5.9 * deg, {}, ht),
-          Status::ok);
-      se_h += std::pow(wrapped_deg(rows[k]->first - truth), 2);
-      se_true += std::pow(wrapped_deg(ht.heading / deg - truth), 2);
-      sv += rows[k]->second * rows[k]->second;
-      ++n_h;
+      EXPECT_EQ(moving_with_heading, 0u) << seed;
     }
-    EXPECT_EQ(moving_with_heading, 0u) << seed;
+    const double rot = std::sqrt(se_rot / seeds) / deg, dip = std::sqrt(se_dip / seeds) / deg;
+    const double h = std::sqrt(se_h / static_cast<double>(n_h));
+    const double h_true = std::sqrt(se_true / static_cast<double>(n_h));
+    const double predicted = std::sqrt(sv / static_cast<double>(n_h));
+    std::printf(
+        "through the CLI (%s), seeds 1..%d: alignment RMS %.4f deg, dip RMS %.4f deg; static "
+        "heading RMS %.4f deg, with the true parameters %.4f deg (ratio %.3f); predicted "
+        "1 sigma %.4f deg (error/predicted %.3f) over %llu headings\n",
+        method.c_str(), seeds, rot, dip, h, h_true, h / h_true, predicted, h / predicted,
+        static_cast<unsigned long long>(n_h));
+    EXPECT_LT(rot, 0.1) << method;
+    EXPECT_LT(dip, 0.05) << method;
+    EXPECT_LT(h / h_true, 1.15) << method;
+    EXPECT_NEAR(h / predicted, 1.0, 0.2) << method;
   }
-  const double rot = std::sqrt(se_rot / seeds) / deg, dip = std::sqrt(se_dip / seeds) / deg;
-  const double h = std::sqrt(se_h / static_cast<double>(n_h));
-  const double h_true = std::sqrt(se_true / static_cast<double>(n_h));
-  const double predicted = std::sqrt(sv / static_cast<double>(n_h));
-  std::printf(
-      "through the CLI, seeds 1..%d: alignment RMS %.4f deg, dip RMS %.4f deg; static "
-      "heading RMS %.4f deg, with the true parameters %.4f deg (ratio %.3f); predicted "
-      "1 sigma %.4f deg (error/predicted %.3f) over %llu headings\n",
-      seeds, rot, dip, h, h_true, h / h_true, predicted, h / predicted,
-      static_cast<unsigned long long>(n_h));
-  EXPECT_LT(rot, 0.1);
-  EXPECT_LT(dip, 0.05);
-  EXPECT_LT(h / h_true, 1.15);
-  EXPECT_NEAR(h / predicted, 1.0, 0.2);
 }
 
 // A calibration without the blocks, a log without accelerometer columns, and a rotation in

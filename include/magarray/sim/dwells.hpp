@@ -11,6 +11,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <vector>
 
 namespace magarray::sim {
 
@@ -32,8 +33,14 @@ struct DwellParams {
   Eigen::Matrix3d C_m =
       (Eigen::Matrix3d() << 0.7, -0.8, 0.4, 1.1, 0.3, -0.1, -0.3, 0.6, 0.7).finished();
   double mag_bias_std = 490.0;
-  double mag_noise = 0.004;  ///< σ of η_m per axis, as a fraction of F
+  double mag_noise = 0.004;  ///< σ of η_m per axis, as a fraction of F (of each sensor)
   double misalignment_deg = 2.0;
+  /// Magnetometers on the board. Above 1, the paper's array: every sensor has C_m, its own
+  /// bias (mag_bias_std) and mounting (M_m turned by Euler angles of std mounting_std_deg),
+  /// and DwellSample::mag is their unified average m̄ = (1/N) Σ m̃_i (eq. 6), whose noise is
+  /// mag_noise/√N.
+  int sensors = 1;
+  double mounting_std_deg = 0.1;
   /// Accelerometer: ã = C_a f^b + b_a + η_a, f^b the specific force (up at rest), in g.
   /// C_a = I + E, E's entries N(0, accel_soft_std²); b_a per axis N(0, accel_bias_std²).
   double accel_soft_std = 0.02;
@@ -52,6 +59,7 @@ struct DwellParams {
 /// symmetric root of its ellipsoid) into the accelerometer's (likewise):
 /// R = P_a M_m P_mᵀ with P = (C Cᵀ)^{−½} C, the rotation each symmetric root leaves.
 struct DwellTruth {
+  /// With sensors > 1, C_m and b_m are the unified average's: C_m M_mᵀ = (1/N) Σ C_m M_iᵀ.
   Eigen::Matrix3d C_m, C_a, M_m;
   Eigen::Vector3d b_m, b_a;
   Eigen::Matrix3d alignment;  ///< R, calibrated magnetometer → calibrated accelerometer
@@ -61,7 +69,7 @@ struct DwellTruth {
 
 /// One sample of the run.
 struct DwellSample {
-  Eigen::Vector3d mag;       ///< raw magnetometer, mG
+  Eigen::Vector3d mag;       ///< raw magnetometer (the unified average of an array), mG
   Eigen::Vector3d accel;     ///< raw accelerometer, g
   Eigen::Matrix3d attitude;  ///< C_b^n
   bool at_rest = false;      ///< inside a dwell
@@ -76,9 +84,10 @@ inline Eigen::Matrix3d symmetric_root_rotation(const Eigen::Matrix3d& C) {
 }
 
 /// The dwell scenario as a deterministic stream: dwells × (dwell_samples + move_samples)
-/// samples, dwell first. Draw order for a seed: the mounting axis, b_m, E, b_a; then per
-/// dwell its attitude, the move's acceleration direction, and per sample the magnetometer's
-/// then the accelerometer's 3 noise draws.
+/// samples, dwell first. Draw order for a seed: the mounting axis, b_m, E, b_a, and for an
+/// array, per sensor, 3 mounting angles and 3 bias components; then per dwell its attitude,
+/// the move's acceleration direction, and per sample each magnetometer's then the
+/// accelerometer's 3 noise draws.
 class DwellScenario {
  public:
   explicit DwellScenario(const DwellParams& p) : p_(p), rng_(p.seed) {
@@ -90,6 +99,26 @@ class DwellScenario {
     t_.C_a = Eigen::Matrix3d::Identity();
     for (int i = 0; i < 9; ++i) t_.C_a(i) += p.accel_soft_std * rng_();
     t_.b_a = p.accel_bias_std * Eigen::Vector3d(rng_(), rng_(), rng_());
+    if (p.sensors > 1) {
+      // The array: sensor i reads C_m M_iᵀ m^b + b_i, M_i = M_m turned a little. The average
+      // is one sensor with C = (1/N) Σ C_m M_iᵀ, written C_m M_mᵀ so that the truth's
+      // formulas hold: C_m becomes (1/N) Σ C_m M_iᵀ M_m.
+      Eigen::Matrix3d C_bar = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d b_bar = Eigen::Vector3d::Zero();
+      for (int i = 0; i < p.sensors; ++i) {
+        const double a = p.mounting_std_deg * deg;
+        const double pitch = a * rng_(), roll = a * rng_(), yaw = a * rng_();  // in this order
+        const Eigen::Matrix3d Mi = t_.M_m * body_to_nav(pitch, roll, yaw);
+        sensor_C_.push_back(p.C_m * Mi.transpose());
+        const double bx = rng_(), by = rng_(), bz = rng_();
+        sensor_b_.push_back(p.mag_bias_std * Eigen::Vector3d(bx, by, bz));
+        C_bar += sensor_C_.back();
+        b_bar += sensor_b_.back();
+      }
+      C_bar /= p.sensors;
+      t_.C_m = C_bar * t_.M_m;
+      t_.b_m = b_bar / p.sensors;
+    }
     t_.alignment =
         symmetric_root_rotation(t_.C_a) * t_.M_m * symmetric_root_rotation(t_.C_m).transpose();
     t_.dip = p.inclination_deg * deg;
@@ -129,9 +158,18 @@ class DwellScenario {
     const Eigen::Matrix3d Cnb = s.attitude.transpose();
     const Eigen::Vector3d m_board = Cnb * t_.field_nav;
     const Eigen::Vector3d f_board = Cnb * (Eigen::Vector3d::UnitZ() + motion);
-    const Eigen::Vector3d em(rng_(), rng_(), rng_());
+    if (sensor_C_.empty()) {
+      const Eigen::Vector3d em(rng_(), rng_(), rng_());
+      s.mag = t_.C_m * (t_.M_m.transpose() * m_board) + t_.b_m + p_.mag_noise * p_.field_norm * em;
+    } else {
+      s.mag.setZero();
+      for (std::size_t i = 0; i < sensor_C_.size(); ++i) {
+        const Eigen::Vector3d em(rng_(), rng_(), rng_());
+        s.mag += sensor_C_[i] * m_board + sensor_b_[i] + p_.mag_noise * p_.field_norm * em;
+      }
+      s.mag /= static_cast<double>(sensor_C_.size());
+    }
     const Eigen::Vector3d ea(rng_(), rng_(), rng_());
-    s.mag = t_.C_m * (t_.M_m.transpose() * m_board) + t_.b_m + p_.mag_noise * p_.field_norm * em;
     s.accel = t_.C_a * f_board + t_.b_a + p_.accel_noise * ea;
     const Eigen::Vector3d fwd = s.attitude * Eigen::Vector3d::UnitY();
     s.heading = std::atan2(fwd(0), fwd(1));
@@ -155,6 +193,8 @@ class DwellScenario {
   DwellParams p_;
   NormalSampler rng_;
   DwellTruth t_;
+  std::vector<Eigen::Matrix3d> sensor_C_;  ///< an array's C_m M_iᵀ, one per sensor
+  std::vector<Eigen::Vector3d> sensor_b_;
   Eigen::Matrix3d from_, to_;
   Eigen::Vector3d bump_ = Eigen::Vector3d::Zero();
   std::uint64_t k_ = 0;
