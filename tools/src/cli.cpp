@@ -347,6 +347,9 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                    "the axes to export in, turned from the calibration's board frame "
                    "(default: FRD for ardupilot, the log's own axes otherwise)");
   exp->add_option("--name", eo.name, "C identifier prefix for c-header (default magarray)");
+  exp->add_flag("--no-alignment", eo.no_alignment,
+                "leave the calibration's alignment block out: the magnetometer's calibration "
+                "alone (for an internal ArduPilot compass, which COMPASS_ORIENT does not turn)");
 
   auto* live = add_live(app, cl.live);
 

@@ -85,6 +85,8 @@ struct ExportOptions {
   /// axes otherwise (docs/cli.md, "Frames and axes").
   std::optional<std::string> frame, axes;
   std::string name = "magarray";
+  /// Export the magnetometer's calibration alone, without the file's alignment block.
+  bool no_alignment = false;
 };
 
 struct LiveOptions {

@@ -1,11 +1,15 @@
 // Export formats (see export.hpp).
 #include "export.hpp"
 
+#include <Eigen/SVD>
+
+#include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <limits>
+#include <stdexcept>
 #include <utility>
 
 namespace magarray::tool {
@@ -50,6 +54,73 @@ ArduPilotParams to_ardupilot(const Calibration<double>& cal, double k, bool fiel
   // With F the raw scale (det C̄⁻¹ = 1) a scale factor of 1 would claim a true field strength.
   p.scale = field_norm_known ? 1.0 : 0.0;
   return p;
+}
+
+namespace {
+
+constexpr double pi = 3.14159265358979323846, deg = pi / 180;
+
+Eigen::Matrix3d rot_x(double a) {
+  Eigen::Matrix3d m;
+  m << 1, 0, 0, 0, std::cos(a), -std::sin(a), 0, std::sin(a), std::cos(a);
+  return m;
+}
+Eigen::Matrix3d rot_y(double a) {
+  Eigen::Matrix3d m;
+  m << std::cos(a), 0, std::sin(a), 0, 1, 0, -std::sin(a), 0, std::cos(a);
+  return m;
+}
+Eigen::Matrix3d rot_z(double a) {
+  Eigen::Matrix3d m;
+  m << std::cos(a), -std::sin(a), 0, std::sin(a), std::cos(a), 0, 0, 0, 1;
+  return m;
+}
+
+}  // namespace
+
+Eigen::Matrix3d rotation_matrix(const ArduPilotRotation& r) {
+  return rot_z(r.yaw * deg) * rot_y(r.pitch * deg) * rot_x(r.roll * deg);
+}
+
+ArduPilotRotation ardupilot_rotation(const Eigen::Matrix3d& Q) {
+  // The first column is (cos p cos y, cos p sin y, −sin p): yaw from it, pitch against its
+  // length (atan2 keeps pitch accurate near ±90°, where asin loses half the digits). Roll then
+  // from what Q leaves once yaw and pitch are undone: near gimbal lock yaw is poorly defined,
+  // and that rest is still a turn about x that makes up for it.
+  const double yaw = std::atan2(Q(1, 0), Q(0, 0));
+  const double pitch = std::atan2(-Q(2, 0), std::hypot(Q(0, 0), Q(1, 0)));
+  const Eigen::Matrix3d rest = (rot_z(yaw) * rot_y(pitch)).transpose() * Q;
+  const double roll = std::atan2(rest(2, 1), rest(1, 1));
+  return {roll / deg + 0.0, pitch / deg + 0.0, yaw / deg + 0.0};  // + 0: no "-0" in the file
+}
+
+double rotation_angle_deg(const Eigen::Matrix3d& Q) {
+  // atan2 of the sine and the cosine: accurate at small angles too, where acos is not.
+  const Eigen::Vector3d s(Q(2, 1) - Q(1, 2), Q(0, 2) - Q(2, 0), Q(1, 0) - Q(0, 1));
+  return std::atan2(0.5 * s.norm(), 0.5 * (Q.trace() - 1)) / deg;
+}
+
+int ardupilot_custom_rotation(int instance) {
+  return instance == 1 || instance == 2 ? instance : 0;
+}
+
+bool to_ardupilot_aligned(const Calibration<double>& cal, const Eigen::Matrix3d& alignment,
+                          double k, bool field_norm_known, ArduPilotParams& params,
+                          ArduPilotRotation& rotation) {
+  const Eigen::Matrix3d A = alignment * cal.Cinv;
+  if (!(A.determinant() > 0)) return false;
+  // A = U S Vᵀ: P = U S Uᵀ, Q = U Vᵀ (det Q = sign det A = +1).
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(A, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  const Eigen::Matrix3d U = svd.matrixU();
+  const Eigen::Matrix3d P0 = U * svd.singularValues().asDiagonal() * U.transpose();
+  const Eigen::Matrix3d P = 0.5 * (P0 + P0.transpose());
+  const Eigen::Matrix3d Q = U * svd.matrixV().transpose();
+  params.ofs = -k * (Q * cal.b);
+  params.dia = P.diagonal();
+  params.odi = Eigen::Vector3d(P(0, 1), P(0, 2), P(1, 2));
+  params.scale = field_norm_known ? 1.0 : 0.0;
+  rotation = ardupilot_rotation(Q);
+  return true;
 }
 
 Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3f& raw) {
@@ -149,7 +220,8 @@ std::string comment_lines(const std::string& comment, const char* lead) {
 
 }  // namespace
 
-std::vector<ExportedValue> ardupilot_values(const ArduPilotParams& p, int instance) {
+std::vector<ExportedValue> ardupilot_values(const ArduPilotParams& p, int instance,
+                                            const std::optional<ArduPilotRotation>& rotation) {
   const std::string n = instance <= 1 ? "" : std::to_string(instance);
   std::vector<ExportedValue> v;
   for (int i = 0; i < 3; ++i)
@@ -159,6 +231,18 @@ std::vector<ExportedValue> ardupilot_values(const ArduPilotParams& p, int instan
   for (int i = 0; i < 3; ++i)
     v.push_back({"COMPASS_ODI" + n + "_" + axis[i], offdiag_member[i], p.odi(i)});
   v.push_back({"COMPASS_SCALE" + n, "", p.scale});
+  if (rotation) {
+    const int c = ardupilot_custom_rotation(instance);
+    if (c == 0)
+      throw std::invalid_argument("ardupilot_values: compass slot " + std::to_string(instance) +
+                                  " has no custom rotation");
+    const std::string r = "CUSTOM_ROT" + std::to_string(c) + "_";
+    v.push_back({"CUSTOM_ROT_ENABLE", "", 1});
+    v.push_back({r + "ROLL", "/alignment/rotation", rotation->roll});
+    v.push_back({r + "PITCH", "/alignment/rotation", rotation->pitch});
+    v.push_back({r + "YAW", "/alignment/rotation", rotation->yaw});
+    v.push_back({"COMPASS_ORIENT" + n, "", 100.0 + c});  // ROTATION_CUSTOM_1, _2
+  }
   return v;
 }
 
@@ -172,7 +256,8 @@ std::vector<ExportedValue> px4_values(const Px4Params& p, int instance) {
 }
 
 std::vector<ExportedValue> c_header_values(const Calibration<double>& cal,
-                                           const std::string& prefix) {
+                                           const std::string& prefix,
+                                           const std::optional<Eigen::Matrix3d>& alignment) {
   std::vector<ExportedValue> v;
   for (int i = 0; i < 3; ++i)
     v.push_back({prefix + "_b[" + std::to_string(i) + "]", b_member[i], cal.b(i)});
@@ -181,10 +266,16 @@ std::vector<ExportedValue> c_header_values(const Calibration<double>& cal,
       v.push_back({prefix + "_cinv[" + std::to_string(r) + "][" + std::to_string(c) + "]",
                    "/Cinv/" + std::to_string(r) + "/" + std::to_string(c), cal.Cinv(r, c)});
   v.push_back({prefix + "_field_norm", "/field_norm", cal.field_norm});
+  if (alignment)
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c)
+        v.push_back({prefix + "_rotation[" + std::to_string(r) + "][" + std::to_string(c) + "]",
+                     "/alignment/rotation", (*alignment)(r, c)});
   return v;
 }
 
-std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment) {
+std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment,
+                             const std::optional<ArduPilotRotation>& rotation) {
   const std::string n = instance <= 1 ? "" : std::to_string(instance);
   // Slot i's calibration (AP_Compass var_info: OFS, DIA, ODI, SCALE of _priv_instance[i])
   // applies to the compass whose id is slot i's DEV_ID, whatever the COMPASS_PRIOn_ID order.
@@ -203,8 +294,31 @@ std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::
                      "ArduPilot to apply no scale factor"
                : "COMPASS_SCALE" + n + " = " + float_text(p.scale) +
                      ": F is the field strength given at calibration time";
+  if (rotation) {
+    const std::string c = std::to_string(ardupilot_custom_rotation(instance));
+    const std::string orient = "COMPASS_ORIENT" + n + " = 10" + c;
+    const std::string ext = instance <= 1 ? "COMPASS_EXTERNAL" : "COMPASS_EXTERN" + n;
+    char angle[32];
+    std::snprintf(angle, sizeof angle, "%.3f", rotation_angle_deg(rotation_matrix(*rotation)));
+    notes += std::string("\nAlignment: custom rotation ") + c + " (CUSTOM_ROT" + c +
+             "_ROLL/PITCH/YAW, Euler 321), a turn of " + angle +
+             " deg, takes the field into the accelerometer's calibrated frame, which is taken "
+             "as the body frame; " +
+             orient + " (ROTATION_CUSTOM_" + c +
+             ") applies it to the raw field before the correction above\n" + orient +
+             " replaces the orientation the log was recorded with: the log's readings must be "
+             "ArduPilot's with COMPASS_ORIENT" +
+             n + " = 0 (ROTATION_NONE)\n" + "COMPASS_ORIENT" + n +
+             " applies only to an external compass (" + ext +
+             " = 1): an internal one follows AHRS_ORIENTATION instead, which cannot hold this "
+             "alignment; for an internal compass export with --no-alignment\n"
+             "CUSTOM_ROT" +
+             c + " is shared: nothing else (AHRS_ORIENTATION, another COMPASS_ORIENT) may use 10" +
+             c + " for another rotation; CUSTOM_ROT_ENABLE and CUSTOM_ROT" + c +
+             "_* take effect after a reboot";
+  }
   std::string out = comment_lines(comment, "# ") + comment_lines(notes, "# ");
-  for (const auto& v : ardupilot_values(p, instance))
+  for (const auto& v : ardupilot_values(p, instance, rotation))
     out += v.name + "," + float_text(v.value) + "\n";
   return out;
 }
@@ -236,7 +350,8 @@ std::string format_qgc(const Px4Params& p, int instance, const std::string& comm
 }
 
 std::string format_c_header(const Calibration<double>& cal, const std::string& prefix,
-                            const std::string& comment) {
+                            const std::string& comment,
+                            const std::optional<Eigen::Matrix3d>& alignment) {
   std::string guard;
   for (char c : prefix) guard += static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
   guard += "_CALIBRATION_H";
@@ -248,7 +363,16 @@ std::string format_c_header(const Calibration<double>& cal, const std::string& p
   };
   std::string out = "/*\n" + comment_lines(comment, " * ") +
                     " * Calibrated field m = Cinv (raw - b) (magarray eq. 11), |m| = field_norm\n"
-                    " * for a noise-free sample. Units are those of the raw data.\n */\n";
+                    " * for a noise-free sample. Units are those of the raw data.\n";
+  if (alignment) {
+    char angle[32];
+    std::snprintf(angle, sizeof angle, "%.3f", rotation_angle_deg(*alignment));
+    out += " * Aligned field rotation m (" + prefix +
+           "_apply_aligned): m turned into the accelerometer's\n * calibrated frame by the "
+           "alignment, a turn of " +
+           angle + " deg.\n";
+  }
+  out += " */\n";
   out += "#ifndef " + guard + "\n#define " + guard + "\n\n";
   out += "static const float " + prefix + "_b[3] = {" + f(cal.b(0)) + ", " + f(cal.b(1)) + ", " +
          f(cal.b(2)) + "};\n";
@@ -268,8 +392,42 @@ std::string format_c_header(const Calibration<double>& cal, const std::string& p
     out += "  out[" + std::to_string(r) + "] = " + row + "[0] * d0 + " + row + "[1] * d1 + " + row +
            "[2] * d2;\n";
   }
-  out += "}\n\n#endif /* " + guard + " */\n";
+  out += "}\n";
+  if (alignment) {
+    out += "\nstatic const float " + prefix + "_rotation[3][3] = {\n";
+    for (int r = 0; r < 3; ++r)
+      out += "    {" + f((*alignment)(r, 0)) + ", " + f((*alignment)(r, 1)) + ", " +
+             f((*alignment)(r, 2)) + "}" + (r < 2 ? "," : "") + "\n";
+    out += "};\n\n";
+    out +=
+        "/* out = rotation Cinv (raw - b), the field in the accelerometer's calibrated frame; "
+        "out may alias raw. */\n";
+    out += "static inline void " + prefix + "_apply_aligned(const float raw[3], float out[3]) {\n";
+    out += "  float m[3];\n  " + prefix + "_apply(raw, m);\n";
+    for (int r = 0; r < 3; ++r) {
+      const std::string row = prefix + "_rotation[" + std::to_string(r) + "]";
+      out += "  out[" + std::to_string(r) + "] = " + row + "[0] * m[0] + " + row + "[1] * m[1] + " +
+             row + "[2] * m[2];\n";
+    }
+    out += "}\n";
+  }
+  out += "\n#endif /* " + guard + " */\n";
   return out;
+}
+
+std::string alignment_left_out(double angle_deg, const std::string& why) {
+  char angle[32];
+  std::snprintf(angle, sizeof angle, "%.3f", angle_deg);
+  return std::string("The alignment (a turn of ") + angle +
+         " deg from the calibrated magnetometer into the accelerometer's calibrated frame) is "
+         "left out: " +
+         why + "; these parameters are the magnetometer's calibration alone";
+}
+
+std::string px4_alignment_reason() {
+  return "PX4 has no parameter for it (CAL_MAGn_ROT takes only the enumerated rotations, in "
+         "steps of 45 deg; SENS_BOARD_{X,Y,Z}_OFF turns every sensor, the accelerometer too; "
+         "CAL_MAGn_{X,Y,Z}ODIAG is symmetric and cannot carry a rotation)";
 }
 
 std::vector<std::string> ardupilot_warnings(const ArduPilotParams& p, double field_mgauss,

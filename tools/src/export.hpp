@@ -33,6 +33,37 @@ struct ArduPilotParams {
 /// magnetic model (what CompassCalibrator::fix_radius writes without a location).
 ArduPilotParams to_ardupilot(const Calibration<double>& cal, double mgauss_per_unit,
                              bool field_norm_known = false);
+
+/// One of ArduPilot's two custom rotations (AP_CustomRotations): CUSTOM_ROTn_ROLL, _PITCH, _YAW
+/// in degrees, Euler 321, Q = Rz(yaw) Ry(pitch) Rx(roll) (Matrix3::from_euler). COMPASS_ORIENT =
+/// 100 + n (ROTATION_CUSTOM_n) applies it to the raw field before correct_field as v' = Q v
+/// (AP_Compass_Backend::rotate_field, AP_CustomRotations::rotate).
+struct ArduPilotRotation {
+  double roll = 0, pitch = 0, yaw = 0;  ///< degrees
+};
+/// Q = Rz(yaw) Ry(pitch) Rx(roll) of the angles (degrees).
+Eigen::Matrix3d rotation_matrix(const ArduPilotRotation& r);
+/// The Euler 321 angles of a rotation Q: roll and yaw in [-180, 180], pitch in [-90, 90]. At
+/// and near pitch = +-90 deg (gimbal lock) yaw is any and roll takes up the rest, so that
+/// rotation_matrix() of the result is Q to rounding everywhere.
+ArduPilotRotation ardupilot_rotation(const Eigen::Matrix3d& Q);
+/// The angle of a rotation matrix, degrees (0..180).
+double rotation_angle_deg(const Eigen::Matrix3d& Q);
+/// ArduPilot's custom rotation that compass slot `instance` can use (1 for 1, 2 for 2), or 0:
+/// there are two, so slot 3 has none.
+int ardupilot_custom_rotation(int instance);
+
+/// The aligned field k R C̄⁻¹ (m̃ − b) (R: the alignment, from the calibrated magnetometer into
+/// the accelerometer's calibrated frame, in the same axes as `cal`) in ArduPilot's
+///   corrected = M (s (Q r + OFS)),  Q: a custom rotation (COMPASS_ORIENT),
+/// by the left polar decomposition A = R C̄⁻¹ = P Q (P = (A Aᵀ)^½ symmetric positive definite, Q
+/// = P⁻¹ A a rotation; Q = R when C̄⁻¹ is positive definite): M = P (DIA, ODI), OFS = −k Q b, Q
+/// into `rotation`. Then Q r + OFS = k Q (m̃ − b) and corrected = k P Q (m̃ − b). False (and
+/// nothing written) unless det A > 0. COMPASS_SCALE as to_ardupilot.
+bool to_ardupilot_aligned(const Calibration<double>& cal, const Eigen::Matrix3d& alignment,
+                          double mgauss_per_unit, bool field_norm_known, ArduPilotParams& params,
+                          ArduPilotRotation& rotation);
+
 /// ArduPilot's correction, as its source applies it, in float (its parameter type): DIA all
 /// zero counts as the identity, and the scale only within have_scale_factor's range.
 Eigen::Vector3f ardupilot_correct(const ArduPilotParams& p, const Eigen::Vector3f& raw_mgauss);
@@ -66,7 +97,12 @@ bool symmetric_cinv(const Calibration<double>& cal);
 /// writeParametersToStream): '#' header lines, then "1<TAB>1<TAB>NAME<TAB>VALUE<TAB>9" (vehicle
 /// id, component id, name, value, MAV_PARAM_TYPE_REAL32).
 /// Values printed with 9 significant digits (exact for float parameters).
-std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment);
+/// With `rotation` (slot 1 or 2 only: ardupilot_custom_rotation), the file also sets the custom
+/// rotation of the slot (CUSTOM_ROT_ENABLE, CUSTOM_ROTn_*, COMPASS_ORIENTn = 100 + n) and says
+/// in comments what ArduPilot needs for it (an external compass, COMPASS_ORIENT 0 in the log, a
+/// reboot).
+std::string format_ardupilot(const ArduPilotParams& p, int instance, const std::string& comment,
+                             const std::optional<ArduPilotRotation>& rotation = std::nullopt);
 std::string format_px4(const Px4Params& p, int instance, const std::string& comment);
 /// The vehicle id (MAV_SYS_ID) format_qgc writes by default, and the component id
 /// (MAV_COMP_ID_AUTOPILOT1) it always writes.
@@ -77,9 +113,17 @@ std::string format_qgc(const Px4Params& p, int instance, const std::string& comm
 /// MAV_PARAM_TYPE_REAL32, the type of every CAL_MAGn_* parameter.
 inline constexpr int qgc_float_type = 9;
 /// A C header with b, C̄⁻¹, F as float constants and an inline apply() (eq. 11),
-/// in the data's own units. `prefix` must be a C identifier.
+/// in the data's own units. `prefix` must be a C identifier. With `alignment` (R, in the axes of
+/// `cal`) also <prefix>_rotation[3][3] and <prefix>_apply_aligned(): R apply(raw), the field in
+/// the accelerometer's calibrated frame.
 std::string format_c_header(const Calibration<double>& cal, const std::string& prefix,
-                            const std::string& comment);
+                            const std::string& comment,
+                            const std::optional<Eigen::Matrix3d>& alignment = std::nullopt);
+
+/// The comment line of an export that leaves an alignment of `angle_deg` out, `why` saying
+/// what the target lacks; and PX4's reason (its parameters cannot hold the rotation).
+std::string alignment_left_out(double angle_deg, const std::string& why);
+std::string px4_alignment_reason();
 
 /// Warnings about values the autopilot would refuse or treat specially. ArduPilot: its pre-arm
 /// checks (AP_Arming::compass_checks: |OFS| above COMPASS_OFFS_MAX, default 1800 mG; a
@@ -114,10 +158,13 @@ struct ExportedValue {
   std::string name, member;
   double value = 0;
 };
-std::vector<ExportedValue> ardupilot_values(const ArduPilotParams& p, int instance);
+std::vector<ExportedValue> ardupilot_values(
+    const ArduPilotParams& p, int instance,
+    const std::optional<ArduPilotRotation>& rotation = std::nullopt);
 std::vector<ExportedValue> px4_values(const Px4Params& p, int instance);
-std::vector<ExportedValue> c_header_values(const Calibration<double>& cal,
-                                           const std::string& prefix);
+std::vector<ExportedValue> c_header_values(
+    const Calibration<double>& cal, const std::string& prefix,
+    const std::optional<Eigen::Matrix3d>& alignment = std::nullopt);
 
 /// Why a value cannot be exported as a float (every ArduPilot and PX4 parameter, every
 /// c-header constant), or empty: its printed text must read back as a finite float, and a

@@ -6,8 +6,10 @@
 #include <Eigen/Core>
 
 #include <cfloat>
+#include <cmath>
 #include <map>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -64,6 +66,42 @@ inline Eigen::Vector3f ardupilot_as_its_source(const std::map<std::string, doubl
   Eigen::Matrix3f mat;
   mat << dia.x(), odi.x(), odi.y(), odi.x(), dia.y(), odi.z(), odi.y(), odi.z(), dia.z();
   return mat * mag;
+}
+
+/// ArduPilot's custom rotation `n` (1 or 2) as AP_CustomRotation::init builds it from the
+/// parameters read back: Matrix3f::from_euler(radians(roll), radians(pitch), radians(yaw)) in
+/// float, Euler 321, written here from its definition as Rz(yaw) Ry(pitch) Rx(roll), each a
+/// right-handed turn about the named axis.
+inline Eigen::Matrix3f ardupilot_custom_rotation_as_its_source(
+    const std::map<std::string, double>& v, int n) {
+  const std::string r = "CUSTOM_ROT" + std::to_string(n) + "_";
+  const float to_rad = 3.14159265358979323846f / 180.0f;  // AP_Math's DEG_TO_RAD, a float
+  const float roll = static_cast<float>(v.at(r + "ROLL")) * to_rad,
+              pitch = static_cast<float>(v.at(r + "PITCH")) * to_rad,
+              yaw = static_cast<float>(v.at(r + "YAW")) * to_rad;
+  Eigen::Matrix3f x, y, z;
+  x << 1, 0, 0, 0, std::cos(roll), -std::sin(roll), 0, std::sin(roll), std::cos(roll);
+  y << std::cos(pitch), 0, std::sin(pitch), 0, 1, 0, -std::sin(pitch), 0, std::cos(pitch);
+  z << std::cos(yaw), -std::sin(yaw), 0, std::sin(yaw), std::cos(yaw), 0, 0, 0, 1;
+  return z * y * x;
+}
+
+/// ArduPilot's whole path of an external compass in slot `n` ("", "2", "3"), raw in milligauss
+/// as the driver hands it over: AP_Compass_Backend::rotate_field with COMPASS_ORIENTn (absent
+/// or 0: ROTATION_NONE; 101, 102: ROTATION_CUSTOM_1, _2, v = Q v, which needs
+/// CUSTOM_ROT_ENABLE = 1; any other value is not what an export writes and throws), then
+/// correct_field as ardupilot_as_its_source.
+inline Eigen::Vector3f ardupilot_external_as_its_source(const std::map<std::string, double>& v,
+                                                        const std::string& n, Eigen::Vector3f mag) {
+  const auto orient = v.find("COMPASS_ORIENT" + n);
+  const int rotation = orient == v.end() ? 0 : static_cast<int>(orient->second);
+  if (rotation == 101 || rotation == 102) {
+    if (v.at("CUSTOM_ROT_ENABLE") != 1) throw std::runtime_error("CUSTOM_ROT_ENABLE is not 1");
+    mag = ardupilot_custom_rotation_as_its_source(v, rotation - 100) * mag;
+  } else if (rotation != 0) {
+    throw std::runtime_error("COMPASS_ORIENT" + n + " = " + std::to_string(rotation));
+  }
+  return ardupilot_as_its_source(v, n, mag);
 }
 
 /// PX4's calibration::Magnetometer of instance `n` after a boot, raw in gauss: Reset()

@@ -15,12 +15,16 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <map>
 #include <sstream>
+#include <stdexcept>
 
 namespace magarray::tool {
 namespace {
 
 using test::ardupilot_as_its_source;
+using test::ardupilot_custom_rotation_as_its_source;
+using test::ardupilot_external_as_its_source;
 using test::Px4Magnetometer;
 using test::read_back;
 using test::tab_fields;
@@ -529,6 +533,217 @@ TEST(Export, FloatProblemAtTheEdgesOfTheFloatRange) {
   ASSERT_EQ(px.size(), 9u);
   EXPECT_EQ(px[8].name, "CAL_MAG3_ZODIAG");
   EXPECT_EQ(px[8].member, "/Cinv/1/2");
+}
+
+// ---- the alignment ---------------------------------------------------------
+
+constexpr double pi = 3.14159265358979323846;
+
+Eigen::Matrix3d turn_deg(double angle, const Eigen::Vector3d& axis) {
+  return Eigen::AngleAxisd(angle * pi / 180, axis.normalized()).toRotationMatrix();
+}
+/// Rz(yaw) Ry(pitch) Rx(roll), degrees, from Eigen's turns about the axes.
+Eigen::Matrix3d euler321(double roll, double pitch, double yaw) {
+  return turn_deg(yaw, Eigen::Vector3d::UnitZ()) * turn_deg(pitch, Eigen::Vector3d::UnitY()) *
+         turn_deg(roll, Eigen::Vector3d::UnitX());
+}
+/// The angles as the .param file holds them: printed, read back as floats.
+std::map<std::string, double> as_parameters(const ArduPilotRotation& r) {
+  return read_back("CUSTOM_ROT1_ROLL," + float_text(r.roll) + "\nCUSTOM_ROT1_PITCH," +
+                   float_text(r.pitch) + "\nCUSTOM_ROT1_YAW," + float_text(r.yaw) + "\n");
+}
+
+TEST(Export, EulerAnglesOfARotationGiveItBackAlsoAtGimbalLock) {
+  // Signs and order: a turn about z alone is yaw, about y pitch, about x roll.
+  const ArduPilotRotation y = ardupilot_rotation(turn_deg(10, Eigen::Vector3d::UnitZ()));
+  EXPECT_NEAR(y.yaw, 10, 1e-12);
+  EXPECT_NEAR(y.pitch, 0, 1e-12);
+  EXPECT_NEAR(y.roll, 0, 1e-12);
+  const ArduPilotRotation e = ardupilot_rotation(euler321(-20, 30, 140));
+  EXPECT_NEAR(e.roll, -20, 1e-12);
+  EXPECT_NEAR(e.pitch, 30, 1e-12);
+  EXPECT_NEAR(e.yaw, 140, 1e-12);
+  sim::NormalSampler rng(41);
+  std::vector<Eigen::Matrix3d> rotations;
+  for (int i = 0; i < 300; ++i)
+    rotations.push_back(turn_deg(180 * std::abs(std::sin(rng())), {rng(), rng(), rng()}));
+  // At and near pitch = +-90 deg roll and yaw are not each defined; only the rotation is. A
+  // rotation from an estimate carries rounding in every entry: a turn of 1e-15 rad after it.
+  for (double pitch : {90.0, -90.0, 90 - 1e-12, 90 - 1e-9, -90 + 1e-7, 90 - 1e-5, 89.99, -89.9})
+    for (int i = 0; i < 20; ++i)
+      rotations.push_back(euler321(170 * std::sin(rng()), pitch, 170 * std::sin(rng())) *
+                          turn_deg(180 / pi * 1e-15 * (i % 4), {rng(), rng(), rng()}));
+  // Exactly at gimbal lock: the first column and the last row hold nothing but the +-1.
+  Eigen::Matrix3d up, down;
+  up << 0, 0, 1, 0, 1, 0, -1, 0, 0;  // Ry(90) to the last bit
+  down = up.transpose();
+  for (int i = 0; i < 10; ++i) {
+    rotations.push_back(turn_deg(170 * std::sin(rng()), Eigen::Vector3d::UnitZ()) * up *
+                        turn_deg(170 * std::sin(rng()), Eigen::Vector3d::UnitX()));
+    rotations.push_back(turn_deg(170 * std::sin(rng()), Eigen::Vector3d::UnitZ()) * down *
+                        turn_deg(170 * std::sin(rng()), Eigen::Vector3d::UnitX()));
+  }
+  rotations.push_back(Eigen::Matrix3d::Identity());
+  rotations.push_back(turn_deg(180, {0, 0, 1}));
+  rotations.push_back(turn_deg(180, {1, 1, 0}));
+  double worst = 0, worst_float = 0;
+  for (const Eigen::Matrix3d& Q : rotations) {
+    const ArduPilotRotation r = ardupilot_rotation(Q);
+    EXPECT_LE(std::abs(r.roll), 180.0);
+    EXPECT_LE(std::abs(r.pitch), 90.0);
+    EXPECT_LE(std::abs(r.yaw), 180.0);
+    worst = std::max(worst, (rotation_matrix(r) - Q).norm());
+    // As ArduPilot builds it from the float parameters.
+    const Eigen::Matrix3f in_ap = ardupilot_custom_rotation_as_its_source(as_parameters(r), 1);
+    worst_float = std::max(worst_float, (in_ap.cast<double>() - Q).norm());
+    EXPECT_NEAR(rotation_angle_deg(Q), Eigen::AngleAxisd(Q).angle() * 180 / pi, 1e-6);
+  }
+  EXPECT_LE(worst, 1e-12);
+  EXPECT_LE(worst_float, 1e-6);
+  std::printf("Euler 321 round trip, worst |Q' - Q|: double %.2e, ArduPilot's float %.2e\n", worst,
+              worst_float);
+  EXPECT_NEAR(rotation_angle_deg(turn_deg(1e-6, {1, 2, 3})), 1e-6, 1e-15);
+}
+
+TEST(Export, ArduPilotWithTheAlignmentReproducesTheAlignedField) {
+  // ArduPilot's path (custom rotation, then correct_field) on the exported file gives
+  // k R Cinv (raw - b), for small and large alignments, in compass slots 1 and 2.
+  sim::NormalSampler rng(42);
+  double worst = 0;
+  for (double angle : {0.5, 3.0, 30.0, 120.0, 179.0}) {
+    for (int trial = 0; trial < 10; ++trial) {
+      const double F = 0.5, k = 1000.0;  // gauss, mG per G
+      const Calibration<double> cal = random_calibration(rng, F);
+      const Eigen::Matrix3d R = turn_deg(angle, {rng(), rng(), rng()});
+      ArduPilotParams p;
+      ArduPilotRotation rot;
+      ASSERT_TRUE(to_ardupilot_aligned(cal, R, k, trial % 2 == 1, p, rot));
+      // Cinv positive definite: the polar factor is R itself, M = R Cinv Rᵀ.
+      EXPECT_LE((rotation_matrix(rot) - R).norm(), 1e-12);
+      Eigen::Matrix3d M;
+      M << p.dia(0), p.odi(0), p.odi(1), p.odi(0), p.dia(1), p.odi(2), p.odi(1), p.odi(2), p.dia(2);
+      EXPECT_LE((M - R * cal.Cinv * R.transpose()).norm(), 1e-12);
+      EXPECT_EQ(p.scale, trial % 2 == 1 ? 1.0 : 0.0);
+      for (int instance : {1, 2}) {
+        const std::string n = instance == 1 ? "" : "2";
+        const auto v = read_back(format_ardupilot(p, instance, "test", rot));
+        EXPECT_EQ(v.at("CUSTOM_ROT_ENABLE"), 1.0);
+        EXPECT_EQ(v.at("COMPASS_ORIENT" + n), 100.0 + instance);
+        EXPECT_EQ(v.count("CUSTOM_ROT" + std::to_string(3 - instance) + "_ROLL"), 0u);
+        for (int s = 0; s < 20; ++s) {
+          const Eigen::Vector3d u = Eigen::Vector3d(rng(), rng(), rng()).normalized();
+          const Eigen::Vector3d raw = cal.b + cal.Cinv.inverse() * (F * u);
+          const Eigen::Vector3d aligned = k * R * cal.apply(raw);
+          const Eigen::Vector3f got =
+              ardupilot_external_as_its_source(v, n, (k * raw).cast<float>());
+          worst = std::max(worst, (got.cast<double>() - aligned).norm() / (k * F));
+        }
+      }
+    }
+  }
+  EXPECT_LE(worst, 1e-6);
+  std::printf("aligned export, worst |ArduPilot - k R Cinv (raw - b)| / kF: %.2e\n", worst);
+}
+
+TEST(Export, TheAlignedArduPilotExportTakesAnyGaugeOfPositiveDeterminant) {
+  // A symmetric Cinv with two negative eigenvalues (a half turn inside it): the polar factor Q
+  // is then R times that half turn, and M is still positive definite.
+  const Eigen::Matrix3d V = turn_deg(25, {1, -2, 0.5});
+  const Eigen::Matrix3d Cinv = V * Eigen::Vector3d(-1.1, -0.9, 1.05).asDiagonal() * V.transpose();
+  Calibration<double> cal;
+  cal.Cinv = Cinv;
+  cal.R = Cinv.transpose() * Cinv;
+  cal.b = Eigen::Vector3d(100, -50, 20);
+  cal.field_norm = 500;
+  const Eigen::Matrix3d R = turn_deg(7, {0.3, 1, -1});
+  ArduPilotParams p;
+  ArduPilotRotation rot;
+  ASSERT_TRUE(to_ardupilot_aligned(cal, R, 1.0, true, p, rot));
+  EXPECT_GT(p.dia.minCoeff(), 0);
+  EXPECT_NEAR(rotation_angle_deg(rotation_matrix(rot).transpose() * R), 180, 1e-9);
+  const auto v = read_back(format_ardupilot(p, 1, "gauge", rot));
+  sim::NormalSampler rng(43);
+  for (int s = 0; s < 50; ++s) {
+    const Eigen::Vector3d raw = cal.b + 400 * Eigen::Vector3d(rng(), rng(), rng()).normalized();
+    const Eigen::Vector3f got = ardupilot_external_as_its_source(v, "", raw.cast<float>());
+    EXPECT_LE((got.cast<double>() - R * cal.apply(raw)).norm(), 1e-6 * 500) << s;
+  }
+  // No rotation gives a negative determinant: refused, nothing written.
+  cal.Cinv = Eigen::Vector3d(1, 1, -1).asDiagonal();
+  const ArduPilotParams before = p;
+  EXPECT_FALSE(to_ardupilot_aligned(cal, R, 1.0, true, p, rot));
+  EXPECT_EQ(p.ofs, before.ofs);
+}
+
+TEST(Export, TheAlignedArduPilotFileSaysWhatArduPilotNeeds) {
+  const ArduPilotParams p{Eigen::Vector3d(1, 2, 3), Eigen::Vector3d::Ones(),
+                          Eigen::Vector3d::Zero(), 1.0};
+  const ArduPilotRotation rot = ardupilot_rotation(turn_deg(2.5, {1, 2, 3}));
+  const std::string one = format_ardupilot(p, 1, "c", rot);
+  for (const char* says :
+       {"# Alignment: custom rotation 1 (CUSTOM_ROT1_ROLL/PITCH/YAW, Euler 321), a turn of 2.500 "
+        "deg, takes the field into the accelerometer's calibrated frame, which is taken as the "
+        "body frame; COMPASS_ORIENT = 101 (ROTATION_CUSTOM_1) applies it to the raw field before "
+        "the correction above\n",
+        "# COMPASS_ORIENT = 101 replaces the orientation the log was recorded with: the log's "
+        "readings must be ArduPilot's with COMPASS_ORIENT = 0 (ROTATION_NONE)\n",
+        "# COMPASS_ORIENT applies only to an external compass (COMPASS_EXTERNAL = 1): an internal "
+        "one follows AHRS_ORIENTATION instead, which cannot hold this alignment; for an internal "
+        "compass export with --no-alignment\n",
+        "take effect after a reboot\n", "\nCUSTOM_ROT_ENABLE,1\n", "\nCOMPASS_ORIENT,101\n"})
+    EXPECT_NE(one.find(says), std::string::npos) << says << "\n" << one;
+  const std::string two = format_ardupilot(p, 2, "c", rot);
+  for (const char* says :
+       {"COMPASS_ORIENT2 = 102 (ROTATION_CUSTOM_2)", "(COMPASS_EXTERN2 = 1)",
+        "COMPASS_ORIENT2 = 0 (ROTATION_NONE)", "\nCUSTOM_ROT2_YAW,", "\nCOMPASS_ORIENT2,102\n"})
+    EXPECT_NE(two.find(says), std::string::npos) << says << "\n" << two;
+  EXPECT_EQ(two.find("CUSTOM_ROT1"), std::string::npos) << two;
+  // The notes are comments: slot 2's ten values and the five of its custom rotation.
+  EXPECT_EQ(read_back(two).size(), 15u) << two;
+  // Slot 3 has no custom rotation to hold it: the caller leaves the alignment out.
+  EXPECT_EQ(ardupilot_custom_rotation(3), 0);
+  EXPECT_THROW(ardupilot_values(p, 3, rot), std::invalid_argument);
+  // Without a rotation, the file is the magnetometer's alone, as before.
+  EXPECT_EQ(format_ardupilot(p, 1, "c", std::nullopt), format_ardupilot(p, 1, "c"));
+  EXPECT_EQ(one.rfind(format_ardupilot(p, 1, "c").substr(0, 40), 0), 0u);
+}
+
+TEST(Export, TheCHeaderCarriesTheAlignmentBesideApply) {
+  Calibration<double> cal;
+  cal.Cinv << 1.1, 0.02, -0.03, 0.02, 0.9, 0.04, -0.03, 0.04, 1.0;
+  cal.R = cal.Cinv.transpose() * cal.Cinv;
+  cal.b = Eigen::Vector3d(1, 2, 3);
+  cal.field_norm = 500;
+  const Eigen::Matrix3d R = turn_deg(3, {1, 2, 3});
+  const std::string plain = format_c_header(cal, "imu", "c");
+  const std::string aligned = format_c_header(cal, "imu", "c", R);
+  // apply() itself is unchanged; the rotation and apply_aligned() come after it.
+  const std::string apply =
+      plain.substr(plain.find("/* out = Cinv"), plain.find("#endif") - plain.find("/* out = Cinv"));
+  EXPECT_NE(aligned.find(apply), std::string::npos) << aligned;
+  EXPECT_NE(aligned.find("static const float imu_rotation[3][3] = {\n    {" + float_text(R(0, 0))),
+            std::string::npos)
+      << aligned;
+  EXPECT_NE(aligned.find("static inline void imu_apply_aligned(const float raw[3], float out[3])"),
+            std::string::npos)
+      << aligned;
+  EXPECT_NE(aligned.find("a turn of 3.000 deg"), std::string::npos) << aligned;
+  const auto values = c_header_values(cal, "imu", R);
+  ASSERT_EQ(values.size(), 13u + 9u);
+  EXPECT_EQ(values[13].name, "imu_rotation[0][0]");
+  EXPECT_EQ(values[21].member, "/alignment/rotation");
+  EXPECT_EQ(values[21].value, R(2, 2));
+}
+
+TEST(Export, Px4SaysTheAlignmentIsLeftOutAndWhy) {
+  const std::string line = alignment_left_out(2.0134, px4_alignment_reason());
+  EXPECT_EQ(line,
+            "The alignment (a turn of 2.013 deg from the calibrated magnetometer into the "
+            "accelerometer's calibrated frame) is left out: PX4 has no parameter for it "
+            "(CAL_MAGn_ROT takes only the enumerated rotations, in steps of 45 deg; "
+            "SENS_BOARD_{X,Y,Z}_OFF turns every sensor, the accelerometer too; "
+            "CAL_MAGn_{X,Y,Z}ODIAG is symmetric and cannot carry a rotation); these parameters "
+            "are the magnetometer's calibration alone");
 }
 
 }  // namespace

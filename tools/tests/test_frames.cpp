@@ -6,11 +6,13 @@
 #include "cli_util.hpp"
 #include "json_io.hpp"
 
+#include <magarray/sim/random.hpp>
 #include <magarray/sim/scenario.hpp>
 
 #include <Eigen/Geometry>
 
 #include <cmath>
+#include <cstdlib>
 #include <functional>
 
 namespace magarray::tool::test {
@@ -348,6 +350,255 @@ TEST_F(Frames, AMirroringMapIsFittedWithAWarning) {
   // A rotation gives no such warning.
   calibrate("r", log_in_axes(same), {"--axes", "y,-x,z"}, &r);
   EXPECT_FALSE(contains(r.err, "mirrors")) << r.err;
+}
+
+// ---- export of the alignment ------------------------------------------------
+
+constexpr double pi = 3.14159265358979323846;
+
+Eigen::Matrix3d turn_deg(double angle, const Eigen::Vector3d& axis) {
+  return Eigen::AngleAxisd(angle * pi / 180, axis.normalized()).toRotationMatrix();
+}
+/// The matrix of a linear map, column by column.
+Eigen::Matrix3d matrix_of(const Turn& f) {
+  Eigen::Matrix3d m;
+  for (int i = 0; i < 3; ++i) m.col(i) = f(Eigen::Vector3d::Unit(i));
+  return m;
+}
+Eigen::Vector3d frd_to_board(const Eigen::Vector3d& v) { return {v.y(), v.x(), -v.z()}; }
+/// A rotation given in FRD's axes, in the board frame's: v -> frd_to_board(Q board_to_frd(v)).
+Eigen::Matrix3d board_rotation_of_frd(const Eigen::Matrix3d& Q) {
+  return matrix_of([&](const Eigen::Vector3d& v) { return frd_to_board(Q * board_to_frd(v)); });
+}
+
+/// A calibration of the board frame (soft iron, hard iron of about F, F = 500 mG given) whose
+/// log was in the odd axes (z,-x,-y), with an accelerometer block and the alignment R (board
+/// frame).
+CalibrationFile aligned_calibration(const Eigen::Matrix3d& R, bool ambiguous = false) {
+  sim::NormalSampler rng(51);
+  CalibrationFile c;
+  c.method = "consistent";
+  c.unit = "mG";
+  c.field_norm_source = "given";
+  Eigen::Matrix3d C = Eigen::Matrix3d::Identity();
+  for (int i = 0; i < 9; ++i) C(i / 3, i % 3) += 0.12 * rng();
+  c.cal = *Calibration<double>::from_ellipsoid((C * C.transpose()).inverse(),
+                                               Eigen::Vector3d(300, -420, 250), 500);
+  AxisMap odd;
+  EXPECT_EQ(AxisMap::from_sources({3, -1, -2}, odd), Status::ok);
+  c.log_axes = Axes{odd, ""};
+  AccelerometerBlock a;
+  a.cal = *Calibration<double>::from_ellipsoid(Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(),
+                                               1.0);
+  a.noise_sigma = 0.002;
+  a.samples = 1000;
+  c.accelerometer = a;
+  AlignmentBlock al;
+  al.rotation = R;
+  al.angle_deg = Eigen::AngleAxisd(R).angle() * 180 / pi;
+  al.angle_std_deg = 0.02;
+  al.dip_deg = 47.5;
+  al.dip_std_deg = 0.01;
+  al.pairs = 1000;
+  al.ambiguous = ambiguous;
+  c.alignment = al;
+  return c;
+}
+
+/// Raw board readings on the calibration's ellipsoid (|apply| = F).
+std::vector<Eigen::Vector3d> raw_on_ellipsoid(const Calibration<double>& cal, int n) {
+  sim::NormalSampler rng(52);
+  std::vector<Eigen::Vector3d> raws;
+  for (int i = 0; i < n; ++i)
+    raws.push_back(cal.b +
+                   cal.Cinv.inverse() *
+                       (cal.field_norm * Eigen::Vector3d(rng(), rng(), rng()).normalized()));
+  return raws;
+}
+
+/// Worst |ArduPilot's path (COMPASS_ORIENT, then correct_field) on the FRD reading − the
+/// aligned field in FRD| / F, for compass slot n.
+double worst_aligned_ardupilot(const std::map<std::string, double>& params, const std::string& n,
+                               const CalibrationFile& c) {
+  double worst = 0;
+  for (const Eigen::Vector3d& raw : raw_on_ellipsoid(c.cal, 400)) {
+    const Eigen::Vector3d aligned = board_to_frd(c.alignment->rotation * c.cal.apply(raw));
+    const Eigen::Vector3f got =
+        ardupilot_external_as_its_source(params, n, board_to_frd(raw).cast<float>());
+    worst = std::max(worst, (got.cast<double>() - aligned).norm() / c.cal.field_norm);
+  }
+  return worst;
+}
+
+TEST_F(Frames, ArduPilotHoldsTheAlignmentInACustomRotation) {
+  struct Case {
+    const char* what;
+    Eigen::Matrix3d R;  // board frame
+  };
+  const Eigen::Matrix3d Ry90 = turn_deg(90, {0, 1, 0});
+  const std::vector<Case> cases{
+      {"3 deg", turn_deg(3, {1, 2, 3})},
+      {"120 deg", turn_deg(120, {-1, 0.5, 2})},
+      // In FRD: Rz(40) Ry(+-90) Rx(10), and a pitch a hair below 90 (gimbal lock).
+      {"pitch 90 in FRD",
+       board_rotation_of_frd(turn_deg(40, {0, 0, 1}) * Ry90 * turn_deg(10, {1, 0, 0}))},
+      {"pitch -90 in FRD", board_rotation_of_frd(turn_deg(-100, {0, 0, 1}) * Ry90.transpose() *
+                                                 turn_deg(25, {1, 0, 0}))},
+      {"pitch 89.9999 in FRD",
+       board_rotation_of_frd(turn_deg(-30, {0, 0, 1}) * turn_deg(89.9999, {0, 1, 0}) *
+                             turn_deg(160, {1, 0, 0}))},
+  };
+  double worst = 0;
+  for (const auto& [what, R] : cases) {
+    const CalibrationFile c = aligned_calibration(R);
+    write_text(dir / "al.json", pretty_json(to_json(c)));
+    for (const int instance : {1, 2}) {
+      const std::string n = instance == 1 ? "" : "2";
+      const auto v = exported("al", "ardupilot", {"--instance", std::to_string(instance)});
+      EXPECT_TRUE(contains(last_export, "# axes: FRD (y,x,-z)")) << last_export;
+      EXPECT_EQ(v.at("COMPASS_ORIENT" + n), 100.0 + instance) << what;
+      EXPECT_EQ(v.at("CUSTOM_ROT_ENABLE"), 1.0) << what;
+      EXPECT_EQ(v.count("COMPASS_ORIENT" + std::string(instance == 1 ? "2" : "")), 0u);
+      if (contains(what, "pitch")) {
+        EXPECT_GT(std::abs(v.at("CUSTOM_ROT" + std::to_string(instance) + "_PITCH")), 89.99)
+            << what;
+      }
+      const double w = worst_aligned_ardupilot(v, n, c);
+      EXPECT_LE(w, 1e-6) << what << ", slot " << instance << "\n" << last_export;
+      worst = std::max(worst, w);
+    }
+  }
+  std::printf(
+      "aligned ArduPilot export (FRD of a z,-x,-y log), worst |ArduPilot - k R Cinv (raw "
+      "- b)| / F: %.2e\n",
+      worst);
+  // The magnetometer's correction alone would be off by the alignment: the test can fail.
+  const CalibrationFile c = aligned_calibration(turn_deg(3, {1, 2, 3}));
+  write_text(dir / "al.json", pretty_json(to_json(c)));
+  const auto plain = exported("al", "ardupilot", {"--no-alignment"});
+  EXPECT_GT(worst_aligned_ardupilot(plain, "", c), 0.04);
+}
+
+TEST_F(Frames, SlotThreeAndPx4LeaveTheAlignmentOutAndSaySo) {
+  const CalibrationFile c = aligned_calibration(turn_deg(3, {1, 2, 3}));
+  CalibrationFile without = c;
+  without.alignment.reset();
+  const auto text_of = [&](const CalibrationFile& file, const std::vector<std::string>& args,
+                           RunResult* result = nullptr) {
+    write_text(dir / "cal.json", pretty_json(to_json(file)));
+    std::vector<std::string> a{"export", "-c", (dir / "cal.json").string()};
+    a.insert(a.end(), args.begin(), args.end());
+    const RunResult r = run_magarray(a);
+    EXPECT_EQ(r.code, 0) << r.err;
+    if (result) *result = r;
+    return r.out;
+  };
+  const auto without_line = [](std::string text, const std::string& line) {
+    const std::size_t at = text.find(line);
+    EXPECT_NE(at, std::string::npos) << line << "\n" << text;
+    if (at != std::string::npos) text.erase(at, line.size());
+    return text;
+  };
+  const std::string px4_line =
+      "# The alignment (a turn of 3.000 deg from the calibrated magnetometer into the "
+      "accelerometer's calibrated frame) is left out: PX4 has no parameter for it (CAL_MAGn_ROT "
+      "takes only the enumerated rotations, in steps of 45 deg; SENS_BOARD_{X,Y,Z}_OFF turns "
+      "every sensor, the accelerometer too; CAL_MAGn_{X,Y,Z}ODIAG is symmetric and cannot carry a "
+      "rotation); these parameters are the magnetometer's calibration alone\n";
+  const std::string slot3_line =
+      "# The alignment (a turn of 3.000 deg from the calibrated magnetometer into the "
+      "accelerometer's calibrated frame) is left out: ArduPilot has two custom rotations "
+      "(CUSTOM_ROT1, CUSTOM_ROT2), for compass slots 1 and 2 (--instance 1 or 2); slot 3 has "
+      "none; these parameters are the magnetometer's calibration alone\n";
+  for (const std::vector<std::string>& args : std::vector<std::vector<std::string>>{
+           {"--format", "ardupilot"},
+           {"--format", "ardupilot", "--instance", "2"},
+           {"--format", "ardupilot", "--instance", "3"},
+           {"--format", "px4"},
+           {"--format", "qgc", "--instance", "2"},
+           {"--format", "c-header"},
+           {"--format", "ardupilot", "--frame", "NED"},
+       }) {
+    std::vector<std::string> no = args;
+    no.push_back("--no-alignment");
+    // --no-alignment is the calibration without its alignment block, to the byte.
+    const std::string plain = text_of(without, args);
+    EXPECT_EQ(text_of(c, no), plain) << args[1];
+    EXPECT_EQ(text_of(without, no), plain) << args[1];
+    const std::string aligned = text_of(c, args);
+    if (args[1] == "px4" || args[1] == "qgc") {
+      // PX4: the same numbers, and one comment line more.
+      EXPECT_EQ(without_line(aligned, px4_line), plain);
+      EXPECT_EQ(read_back(aligned), read_back(plain));
+    } else if (args.size() == 4 && args[3] == "3") {
+      EXPECT_EQ(without_line(aligned, slot3_line), plain);
+      EXPECT_FALSE(contains(aligned, "CUSTOM_ROT_ENABLE")) << aligned;
+      EXPECT_FALSE(contains(aligned, "COMPASS_ORIENT3,")) << aligned;
+    } else {
+      EXPECT_NE(aligned, plain) << args[1];
+    }
+  }
+  // An ambiguous alignment warns where it is exported, not where it is left out.
+  const CalibrationFile amb = aligned_calibration(turn_deg(3, {1, 2, 3}), true);
+  const std::string warning = "warning: the alignment is ambiguous";
+  for (const auto& [args, warns] : std::vector<std::pair<std::vector<std::string>, bool>>{
+           {{"--format", "ardupilot"}, true},
+           {{"--format", "c-header"}, true},
+           {{"--format", "ardupilot", "--instance", "3"}, false},
+           {{"--format", "px4"}, false},
+           {{"--format", "ardupilot", "--no-alignment"}, false}}) {
+    RunResult r;
+    text_of(amb, args, &r);
+    EXPECT_EQ(contains(r.err, warning), warns) << args[1] << " " << args.back() << ": " << r.err;
+  }
+}
+
+TEST_F(Frames, TheCHeaderCarriesTheAlignmentInTheLogsAxes) {
+  if (std::system("command -v cc >/dev/null 2>&1") != 0) SKIP_UNLESS_CI("no C compiler");
+  const CalibrationFile c = aligned_calibration(turn_deg(120, {-1, 0.5, 2}));
+  write_text(dir / "al.json", pretty_json(to_json(c)));
+  const RunResult h = run_magarray({"export", "-c", (dir / "al.json").string(), "--format",
+                                    "c-header", "--name", "mag", "-o", (dir / "mag.h").string()});
+  ASSERT_EQ(h.code, 0) << h.err;
+  write_text(dir / "main.c",
+             "#include <stdio.h>\n#include \"mag.h\"\n"
+             "int main(void) { float raw[3], m[3], a[3];\n"
+             "  while (scanf(\"%f %f %f\", &raw[0], &raw[1], &raw[2]) == 3) {\n"
+             "    mag_apply(raw, m); mag_apply_aligned(raw, a);\n"
+             "    printf(\"%.9g %.9g %.9g %.9g %.9g %.9g\\n\", m[0], m[1], m[2], a[0], a[1], "
+             "a[2]); }\n"
+             "  return 0; }\n");
+  const std::string cc =
+      "cc -std=c99 -Wall -Wextra -Werror -o " + shell_quote((dir / "alignc").string()) + " " +
+      shell_quote((dir / "main.c").string()) + " -I" + shell_quote(dir.path().string());
+  ASSERT_EQ(std::system(cc.c_str()), 0);
+  // The header is in the log's own axes (z,-x,-y): its readings, its calibrated field.
+  const std::vector<Eigen::Vector3d> raws = raw_on_ellipsoid(c.cal, 300);
+  std::string input;
+  for (const Eigen::Vector3d& raw : raws) {
+    const Eigen::Vector3d r = board_to_odd(raw);
+    input += num(r(0)) + " " + num(r(1)) + " " + num(r(2)) + "\n";
+  }
+  write_text(dir / "in.txt", input);
+  ASSERT_EQ(std::system((shell_quote((dir / "alignc").string()) + " < " +
+                         shell_quote((dir / "in.txt").string()) + " > " +
+                         shell_quote((dir / "out.txt").string()))
+                            .c_str()),
+            0);
+  std::istringstream out(read_text(dir / "out.txt"));
+  double worst_apply = 0, worst_aligned = 0;
+  const double F = c.cal.field_norm;
+  for (const Eigen::Vector3d& raw : raws) {
+    Eigen::Vector3d m, a;
+    out >> m(0) >> m(1) >> m(2) >> a(0) >> a(1) >> a(2);
+    worst_apply = std::max(worst_apply, (m - board_to_odd(c.cal.apply(raw))).norm() / F);
+    worst_aligned = std::max(
+        worst_aligned, (a - board_to_odd(c.alignment->rotation * c.cal.apply(raw))).norm() / F);
+  }
+  ASSERT_TRUE(out.good());
+  EXPECT_LE(worst_apply, 1e-6);
+  EXPECT_LE(worst_aligned, 1e-6);
+  std::printf("c-header, worst / F: apply %.2e, apply_aligned %.2e\n", worst_apply, worst_aligned);
 }
 
 }  // namespace
