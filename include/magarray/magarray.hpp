@@ -3,6 +3,7 @@
 
 #include <magarray/akf.hpp>
 #include <magarray/alignment.hpp>
+#include <magarray/alignment_crlb.hpp>
 #include <magarray/array_health.hpp>
 #include <magarray/array_model.hpp>
 #include <magarray/axes.hpp>
