@@ -219,8 +219,8 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "beyond it is refused as saturated (default: no limit)")
       ->check(real(0, true));
   cal->add_option("--max-samples", co.max_samples,
-                  "ml only: fit at most this many samples (epochs), evenly thinned "
-                  "(default: what keeps the solve under 1 GB)")
+                  "ml and the joint ML of the alignment: fit at most this many samples "
+                  "(epochs), evenly thinned (default: what keeps the solve under 1 GB)")
       ->check(integer(20, std::numeric_limits<std::uint32_t>::max()));
   cal->add_option("--unit", co.unit,
                   "unit of the data, carried into the output: G, mG, uT, nT, mT, T or their "

@@ -232,7 +232,7 @@ void run_calibrate(const CalibrateOptions& o) {
     // axes for a per-axis fit.
     io.mag_noise_std = fs.noise_variance ? std::sqrt(std::max(0.0, *fs.noise_variance))
                                          : fs.quality.residual_sigma;
-    io.max_samples = o.max_samples.value_or(default_ml_max_samples(1) / 2);
+    io.max_samples = o.max_samples.value_or(default_alignment_ml_max_samples());
     imu = fit_imu(epochs, out.cal, io);
     out.accelerometer = imu->accelerometer;
     out.alignment = imu->alignment;
@@ -392,6 +392,12 @@ void run_calibrate(const CalibrateOptions& o) {
                    imu->why_not.c_str());
     if (imu && !imu->ml_note.empty())
       std::fprintf(stderr, "  alignment: %s\n", imu->ml_note.c_str());
+    if (imu && imu->ml_stride > 1)
+      std::fprintf(stderr,
+                   "  alignment: the joint ML fitted every %llu-th epoch (--max-samples %llu)\n",
+                   static_cast<unsigned long long>(imu->ml_stride),
+                   static_cast<unsigned long long>(
+                       o.max_samples.value_or(default_alignment_ml_max_samples())));
     if (out.accelerometer)
       std::fprintf(stderr,
                    "  accelerometer: b = %s (raw units), noise sigma %.3g raw units, from %llu "

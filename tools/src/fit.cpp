@@ -20,6 +20,11 @@ namespace {
 // (82 and 295 MiB), 5,000 and 15,000 epochs of 32 sensors (145 and 413 MiB).
 constexpr double ml_single_bytes_per_epoch = 1500;
 constexpr double ml_array_bytes_per_reading = 880;
+// The joint ML of the alignment (imu.cpp): a moving epoch costs what one of the single
+// sensor's does, an epoch at rest 2.8 kB. Solved from two runs of the dwell simulation,
+// 98,000 epochs (23,684 at rest: 176 MiB above the streaming run) and 61,600 (22,406 at
+// rest: 121 MiB); the default assumes every epoch at rest.
+constexpr double ml_alignment_bytes_per_pair = 2800;
 // What the fitted epochs may take of the 1 GB a default run stays under (the rest: the
 // program, the solver's fixed costs).
 constexpr double ml_memory_budget = 0.9e9;
@@ -95,6 +100,10 @@ double ml_bytes_per_epoch(int n) {
 
 std::uint64_t default_ml_max_samples(int n) {
   return static_cast<std::uint64_t>(ml_memory_budget / ml_bytes_per_epoch(n));
+}
+
+std::uint64_t default_alignment_ml_max_samples() {
+  return static_cast<std::uint64_t>(ml_memory_budget / ml_alignment_bytes_per_pair);
 }
 
 namespace {

@@ -79,6 +79,9 @@ struct FitResult {
 double ml_bytes_per_epoch(int n);
 /// The default of --max-samples: the epochs that keep an ML solve of n sensors under 1 GB.
 std::uint64_t default_ml_max_samples(int n);
+/// The default epochs of calibrate's joint ML of the alignment (--max-samples): under 1 GB
+/// were every one of them at rest.
+std::uint64_t default_alignment_ml_max_samples();
 
 /// Runs `m` on the samples (require_available(m) first).
 FitResult fit(Method m, const FitInput& in);

@@ -37,7 +37,8 @@ AlignmentBlock block_of(const Alignment<double>& al, const char* method, std::ui
 std::optional<AlignmentMLResult> refine(EpochStore& epochs, const std::vector<Eigen::Vector3d>& acc,
                                         const std::vector<bool>& flags,
                                         const AlignmentMLStart& start, double accel_sigma,
-                                        const ImuOptions& o, std::string& note) {
+                                        const ImuOptions& o, std::string& note,
+                                        std::uint64_t& stride_out) {
   if (!(o.mag_noise_std > 0) || !(accel_sigma > 0)) {
     note =
         "the joint maximum-likelihood refinement needs the noise of both sensors, and one "
@@ -47,6 +48,7 @@ std::optional<AlignmentMLResult> refine(EpochStore& epochs, const std::vector<Ei
   const std::uint64_t total = epochs.size();
   const std::uint64_t cap = o.max_samples > 0 ? o.max_samples : total;
   const std::uint64_t stride = total > cap ? (total + cap - 1) / cap : 1;
+  stride_out = stride;
   std::vector<Eigen::Vector3d> m, a;
   std::vector<bool> rest;
   std::uint64_t k = 0;
@@ -156,7 +158,7 @@ ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag, const ImuOpti
 #ifdef MAGARRAY_TOOL_HAVE_CERES
   if (options.ml) {
     if (const auto res = refine(epochs, acc, flags, AlignmentMLStart{mag, a.cal, s.alignment},
-                                a.noise_sigma, options, f.ml_note)) {
+                                a.noise_sigma, options, f.ml_note, f.ml_stride)) {
       // The ML's R maps its own calibrated magnetometer frame; the file's calibration is
       // `mag`'s: R Q, Q the rotation between the two calibrated frames (Q m = the ML's
       // calibrated vector for `mag`'s m, to the calibrations' difference). φ is on the left:

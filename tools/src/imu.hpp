@@ -26,6 +26,8 @@ struct ImuFit {
   std::string why_not;         ///< why a block is missing (empty when both are there)
   /// Why the joint ML refinement was wanted but not used (empty when it was, or not wanted).
   std::string ml_note;
+  /// The joint ML thinned the log: it fitted every ml_stride-th epoch (1: every one).
+  std::uint64_t ml_stride = 1;
 };
 
 /// How fit_imu() works.

@@ -199,6 +199,60 @@ TEST(CliHeading, RefusesWhatCannotGiveAHeading) {
   EXPECT_FALSE(fs::exists(out));
 }
 
+// --alignment-method: exit 2, nothing written, for a log without accelerometer columns and
+// for an unknown method; the joint ML says when it thins the log, and its alignment agrees
+// with the streaming one within their 1σ.
+TEST(CliHeading, AlignmentMethodOption) {
+  TempDir dir;
+  sim::DwellParams p;
+  p.dwells = 30;
+  sim::DwellTruth t;
+  const fs::path log = dir / "dwells.csv";
+  (void)write_log(p, log, t);
+  const fs::path mag_only = dir / "mag.csv";
+  {
+    std::ifstream in(log);
+    std::ofstream out(mag_only);
+    std::string line;
+    while (std::getline(in, line))
+      out << line.substr(0, line.find(',', line.find(',', line.find(',') + 1) + 1)) << "\n";
+  }
+  const fs::path cal = dir / "cal.json";
+  RunResult r = run_magarray(
+      {"calibrate", mag_only.string(), "-o", cal.string(), "--alignment-method", "streaming"});
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.err.find("no accelerometer columns"), std::string::npos) << r.err;
+  r = run_magarray({"calibrate", log.string(), "-o", cal.string(), "--alignment-method", "best"});
+  EXPECT_EQ(r.code, 2);
+  EXPECT_FALSE(fs::exists(cal));
+  if (!have_alignment_ml()) {
+    r = run_magarray({"calibrate", log.string(), "-o", cal.string(), "--alignment-method", "ml"});
+    EXPECT_EQ(r.code, 2);
+    EXPECT_NE(r.err.find("not available in this build"), std::string::npos) << r.err;
+    return;
+  }
+  const fs::path streaming = dir / "streaming.json";
+  ASSERT_EQ(run_magarray({"calibrate", log.string(), "-o", streaming.string(), "--field-norm",
+                          "491.682", "--alignment-method", "streaming", "-q"})
+                .code,
+            0);
+  r = run_magarray({"calibrate", log.string(), "-o", cal.string(), "--field-norm", "491.682",
+                    "--max-samples", "1000"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.err.find("alignment (ml):"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("the joint ML fitted every 3-th epoch (--max-samples 1000)"),
+            std::string::npos)
+      << r.err;
+  const CalibrationFile a = read_calibration(cal.string()),
+                        b = read_calibration(streaming.string());
+  ASSERT_TRUE(a.alignment && b.alignment);
+  const Eigen::AngleAxisd between(a.alignment->rotation * b.alignment->rotation.transpose());
+  EXPECT_LT(between.angle() / deg,
+            3 * std::hypot(a.alignment->angle_std_deg, b.alignment->angle_std_deg));
+  EXPECT_LT(std::abs(a.alignment->dip_deg - b.alignment->dip_deg),
+            3 * std::hypot(a.alignment->dip_std_deg, b.alignment->dip_std_deg));
+}
+
 // Board tilted about one axis only, and no rests on other sides: the accelerometer's fit is
 // refused and the program says why; the calibration is still written, without the blocks.
 TEST(CliHeading, TooFewSidesIsSaid) {
