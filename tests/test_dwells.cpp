@@ -2,6 +2,7 @@
 // accelerometer's calibration against its bound, the alignment and dip from calibrated
 // static pairs, and the heading against the truth.
 #include <magarray/alignment.hpp>
+#include <magarray/alignment_crlb.hpp>
 #include <magarray/consistent.hpp>
 #include <magarray/crlb.hpp>
 #include <magarray/heading.hpp>
@@ -204,6 +205,99 @@ TEST(Dwells, PipelineMeetsItsTargets) {
       EXPECT_LT(h / h_true, 1.15);
     }
   }
+}
+
+// The heading's error bar holds the calibrations' own errors (heading.hpp with
+// HeadingParameters, the joint bound of alignment_crlb.hpp at the streaming estimate).
+// Seeds 1..50 of the full-sphere dwells: calibrated on the first 20 dwells, the heading
+// read on the next 20 (new attitudes, new noise: the calibrations are used as in flight).
+// The error of each dwell's mean heading has a predicted variance of the mean noise variance
+// over its n samples at rest plus the parameters' (the same for every sample of a dwell).
+// The RMS error over the RMS predicted 1σ is within 20% of 1; with the alignment's
+// covariance alone in place of the parameters' it is printed beside.
+TEST(Dwells, HeadingErrorBarHoldsTheCalibrations) {
+  double se = 0, sv = 0, sv_alignment_only = 0;
+  int dwells = 0;
+  for (int seed = 1; seed <= 50; ++seed) {
+    sim::DwellParams p;
+    p.seed = static_cast<std::uint64_t>(seed);
+    p.dwells = 40;
+    sim::DwellTruth t;
+    const auto run = run_of(p, t);
+    const auto rest = detect(run);
+    const int per = p.dwell_samples + p.move_samples;
+    const std::size_t half = static_cast<std::size_t>(p.dwells / 2 * per);
+    const std::vector<sim::DwellSample> fit_run(run.begin(), run.begin() + static_cast<long>(half));
+    const std::vector<bool> fit_rest(rest.begin(), rest.begin() + static_cast<long>(half));
+    Pipeline est;
+    ASSERT_EQ(calibrate(fit_run, fit_rest, p.field_norm, std::nullopt, est), Status::ok) << seed;
+    JointAlignmentModel<double> model;
+    model.C_m = est.mag.Cinv.inverse();
+    model.field_norm = p.field_norm;
+    model.sigma_m = p.mag_noise * p.field_norm;
+    model.C_a = est.accel.Cinv.inverse();
+    model.sigma_a = p.accel_noise;
+    model.rotation = est.alignment.rotation;
+    model.dip = est.alignment.dip;
+    std::vector<StaticPair<double>> pairs;
+    std::vector<Eigen::Vector3d> moving;
+    for (std::size_t k = 0; k < half; ++k) {
+      const Eigen::Vector3d m = est.mag.apply(run[k].mag);
+      if (rest[k])
+        pairs.push_back({m, est.accel.apply(run[k].accel)});
+      else
+        moving.push_back(m);
+    }
+    const auto bound = joint_alignment_crlb(model, pairs, moving);
+    ASSERT_TRUE(bound.has_value()) << seed;
+    HeadingParameters<double> hp;
+    hp.mag_Cinv = est.mag.Cinv;
+    hp.field_norm = p.field_norm;
+    hp.accel_Cinv = est.accel.Cinv;
+    hp.covariance = bound->covariance;
+    HeadingUncertainty<double> noise;
+    noise.accel = p.accel_noise * p.accel_noise * est.accel.Cinv * est.accel.Cinv.transpose();
+    noise.mag = std::pow(p.mag_noise * p.field_norm, 2) * est.mag.Cinv * est.mag.Cinv.transpose();
+    const Eigen::Matrix3d P_a = sim::symmetric_root_rotation(t.C_a);
+    const double D = p.declination_deg * deg;  // the truth is true heading
+    for (int d = p.dwells / 2; d < p.dwells; ++d) {
+      double err = 0, noise_var = 0, param_var = 0, rotation_var = 0;
+      int n = 0;
+      for (int j = 0; j < p.dwell_samples; ++j) {
+        const std::size_t k = static_cast<std::size_t>(d * per + j);
+        if (!rest[k]) continue;
+        const Eigen::Vector3d fwd = run[k].attitude * P_a.transpose() * Eigen::Vector3d::UnitY();
+        const double truth = std::atan2(fwd(0), fwd(1));
+        const Eigen::Vector3d a = est.accel.apply(run[k].accel), m = est.mag.apply(run[k].mag);
+        Heading<double> h, hn, hpar, hrot;
+        ASSERT_EQ(tilt_compensated_heading(a, m, est.alignment.rotation, D, noise, hp, h),
+                  Status::ok);
+        ASSERT_EQ(tilt_compensated_heading(a, m, est.alignment.rotation, D, noise, hn), Status::ok);
+        ASSERT_EQ(tilt_compensated_heading(a, m, est.alignment.rotation, D, {}, hp, hpar),
+                  Status::ok);
+        ASSERT_EQ(tilt_compensated_heading(a, m, est.alignment, D, {}, hrot), Status::ok);
+        err += wrapped(h.heading - truth);
+        noise_var += hn.std * hn.std;
+        param_var += hpar.std * hpar.std;
+        rotation_var += hrot.std * hrot.std;
+        ++n;
+      }
+      if (n == 0) continue;
+      err /= n;
+      se += err * err;
+      sv += noise_var / n / n + param_var / n;
+      sv_alignment_only += noise_var / n / n + rotation_var / n;
+      ++dwells;
+    }
+  }
+  const double ratio = std::sqrt(se / sv), ratio_alignment = std::sqrt(se / sv_alignment_only);
+  std::printf(
+      "dwell-mean headings over %d dwells: RMS error %.4f deg; predicted 1 sigma %.4f deg "
+      "with the parameters' covariance (error/predicted %.3f), %.4f deg with the "
+      "alignment's alone (%.3f)\n",
+      dwells, std::sqrt(se / dwells) / deg, std::sqrt(sv / dwells) / deg, ratio,
+      std::sqrt(sv_alignment_only / dwells) / deg, ratio_alignment);
+  EXPECT_NEAR(ratio, 1.0, 0.2);
 }
 
 }  // namespace

@@ -129,6 +129,86 @@ TEST(Heading, StdIsTheFirstOrderPropagation) {
   }
 }
 
+// With the joint parameter covariance, the 1σ is the first-order propagation through the
+// calibrations themselves: against central differences of the heading of fixed raw samples
+// in each of the 22 parameters θ = [g_m, β_m, g_a, β_a, φ, δ] (δ does not enter), with a
+// random covariance, and with one parameter at a time.
+TEST(Heading, ParameterCovarianceIsPropagatedThroughTheCalibrations) {
+  sim::NormalSampler rng(13);
+  for (int trial = 0; trial < 20; ++trial) {
+    const Eigen::Matrix3d Q = test::random_rotation(rng);
+    if (std::abs((Q * Eigen::Vector3d::UnitY())(2)) > 0.9) continue;  // forward near vertical
+    const Eigen::Matrix3d R = test::random_rotation(rng);
+    const double F = 50.0;
+    // θ at its value: symmetric G's (near the identity), β's.
+    Eigen::Matrix<double, 22, 1> theta = Eigen::Matrix<double, 22, 1>::Zero();
+    const Eigen::Matrix3d Gm = test::random_spd(rng, 1.5, 1.0),
+                          Ga = test::random_spd(rng, 1.1, 1.0);
+    const auto put = [](const Eigen::Matrix3d& G, double* t) {
+      t[0] = G(0, 0), t[1] = G(1, 1), t[2] = G(2, 2), t[3] = G(0, 1), t[4] = G(0, 2),
+      t[5] = G(1, 2);
+    };
+    put(Gm, theta.data());
+    put(Ga, theta.data() + 9);
+    for (int i = 0; i < 3; ++i) {
+      theta(6 + i) = 0.3 * rng();
+      theta(15 + i) = 0.05 * rng();
+    }
+    theta(21) = 60 * deg;
+    // Raw samples of the true field and specific force at attitude Q.
+    const Eigen::Vector3d u_m = R.transpose() * (Q.transpose() * sim::field_direction(10, 60));
+    const Eigen::Vector3d u_a = Q.transpose() * Eigen::Vector3d::UnitZ();
+    const Eigen::Vector3d m_raw = F * (Gm * u_m + theta.segment<3>(6));
+    const Eigen::Vector3d a_raw = Ga * u_a + theta.segment<3>(15);
+    // The heading of the raw samples with the calibrations and alignment of θ.
+    const auto heading_at = [&](const Eigen::Matrix<double, 22, 1>& t) {
+      const auto G = [&](int o) {
+        Eigen::Matrix3d g;
+        g << t(o), t(o + 3), t(o + 4), t(o + 3), t(o + 1), t(o + 5), t(o + 4), t(o + 5), t(o + 2);
+        return g;
+      };
+      const Eigen::Vector3d m = G(0).inverse() * (m_raw - F * t.segment<3>(6));
+      const Eigen::Vector3d a = G(9).inverse() * (a_raw - t.segment<3>(15));
+      return heading_of(a, m, detail::rotation_exp<double>(t.segment<3>(18)) * R);
+    };
+    Eigen::Matrix<double, 22, 1> g;
+    const double e = 1e-6;
+    for (int i = 0; i < 22; ++i) {
+      Eigen::Matrix<double, 22, 1> plus = theta, minus = theta;
+      plus(i) += e;
+      minus(i) -= e;
+      g(i) = angle_diff(heading_at(plus), heading_at(minus)) / (2 * e);
+    }
+    EXPECT_EQ(g(21), 0.0);
+    HeadingParameters<double> p;
+    p.mag_Cinv = Gm.inverse();
+    p.field_norm = F;
+    p.accel_Cinv = Ga.inverse();
+    const Eigen::Matrix<double, 22, 22> B = Eigen::Matrix<double, 22, 22>::Random();
+    p.covariance = 1e-6 * B * B.transpose();
+    HeadingUncertainty<double> noise;              // zero: the parameters alone
+    noise.rotation = Eigen::Matrix3d::Identity();  // not used with the parameters
+    Heading<double> out;
+    ASSERT_EQ(tilt_compensated_heading<double>(p.accel_Cinv * (a_raw - theta.segment<3>(15)),
+                                               p.mag_Cinv * (m_raw - F * theta.segment<3>(6)), R,
+                                               0.0, noise, p, out),
+              Status::ok);
+    const double var = g.dot(p.covariance * g);
+    EXPECT_NEAR(out.std, std::sqrt(var), 1e-5 * std::sqrt(var)) << trial;
+    for (int i = 0; i < 21; ++i) {
+      HeadingParameters<double> one = p;
+      one.covariance.setZero();
+      one.covariance(i, i) = 1e-6;
+      ASSERT_EQ(tilt_compensated_heading<double>(p.accel_Cinv * (a_raw - theta.segment<3>(15)),
+                                                 p.mag_Cinv * (m_raw - F * theta.segment<3>(6)), R,
+                                                 0.0, noise, one, out),
+                Status::ok);
+      EXPECT_NEAR(out.std, 1e-3 * std::abs(g(i)), 1e-5 * 1e-3 * std::abs(g(i)) + 1e-12)
+          << trial << " parameter " << i;
+    }
+  }
+}
+
 // The error bar is honest: over 20,000 noisy samples at random tilts up to 45°, the RMS
 // heading error is within 5% of the RMS predicted 1σ (σa = 2 mg, σm = 0.4% of F, an
 // alignment error of 0.05° per axis drawn afresh for each sample).

@@ -96,19 +96,17 @@ void add_static_pair_information(Eigen::Matrix<S, 22, 22>& info, const Matrix3<S
 
 }  // namespace detail
 
-/// Cramér-Rao covariance of the joint model (docs/design.md §4.9): the magnetometer's and
-/// the accelerometer's ellipsoids, the alignment R and the dip δ, from `pairs` (samples at
-/// rest: both sensors) and `moving` (magnetometer samples in motion: its field direction u
-/// only, eliminated as in crlb()). Directions are those of the calibrated frames, the
-/// symmetric roots of the model's C (any length: they are normalized). Unlike
-/// alignment_information(), which takes the calibrations as known, this bound carries their
-/// uncertainty into R and δ. Empty when a σ, F or C is not usable, |δ| ≥ 90° (to rounding), a
-/// direction is zero or not finite, or the data do not determine θ (information not positive
-/// definite). No heap.
+/// Fisher information of θ for the joint model (docs/design.md §4.9) from `pairs` (samples
+/// at rest: both sensors) and `moving` (magnetometer samples in motion: its field direction
+/// u only, eliminated as in crlb()). Directions are those of the calibrated frames, the
+/// symmetric roots of the model's C (any length: they are normalized). A pair is first
+/// projected onto (A1): R u turned within its plane with â until R u·â = −sin δ, so noisy
+/// directions may be given. Informations of disjoint sets of samples add (the program sums
+/// them over chunks of a log). Empty when a σ, F or C is not usable, |δ| ≥ 90° (to rounding),
+/// or a direction is zero or not finite. No heap.
 template <class S, class PairRange, class DirectionRange>
-std::optional<JointAlignmentCovariance<S>> joint_alignment_crlb(const JointAlignmentModel<S>& model,
-                                                                const PairRange& pairs,
-                                                                const DirectionRange& moving) {
+std::optional<Eigen::Matrix<S, 22, 22>> joint_alignment_information(
+    const JointAlignmentModel<S>& model, const PairRange& pairs, const DirectionRange& moving) {
   const S F = model.field_norm;
   if (!(std::isfinite(F) && F > S(0))) return std::nullopt;
   if (!(std::isfinite(model.sigma_m) && model.sigma_m > S(0))) return std::nullopt;
@@ -128,10 +126,15 @@ std::optional<JointAlignmentCovariance<S>> joint_alignment_crlb(const JointAlign
     return Vector3<S>(v.normalized());
   };
   for (const auto& p : pairs) {
-    const auto u = unit(p.m), a = unit(p.a);
+    const auto u = unit(Vector3<S>(p.m)), a = unit(Vector3<S>(p.a));
     if (!u || !a) return std::nullopt;
+    // Onto (A1): h = R u keeps its direction about â, at the elevation the dip gives.
+    const Vector3<S> h = model.rotation * *u;
+    Vector3<S> across = h - h.dot(*a) * *a;
+    if (!(across.norm() > S(0))) across = a->unitOrthogonal();
+    const Vector3<S> h1 = cos_dip * across.normalized() - sin_dip * *a;
     detail::add_static_pair_information<S>(info, gm->G, ga->G, model.rotation, F, sin_dip, cos_dip,
-                                           w_m, w_a, *u, *a);
+                                           w_m, w_a, model.rotation.transpose() * h1, *a);
   }
   Matrix9<S> info_m = Matrix9<S>::Zero();  // lower triangle, in units of F²/σ_m²
   for (const auto& d : moving) {
@@ -141,20 +144,48 @@ std::optional<JointAlignmentCovariance<S>> joint_alignment_crlb(const JointAlign
   }
   info.template topLeftCorner<9, 9>() +=
       (F * F * w_m * w_m) * Matrix9<S>(info_m.template selfadjointView<Eigen::Lower>());
+  return info;
+}
+
+/// The covariance from the information `info` of joint_alignment_information() (the bound
+/// is its inverse, factored by Cholesky), and each sensor's Cov(vec R, b) by the delta
+/// method. Empty when `info` is not positive definite (the data do not determine θ: the
+/// verticals too few or alike) or `model` is not usable.
+template <class S>
+std::optional<JointAlignmentCovariance<S>> joint_alignment_covariance(
+    const JointAlignmentModel<S>& model, const Eigen::Matrix<S, 22, 22>& info) {
+  const auto gm = detail::symmetric_gauge_fix(model.C_m);
+  const auto ga = detail::symmetric_gauge_fix(model.C_a);
+  if (!gm || !ga || !(std::isfinite(model.field_norm) && model.field_norm > S(0)))
+    return std::nullopt;
   const Eigen::LLT<Eigen::Matrix<S, 22, 22>> llt(info);
   if (llt.info() != Eigen::Success) return std::nullopt;
   JointAlignmentCovariance<S> out;
   out.covariance = llt.solve(Eigen::Matrix<S, 22, 22>::Identity());
   out.covariance = detail::symmetrized(out.covariance);
   if (!detail::all_finite(out.covariance)) return std::nullopt;
-  // The delta method to (vec R, b) of each sensor (crlb()'s map).
-  const Eigen::Matrix<S, 9, 12> Dm = detail::calibration_jacobian_transpose(gm->G_inv, F);
+  const Eigen::Matrix<S, 9, 12> Dm =
+      detail::calibration_jacobian_transpose(gm->G_inv, model.field_norm);
   const Eigen::Matrix<S, 9, 12> Da = detail::calibration_jacobian_transpose(ga->G_inv, S(1));
   out.magnetometer.covariance = Dm.transpose() * out.covariance.template topLeftCorner<9, 9>() * Dm;
-  out.magnetometer.field_norm = F;
+  out.magnetometer.field_norm = model.field_norm;
   out.accelerometer.covariance = Da.transpose() * out.covariance.template block<9, 9>(9, 9) * Da;
   out.accelerometer.field_norm = S(1);
   return out;
+}
+
+/// Cramér-Rao covariance of the joint model (docs/design.md §4.9): the magnetometer's and
+/// the accelerometer's ellipsoids, the alignment R and the dip δ. Unlike
+/// alignment_information(), which takes the calibrations as known, this bound carries their
+/// uncertainty into R and δ. joint_alignment_information() then joint_alignment_covariance();
+/// empty when either is.
+template <class S, class PairRange, class DirectionRange>
+std::optional<JointAlignmentCovariance<S>> joint_alignment_crlb(const JointAlignmentModel<S>& model,
+                                                                const PairRange& pairs,
+                                                                const DirectionRange& moving) {
+  const auto info = joint_alignment_information(model, pairs, moving);
+  if (!info) return std::nullopt;
+  return joint_alignment_covariance(model, *info);
 }
 
 }  // namespace magarray

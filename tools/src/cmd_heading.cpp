@@ -96,6 +96,17 @@ void run_heading(const HeadingOptions& o) {
   u.accel = ab.noise_sigma * ab.noise_sigma * ab.cal.Cinv * ab.cal.Cinv.transpose();
   u.mag = field_covariance(calib);
   u.rotation = al.rotation_covariance;
+  // With the joint parameter covariance, the 1σ holds the calibrations' own errors too (and
+  // it replaces the rotation's covariance): docs/design.md §4.7.
+  std::optional<HeadingParameters<double>> parameters;
+  if (al.parameter_covariance) {
+    HeadingParameters<double> hp;
+    hp.mag_Cinv = calib.cal.Cinv;
+    hp.field_norm = calib.cal.field_norm;
+    hp.accel_Cinv = ab.cal.Cinv;
+    hp.covariance = *al.parameter_covariance;
+    parameters = hp;
+  }
 
   AtomicFile out(o.output);
   out.write("heading_deg,heading_std_deg\n");
@@ -105,8 +116,12 @@ void run_heading(const HeadingOptions& o) {
     Heading<double> h;
     if (rows[k].epoch && at_rest[k]) {
       ++rest_rows;
-      if (tilt_compensated_heading<double>(ab.cal.apply(rows[k].a), calib.cal.apply(rows[k].m),
-                                           al.rotation, D * kDeg, u, h) == Status::ok) {
+      const Eigen::Vector3d a = ab.cal.apply(rows[k].a), m = calib.cal.apply(rows[k].m);
+      const Status st =
+          parameters
+              ? tilt_compensated_heading<double>(a, m, al.rotation, D * kDeg, u, *parameters, h)
+              : tilt_compensated_heading<double>(a, m, al.rotation, D * kDeg, u, h);
+      if (st == Status::ok) {
         std::snprintf(buf, sizeof buf, "%.4f,%.4f\n", h.heading / kDeg, h.std / kDeg);
         out.write(buf);
         ++headings;

@@ -5,6 +5,7 @@
 #include "fit.hpp"
 
 #include <magarray/alignment.hpp>
+#include <magarray/alignment_crlb.hpp>
 #include <magarray/consistent.hpp>
 #include <magarray/factorization.hpp>
 #ifdef MAGARRAY_TOOL_HAVE_CERES
@@ -29,6 +30,54 @@ AlignmentBlock block_of(const Alignment<double>& al, const char* method, std::ui
   b.method = method;
   b.pairs = pairs;
   return b;
+}
+
+/// The joint bound of both calibrations and the alignment at the file's values (docs/design.md
+/// §4.9), summed over the store in chunks (the informations of disjoint samples add). Empty
+/// where it does not exist (a σ zero, a calibration not in the symmetric gauge, or data that
+/// do not determine it).
+std::optional<Eigen::Matrix<double, 22, 22>> parameter_covariance(
+    EpochStore& epochs, const std::vector<Eigen::Vector3d>& acc, const std::vector<bool>& flags,
+    const Calibration<double>& mag, const Calibration<double>& accel, const AlignmentBlock& al,
+    double sigma_m, double sigma_a) {
+  const auto symmetric = [](const Eigen::Matrix3d& M) {
+    return (M - M.transpose()).cwiseAbs().maxCoeff() <= 1e-12 * M.cwiseAbs().maxCoeff();
+  };
+  if (!symmetric(mag.Cinv) || !symmetric(accel.Cinv)) return std::nullopt;
+  JointAlignmentModel<double> model;
+  model.C_m = mag.Cinv.inverse();
+  model.field_norm = mag.field_norm;
+  model.sigma_m = sigma_m;
+  model.C_a = accel.Cinv.inverse();
+  model.sigma_a = sigma_a;
+  model.rotation = al.rotation;
+  model.dip = al.dip_deg * kDeg;
+  Eigen::Matrix<double, 22, 22> info = Eigen::Matrix<double, 22, 22>::Zero();
+  std::vector<StaticPair<double>> pairs;
+  std::vector<Eigen::Vector3d> moving;
+  const auto flush = [&]() {
+    const auto part = joint_alignment_information(model, pairs, moving);
+    pairs.clear();
+    moving.clear();
+    if (!part) return false;
+    info += *part;
+    return true;
+  };
+  std::size_t k = 0;
+  epochs.rewind();
+  while (const double* r = epochs.next()) {
+    const Eigen::Vector3d m = mag.apply(EpochStore::sample(r));
+    if (flags[k])
+      pairs.push_back({m, accel.apply(acc[k])});
+    else
+      moving.push_back(m);
+    ++k;
+    if (pairs.size() + moving.size() == 4096 && !flush()) return std::nullopt;
+  }
+  if (!flush()) return std::nullopt;
+  const auto cov = joint_alignment_covariance(model, info);
+  if (!cov) return std::nullopt;
+  return cov->covariance;
 }
 
 #ifdef MAGARRAY_TOOL_HAVE_CERES
@@ -172,6 +221,9 @@ ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag, const ImuOpti
     }
   }
 #endif
+  b.parameter_covariance =
+      parameter_covariance(epochs, acc, flags, mag, f.accelerometer->cal, b, options.mag_noise_std,
+                           f.accelerometer->noise_sigma);
   f.alignment = b;
   return f;
 }

@@ -316,6 +316,15 @@ Json to_json(const CalibrationFile& c) {
                       {"rotation_covariance", json_of(a.rotation_covariance)},
                       {"pairs", a.pairs},
                       {"ambiguous", a.ambiguous}};
+    if (a.parameter_covariance) {
+      Json rows = Json::array();
+      for (int r = 0; r < 22; ++r) {
+        Json row = Json::array();
+        for (int col = 0; col < 22; ++col) row.push_back((*a.parameter_covariance)(r, col));
+        rows.push_back(row);
+      }
+      j["alignment"]["parameter_covariance"] = rows;
+    }
   }
   j["sensors"] = c.sensors;
   Json s;
@@ -563,6 +572,25 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
       if (!magarray::detail::is_covariance(a.rotation_covariance))
         bad(path, "/alignment/rotation_covariance",
             "not a symmetric positive semi-definite matrix");
+    }
+    if (e.contains("parameter_covariance")) {
+      // 22 rows of 22 numbers, symmetric (to the printed digits), the diagonal not negative.
+      const std::string at = "/alignment/parameter_covariance";
+      const Json& pc = e["parameter_covariance"];
+      if (!pc.is_array() || pc.size() != 22) bad(path, at, "expected 22 rows of 22 numbers");
+      Eigen::Matrix<double, 22, 22> P;
+      for (std::size_t r = 0; r < 22; ++r) {
+        const std::string row = at + "/" + std::to_string(r);
+        if (!pc[r].is_array() || pc[r].size() != 22) bad(path, row, "expected a row of 22 numbers");
+        for (std::size_t col = 0; col < 22; ++col)
+          P(static_cast<int>(r), static_cast<int>(col)) =
+              number_at(pc[r][col], path, row + "/" + std::to_string(col));
+      }
+      const double scale = P.cwiseAbs().maxCoeff();
+      if (!((P - P.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale) ||
+          !(P.diagonal().minCoeff() >= 0))
+        bad(path, at, "not a covariance (symmetric, with a non-negative diagonal)");
+      a.parameter_covariance = P;
     }
     if (e.contains("pairs")) a.pairs = count_at(e["pairs"], path, "/alignment/pairs");
     if (e.contains("ambiguous")) {

@@ -70,6 +70,10 @@ struct AlignmentBlock {
   std::string method = "streaming";         ///< "streaming" (AlignmentEstimator)
   std::uint64_t pairs = 0;                  ///< static pairs it was fitted on
   bool ambiguous = false;                   ///< coplanar verticals: a half turn left open
+  /// Cov of the joint model's θ = [g_m, β_m, g_a, β_a, φ, δ] (docs/design.md §4.9), the
+  /// bound at the file's calibrations and alignment: the heading's 1σ holds the
+  /// calibrations' own errors with it. Absent when the bound does not exist there.
+  std::optional<Eigen::Matrix<double, 22, 22>> parameter_covariance;
 };
 
 /// Everything a calibration file holds. `cal` is the calibration of the

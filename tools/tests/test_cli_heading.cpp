@@ -92,6 +92,7 @@ TEST(CliHeading, DwellsMeetTheTargets) {
       const CalibrationFile c = read_calibration(cal.string());
       ASSERT_TRUE(c.accelerometer && c.alignment) << r.err;
       EXPECT_EQ(c.alignment->method, method);
+      EXPECT_TRUE(c.alignment->parameter_covariance.has_value());  // the heading's 1σ uses it
       EXPECT_EQ(c.accelerometer->cal.field_norm, 1.0);
       const Eigen::AngleAxisd e(t.alignment * c.alignment->rotation.transpose());
       se_rot += e.angle() * e.angle();

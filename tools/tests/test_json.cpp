@@ -60,6 +60,10 @@ CalibrationFile sample_file(sim::NormalSampler& rng) {
   al.dip_std_deg = 0.0049;
   al.rotation_covariance << 2e-8, 1e-9, 0, 1e-9, 3e-8, -2e-9, 0, -2e-9, 4e-8;
   al.pairs = 2800;
+  {
+    const Eigen::Matrix<double, 22, 22> B = Eigen::Matrix<double, 22, 22>::Random();
+    al.parameter_covariance = Eigen::Matrix<double, 22, 22>(1e-7 * B * B.transpose());
+  }
   c.alignment = al;
   c.input["file"] = "log.csv";
   c.extra["scenario"] = Json{{"name", "paper"}};
@@ -106,6 +110,8 @@ TEST(CalibrationJson, RoundTripIsExact) {
     EXPECT_EQ(d.alignment->dip_deg, 47.5012);
     EXPECT_EQ(d.alignment->method, "streaming");
     EXPECT_EQ(d.alignment->pairs, 2800u);
+    ASSERT_TRUE(d.alignment->parameter_covariance.has_value());
+    EXPECT_EQ(*d.alignment->parameter_covariance, *c.alignment->parameter_covariance);
     // And the text is stable: writing what was read gives the same bytes.
     EXPECT_EQ(pretty_json(to_json(d)), text);
   }
@@ -195,6 +201,18 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
   EXPECT_EQ(err([](Json& j) { j["alignment"]["rotation_covariance"][0][0] = -1; }),
             "c.json: /alignment/rotation_covariance: not a symmetric positive semi-definite "
             "matrix");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][3][5] = 1.0; }),
+            "c.json: /alignment/parameter_covariance: not a covariance (symmetric, with a "
+            "non-negative diagonal)");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][4][4] = -1e-9; }),
+            "c.json: /alignment/parameter_covariance: not a covariance (symmetric, with a "
+            "non-negative diagonal)");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"].erase(21); }),
+            "c.json: /alignment/parameter_covariance: expected 22 rows of 22 numbers");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][7].erase(0); }),
+            "c.json: /alignment/parameter_covariance/7: expected a row of 22 numbers");
+  EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][2][9] = "x"; }),
+            "c.json: /alignment/parameter_covariance/2/9: expected a number, found '\"x\"'");
   EXPECT_EQ(err([](Json& j) { j["alignment"]["ambiguous"] = 1; }),
             "c.json: /alignment/ambiguous: expected true or false");
   EXPECT_EQ(err([](Json& j) { j["per_sensor"][1]["b"] = 3; }),
