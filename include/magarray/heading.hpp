@@ -153,7 +153,8 @@ Status tilt_compensated_heading(const Vector3<S>& a, const Vector3<S>& m, const 
 /// The same, with the calibrations' and the alignment's joint parameter covariance in the
 /// 1σ (docs/design.md §4.7): var = gᵀ Cov θ g for the heading's gradient g in θ, plus the
 /// sensor noise (uncertainty.accel, .mag) and the declination's variance.
-/// uncertainty.rotation is not used: the parameters' φ block takes its place.
+/// uncertainty.rotation is not used: the parameters' φ block takes its place. Refused as
+/// the other overload, and: non_finite_sample (a parameter not finite), invalid_field_norm.
 template <class S>
 Status tilt_compensated_heading(const Vector3<S>& a, const Vector3<S>& m, const Matrix3<S>& R,
                                 S declination, const HeadingUncertainty<S>& uncertainty,
@@ -162,6 +163,7 @@ Status tilt_compensated_heading(const Vector3<S>& a, const Vector3<S>& m, const 
   if (!detail::all_finite(parameters.covariance) || !detail::all_finite(parameters.mag_Cinv) ||
       !detail::all_finite(parameters.accel_Cinv) || !std::isfinite(parameters.field_norm))
     return Status::non_finite_sample;
+  if (!(parameters.field_norm > S(0))) return Status::invalid_field_norm;
   detail::HeadingTerms<S> t;
   if (const Status st = detail::heading_terms(a, m, R, t); st != Status::ok) return st;
   Eigen::Matrix<S, 22, 1> g = Eigen::Matrix<S, 22, 1>::Zero();

@@ -233,6 +233,7 @@ void run_calibrate(const CalibrateOptions& o) {
     io.mag_noise_std = fs.noise_variance ? std::sqrt(std::max(0.0, *fs.noise_variance))
                                          : fs.quality.residual_sigma;
     io.max_samples = o.max_samples.value_or(default_alignment_ml_max_samples());
+    io.mag_stride = fr.fitted > 0 ? fr.stride : 1;
     imu = fit_imu(epochs, out.cal, io);
     out.accelerometer = imu->accelerometer;
     out.alignment = imu->alignment;
@@ -392,6 +393,8 @@ void run_calibrate(const CalibrateOptions& o) {
                    imu->why_not.c_str());
     if (imu && !imu->ml_note.empty())
       std::fprintf(stderr, "  alignment: %s\n", imu->ml_note.c_str());
+    if (imu && !imu->covariance_note.empty())
+      std::fprintf(stderr, "  alignment: %s\n", imu->covariance_note.c_str());
     if (imu && imu->ml_stride > 1)
       std::fprintf(stderr,
                    "  alignment: the joint ML fitted every %llu-th epoch (--max-samples %llu)\n",

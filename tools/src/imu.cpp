@@ -12,6 +12,7 @@
 #include <magarray/ceres/ml_alignment.hpp>
 #endif
 
+#include <algorithm>
 #include <cmath>
 
 namespace magarray::tool {
@@ -39,7 +40,7 @@ AlignmentBlock block_of(const Alignment<double>& al, const char* method, std::ui
 std::optional<Eigen::Matrix<double, 22, 22>> parameter_covariance(
     EpochStore& epochs, const std::vector<Eigen::Vector3d>& acc, const std::vector<bool>& flags,
     const Calibration<double>& mag, const Calibration<double>& accel, const AlignmentBlock& al,
-    double sigma_m, double sigma_a) {
+    double sigma_m, double sigma_a, std::uint64_t stride) {
   const auto symmetric = [](const Eigen::Matrix3d& M) {
     return (M - M.transpose()).cwiseAbs().maxCoeff() <= 1e-12 * M.cwiseAbs().maxCoeff();
   };
@@ -63,15 +64,22 @@ std::optional<Eigen::Matrix<double, 22, 22>> parameter_covariance(
     info += *part;
     return true;
   };
-  std::size_t k = 0;
+  // The epochs the fits took (every stride-th when they thinned the log); a direction of zero
+  // length or not finite tells nothing and is left out.
+  const auto usable = [](const Eigen::Vector3d& v) { return v.allFinite() && v.norm() > 0; };
+  std::uint64_t k = 0;
   epochs.rewind();
   while (const double* r = epochs.next()) {
+    const std::uint64_t i = k++;
+    if (i % stride != 0) continue;
     const Eigen::Vector3d m = mag.apply(EpochStore::sample(r));
-    if (flags[k])
-      pairs.push_back({m, accel.apply(acc[k])});
-    else
+    if (!usable(m)) continue;
+    if (flags[i]) {
+      const Eigen::Vector3d a = accel.apply(acc[i]);
+      if (usable(a)) pairs.push_back({m, a});
+    } else {
       moving.push_back(m);
-    ++k;
+    }
     if (pairs.size() + moving.size() == 4096 && !flush()) return std::nullopt;
   }
   if (!flush()) return std::nullopt;
@@ -221,9 +229,14 @@ ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag, const ImuOpti
     }
   }
 #endif
-  b.parameter_covariance =
-      parameter_covariance(epochs, acc, flags, mag, f.accelerometer->cal, b, options.mag_noise_std,
-                           f.accelerometer->noise_sigma);
+  b.parameter_covariance = parameter_covariance(
+      epochs, acc, flags, mag, f.accelerometer->cal, b, options.mag_noise_std,
+      f.accelerometer->noise_sigma, std::max<std::uint64_t>({1, options.mag_stride, f.ml_stride}));
+  if (!b.parameter_covariance)
+    f.covariance_note =
+        "no parameter_covariance: the joint bound does not exist at these values (a noise "
+        "estimated at zero, or rests that do not determine it); heading's 1 sigma leaves the "
+        "calibrations' errors out";
   f.alignment = b;
   return f;
 }

@@ -28,6 +28,8 @@ struct ImuFit {
   std::string ml_note;
   /// The joint ML thinned the log: it fitted every ml_stride-th epoch (1: every one).
   std::uint64_t ml_stride = 1;
+  /// Why the alignment block has no parameter_covariance (empty when it has).
+  std::string covariance_note;
 };
 
 /// How fit_imu() works.
@@ -38,6 +40,9 @@ struct ImuOptions {
   bool ml = false;
   double mag_noise_std = 0;       ///< ml: σ per axis of the magnetometer samples fitted, raw units
   std::uint64_t max_samples = 0;  ///< ml: epochs it holds at most, evenly thinned (0: all)
+  /// The magnetometer's fit took every mag_stride-th epoch (calibrate --method ml, thinned):
+  /// the parameters' bound counts the epochs fitted, no more.
+  std::uint64_t mag_stride = 1;
 };
 
 /// True when this build has the joint ML (Ceres).

@@ -7,6 +7,7 @@
 
 #include <magarray/consistent.hpp>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Geometry>
 
 #include <sys/stat.h>
@@ -586,10 +587,14 @@ CalibrationFile calibration_from_json_unchecked(const Json& j, const std::string
           P(static_cast<int>(r), static_cast<int>(col)) =
               number_at(pc[r][col], path, row + "/" + std::to_string(col));
       }
+      // Positive semi-definite to rounding: LDLT's D (pivoted) not below −1e-9 of the largest
+      // entry; an indefinite matrix would give a negative variance.
       const double scale = P.cwiseAbs().maxCoeff();
+      const Eigen::LDLT<Eigen::Matrix<double, 22, 22>> ldlt(0.5 * (P + P.transpose()));
       if (!((P - P.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale) ||
-          !(P.diagonal().minCoeff() >= 0))
-        bad(path, at, "not a covariance (symmetric, with a non-negative diagonal)");
+          !(P.diagonal().minCoeff() >= 0) || ldlt.info() != Eigen::Success ||
+          !(ldlt.vectorD().minCoeff() >= -1e-9 * scale))
+        bad(path, at, "not a covariance (symmetric positive semi-definite)");
       a.parameter_covariance = P;
     }
     if (e.contains("pairs")) a.pairs = count_at(e["pairs"], path, "/alignment/pairs");

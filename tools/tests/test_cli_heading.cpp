@@ -247,6 +247,13 @@ TEST(CliHeading, AlignmentMethodOption) {
   const CalibrationFile a = read_calibration(cal.string()),
                         b = read_calibration(streaming.string());
   ASSERT_TRUE(a.alignment && b.alignment);
+  // The parameters' bound counts the epochs the thinned ML fitted (every 3rd): about three
+  // times the variance of the bound over every epoch.
+  ASSERT_TRUE(a.alignment->parameter_covariance && b.alignment->parameter_covariance);
+  const double thinned = a.alignment->parameter_covariance->diagonal().segment<4>(18).sum();
+  const double all = b.alignment->parameter_covariance->diagonal().segment<4>(18).sum();
+  EXPECT_GT(thinned / all, 2.0);
+  EXPECT_LT(thinned / all, 4.5);
   const Eigen::AngleAxisd between(a.alignment->rotation * b.alignment->rotation.transpose());
   EXPECT_LT(between.angle() / deg,
             3 * std::hypot(a.alignment->angle_std_deg, b.alignment->angle_std_deg));

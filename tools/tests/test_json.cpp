@@ -202,11 +202,23 @@ TEST(CalibrationJson, ValidationNamesTheMember) {
             "c.json: /alignment/rotation_covariance: not a symmetric positive semi-definite "
             "matrix");
   EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][3][5] = 1.0; }),
-            "c.json: /alignment/parameter_covariance: not a covariance (symmetric, with a "
-            "non-negative diagonal)");
+            "c.json: /alignment/parameter_covariance: not a covariance (symmetric positive "
+            "semi-definite)");
   EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][4][4] = -1e-9; }),
-            "c.json: /alignment/parameter_covariance: not a covariance (symmetric, with a "
-            "non-negative diagonal)");
+            "c.json: /alignment/parameter_covariance: not a covariance (symmetric positive "
+            "semi-definite)");
+  // Symmetric with a positive diagonal, but indefinite: a strong negative correlation.
+  EXPECT_EQ(err([](Json& j) {
+              auto& P = j["alignment"]["parameter_covariance"];
+              for (int i : {0, 1}) {
+                for (auto& x : P[i]) x = 0.0;
+                for (auto& row : P) row[i] = 0.0;
+                P[i][i] = 1e-6;
+              }
+              P[0][1] = P[1][0] = 2e-6;
+            }),
+            "c.json: /alignment/parameter_covariance: not a covariance (symmetric positive "
+            "semi-definite)");
   EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"].erase(21); }),
             "c.json: /alignment/parameter_covariance: expected 22 rows of 22 numbers");
   EXPECT_EQ(err([](Json& j) { j["alignment"]["parameter_covariance"][7].erase(0); }),

@@ -242,6 +242,7 @@ inline AlignmentMLResult ml_calibrate_alignment(const std::vector<Eigen::Vector3
 
   // δ and π − δ describe one field (the attitudes turn by a half turn about the vertical):
   // δ is given in [−90°, 90°].
+  const double dip_solved = dip;  // the attitudes were solved with it
   dip = std::remainder(dip, 2.0 * 3.14159265358979323846);
   if (std::cos(dip) < 0.0)
     dip = std::remainder(3.14159265358979323846 - dip, 2.0 * 3.14159265358979323846);
@@ -269,7 +270,9 @@ inline AlignmentMLResult ml_calibrate_alignment(const std::vector<Eigen::Vector3
     // The bound at the estimate: the pairs' directions from their attitudes, the moving
     // samples' from their solved directions.
     std::vector<StaticPair<double>> pairs(n_pairs);
-    const Eigen::Vector3d f_world(std::cos(dip), 0.0, -std::sin(dip));
+    // The attitudes belong to the dip as solved (before the fold to [−90°, 90°], which turns
+    // them by a half turn about the vertical): the directions are those of the solve.
+    const Eigen::Vector3d f_world(std::cos(dip_solved), 0.0, -std::sin(dip_solved));
     for (std::size_t i = 0; i < n_pairs; ++i) {
       const Eigen::Quaterniond q =
           Eigen::Map<const Eigen::Quaterniond>(&attitudes[4 * i]).normalized();
