@@ -40,6 +40,18 @@ std::vector<sim::DwellSample> write_log(const sim::DwellParams& p, const fs::pat
   return run;
 }
 
+/// The log's first three columns alone (mx,my,mz): a log without accelerometer columns.
+void write_magnetometer_only(const fs::path& log, const fs::path& path) {
+  std::ifstream in(log);
+  std::ofstream out(path);
+  std::string line;
+  while (std::getline(in, line)) {
+    std::size_t cut = 0;
+    for (int i = 0; i < 3; ++i) cut = line.find(',', cut + 1);
+    out << line.substr(0, cut) << "\n";
+  }
+}
+
 /// The rows of `heading`'s output: empty optionals for empty cells.
 std::vector<std::optional<std::pair<double, double>>> read_headings(const fs::path& path) {
   std::vector<std::optional<std::pair<double, double>>> rows;
@@ -164,16 +176,7 @@ TEST(CliHeading, RefusesWhatCannotGiveAHeading) {
   ASSERT_EQ(run_magarray({"calibrate", log.string(), "-o", cal.string(), "-q"}).code, 0);
   // The magnetometer alone.
   const fs::path mag_only = dir / "mag.csv";
-  {
-    std::ifstream in(log);
-    std::ofstream out(mag_only);
-    std::string line;
-    while (std::getline(in, line)) {
-      std::size_t cut = 0;
-      for (int i = 0; i < 3; ++i) cut = line.find(',', cut + 1);
-      out << line.substr(0, cut) << "\n";
-    }
-  }
+  write_magnetometer_only(log, mag_only);
   const fs::path cal_mag = dir / "cal_mag.json";
   ASSERT_EQ(run_magarray({"calibrate", mag_only.string(), "-o", cal_mag.string(), "-q"}).code, 0);
   EXPECT_FALSE(read_calibration(cal_mag.string()).alignment.has_value());
@@ -211,13 +214,7 @@ TEST(CliHeading, AlignmentMethodOption) {
   const fs::path log = dir / "dwells.csv";
   (void)write_log(p, log, t);
   const fs::path mag_only = dir / "mag.csv";
-  {
-    std::ifstream in(log);
-    std::ofstream out(mag_only);
-    std::string line;
-    while (std::getline(in, line))
-      out << line.substr(0, line.find(',', line.find(',', line.find(',') + 1) + 1)) << "\n";
-  }
+  write_magnetometer_only(log, mag_only);
   const fs::path cal = dir / "cal.json";
   RunResult r = run_magarray(
       {"calibrate", mag_only.string(), "-o", cal.string(), "--alignment-method", "streaming"});
