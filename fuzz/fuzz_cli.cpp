@@ -32,10 +32,12 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(!o.max_samples || *o.max_samples >= 20);
       MAGARRAY_FUZZ_CHECK(o.min_coverage >= 0 && o.min_coverage <= 1);
       MAGARRAY_FUZZ_CHECK(!o.input.log.empty() && !o.output.empty());
-      MAGARRAY_FUZZ_CHECK(!o.rest_norm_spread ||
-                          (*o.rest_norm_spread >= 0 && *o.rest_norm_spread <= 1));
-      MAGARRAY_FUZZ_CHECK(!o.rest_direction_rms ||
-                          (*o.rest_direction_rms >= 0 && *o.rest_direction_rms <= 2));
+      MAGARRAY_FUZZ_CHECK(!o.rest.norm_spread ||
+                          (*o.rest.norm_spread >= 0 && *o.rest.norm_spread <= 1));
+      MAGARRAY_FUZZ_CHECK(!o.rest.direction_rms ||
+                          (*o.rest.direction_rms >= 0 && *o.rest.direction_rms <= 2));
+      MAGARRAY_FUZZ_CHECK(!o.rest.max_rate || (*o.rest.max_rate >= 0 && *o.rest.max_rate <= 1e6));
+      MAGARRAY_FUZZ_CHECK(o.rest.gyro_unit == "rad/s" || o.rest.gyro_unit == "deg/s");
       break;
     }
     case Command::heading: {
@@ -44,21 +46,25 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(!o.declination_deg ||
                           (*o.declination_deg >= -180 && *o.declination_deg <= 180));
       MAGARRAY_FUZZ_CHECK(!(o.declination_deg && o.magnetic));
-      MAGARRAY_FUZZ_CHECK(!o.rest_norm_spread ||
-                          (*o.rest_norm_spread >= 0 && *o.rest_norm_spread <= 1));
-      MAGARRAY_FUZZ_CHECK(!o.rest_direction_rms ||
-                          (*o.rest_direction_rms >= 0 && *o.rest_direction_rms <= 2));
+      MAGARRAY_FUZZ_CHECK(!o.rest.norm_spread ||
+                          (*o.rest.norm_spread >= 0 && *o.rest.norm_spread <= 1));
+      MAGARRAY_FUZZ_CHECK(!o.rest.direction_rms ||
+                          (*o.rest.direction_rms >= 0 && *o.rest.direction_rms <= 2));
+      MAGARRAY_FUZZ_CHECK(!o.rest.max_rate || (*o.rest.max_rate >= 0 && *o.rest.max_rate <= 1e6));
+      MAGARRAY_FUZZ_CHECK(o.rest.gyro_unit == "rad/s" || o.rest.gyro_unit == "deg/s");
       break;
     }
     case Command::simulate: {
       const SimulateOptions& o = cl.simulate;
       MAGARRAY_FUZZ_CHECK(o.sensors >= 1 && o.sensors <= max_sensors);
-      MAGARRAY_FUZZ_CHECK(o.samples >= 1);
-      MAGARRAY_FUZZ_CHECK(non_negative(o.noise_sigma) && non_negative(o.bias_std));
+      MAGARRAY_FUZZ_CHECK(!o.samples || *o.samples >= 1);
+      MAGARRAY_FUZZ_CHECK((!o.noise_sigma || non_negative(*o.noise_sigma)) &&
+                          non_negative(o.bias_std));
       MAGARRAY_FUZZ_CHECK(positive(o.field_norm) && positive(o.rate_hz));
-      MAGARRAY_FUZZ_CHECK(o.tilt_amplitude_deg >= 0 && o.tilt_amplitude_deg <= 90);
+      MAGARRAY_FUZZ_CHECK(!o.tilt_amplitude_deg ||
+                          (*o.tilt_amplitude_deg >= 0 && *o.tilt_amplitude_deg <= 90));
       MAGARRAY_FUZZ_CHECK(o.mounting_std_deg >= 0 && o.mounting_std_deg <= 90);
-      MAGARRAY_FUZZ_CHECK(o.soft_iron_std >= 0 && o.soft_iron_std <= 1);
+      MAGARRAY_FUZZ_CHECK(!o.soft_iron_std || (*o.soft_iron_std >= 0 && *o.soft_iron_std <= 1));
       MAGARRAY_FUZZ_CHECK(!o.output.empty() && (!o.truth || !o.truth->empty()));
       break;
     }

@@ -60,6 +60,56 @@ TEST(Dwells, DetectorFindsTheDwells) {
   }
 }
 
+// The simulated gyroscope reads the attitude's own rate: over a move, consecutive attitudes
+// differ by Exp(ω^b / rate_hz) in the body frame; at rest the rate is zero; and the reading's
+// error has the bias and σ of the parameters. The magnetometer and accelerometer samples of a
+// seed do not depend on the gyroscope's parameters.
+TEST(Dwells, GyroscopeReadsTheAttitudesRate) {
+  sim::DwellParams p;
+  p.seed = 3;
+  p.dwells = 20;
+  sim::DwellScenario sc(p);
+  sim::DwellSample prev, s;
+  ASSERT_TRUE(sc.next(prev));
+  double worst = 0, sum2 = 0;
+  Eigen::Vector3d err_sum = Eigen::Vector3d::Zero();
+  std::uint64_t n = 0, moving = 0;
+  while (sc.next(s)) {
+    if (!s.at_rest) {
+      const Eigen::Vector3d w = s.rate / p.rate_hz;  // the turn of one sample interval
+      const Eigen::Matrix3d step =
+          w.norm() > 0 ? Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix()
+                       : Eigen::Matrix3d::Identity();
+      worst = std::max(worst, (prev.attitude * step - s.attitude).cwiseAbs().maxCoeff());
+      ++moving;
+    } else {
+      EXPECT_EQ(s.rate, Eigen::Vector3d::Zero());
+    }
+    const Eigen::Vector3d e = s.gyro - s.rate - sc.truth().b_g;
+    err_sum += e;
+    sum2 += e.squaredNorm();
+    n += 3;
+    prev = s;
+  }
+  ASSERT_GT(moving, 500u);
+  EXPECT_LT(worst, 1e-12);
+  const double per_axis = static_cast<double>(n) / 3;
+  EXPECT_LT(err_sum.cwiseAbs().maxCoeff() / per_axis, 4 * p.gyro_noise / std::sqrt(per_axis));
+  EXPECT_NEAR(std::sqrt(sum2 / static_cast<double>(n)), p.gyro_noise, 0.05 * p.gyro_noise);
+  EXPECT_GT(sc.truth().b_g.norm(), 0.0);
+
+  sim::DwellParams q = p;
+  q.gyro_noise = 0.1;
+  q.gyro_bias_std = 1;
+  sim::DwellScenario a(p), b(q);
+  sim::DwellSample sa, sb;
+  while (a.next(sa)) {
+    ASSERT_TRUE(b.next(sb));
+    ASSERT_EQ(sa.mag, sb.mag);
+    ASSERT_EQ(sa.accel, sb.accel);
+  }
+}
+
 // The refusals leave the window as it was; invalid options refuse everything.
 TEST(Dwells, DetectorRefusals) {
   StaticDetector<float, 8> det;

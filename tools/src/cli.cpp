@@ -127,19 +127,25 @@ void add_calibrated_log(CLI::App* command, LogInput& in, std::string& calibratio
 }
 
 /// The rest detector's thresholds (docs/cli.md, "Accelerometer and alignment").
-void add_rest_options(CLI::App* command, std::optional<double>& norm_spread,
-                      std::optional<double>& direction_rms) {
+void add_rest_options(CLI::App* command, RestOptions& rest) {
   command
-      ->add_option("--rest-norm-spread", norm_spread,
+      ->add_option("--rest-norm-spread", rest.norm_spread,
                    "at rest: the std of |a| over a 25-sample window, relative to its mean, at "
                    "most this (default 0.01)")
       ->check(real(0, false, 1, false));
   command
-      ->add_option("--rest-direction-rms", direction_rms,
+      ->add_option("--rest-direction-rms", rest.direction_rms,
                    "at rest: the RMS angle of the window's accelerometer directions from their "
                    "mean at most this, radians (default 0.01; 2 switches the check off, for "
                    "hand-held logs without pauses)")
       ->check(real(0, false, 2, false));
+  command
+      ->add_option("--rest-max-rate", rest.max_rate,
+                   "with gyroscope columns (gx,gy,gz): at rest, the RMS of |rate| over the "
+                   "window at most this, rad/s (default 0.05, about 3 deg/s)")
+      ->check(real(0, false, 1e6, false));
+  command->add_option("--gyro-unit", rest.gyro_unit, "unit of gx,gy,gz: rad/s (default) or deg/s")
+      ->check(CLI::IsMember({"rad/s", "deg/s"}));
 }
 
 /// `live`: its options, registered in one place.
@@ -235,7 +241,7 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
                   "warn when the calibrated field visits less than this share of the directions "
                   "(0..1, default 0.4)")
       ->check(real(0, false, 1, false));
-  add_rest_options(cal, co.rest_norm_spread, co.rest_direction_rms);
+  add_rest_options(cal, co.rest);
   cal->add_option("--alignment-method", co.alignment_method,
                   "with accelerometer columns: streaming (the alignment given the "
                   "calibrations) or ml (refined jointly with both ellipsoids; needs a build "
@@ -267,19 +273,26 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   head->add_flag("--magnetic", ho.magnetic,
                  "magnetic heading even when the calibration has a location");
   head->get_option("--magnetic")->excludes("--declination");
-  add_rest_options(head, ho.rest_norm_spread, ho.rest_direction_rms);
+  add_rest_options(head, ho.rest);
 
   SimulateOptions& so = cl.simulate;
   auto* simc = app.add_subcommand(
-      "simulate", "Write the paper's scenario (or full-sphere motion) as a CSV log");
-  simc->add_option("--scenario", so.scenario, "paper (eq. 31, +-20 deg tilt) or full-sphere");
+      "simulate",
+      "Write the paper's scenario (or full-sphere motion, or dwells at rest with an "
+      "accelerometer and a gyroscope) as a CSV log");
+  simc->add_option("--scenario", so.scenario,
+                   "paper (eq. 31, +-20 deg tilt), full-sphere, dwells (still at random "
+                   "attitudes, moved between; with ax,ay,az, gx,gy,gz and the truth's attitude "
+                   "and heading) or dwells-tilt (the same within +-20 deg of level)");
   simc->add_option("--sensors", so.sensors, "number of sensors N (1..64)")
       ->check(integer(1, static_cast<unsigned long long>(max_sensors)));
-  simc->add_option("--samples", so.samples, "number of epochs M")
-      ->check(integer(1, 1000000000000ULL));
+  simc->add_option("--samples", so.samples, "paper, full-sphere: number of epochs M")
+      ->check(integer(1, 1000000000000ULL))
+      ->default_str("3000");
   simc->add_option("--seed", so.seed, "random seed")
       ->check(integer(0, std::numeric_limits<std::uint64_t>::max()));
-  simc->add_option("--noise-sigma", so.noise_sigma, "per-axis noise sigma, mG")
+  simc->add_option("--noise-sigma", so.noise_sigma,
+                   "per-axis noise sigma of each sensor, mG (default 1; dwells: 0.4% of F)")
       ->check(real(0, false));
   simc->add_option("--noise-sigma-axes", so.noise_sigma_axes,
                    "noise sigma of each axis, mG, as X,Y,Z (replaces --noise-sigma)")
@@ -291,15 +304,24 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
   simc->add_option("--field-norm", so.field_norm, "field norm F, mG")->check(real(0, true));
   simc->add_option("--tilt-amplitude", so.tilt_amplitude_deg,
                    "tilt amplitude of the paper's motion, degrees (0..90)")
-      ->check(real(0, false, 90, false));
+      ->check(real(0, false, 90, false))
+      ->default_str("20");
   simc->add_option("--mounting-std", so.mounting_std_deg,
                    "std of each mounting Euler angle, degrees (0..90)")
       ->check(real(0, false, 90, false));
   simc->add_option("--soft-iron-std", so.soft_iron_std,
-                   "per-entry std of each C_i around eq. (30) (0..1)")
-      ->check(real(0, false, 1, false));
+                   "paper, full-sphere: per-entry std of each C_i around eq. (30) (0..1)")
+      ->check(real(0, false, 1, false))
+      ->default_str("0");
   simc->add_option("--rate", so.rate_hz, "sampling rate, Hz")->check(real(0, true, 1e9, false));
-  simc->add_flag("--accelerometer", so.accelerometer, "add ax,ay,az (specific force at rest, g)");
+  simc->add_flag("--accelerometer", so.accelerometer,
+                 "paper, full-sphere: add ax,ay,az (specific force at rest, g)");
+  simc->add_option("--dwells", so.dwells,
+                   "dwells: attitudes held, 40 samples each, 30 samples of motion between (70)")
+      ->check(integer(1, 100000000ULL));
+  simc->add_option("--misalignment", so.misalignment_deg,
+                   "dwells: the magnetometer's rotation from the accelerometer, degrees (2)")
+      ->check(real(0, false, 180, false));
   simc->add_option("-o,--output", so.output, "CSV to write (- for stdout)")
       ->required()
       ->check(path_name);

@@ -145,6 +145,8 @@ void run_calibrate(const CalibrateOptions& o) {
 
   OpenedLog in(o.input);
   const Layout& layout = in.layout;
+  check_gyro_options(o.rest, layout, display_name(log));
+  in.read.gyro_scale = gyro_scale(o.rest.gyro_unit);
   if (o.alignment_method && !layout.acc)
     throw InputError("--alignment-method: " + display_name(log) +
                      " has no accelerometer columns (ax,ay,az): there is no alignment to fit");
@@ -154,7 +156,7 @@ void run_calibrate(const CalibrateOptions& o) {
   // One pass over the log into a spool file: the fit's passes read it back, so memory
   // stays flat however long the log is, and a pipe or standard input will do.
   const bool joint = *method == Method::ml && layout.array;
-  EpochStore epochs(layout.acc.has_value(), joint ? layout.sensors() : 0);
+  EpochStore epochs(layout.acc.has_value(), layout.gyro.has_value(), joint ? layout.sensors() : 0);
   const ReadCounts read =
       read_epochs(in.csv, layout, in.read, [&](const Epoch& e) { epochs.append(e); });
   if (read.rows == 0) throw InputError(display_name(log) + ": no data rows after the header");
@@ -225,8 +227,7 @@ void run_calibrate(const CalibrateOptions& o) {
   std::optional<ImuFit> imu;
   if (layout.acc) {
     ImuOptions io;
-    if (o.rest_norm_spread) io.rest.max_norm_spread = *o.rest_norm_spread;
-    if (o.rest_direction_rms) io.rest.max_direction_rms = *o.rest_direction_rms;
+    io.rest = static_options(o.rest);
     io.ml = o.alignment_method ? *o.alignment_method == "ml" : have_alignment_ml();
     // σ of the samples fitted (the unified average for an array); isotropic: the RMS of the
     // axes for a per-axis fit.
@@ -381,7 +382,12 @@ void run_calibrate(const CalibrateOptions& o) {
         std::fprintf(stderr, "  dip angle: the field model gives %.2f deg there\n",
                      location->inclination_deg);
     }
-    if (imu)
+    if (imu && imu->gyro)
+      std::fprintf(stderr,
+                   "  at rest: %llu of %llu samples with accelerometer and gyroscope readings\n",
+                   static_cast<unsigned long long>(imu->at_rest),
+                   static_cast<unsigned long long>(imu->with_gyro));
+    else if (imu)
       std::fprintf(stderr, "  at rest: %llu of %llu samples with an accelerometer reading\n",
                    static_cast<unsigned long long>(imu->at_rest),
                    static_cast<unsigned long long>(imu->with_acc));

@@ -47,6 +47,8 @@ void run_heading(const HeadingOptions& o) {
   const Layout& layout = in.layout;
   if (!layout.acc)
     throw InputError(o.input.log + ": no accelerometer columns (ax,ay,az): a heading needs them");
+  check_gyro_options(o.rest, layout, o.input.log);
+  in.read.gyro_scale = gyro_scale(o.rest.gyro_unit);
   if (layout.sensors() != calib.sensors)
     throw InputError(o.input.log + ": the log has " + std::to_string(layout.sensors()) +
                      " sensor(s) but " + o.calibration + " calibrates the average of " +
@@ -60,7 +62,7 @@ void run_heading(const HeadingOptions& o) {
     Eigen::Vector3d m, a;
   };
   std::vector<Row> rows;
-  std::vector<Eigen::Vector3d> acc;
+  std::vector<Eigen::Vector3d> acc, gyro;  // gyro: empty without gx,gy,gz
   EpochParser parser(layout, in.read);
   const Eigen::Vector3d nan = Eigen::Vector3d::Constant(std::nan(""));
   while (csv.next()) {
@@ -74,11 +76,9 @@ void run_heading(const HeadingOptions& o) {
     }
     rows.push_back(r);
     acc.push_back(r.epoch ? r.a : nan);
+    if (layout.gyro) gyro.push_back(r.epoch ? e->gyro : nan);
   }
-  StaticOptions<double> rest;
-  if (o.rest_norm_spread) rest.max_norm_spread = *o.rest_norm_spread;
-  if (o.rest_direction_rms) rest.max_direction_rms = *o.rest_direction_rms;
-  const std::vector<bool> at_rest = rest_flags(acc, rest);
+  const std::vector<bool> at_rest = rest_flags(acc, gyro, static_options(o.rest));
 
   // True north with a declination (given, or the calibration's location), else magnetic.
   double D = 0;
@@ -132,10 +132,11 @@ void run_heading(const HeadingOptions& o) {
   }
   out.commit();
   std::fprintf(stderr,
-               "magarray heading: %s: %llu rows, %llu at rest, %llu headings (%s; the board's "
-               "forward axis y, clockwise)\n",
+               "magarray heading: %s: %llu rows, %llu at rest%s, %llu headings (%s; the "
+               "board's forward axis y, clockwise)\n",
                o.input.log.c_str(), static_cast<unsigned long long>(rows.size()),
                static_cast<unsigned long long>(rest_rows),
+               layout.gyro ? " (accelerometer and gyroscope)" : "",
                static_cast<unsigned long long>(headings), north.c_str());
 }
 

@@ -17,6 +17,14 @@ struct LogInput {
   bool strict = false;
 };
 
+/// Rest detection (docs/cli.md, "Accelerometer and alignment"): the library's defaults unless
+/// given. calibrate and heading take the same options.
+struct RestOptions {
+  std::optional<double> norm_spread, direction_rms;
+  std::optional<double> max_rate;   ///< with gx,gy,gz: RMS |ω| at rest at most this, rad/s
+  std::string gyro_unit = "rad/s";  ///< of the gx,gy,gz cells: rad/s or deg/s
+};
+
 /// calibrate's --min-coverage default (docs/cli.md, "Coverage"), also report's threshold.
 inline constexpr double default_min_coverage = 0.4;
 
@@ -35,9 +43,8 @@ struct CalibrateOptions {
   std::optional<std::string> location, date;
   /// Direction coverage below which the summary warns (docs/cli.md, "Coverage"); 0..1.
   double min_coverage = default_min_coverage;
-  /// Rest detection for the accelerometer and the alignment (docs/cli.md, "Accelerometer
-  /// and alignment"): the library's defaults unless given.
-  std::optional<double> rest_norm_spread, rest_direction_rms;
+  /// Rest detection for the accelerometer and the alignment.
+  RestOptions rest;
   /// "streaming" or "ml" (the joint ML, refining the streaming estimate); default ml when
   /// the build has Ceres, else streaming.
   std::optional<std::string> alignment_method;
@@ -51,7 +58,7 @@ struct HeadingOptions {
   /// location block, else magnetic heading.
   std::optional<double> declination_deg;
   bool magnetic = false;  ///< magnetic heading even when the calibration has a location
-  std::optional<double> rest_norm_spread, rest_direction_rms;
+  RestOptions rest;
 };
 
 struct ApplyOptions {
@@ -59,14 +66,24 @@ struct ApplyOptions {
   std::string calibration, output;
 };
 
+/// `simulate` (docs/cli.md, "simulate"). Unset options take the scenario's defaults; an
+/// option the scenario does not have is refused.
 struct SimulateOptions {
+  /// paper, full-sphere (sim/scenario.hpp), dwells, dwells-tilt (sim/dwells.hpp)
   std::string scenario = "paper";
   int sensors = 32;
-  std::uint64_t samples = 3000, seed = 1;
-  double noise_sigma = 1.0, bias_std = 490.0, field_norm = 491.682;
-  std::vector<double> noise_sigma_axes;  ///< empty, or (σx, σy, σz): replaces noise_sigma
-  double tilt_amplitude_deg = 20.0, mounting_std_deg = 0.1, soft_iron_std = 0.0, rate_hz = 50.0;
-  bool accelerometer = false;
+  std::uint64_t seed = 1;
+  std::optional<std::uint64_t> samples;  ///< paper, full-sphere: epochs M (default 3000)
+  /// Per sensor and axis, mG (default: 1 for paper and full-sphere, 0.4% of F for dwells).
+  std::optional<double> noise_sigma;
+  double bias_std = 490.0, field_norm = 491.682;
+  std::vector<double> noise_sigma_axes;      ///< empty, or (σx, σy, σz): replaces noise_sigma
+  std::optional<double> tilt_amplitude_deg;  ///< paper: degrees (default 20)
+  std::optional<double> soft_iron_std;       ///< paper, full-sphere (default 0)
+  double mounting_std_deg = 0.1, rate_hz = 50.0;
+  bool accelerometer = false;  ///< paper, full-sphere: add ax,ay,az (dwells always have them)
+  std::optional<int> dwells;   ///< dwells: attitudes held (default 70)
+  std::optional<double> misalignment_deg;  ///< dwells: magnetometer to IMU (default 2)
   std::string output;
   std::optional<std::string> truth;
 };

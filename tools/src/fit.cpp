@@ -66,10 +66,11 @@ void require_available(Method m) {
         "available: consistent, akf, ls");
 }
 
-EpochStore::EpochStore(bool with_acc, int kept_sensors)
+EpochStore::EpochStore(bool with_acc, bool with_gyro, int kept_sensors)
     : acc_(with_acc),
+      gyro_(with_acc && with_gyro),
       kept_(kept_sensors),
-      spool_(3 + (with_acc ? 3 : 0) + 3 * static_cast<std::size_t>(kept_sensors)),
+      spool_(3 + (acc_ ? 3 : 0) + (gyro_ ? 3 : 0) + 3 * static_cast<std::size_t>(kept_sensors)),
       rec_(spool_.width()) {}
 
 void EpochStore::append(const Epoch& e) {
@@ -77,6 +78,8 @@ void EpochStore::append(const Epoch& e) {
   for (int a = 0; a < 3; ++a) rec_[k++] = e.sample(a);
   if (acc_)
     for (int a = 0; a < 3; ++a) rec_[k++] = e.acc(a);
+  if (gyro_)
+    for (int a = 0; a < 3; ++a) rec_[k++] = e.gyro(a);
   for (int i = 0; i < kept_; ++i)
     for (int a = 0; a < 3; ++a) rec_[k++] = e.sensors[i](a);
   spool_.append(rec_.data());
@@ -87,8 +90,13 @@ Eigen::Vector3d EpochStore::acc(const double* r) const {
   return {r[3], r[4], r[5]};
 }
 
+Eigen::Vector3d EpochStore::gyro(const double* r) const {
+  if (!gyro_) return Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  return {r[6], r[7], r[8]};
+}
+
 Eigen::Vector3d EpochStore::sensor(const double* r, int i) const {
-  const double* p = r + 3 + (acc_ ? 3 : 0) + 3 * i;
+  const double* p = r + 3 + (acc_ ? 3 : 0) + (gyro_ ? 3 : 0) + 3 * i;
   return {p[0], p[1], p[2]};
 }
 

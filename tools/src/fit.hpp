@@ -28,23 +28,27 @@ void require_available(Method m);
 
 /// The epochs of a log, kept in a Spool for the passes of a fit (constant memory): each
 /// record is the sample (the unified average of an array), then ax,ay,az when the log has
-/// them, then every sensor's own reading when kept (joint solvers).
+/// them, then gx,gy,gz (rad/s) when it has both, then every sensor's own reading when kept
+/// (joint solvers).
 class EpochStore {
  public:
-  EpochStore(bool with_acc, int kept_sensors);
+  /// The gyroscope is kept only with the accelerometer: the rest detector needs both.
+  EpochStore(bool with_acc, bool with_gyro, int kept_sensors);
   void append(const Epoch& e);
   std::uint64_t size() const { return spool_.size(); }
   int kept_sensors() const { return kept_; }
   bool has_acc() const { return acc_; }
+  bool has_gyro() const { return gyro_; }
   void rewind() { spool_.rewind(); }
   /// The next record, or nullptr after the last; sample(), acc(), sensor() read it.
   const double* next() { return spool_.next(); }
   static Eigen::Vector3d sample(const double* r) { return {r[0], r[1], r[2]}; }
-  Eigen::Vector3d acc(const double* r) const;  ///< NaN without ax,ay,az
+  Eigen::Vector3d acc(const double* r) const;   ///< NaN without ax,ay,az
+  Eigen::Vector3d gyro(const double* r) const;  ///< rad/s; NaN without gx,gy,gz
   Eigen::Vector3d sensor(const double* r, int i) const;
 
  private:
-  bool acc_;
+  bool acc_, gyro_;
   int kept_;
   Spool spool_;
   std::vector<double> rec_;

@@ -2,6 +2,7 @@
 // alignment"): the library's StaticDetector, ConsistentEstimator and AlignmentEstimator.
 #include "imu.hpp"
 
+#include "errors.hpp"
 #include "fit.hpp"
 
 #include <magarray/alignment.hpp>
@@ -142,14 +143,43 @@ bool have_alignment_ml() {
 #endif
 }
 
+StaticOptions<double> static_options(const RestOptions& rest) {
+  StaticOptions<double> s;
+  if (rest.norm_spread) s.max_norm_spread = *rest.norm_spread;
+  if (rest.direction_rms) s.max_direction_rms = *rest.direction_rms;
+  if (rest.max_rate) s.max_rate_rms = *rest.max_rate;
+  return s;
+}
+
+void check_gyro_options(const RestOptions& rest, const Layout& layout, const std::string& log) {
+  const bool given = rest.max_rate || rest.gyro_unit != "rad/s";
+  if (given && !layout.gyro)
+    throw InputError(std::string(rest.max_rate ? "--rest-max-rate" : "--gyro-unit") + ": " + log +
+                     " has no gyroscope columns (gx,gy,gz)");
+  if (given && !layout.acc)
+    throw InputError(std::string(rest.max_rate ? "--rest-max-rate" : "--gyro-unit") + ": " + log +
+                     " has no accelerometer columns (ax,ay,az): the gyroscope only helps find "
+                     "the accelerometer's samples at rest");
+}
+
+double gyro_scale(const std::string& unit) {
+  if (unit == "rad/s") return 1;
+  if (unit == "deg/s") return 3.14159265358979323846 / 180;
+  throw InputError("--gyro-unit: unknown unit " + quote(unit) + " (rad/s, deg/s)");
+}
+
 std::vector<bool> rest_flags(const std::vector<Eigen::Vector3d>& acc,
+                             const std::vector<Eigen::Vector3d>& gyro,
                              const StaticOptions<double>& rest) {
   std::vector<bool> flags(acc.size(), false);
   StaticDetector<double, 256> det(rest);
   std::vector<std::size_t> index;  // detector sample -> epoch
   index.reserve(acc.size());
+  const bool with_gyro = !gyro.empty();
   for (std::size_t k = 0; k < acc.size(); ++k) {
-    if (det.add(acc[k]) != Status::ok) continue;  // NaN (no reading) or a zero vector
+    // Refused: NaN (no reading) or a zero vector; the window stays as it was.
+    const Status st = with_gyro ? det.add(acc[k], gyro[k]) : det.add(acc[k]);
+    if (st != Status::ok) continue;
     index.push_back(k);
     if (det.at_rest()) flags[index[det.centre()]] = true;
   }
@@ -159,17 +189,24 @@ std::vector<bool> rest_flags(const std::vector<Eigen::Vector3d>& acc,
 ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag, const ImuOptions& options) {
   const StaticOptions<double>& rest = options.rest;
   ImuFit f;
-  std::vector<Eigen::Vector3d> acc;
+  std::vector<Eigen::Vector3d> acc, gyro;
   acc.reserve(epochs.size());
+  if (epochs.has_gyro()) gyro.reserve(epochs.size());
   epochs.rewind();
   while (const double* r = epochs.next()) {
     acc.push_back(epochs.acc(r));
     if (acc.back().allFinite()) ++f.with_acc;
+    if (epochs.has_gyro()) {
+      gyro.push_back(epochs.gyro(r));
+      if (acc.back().allFinite() && gyro.back().allFinite()) ++f.with_gyro;
+    }
   }
-  const std::vector<bool> flags = rest_flags(acc, rest);
+  f.gyro = epochs.has_gyro();
+  const std::vector<bool> flags = rest_flags(acc, gyro, rest);
   for (bool b : flags) f.at_rest += b;
   if (f.at_rest == 0) {
-    f.why_not = "no samples at rest (see --rest-norm-spread and --rest-direction-rms)";
+    f.why_not = std::string("no samples at rest (see --rest-norm-spread and --rest-direction-rms") +
+                (f.gyro ? "; with the gyroscope, --rest-max-rate and --gyro-unit)" : ")");
     return f;
   }
   // The accelerometer: the same ellipsoid with F = 1 g, on the samples at rest only.

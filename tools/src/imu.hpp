@@ -1,7 +1,9 @@
 // The accelerometer's calibration and the magnetometer-to-accelerometer alignment of a log.
 #pragma once
 
+#include "commands.hpp"
 #include "json_io.hpp"
+#include "layout.hpp"
 
 #include <magarray/ellipsoid.hpp>
 #include <magarray/static_detector.hpp>
@@ -21,9 +23,11 @@ class EpochStore;
 struct ImuFit {
   std::optional<AccelerometerBlock> accelerometer;
   std::optional<AlignmentBlock> alignment;
-  std::uint64_t at_rest = 0;   ///< epochs the detector found at rest
-  std::uint64_t with_acc = 0;  ///< epochs with a finite accelerometer reading
-  std::string why_not;         ///< why a block is missing (empty when both are there)
+  std::uint64_t at_rest = 0;    ///< epochs the detector found at rest
+  std::uint64_t with_acc = 0;   ///< epochs with a finite accelerometer reading
+  bool gyro = false;            ///< the rest detector used the gyroscope (gx,gy,gz)
+  std::uint64_t with_gyro = 0;  ///< gyro: epochs with finite accelerometer and gyro readings
+  std::string why_not;          ///< why a block is missing (empty when both are there)
   /// Why the joint ML refinement was wanted but not used (empty when it was, or not wanted).
   std::string ml_note;
   /// The joint ML thinned the log: it fitted every ml_stride-th epoch (1: every one).
@@ -45,12 +49,25 @@ struct ImuOptions {
   std::uint64_t mag_stride = 1;
 };
 
+/// The library's rest thresholds with the command line's (RestOptions) in place of its defaults.
+StaticOptions<double> static_options(const RestOptions& rest);
+
+/// Throws InputError when --rest-max-rate or --gyro-unit is given for a log without gx,gy,gz,
+/// or gx,gy,gz without ax,ay,az: options that would do nothing are refused, not ignored.
+void check_gyro_options(const RestOptions& rest, const Layout& layout, const std::string& log);
+
+/// The gyroscope's unit in rad/s: 1 for "rad/s", π/180 for "deg/s".
+double gyro_scale(const std::string& unit);
+
 /// True when this build has the joint ML (Ceres).
 bool have_alignment_ml();
 
 /// The rest flag of each epoch in `acc` (NaN entries: not at rest, and not fed): the
-/// detector's centred verdicts (docs/design.md §4.8).
+/// detector's centred verdicts (docs/design.md §4.8). With `gyro` (empty: no gyroscope; else
+/// one rate per epoch, rad/s), the rate is checked too, and an epoch whose rate is NaN is
+/// neither at rest nor fed.
 std::vector<bool> rest_flags(const std::vector<Eigen::Vector3d>& acc,
+                             const std::vector<Eigen::Vector3d>& gyro,
                              const StaticOptions<double>& rest);
 
 /// The accelerometer's calibration (the consistent estimator, F = 1 g, on the epochs at

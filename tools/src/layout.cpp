@@ -42,7 +42,7 @@ std::string header_list(const std::vector<std::string>& h) {
 
 bool known_role(const std::string& r) {
   return r == "mx" || r == "my" || r == "mz" || r == "t" || r == "ax" || r == "ay" || r == "az" ||
-         array_role(r).has_value();
+         r == "gx" || r == "gy" || r == "gz" || array_role(r).has_value();
 }
 
 bool all_digits(const std::string& s) {
@@ -84,7 +84,7 @@ ColumnMap parse_column_map(const std::string& spec) {
       value = item.substr(eq + 1);
       if (!known_role(r))
         throw InputError("--columns: unknown role " + quote(r) +
-                         " (roles: mx my mz t ax ay az m<i>_x m<i>_y m<i>_z)");
+                         " (roles: mx my mz t ax ay az gx gy gz m<i>_x m<i>_y m<i>_z)");
     }
     ColumnMap::Item it{r, value, 0};
     if (all_digits(value)) {
@@ -206,9 +206,7 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
     }
   } else {
     for (const auto& [n, i] : by_name) {
-      if (n == "mx" || n == "my" || n == "mz" || n == "t" || n == "ax" || n == "ay" || n == "az" ||
-          array_role(n))
-        role[n] = i;
+      if (known_role(n)) role[n] = i;
     }
   }
 
@@ -284,6 +282,15 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
       throw InputError(at_header +
                        ":1: the header has an incomplete accelerometer triple "
                        "(ax,ay,az; header: " +
+                       header_list(header) + ")");
+  }
+  if (role.count("gx") || role.count("gy") || role.count("gz")) {
+    if (role.count("gx") && role.count("gy") && role.count("gz"))
+      L.gyro = std::array<std::size_t, 3>{role["gx"], role["gy"], role["gz"]};
+    else
+      throw InputError(at_header +
+                       ":1: the header has an incomplete gyroscope triple "
+                       "(gx,gy,gz; header: " +
                        header_list(header) + ")");
   }
   return L;

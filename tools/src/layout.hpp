@@ -1,4 +1,4 @@
-// Which CSV columns hold the magnetometer(s), the time and the accelerometer.
+// Which CSV columns hold the magnetometer(s), the time, the accelerometer and the gyroscope.
 #pragma once
 
 #include "csv.hpp"
@@ -20,6 +20,8 @@ struct Layout {
   bool array = false;  ///< true for m<i>_ columns (averaged by the unified model)
   std::optional<std::size_t> t;
   std::optional<std::array<std::size_t, 3>> acc;
+  /// gx,gy,gz: the gyroscope, in the accelerometer's axes; the rest detector uses it.
+  std::optional<std::array<std::size_t, 3>> gyro;
   int sensors() const { return static_cast<int>(mag.size()); }
   /// "mx,my,mz" or "m0_x..m31_z (32 sensors)", for messages.
   std::string describe(const std::vector<std::string>& header) const;
@@ -28,7 +30,7 @@ struct Layout {
 /// The --columns option parsed: each role with a column name or a 1-based position.
 struct ColumnMap {
   struct Item {
-    std::string role;      ///< lower case: mx my mz t ax ay az m<i>_x ...
+    std::string role;      ///< lower case: mx my mz t ax ay az gx gy gz m<i>_x ...
     std::string name;      ///< the column's name, or the position as written
     std::size_t position;  ///< 1-based position; 0 for a name
   };
@@ -52,8 +54,8 @@ std::optional<std::string> calibrated_export_warning(const CsvReader& csv);
 
 /// Detects the layout from the header (names are matched case-insensitively):
 /// `mx,my,mz` (one sensor) or `m<i>_x,m<i>_y,m<i>_z` for i = 0..N−1 (an array),
-/// optional `t`, optional `ax,ay,az`. `columns` (the --columns option,
-/// "role=name,...", roles mx my mz t ax ay az m<i>_x ..., or positions, parse_column_map)
+/// optional `t`, optional `ax,ay,az`, optional `gx,gy,gz`. `columns` (the --columns option,
+/// "role=name,...", roles mx my mz t ax ay az gx gy gz m<i>_x ..., or positions, parse_column_map)
 /// overrides detection; positions need `csv` opened headerless (positional_columns). It
 /// prints calibrated_export_warning() on stderr.
 /// Throws InputError naming the file, line and column of the problem.

@@ -99,6 +99,7 @@ class ArrayEpochParser final : public EpochParser::Impl {
       : layout_(layout),
         strict_(opt.strict),
         turn_(opt.axes.has_value()),
+        gyro_scale_(opt.gyro_scale),
         A_(turn_ ? opt.axes->map.matrix<double>() : Eigen::Matrix3d::Identity()),
         array_(mountings(opt)) {
     e_.sensors = sensors_.data();
@@ -130,6 +131,15 @@ class ArrayEpochParser final : public EpochParser::Impl {
       if (!e_.acc.allFinite()) e_.acc.setConstant(nan);
       if (turn_) e_.acc = A_ * e_.acc;
     }
+    e_.gyro.setConstant(nan);
+    if (layout_.gyro) {
+      for (int a = 0; a < 3; ++a) {
+        const Cell c = csv.number((*layout_.gyro)[static_cast<std::size_t>(a)]);
+        if (c.finite()) e_.gyro(a) = c.value * gyro_scale_;
+      }
+      if (!e_.gyro.allFinite()) e_.gyro.setConstant(nan);
+      if (turn_) e_.gyro = A_ * e_.gyro;
+    }
     const Status st = array_.average(readings_, valid_, e_.sample);
     if (st != Status::ok) {
       why = reason ? reason : to_string(st);
@@ -154,6 +164,7 @@ class ArrayEpochParser final : public EpochParser::Impl {
   const Layout& layout_;
   bool strict_;
   bool turn_;          ///< the log's axes were given (ReadOptions::axes)
+  double gyro_scale_;  ///< the gyroscope cells to rad/s
   Eigen::Matrix3d A_;  ///< their map to the board frame
   Array array_;
   typename Array::Readings readings_;
@@ -205,6 +216,7 @@ LogData read_log(CsvReader& csv, const Layout& layout, const ReadOptions& opt) {
     d.line.push_back(e.line);
     d.t.push_back(e.t);
     d.acc.push_back(e.acc);
+    d.gyro.push_back(e.gyro);
     if (opt.keep_sensors) d.sensors.emplace_back(e.sensors, e.sensors + e.n_sensors);
   });
   d.rows = counts.rows;

@@ -27,6 +27,9 @@ struct ReadOptions {
   /// The log's axes (--frame, --axes): each reading and the accelerometer are turned into the
   /// board frame as they are read, and `mounting` is expressed in the board frame too.
   std::optional<Axes> axes;
+  /// The gyroscope's unit in radians per second (1 for rad/s, π/180 for deg/s): its cells are
+  /// read in rad/s.
+  double gyro_scale = 1;
   bool keep_sensors = false;  ///< also keep every sensor's reading (joint solvers)
   Progress* progress = nullptr;
 };
@@ -37,8 +40,9 @@ struct LogData {
   Layout layout;
   std::vector<Eigen::Vector3d> samples;
   std::vector<std::size_t> line;
-  std::vector<double> t;             ///< NaN when the log has no t or the cell is empty
-  std::vector<Eigen::Vector3d> acc;  ///< NaN when the log has no ax,ay,az or a cell is bad
+  std::vector<double> t;              ///< NaN when the log has no t or the cell is empty
+  std::vector<Eigen::Vector3d> acc;   ///< NaN when the log has no ax,ay,az or a cell is bad
+  std::vector<Eigen::Vector3d> gyro;  ///< rad/s; NaN when the log has no gx,gy,gz or a cell is bad
   /// With keep_sensors: sensor i's own reading (its frame) at sample k, sensors[k][i].
   std::vector<std::vector<Eigen::Vector3d>> sensors;
   std::uint64_t rows = 0;  ///< data records read
@@ -46,12 +50,14 @@ struct LogData {
   std::map<std::string, std::uint64_t> rejected;
   std::uint64_t rejected_total() const;
   bool has_acc() const { return layout.acc.has_value(); }
+  bool has_gyro() const { return layout.gyro.has_value(); }
 };
 
 /// One epoch that can be calibrated, as read_epochs() hands it on.
 struct Epoch {
   Eigen::Vector3d sample;  ///< the unified average of the array (eqs. 6-10), or the reading
   Eigen::Vector3d acc;     ///< NaN when the log has no ax,ay,az or a cell is bad
+  Eigen::Vector3d gyro;    ///< rad/s; NaN when the log has no gx,gy,gz or a cell is bad
   double t = 0;            ///< NaN when the log has no t or the cell is empty
   std::size_t line = 0;    ///< source line
   const Eigen::Vector3d* sensors = nullptr;  ///< every sensor's own reading (its frame)

@@ -161,6 +161,38 @@ TEST_F(Cli, SimulateFullSphereSingleSensorWithAccelerometer) {
   ASSERT_EQ(r.code, 0) << r.err;
   const std::string csv = read_text(dir / "s.csv");
   EXPECT_EQ(csv.substr(0, csv.find('\n')), "t,mx,my,mz,ax,ay,az");
+  // The dwell scenarios: an array's columns, the accelerometer's and gyroscope's, and the
+  // truth's; options of the other scenarios are refused, and so are theirs elsewhere.
+  const RunResult d =
+      run_magarray({"simulate", "--scenario", "dwells-tilt", "--sensors", "2", "--dwells", "2",
+                    "-o", (dir / "d.csv").string(), "--truth", (dir / "d.json").string()});
+  ASSERT_EQ(d.code, 0) << d.err;
+  const std::string dcsv = read_text(dir / "d.csv");
+  EXPECT_EQ(dcsv.substr(0, dcsv.find('\n')),
+            "t,m0_x,m0_y,m0_z,m1_x,m1_y,m1_z,ax,ay,az,gx,gy,gz,true_at_rest,true_qw,true_qx,"
+            "true_qy,true_qz,true_heading_deg");
+  EXPECT_EQ(std::count(dcsv.begin(), dcsv.end(), '\n'), 1 + 2 * 70);
+  const CalibrationFile dt = read_calibration((dir / "d.json").string());
+  EXPECT_EQ(dt.sensors, 2);
+  ASSERT_TRUE(dt.accelerometer && dt.alignment);
+  EXPECT_NEAR(dt.alignment->angle_deg,
+              Eigen::AngleAxisd(dt.alignment->rotation).angle() * 180 / 3.14159265358979323846,
+              1e-9);
+  for (const auto& args : std::vector<std::vector<std::string>>{
+           {"--scenario", "dwells", "--samples", "100"},
+           {"--scenario", "dwells", "--tilt-amplitude", "10"},
+           {"--scenario", "dwells-tilt", "--soft-iron-std", "0.1"},
+           {"--scenario", "paper", "--dwells", "10"},
+           {"--scenario", "full-sphere", "--misalignment", "1"}}) {
+    std::vector<std::string> a = {"simulate"};
+    a.insert(a.end(), args.begin(), args.end());
+    a.insert(a.end(), {"-o", (dir / "x.csv").string(), "--truth", (dir / "x.json").string()});
+    const RunResult refused = run_magarray(a);
+    EXPECT_EQ(refused.code, 2) << args[1] << " " << args[2];
+    EXPECT_TRUE(contains(refused.err, args[2])) << refused.err;
+    EXPECT_FALSE(fs::exists(dir / "x.csv"));
+    EXPECT_FALSE(fs::exists(dir / "x.json"));
+  }
   const RunResult bad =
       run_magarray({"simulate", "--scenario", "moon", "-o", (dir / "m.csv").string()});
   EXPECT_EQ(bad.code, 2);

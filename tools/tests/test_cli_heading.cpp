@@ -258,6 +258,207 @@ TEST(CliHeading, AlignmentMethodOption) {
             3 * std::hypot(a.alignment->dip_std_deg, b.alignment->dip_std_deg));
 }
 
+/// The rows of a CSV with a header, each split at its commas.
+std::vector<std::vector<std::string>> csv_rows(const fs::path& path,
+                                               std::vector<std::string>& header) {
+  std::ifstream in(path);
+  std::string line;
+  std::vector<std::vector<std::string>> rows;
+  const auto split = [](const std::string& l) {
+    std::vector<std::string> f;
+    std::size_t at = 0;
+    for (;;) {
+      const auto c = l.find(',', at);
+      f.push_back(l.substr(at, c == std::string::npos ? std::string::npos : c - at));
+      if (c == std::string::npos) return f;
+      at = c + 1;
+    }
+  };
+  std::getline(in, line);
+  header = split(line);
+  while (std::getline(in, line)) rows.push_back(split(line));
+  return rows;
+}
+
+std::size_t column(const std::vector<std::string>& header, const std::string& name) {
+  for (std::size_t i = 0; i < header.size(); ++i)
+    if (header[i] == name) return i;
+  ADD_FAILURE() << "no column " << name;
+  return 0;
+}
+
+// `simulate --scenario dwells` through the program, as a user runs it: the log has the
+// gyroscope, and calibrate's rest detector uses it. With it, the samples at rest are exactly
+// those whose whole window lies in one dwell (a trailing part of a move that the
+// accelerometer barely sees is caught by the rate); without it, more windows pass. The
+// truth columns hold: heading with the truth file gives the noise-limited heading, and the
+// calibration's heading is within 1.15x of it, with an error bar honest to 20%.
+TEST(CliHeading, SimulatedDwellsWithTheGyroscope) {
+  TempDir dir;
+  const fs::path log = dir / "d.csv", truth = dir / "t.json";
+  RunResult r = run_magarray({"simulate", "--scenario", "dwells", "--sensors", "1", "--seed", "3",
+                              "-o", log.string(), "--truth", truth.string()});
+  ASSERT_EQ(r.code, 0) << r.err;
+  std::vector<std::string> header;
+  const auto rows = csv_rows(log, header);
+  ASSERT_EQ(rows.size(), 70u * 70u);
+  EXPECT_EQ(header, (std::vector<std::string>{"t", "mx", "my", "mz", "ax", "ay", "az", "gx", "gy",
+                                              "gz", "true_at_rest", "true_qw", "true_qx", "true_qy",
+                                              "true_qz", "true_heading_deg"}));
+  const CalibrationFile t = read_calibration(truth.string());
+  ASSERT_TRUE(t.accelerometer && t.alignment);
+  EXPECT_EQ(t.method, "truth");
+
+  const fs::path cal = dir / "c.json", cal_acc = dir / "c_acc.json";
+  r = run_magarray({"calibrate", log.string(), "-o", cal.string(), "--field-norm", "491.682"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.err.find("at rest: 1120 of 4900 samples with accelerometer and gyroscope readings"),
+            std::string::npos)
+      << r.err;
+  // The same log without the gyroscope's columns, named away by --columns.
+  r = run_magarray({"calibrate", log.string(), "-o", cal_acc.string(), "--field-norm", "491.682",
+                    "--columns", "mx=mx,my=my,mz=mz,ax=ax,ay=ay,az=az"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto at = r.err.find("at rest: ");
+  ASSERT_NE(at, std::string::npos) << r.err;
+  EXPECT_GT(std::stoul(r.err.substr(at + 9)), 1120u) << r.err;
+  EXPECT_NE(r.err.find("samples with an accelerometer reading"), std::string::npos) << r.err;
+
+  const CalibrationFile c = read_calibration(cal.string());
+  ASSERT_TRUE(c.alignment);
+  const Eigen::AngleAxisd e(t.alignment->rotation * c.alignment->rotation.transpose());
+  EXPECT_LT(e.angle() / deg, 0.1);
+  EXPECT_LT(std::abs(c.alignment->dip_deg - t.alignment->dip_deg), 0.05);
+
+  const std::size_t rest_col = column(header, "true_at_rest"),
+                    heading_col = column(header, "true_heading_deg");
+  double se_est = 0, se_true = 0, sv = 0;
+  std::uint64_t n = 0;
+  for (const auto& [file, est] : {std::make_pair(cal, true), std::make_pair(truth, false)}) {
+    const fs::path out = dir / (est ? "h.csv" : "h_true.csv");
+    r = run_magarray({"heading", log.string(), "-c", file.string(), "-o", out.string(),
+                      "--declination", "-5.9"});
+    ASSERT_EQ(r.code, 0) << r.err;
+    EXPECT_NE(r.err.find("1120 at rest (accelerometer and gyroscope)"), std::string::npos) << r.err;
+    const auto h = read_headings(out);
+    ASSERT_EQ(h.size(), rows.size());
+    std::uint64_t in_window = 0;
+    for (std::size_t k = 0; k < rows.size(); ++k) {
+      const int j = static_cast<int>(k % 70);
+      const bool whole_window = j >= 12 && j + 12 < 40;  // 25 samples, all in the dwell
+      in_window += whole_window;
+      EXPECT_EQ(h[k].has_value(), whole_window) << k;
+      if (!h[k]) continue;
+      ASSERT_EQ(rows[k][rest_col], "1");
+      const double err = wrapped_deg(h[k]->first - std::stod(rows[k][heading_col]));
+      (est ? se_est : se_true) += err * err;
+      if (est) {
+        sv += h[k]->second * h[k]->second;
+        ++n;
+      }
+    }
+    EXPECT_EQ(in_window, 1120u);
+  }
+  ASSERT_EQ(n, 1120u);
+  const double count = static_cast<double>(n);
+  const double rms_est = std::sqrt(se_est / count), rms_true = std::sqrt(se_true / count);
+  const double ratio = rms_est / std::sqrt(sv / count);
+  std::printf(
+      "simulated dwells, seed 3: heading RMS %.4f deg (true parameters %.4f), "
+      "error / predicted 1 sigma %.3f\n",
+      rms_est, rms_true, ratio);
+  EXPECT_LT(rms_true, 1.0);
+  EXPECT_LT(rms_est, 1.15 * rms_true);
+  EXPECT_GT(ratio, 0.8);
+  EXPECT_LT(ratio, 1.2);
+}
+
+// The gyroscope's options: its unit (deg/s cells give the same rests as rad/s ones), a
+// threshold above any rate gives the accelerometer's rests, and options that would do
+// nothing, or an incomplete triple, are exit 2 with nothing written.
+TEST(CliHeading, GyroscopeOptions) {
+  TempDir dir;
+  const fs::path log = dir / "d.csv";
+  ASSERT_EQ(run_magarray({"simulate", "--scenario", "dwells", "--sensors", "1", "--dwells", "20",
+                          "-o", log.string()})
+                .code,
+            0);
+  std::vector<std::string> header;
+  const auto rows = csv_rows(log, header);
+  const std::size_t gx = column(header, "gx");
+  // The same log with the rates in deg/s, and with the gyroscope's columns dropped.
+  const fs::path deg_log = dir / "deg.csv", no_gyro = dir / "nogyro.csv";
+  {
+    std::ofstream d(deg_log), n(no_gyro);
+    for (std::size_t i = 0; i < header.size(); ++i) {
+      d << (i ? "," : "") << header[i];
+      if (i < gx || i > gx + 2) n << (i ? "," : "") << header[i];
+    }
+    d << "\n";
+    n << "\n";
+    char buf[64];
+    for (const auto& row : rows) {
+      for (std::size_t i = 0; i < row.size(); ++i) {
+        if (i >= gx && i <= gx + 2) {
+          std::snprintf(buf, sizeof buf, "%.17g", std::stod(row[i]) * 180 / 3.14159265358979323846);
+          d << "," << buf;
+        } else {
+          d << (i ? "," : "") << row[i];
+          n << (i ? "," : "") << row[i];
+        }
+      }
+      d << "\n";
+      n << "\n";
+    }
+  }
+  const auto rest_line = [](const std::string& err) {
+    const auto at = err.find("at rest: ");
+    return at == std::string::npos ? std::string() : err.substr(at, err.find('\n', at) - at);
+  };
+  const fs::path cal = dir / "c.json";
+  const RunResult rad = run_magarray({"calibrate", log.string(), "-o", cal.string()});
+  ASSERT_EQ(rad.code, 0) << rad.err;
+  const RunResult dps =
+      run_magarray({"calibrate", deg_log.string(), "-o", cal.string(), "--gyro-unit", "deg/s"});
+  ASSERT_EQ(dps.code, 0) << dps.err;
+  EXPECT_EQ(rest_line(rad.err),
+            "at rest: 320 of 1400 samples with accelerometer and gyroscope readings");
+  EXPECT_EQ(rest_line(dps.err), rest_line(rad.err));
+  // deg/s read as rad/s: every window spins at 57 times its rate, and most rests are lost.
+  const RunResult wrong = run_magarray({"calibrate", deg_log.string(), "-o", cal.string()});
+  ASSERT_EQ(wrong.code, 0) << wrong.err;
+  EXPECT_NE(rest_line(wrong.err), rest_line(rad.err)) << wrong.err;
+  // A rate threshold no window reaches: the accelerometer's verdicts alone.
+  const RunResult loose =
+      run_magarray({"calibrate", log.string(), "-o", cal.string(), "--rest-max-rate", "1000"});
+  const RunResult acc_only = run_magarray({"calibrate", no_gyro.string(), "-o", cal.string()});
+  ASSERT_EQ(loose.code, 0) << loose.err;
+  ASSERT_EQ(acc_only.code, 0) << acc_only.err;
+  const std::string a = rest_line(acc_only.err);
+  EXPECT_EQ(rest_line(loose.err).substr(0, 16), a.substr(0, 16)) << loose.err << acc_only.err;
+
+  const fs::path out = dir / "o.json";
+  for (const auto& args : std::vector<std::vector<std::string>>{
+           {"calibrate", no_gyro.string(), "-o", out.string(), "--rest-max-rate", "0.1"},
+           {"calibrate", no_gyro.string(), "-o", out.string(), "--gyro-unit", "deg/s"},
+           {"calibrate", log.string(), "-o", out.string(), "--gyro-unit", "rpm"},
+           {"heading", no_gyro.string(), "-c", cal.string(), "-o", out.string(), "--rest-max-rate",
+            "0.1"}}) {
+    const RunResult r = run_magarray(args);
+    EXPECT_EQ(r.code, 2) << args[3] << " " << args.back();
+    EXPECT_FALSE(fs::exists(out));
+  }
+  // gx,gy without gz: the header's place is named.
+  const fs::path part = dir / "part.csv";
+  write_text(part, "mx,my,mz,ax,ay,az,gx,gy\n1,2,3,0,0,1,0,0\n");
+  const RunResult r = run_magarray({"calibrate", part.string(), "-o", out.string()});
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.err.find(part.string() + ":1:1: the header has an incomplete gyroscope triple"),
+            std::string::npos)
+      << r.err;
+  EXPECT_FALSE(fs::exists(out));
+}
+
 // Board tilted about one axis only, and no rests on other sides: the accelerometer's fit is
 // refused and the program says why; the calibration is still written, without the blocks.
 TEST(CliHeading, TooFewSidesIsSaid) {

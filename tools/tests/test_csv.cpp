@@ -157,6 +157,19 @@ TEST_F(CsvTest, LayoutSingleArrayAndExtras) {
     EXPECT_EQ(L.mag[0], (std::array<std::size_t, 3>{1, 2, 3}));
     EXPECT_EQ(*L.t, 0u);
     EXPECT_EQ(*L.acc, (std::array<std::size_t, 3>{4, 5, 6}));
+    EXPECT_FALSE(L.gyro);
+  }
+  {
+    // The gyroscope by name (any case) and by --columns.
+    CsvReader r(file("mx,my,mz,ax,ay,az,GZ,gy,gx\n"));
+    const Layout L = detect_layout(r, std::nullopt);
+    ASSERT_TRUE(L.gyro);
+    EXPECT_EQ(*L.gyro, (std::array<std::size_t, 3>{8, 7, 6}));
+    CsvReader q(file("mx,my,mz,ax,ay,az,wx,wy,wz\n"));
+    const Layout M =
+        detect_layout(q, std::string("mx=mx,my=my,mz=mz,ax=ax,ay=ay,az=az,gx=wx,gy=wy,gz=wz"));
+    ASSERT_TRUE(M.gyro);
+    EXPECT_EQ(*M.gyro, (std::array<std::size_t, 3>{6, 7, 8}));
   }
   {
     CsvReader r(file("m1_x,m1_y,m1_z,m0_x,m0_y,m0_z,t\n"));
@@ -199,8 +212,9 @@ TEST_F(CsvTest, LayoutErrors) {
   EXPECT_EQ(detect("mx,my,mz,MX"), p + ":1:10: duplicate column name 'MX'");
   EXPECT_EQ(detect("a,b,c", std::string("mx=a,my=b,mz=q")),
             p + ":1: --columns names column 'q', which the header does not have (header: 'a,b,c')");
-  EXPECT_EQ(detect("a,b,c", std::string("mx=a,my=b,speed=c")),
-            "--columns: unknown role 'speed' (roles: mx my mz t ax ay az m<i>_x m<i>_y m<i>_z)");
+  EXPECT_EQ(
+      detect("a,b,c", std::string("mx=a,my=b,speed=c")),
+      "--columns: unknown role 'speed' (roles: mx my mz t ax ay az gx gy gz m<i>_x m<i>_y m<i>_z)");
   EXPECT_EQ(detect("a,b,c", std::string("mx=a,my")),
             "--columns: 'my' is not role=column (e.g. mx=MagX) nor a position (e.g. 2,3,4)");
 }

@@ -46,6 +46,11 @@ struct DwellParams {
   double accel_soft_std = 0.02;
   double accel_bias_std = 0.05;
   double accel_noise = 0.002;  ///< σ of η_a per axis, g
+  /// Gyroscope, in the board's axes: ω̃ = ω^b + b_g + η_g, rad/s; b_g per axis
+  /// N(0, gyro_bias_std²). Its draws come from a stream of their own (seeded from `seed`), so
+  /// that the magnetometer and accelerometer samples of a seed do not depend on it.
+  double gyro_bias_std = 0.005;  ///< rad/s (0.3°/s)
+  double gyro_noise = 0.003;     ///< σ of η_g per axis, rad/s
   DwellAttitudes attitudes = DwellAttitudes::full_sphere;
   int dwells = 70;
   int dwell_samples = 40;          ///< at rest, per dwell
@@ -65,12 +70,18 @@ struct DwellTruth {
   Eigen::Matrix3d alignment;  ///< R, calibrated magnetometer → calibrated accelerometer
   double dip = 0;             ///< radians
   Eigen::Vector3d field_nav;  ///< ENU, mG
+  Eigen::Vector3d b_g = Eigen::Vector3d::Zero();  ///< gyroscope bias, rad/s
 };
 
 /// One sample of the run.
 struct DwellSample {
-  Eigen::Vector3d mag;       ///< raw magnetometer (the unified average of an array), mG
+  Eigen::Vector3d mag;  ///< raw magnetometer (the unified average of an array), mG
+  /// An array's sensors (sensors > 1): each one's raw reading, in its own frame, mG; `mag` is
+  /// their mean. Empty for one magnetometer.
+  std::vector<Eigen::Vector3d> readings;
   Eigen::Vector3d accel;     ///< raw accelerometer, g
+  Eigen::Vector3d gyro;      ///< raw gyroscope, rad/s (body rate ω^b plus bias and noise)
+  Eigen::Vector3d rate;      ///< true body rate ω^b, rad/s: constant over a move, 0 at rest
   Eigen::Matrix3d attitude;  ///< C_b^n
   bool at_rest = false;      ///< inside a dwell
   double heading = 0;        ///< true heading of the forward axis (y), rad, (−π, π]
@@ -90,7 +101,8 @@ inline Eigen::Matrix3d symmetric_root_rotation(const Eigen::Matrix3d& C) {
 /// accelerometer's 3 noise draws.
 class DwellScenario {
  public:
-  explicit DwellScenario(const DwellParams& p) : p_(p), rng_(p.seed) {
+  explicit DwellScenario(const DwellParams& p)
+      : p_(p), rng_(p.seed), gyro_rng_(p.seed ^ 0x9e3779b97f4a7c15ULL) {
     Eigen::Vector3d axis(rng_(), rng_(), rng_());
     axis.normalize();
     t_.M_m = Eigen::AngleAxisd(p.misalignment_deg * deg, axis).toRotationMatrix();
@@ -123,6 +135,7 @@ class DwellScenario {
         symmetric_root_rotation(t_.C_a) * t_.M_m * symmetric_root_rotation(t_.C_m).transpose();
     t_.dip = p.inclination_deg * deg;
     t_.field_nav = p.field_norm * field_direction(p.declination_deg, p.inclination_deg);
+    for (int a = 0; a < 3; ++a) t_.b_g(a) = p.gyro_bias_std * gyro_rng_();
     from_ = draw_attitude();
     to_ = draw_attitude();
     draw_move();
@@ -146,10 +159,15 @@ class DwellScenario {
       draw_move();
     }
     Eigen::Vector3d motion = Eigen::Vector3d::Zero();  // ENU, g
+    s.rate.setZero();
     if (j < p_.dwell_samples) {
       s.attitude = from_;
       s.at_rest = true;
     } else {
+      // The slerp turns C_b^n = from·Exp(x θ u), (θ, u) the angle-axis of fromᵀ·to, at a
+      // constant body rate θ u over the move's move_samples + 1 sample intervals.
+      const Eigen::AngleAxisd turn(from_.transpose() * to_);
+      s.rate = turn.angle() * turn.axis() * p_.rate_hz / (p_.move_samples + 1.0);
       const double x = (j - p_.dwell_samples + 1.0) / (p_.move_samples + 1.0);
       s.attitude = Eigen::Quaterniond(from_).slerp(x, Eigen::Quaterniond(to_)).toRotationMatrix();
       motion = p_.move_acceleration * std::sin(3.14159265358979323846 * x) * bump_;
@@ -163,14 +181,17 @@ class DwellScenario {
       s.mag = t_.C_m * (t_.M_m.transpose() * m_board) + t_.b_m + p_.mag_noise * p_.field_norm * em;
     } else {
       s.mag.setZero();
+      s.readings.resize(sensor_C_.size());
       for (std::size_t i = 0; i < sensor_C_.size(); ++i) {
         const Eigen::Vector3d em(rng_(), rng_(), rng_());
-        s.mag += sensor_C_[i] * m_board + sensor_b_[i] + p_.mag_noise * p_.field_norm * em;
+        s.readings[i] = sensor_C_[i] * m_board + sensor_b_[i] + p_.mag_noise * p_.field_norm * em;
+        s.mag += s.readings[i];
       }
       s.mag /= static_cast<double>(sensor_C_.size());
     }
     const Eigen::Vector3d ea(rng_(), rng_(), rng_());
     s.accel = t_.C_a * f_board + t_.b_a + p_.accel_noise * ea;
+    for (int a = 0; a < 3; ++a) s.gyro(a) = s.rate(a) + t_.b_g(a) + p_.gyro_noise * gyro_rng_();
     const Eigen::Vector3d fwd = s.attitude * Eigen::Vector3d::UnitY();
     s.heading = std::atan2(fwd(0), fwd(1));
     ++k_;
@@ -192,6 +213,7 @@ class DwellScenario {
 
   DwellParams p_;
   NormalSampler rng_;
+  NormalSampler gyro_rng_;  ///< the gyroscope's draws only
   DwellTruth t_;
   std::vector<Eigen::Matrix3d> sensor_C_;  ///< an array's C_m M_iᵀ, one per sensor
   std::vector<Eigen::Vector3d> sensor_b_;
