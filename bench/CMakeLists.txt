@@ -19,6 +19,11 @@ if(TARGET magarray::ceres)
     benchmark::benchmark)
 endif()
 
+# The batch entry point over a file of float64 samples: the C++ side of the Python
+# package's speed comparison (python/bench/speed.py).
+add_executable(bench_batch_file bench_batch_file.cpp)
+target_link_libraries(bench_batch_file PRIVATE magarray::magarray magarray_dev_options)
+
 # Accuracy: the Monte Carlo study over estimators x sensor sets x M, and the N sweep.
 add_executable(bench_accuracy bench_accuracy.cpp)
 target_link_libraries(bench_accuracy PRIVATE magarray::magarray magarray_dev_options
