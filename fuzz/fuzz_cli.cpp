@@ -37,7 +37,8 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(!o.rest.direction_rms ||
                           (*o.rest.direction_rms >= 0 && *o.rest.direction_rms <= 2));
       MAGARRAY_FUZZ_CHECK(!o.rest.max_rate || (*o.rest.max_rate >= 0 && *o.rest.max_rate <= 1e6));
-      MAGARRAY_FUZZ_CHECK(o.rest.gyro_unit == "rad/s" || o.rest.gyro_unit == "deg/s");
+      MAGARRAY_FUZZ_CHECK(!o.rest.gyro_unit || *o.rest.gyro_unit == "rad/s" ||
+                          *o.rest.gyro_unit == "deg/s");
       break;
     }
     case Command::heading: {
@@ -51,7 +52,8 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(!o.rest.direction_rms ||
                           (*o.rest.direction_rms >= 0 && *o.rest.direction_rms <= 2));
       MAGARRAY_FUZZ_CHECK(!o.rest.max_rate || (*o.rest.max_rate >= 0 && *o.rest.max_rate <= 1e6));
-      MAGARRAY_FUZZ_CHECK(o.rest.gyro_unit == "rad/s" || o.rest.gyro_unit == "deg/s");
+      MAGARRAY_FUZZ_CHECK(!o.rest.gyro_unit || *o.rest.gyro_unit == "rad/s" ||
+                          *o.rest.gyro_unit == "deg/s");
       break;
     }
     case Command::simulate: {
@@ -63,7 +65,11 @@ void check_accepted(const CommandLine& cl) {
       MAGARRAY_FUZZ_CHECK(positive(o.field_norm) && positive(o.rate_hz));
       MAGARRAY_FUZZ_CHECK(!o.tilt_amplitude_deg ||
                           (*o.tilt_amplitude_deg >= 0 && *o.tilt_amplitude_deg <= 90));
-      MAGARRAY_FUZZ_CHECK(o.mounting_std_deg >= 0 && o.mounting_std_deg <= 90);
+      MAGARRAY_FUZZ_CHECK(!o.mounting_std_deg ||
+                          (*o.mounting_std_deg >= 0 && *o.mounting_std_deg <= 90));
+      MAGARRAY_FUZZ_CHECK(!o.dwells || (*o.dwells >= 1 && *o.dwells <= 100000000));
+      MAGARRAY_FUZZ_CHECK(!o.misalignment_deg ||
+                          (*o.misalignment_deg >= 0 && *o.misalignment_deg <= 180));
       MAGARRAY_FUZZ_CHECK(!o.soft_iron_std || (*o.soft_iron_std >= 0 && *o.soft_iron_std <= 1));
       MAGARRAY_FUZZ_CHECK(!o.output.empty() && (!o.truth || !o.truth->empty()));
       break;

@@ -75,16 +75,23 @@ class Calibration:
     """
 
     def __init__(self, R, b, Cinv, field_norm: float, summary: Optional[Summary] = None):
-        self.R = _frozen(np.array(R, dtype=np.float64).reshape(3, 3))
-        self.b = _frozen(np.array(b, dtype=np.float64).reshape(3))
-        self.Cinv = _frozen(np.array(Cinv, dtype=np.float64).reshape(3, 3))
-        self.field_norm = float(field_norm)
+        try:
+            self.R = _frozen(np.array(R, dtype=np.float64).reshape(3, 3))
+            self.b = _frozen(np.array(b, dtype=np.float64).reshape(3))
+            self.Cinv = _frozen(np.array(Cinv, dtype=np.float64).reshape(3, 3))
+        except (TypeError, ValueError) as e:
+            raise MagarrayError(
+                f"Calibration: R and Cinv must be 3x3 and b 3 numbers ({e})", Status.invalid_argument
+            ) from None
+        self.field_norm = _positive(field_norm, "field_norm")
         self.summary = summary
 
     def apply(self, samples) -> np.ndarray:
         """The calibrated field of each raw sample: shape (3,) or (N, 3) in, the same out."""
-        x = np.asarray(samples)
+        x = _as_array(samples, "samples")
         one = x.ndim == 1
+        if x.ndim == 2 and x.shape == (0, 3):
+            return np.empty((0, 3))
         rows = _as_samples(x.reshape(1, -1) if one else x, allow_nan=True, name="samples")
         out = _magarray.apply(self.R, self.b, self.Cinv, self.field_norm, rows)
         return out[0] if one else out
@@ -98,13 +105,17 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _as_samples(samples, allow_nan: bool, name: str) -> np.ndarray:
-    """float64, C-contiguous (N, 3): numbers converted, anything else refused clearly."""
+def _as_array(samples, name: str) -> np.ndarray:
     try:
-        x = np.asarray(samples)
+        return np.asarray(samples)
     except Exception as e:  # ragged lists and the like
         raise MagarrayError(f"{name}: not an array of numbers ({e})", Status.invalid_argument) from None
-    if x.dtype.kind not in "biuf":
+
+
+def _as_samples(samples, allow_nan: bool, name: str) -> np.ndarray:
+    """float64, C-contiguous (N, 3): numbers converted, anything else refused clearly."""
+    x = _as_array(samples, name)
+    if x.dtype.kind not in "iuf":  # bool, complex, strings and objects are not readings
         raise MagarrayError(
             f"{name}: dtype {x.dtype} is not a real number type (float or integer)",
             Status.invalid_argument,

@@ -137,8 +137,11 @@ NB_MODULE(_magarray, m) {
   m.def(
       "status_text", [](magarray::Status s) { return std::string(magarray::to_string(s)); }, "s"_a,
       "The library's message for a status");
-  m.def("calibrate", &calibrate, "samples"_a, "method"_a, "field_norm"_a, "noise_sigma"_a,
-        "sensor_range"_a, "magarray::calibrate() over float64 (N, 3) C-contiguous samples");
-  m.def("apply", &apply, "R"_a, "b"_a, "Cinv"_a, "field_norm"_a, "samples"_a,
+  // noconvert: the Python layer hands over float64 C-contiguous arrays; anything else is a
+  // bug there, refused here rather than copied silently.
+  m.def("calibrate", &calibrate, "samples"_a.noconvert(), "method"_a, "field_norm"_a,
+        "noise_sigma"_a, "sensor_range"_a,
+        "magarray::calibrate() over float64 (N, 3) C-contiguous samples");
+  m.def("apply", &apply, "R"_a, "b"_a, "Cinv"_a, "field_norm"_a, "samples"_a.noconvert(),
         "Calibration::apply() over float64 (N, 3) C-contiguous samples");
 }

@@ -36,6 +36,43 @@ def test_agrees_with_the_program(cli, full_sphere_log, tmp_path, method, tol):
     assert np.allclose(c.apply(samples[7]), m[7], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "cli_args, kwargs",
+    [
+        (["--noise-sigma", "1.5"], {"noise_sigma": 1.5}),
+        (["--sensor-range", "900"], {"sensor_range": 900.0}),
+    ],
+)
+def test_options_agree_with_the_program(cli, full_sphere_log, tmp_path, cli_args, kwargs):
+    log, samples = full_sphere_log
+    out = tmp_path / "c.json"
+    run(cli, "calibrate", log, "-o", out, "--field-norm", F, "-q", *cli_args)
+    j = json.loads(out.read_text())
+    c = magarray.calibrate(samples, field_norm=F, **kwargs)
+    assert np.array_equal(c.b, np.array(j["b"])) and np.array_equal(c.Cinv, np.array(j["Cinv"]))
+    assert c.summary.count == j["samples"]["used"]
+    if "sensor_range" in kwargs:
+        assert c.summary.out_of_range > 0  # the option took effect
+        assert c.summary.out_of_range == j["samples"]["rejected"]
+
+
+def test_apply_checks_its_input(full_sphere_log):
+    _, samples = full_sphere_log
+    c = magarray.calibrate(samples, field_norm=F)
+    assert c.apply(np.empty((0, 3))).shape == (0, 3)
+    for bad in ([[1, 2, 3], [4, 5]], np.zeros((4, 2)), np.zeros(3, dtype=complex)):
+        with pytest.raises(magarray.MagarrayError) as e:
+            c.apply(bad)
+        assert e.value.status == magarray.Status.invalid_argument
+    # NaN in, NaN out: apply keeps the rows aligned with the input.
+    m = c.apply(np.array([[np.nan, 0.0, 0.0], samples[0]]))
+    assert np.isnan(m[0]).all() and np.isfinite(m[1]).all()
+    with pytest.raises(magarray.MagarrayError):
+        magarray.Calibration(np.eye(2), [0, 0, 0], np.eye(3), F)
+    with pytest.raises(magarray.MagarrayError):
+        magarray.Calibration(np.eye(3), [0, 0, 0], np.eye(3), -1)
+
+
 def test_unknown_field_norm_keeps_the_raw_scale(full_sphere_log):
     _, samples = full_sphere_log
     c = magarray.calibrate(samples)
@@ -71,6 +108,7 @@ def test_dtypes_and_layouts_give_the_same_numbers(full_sphere_log):
         (np.zeros((0, 3)), magarray.Status.too_few_samples),
         (np.array([["a", "b", "c"]]), magarray.Status.invalid_argument),
         (np.zeros((5, 3), dtype=complex), magarray.Status.invalid_argument),
+        (np.zeros((5, 3), dtype=bool), magarray.Status.invalid_argument),
         ([[1, 2, 3], [4, 5]], magarray.Status.invalid_argument),
         (np.full((100, 3), np.nan), magarray.Status.too_few_samples),
         (np.ones((100, 3)), magarray.Status.singular),

@@ -144,7 +144,9 @@ void add_rest_options(CLI::App* command, RestOptions& rest) {
                    "with gyroscope columns (gx,gy,gz): at rest, the RMS of |rate| over the "
                    "window at most this, rad/s (default 0.05, about 3 deg/s)")
       ->check(real(0, false, 1e6, false));
-  command->add_option("--gyro-unit", rest.gyro_unit, "unit of gx,gy,gz: rad/s (default) or deg/s")
+  command
+      ->add_option("--gyro-unit", rest.gyro_unit,
+                   "unit of gx,gy,gz: rad/s (default) or deg/s (--rest-max-rate stays in rad/s)")
       ->check(CLI::IsMember({"rad/s", "deg/s"}));
 }
 
@@ -307,8 +309,9 @@ int parse_command_line(int argc, const char* const* argv, CommandLine& cl, std::
       ->check(real(0, false, 90, false))
       ->default_str("20");
   simc->add_option("--mounting-std", so.mounting_std_deg,
-                   "std of each mounting Euler angle, degrees (0..90)")
-      ->check(real(0, false, 90, false));
+                   "std of each mounting Euler angle, degrees (0..90; dwells: arrays only)")
+      ->check(real(0, false, 90, false))
+      ->default_str("0.1");
   simc->add_option("--soft-iron-std", so.soft_iron_std,
                    "paper, full-sphere: per-entry std of each C_i around eq. (30) (0..1)")
       ->check(real(0, false, 1, false))

@@ -241,6 +241,7 @@ void run_calibrate(const CalibrateOptions& o) {
     const auto add_warning = [&](const std::string& w) {
       warnings += (warnings.empty() ? "" : "\nmagarray calibrate: warning: ") + w;
     };
+    if (!imu->gyro_warning.empty()) add_warning(imu->gyro_warning);
     if (out.alignment && out.alignment->ambiguous)
       add_warning(
           "the alignment is ambiguous: the board's verticals at rest all lie in one plane "

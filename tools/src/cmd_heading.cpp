@@ -78,7 +78,10 @@ void run_heading(const HeadingOptions& o) {
     acc.push_back(r.epoch ? r.a : nan);
     if (layout.gyro) gyro.push_back(r.epoch ? e->gyro : nan);
   }
-  const std::vector<bool> at_rest = rest_flags(acc, gyro, static_options(o.rest));
+  const StaticOptions<double> rest = static_options(o.rest);
+  const std::vector<bool> at_rest = rest_flags(acc, gyro, rest);
+  if (const std::string w = gyro_warning(acc, gyro, at_rest, rest); !w.empty())
+    std::fprintf(stderr, "magarray heading: warning: %s\n", w.c_str());
 
   // True north with a declination (given, or the calibration's location), else magnetic.
   double D = 0;

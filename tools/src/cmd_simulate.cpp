@@ -48,7 +48,7 @@ void simulate_scenario(const SimulateOptions& o) {
   p.bias_std = o.bias_std;
   p.field_norm = o.field_norm;
   p.tilt_amplitude_deg = o.tilt_amplitude_deg.value_or(20.0);
-  p.mounting_std_deg = o.mounting_std_deg;
+  p.mounting_std_deg = o.mounting_std_deg.value_or(0.1);
   p.soft_iron_std = soft_iron_std;
   p.rate_hz = o.rate_hz;
   check_outputs({}, {o.output, o.truth.value_or("")});
@@ -128,13 +128,19 @@ void simulate_scenario(const SimulateOptions& o) {
 /// gyroscope held still at random attitudes and moved between them, with the truth's attitude
 /// and heading in columns of their own.
 void simulate_dwells(const SimulateOptions& o) {
-  if (o.samples || o.tilt_amplitude_deg || o.soft_iron_std || !o.noise_sigma_axes.empty())
+  if (o.samples || o.tilt_amplitude_deg || o.soft_iron_std || !o.noise_sigma_axes.empty() ||
+      o.accelerometer)
     throw InputError(std::string(o.samples              ? "--samples"
                                  : o.tilt_amplitude_deg ? "--tilt-amplitude"
                                  : o.soft_iron_std      ? "--soft-iron-std"
+                                 : o.accelerometer      ? "--accelerometer"
                                                         : "--noise-sigma-axes") +
                      ": not an option of --scenario " + o.scenario +
-                     " (its length is --dwells; dwells-tilt is within +-20 deg of level)");
+                     " (its length is --dwells; dwells-tilt is within +-20 deg of level; "
+                     "ax,ay,az are always written)");
+  if (o.mounting_std_deg && o.sensors == 1)
+    throw InputError("--mounting-std: the mountings of an array's sensors; --scenario " +
+                     o.scenario + " with --sensors 1 turns its one magnetometer by --misalignment");
   sim::DwellParams p;
   p.attitudes =
       o.scenario == "dwells" ? sim::DwellAttitudes::full_sphere : sim::DwellAttitudes::tilt20;
@@ -142,7 +148,7 @@ void simulate_dwells(const SimulateOptions& o) {
   if (o.noise_sigma) p.mag_noise = *o.noise_sigma / o.field_norm;
   p.mag_bias_std = o.bias_std;
   p.sensors = o.sensors;
-  p.mounting_std_deg = o.mounting_std_deg;
+  if (o.mounting_std_deg) p.mounting_std_deg = *o.mounting_std_deg;
   p.rate_hz = o.rate_hz;
   p.seed = o.seed;
   if (o.dwells) p.dwells = *o.dwells;
@@ -243,7 +249,8 @@ void run_simulate(const SimulateOptions& o) {
   if (o.sensors < 1 || o.sensors > max_sensors)
     throw InputError("--sensors must be 1.." + std::to_string(max_sensors));
   if (!(o.field_norm > 0)) throw InputError("--field-norm must be positive");
-  if (!(o.bias_std >= 0) || !(o.mounting_std_deg >= 0) || (o.noise_sigma && !(*o.noise_sigma >= 0)))
+  if (!(o.bias_std >= 0) || (o.mounting_std_deg && !(*o.mounting_std_deg >= 0)) ||
+      (o.noise_sigma && !(*o.noise_sigma >= 0)))
     throw InputError("standard deviations must be non-negative");
   if (!(o.rate_hz > 0)) throw InputError("--rate must be positive");
   if (o.scenario == "dwells" || o.scenario == "dwells-tilt")

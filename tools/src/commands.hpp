@@ -21,8 +21,8 @@ struct LogInput {
 /// given. calibrate and heading take the same options.
 struct RestOptions {
   std::optional<double> norm_spread, direction_rms;
-  std::optional<double> max_rate;   ///< with gx,gy,gz: RMS |ω| at rest at most this, rad/s
-  std::string gyro_unit = "rad/s";  ///< of the gx,gy,gz cells: rad/s or deg/s
+  std::optional<double> max_rate;        ///< with gx,gy,gz: RMS |ω| at rest at most this, rad/s
+  std::optional<std::string> gyro_unit;  ///< of the gx,gy,gz cells: rad/s (default) or deg/s
 };
 
 /// calibrate's --min-coverage default (docs/cli.md, "Coverage"), also report's threshold.
@@ -80,7 +80,8 @@ struct SimulateOptions {
   std::vector<double> noise_sigma_axes;      ///< empty, or (σx, σy, σz): replaces noise_sigma
   std::optional<double> tilt_amplitude_deg;  ///< paper: degrees (default 20)
   std::optional<double> soft_iron_std;       ///< paper, full-sphere (default 0)
-  double mounting_std_deg = 0.1, rate_hz = 50.0;
+  std::optional<double> mounting_std_deg;    ///< arrays' mountings, degrees (default 0.1)
+  double rate_hz = 50.0;
   bool accelerometer = false;  ///< paper, full-sphere: add ax,ay,az (dwells always have them)
   std::optional<int> dwells;   ///< dwells: attitudes held (default 70)
   std::optional<double> misalignment_deg;  ///< dwells: magnetometer to IMU (default 2)

@@ -152,7 +152,8 @@ StaticOptions<double> static_options(const RestOptions& rest) {
 }
 
 void check_gyro_options(const RestOptions& rest, const Layout& layout, const std::string& log) {
-  const bool given = rest.max_rate || rest.gyro_unit != "rad/s";
+  if (layout.gyro_incomplete) throw InputError(*layout.gyro_incomplete);
+  const bool given = rest.max_rate || rest.gyro_unit;
   if (given && !layout.gyro)
     throw InputError(std::string(rest.max_rate ? "--rest-max-rate" : "--gyro-unit") + ": " + log +
                      " has no gyroscope columns (gx,gy,gz)");
@@ -162,10 +163,44 @@ void check_gyro_options(const RestOptions& rest, const Layout& layout, const std
                      "the accelerometer's samples at rest");
 }
 
-double gyro_scale(const std::string& unit) {
-  if (unit == "rad/s") return 1;
-  if (unit == "deg/s") return 3.14159265358979323846 / 180;
-  throw InputError("--gyro-unit: unknown unit " + quote(unit) + " (rad/s, deg/s)");
+double gyro_scale(const std::optional<std::string>& unit) {
+  if (!unit || *unit == "rad/s") return 1;
+  if (*unit == "deg/s") return 3.14159265358979323846 / 180;
+  throw InputError("--gyro-unit: unknown unit " + quote(*unit) + " (rad/s, deg/s)");
+}
+
+std::string gyro_warning(const std::vector<Eigen::Vector3d>& acc,
+                         const std::vector<Eigen::Vector3d>& gyro, const std::vector<bool>& flags,
+                         const StaticOptions<double>& rest) {
+  if (gyro.empty()) return {};
+  std::uint64_t with_acc = 0, with_both = 0, at_rest = 0, acc_rest = 0;
+  for (std::size_t k = 0; k < acc.size(); ++k) {
+    const bool a = acc[k].allFinite();
+    with_acc += a;
+    with_both += a && gyro[k].allFinite();
+    at_rest += flags[k];
+  }
+  char buf[400];
+  if (with_both < with_acc / 2) {
+    std::snprintf(buf, sizeof buf,
+                  "only %llu of the %llu rows with an accelerometer reading have a gyroscope "
+                  "reading (gx,gy,gz), and a row without one is not at rest: give them on "
+                  "every row, or leave them out with --columns",
+                  static_cast<unsigned long long>(with_both),
+                  static_cast<unsigned long long>(with_acc));
+    return buf;
+  }
+  for (bool b : rest_flags(acc, {}, rest)) acc_rest += b;
+  if (acc_rest >= 100 && at_rest < acc_rest / 2) {
+    std::snprintf(buf, sizeof buf,
+                  "the gyroscope leaves %llu of the %llu samples the accelerometer finds at "
+                  "rest: is it in rad/s (--gyro-unit deg/s for deg/s), and is --rest-max-rate "
+                  "(default 0.05 rad/s) above its bias?",
+                  static_cast<unsigned long long>(at_rest),
+                  static_cast<unsigned long long>(acc_rest));
+    return buf;
+  }
+  return {};
 }
 
 std::vector<bool> rest_flags(const std::vector<Eigen::Vector3d>& acc,
@@ -204,6 +239,7 @@ ImuFit fit_imu(EpochStore& epochs, const Calibration<double>& mag, const ImuOpti
   f.gyro = epochs.has_gyro();
   const std::vector<bool> flags = rest_flags(acc, gyro, rest);
   for (bool b : flags) f.at_rest += b;
+  f.gyro_warning = gyro_warning(acc, gyro, flags, rest);
   if (f.at_rest == 0) {
     f.why_not = std::string("no samples at rest (see --rest-norm-spread and --rest-direction-rms") +
                 (f.gyro ? "; with the gyroscope, --rest-max-rate and --gyro-unit)" : ")");

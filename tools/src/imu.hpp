@@ -27,6 +27,7 @@ struct ImuFit {
   std::uint64_t with_acc = 0;   ///< epochs with a finite accelerometer reading
   bool gyro = false;            ///< the rest detector used the gyroscope (gx,gy,gz)
   std::uint64_t with_gyro = 0;  ///< gyro: epochs with finite accelerometer and gyro readings
+  std::string gyro_warning;     ///< gyro_warning() of the log (empty: none)
   std::string why_not;          ///< why a block is missing (empty when both are there)
   /// Why the joint ML refinement was wanted but not used (empty when it was, or not wanted).
   std::string ml_note;
@@ -52,12 +53,20 @@ struct ImuOptions {
 /// The library's rest thresholds with the command line's (RestOptions) in place of its defaults.
 StaticOptions<double> static_options(const RestOptions& rest);
 
-/// Throws InputError when --rest-max-rate or --gyro-unit is given for a log without gx,gy,gz,
-/// or gx,gy,gz without ax,ay,az: options that would do nothing are refused, not ignored.
+/// Throws InputError for a header with an incomplete gx,gy,gz triple, and when --rest-max-rate
+/// or --gyro-unit is given for a log without gx,gy,gz, or without ax,ay,az: options that
+/// would do nothing are refused, not ignored.
 void check_gyro_options(const RestOptions& rest, const Layout& layout, const std::string& log);
 
-/// The gyroscope's unit in rad/s: 1 for "rad/s", π/180 for "deg/s".
-double gyro_scale(const std::string& unit);
+/// The gyroscope's unit in rad/s: 1 for "rad/s" (the default), π/180 for "deg/s".
+double gyro_scale(const std::optional<std::string>& unit);
+
+/// A warning when the gyroscope takes most of the rests the accelerometer alone finds, or
+/// has readings on few of the rows with an accelerometer reading: the signs of a gyroscope in
+/// deg/s read as rad/s, or logged at a lower rate than the accelerometer. Empty otherwise.
+std::string gyro_warning(const std::vector<Eigen::Vector3d>& acc,
+                         const std::vector<Eigen::Vector3d>& gyro, const std::vector<bool>& flags,
+                         const StaticOptions<double>& rest);
 
 /// True when this build has the joint ML (Ceres).
 bool have_alignment_ml();

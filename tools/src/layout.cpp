@@ -288,10 +288,10 @@ Layout detect_layout(const CsvReader& csv, const std::optional<std::string>& col
     if (role.count("gx") && role.count("gy") && role.count("gz"))
       L.gyro = std::array<std::size_t, 3>{role["gx"], role["gy"], role["gz"]};
     else
-      throw InputError(at_header +
-                       ":1: the header has an incomplete gyroscope triple "
-                       "(gx,gy,gz; header: " +
-                       header_list(header) + ")");
+      L.gyro_incomplete = at_header +
+                          ":1: the header has an incomplete gyroscope triple (gx,gy,gz; "
+                          "header: " +
+                          header_list(header) + ")";
   }
   return L;
 }

@@ -22,6 +22,9 @@ struct Layout {
   std::optional<std::array<std::size_t, 3>> acc;
   /// gx,gy,gz: the gyroscope, in the accelerometer's axes; the rest detector uses it.
   std::optional<std::array<std::size_t, 3>> gyro;
+  /// Set when the header names some of gx,gy,gz but not all: the message for the commands
+  /// that read the gyroscope (calibrate, heading); the others leave such columns alone.
+  std::optional<std::string> gyro_incomplete;
   int sensors() const { return static_cast<int>(mag.size()); }
   /// "mx,my,mz" or "m0_x..m31_z (32 sensors)", for messages.
   std::string describe(const std::vector<std::string>& header) const;

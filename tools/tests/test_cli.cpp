@@ -183,13 +183,16 @@ TEST_F(Cli, SimulateFullSphereSingleSensorWithAccelerometer) {
            {"--scenario", "dwells", "--tilt-amplitude", "10"},
            {"--scenario", "dwells-tilt", "--soft-iron-std", "0.1"},
            {"--scenario", "paper", "--dwells", "10"},
-           {"--scenario", "full-sphere", "--misalignment", "1"}}) {
+           {"--scenario", "full-sphere", "--misalignment", "1"},
+           {"--scenario", "dwells", "--accelerometer"},
+           {"--scenario", "dwells", "--sensors", "1", "--mounting-std", "0.2"}}) {
     std::vector<std::string> a = {"simulate"};
     a.insert(a.end(), args.begin(), args.end());
     a.insert(a.end(), {"-o", (dir / "x.csv").string(), "--truth", (dir / "x.json").string()});
     const RunResult refused = run_magarray(a);
-    EXPECT_EQ(refused.code, 2) << args[1] << " " << args[2];
-    EXPECT_TRUE(contains(refused.err, args[2])) << refused.err;
+    const std::string& option = args[args.size() == 5 ? 4 : 2];
+    EXPECT_EQ(refused.code, 2) << args[1] << " " << option;
+    EXPECT_TRUE(contains(refused.err, option)) << refused.err;
     EXPECT_FALSE(fs::exists(dir / "x.csv"));
     EXPECT_FALSE(fs::exists(dir / "x.json"));
   }

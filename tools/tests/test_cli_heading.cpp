@@ -289,8 +289,8 @@ std::size_t column(const std::vector<std::string>& header, const std::string& na
 
 // `simulate --scenario dwells` through the program, as a user runs it: the log has the
 // gyroscope, and calibrate's rest detector uses it. With it, the samples at rest are exactly
-// those whose whole window lies in one dwell (a trailing part of a move that the
-// accelerometer barely sees is caught by the rate); without it, more windows pass. The
+// those whose whole window lies in one dwell: the rate catches the first samples of the next
+// move, which the accelerometer barely sees; without it, more windows pass. The
 // truth columns hold: heading with the truth file gives the noise-limited heading, and the
 // calibration's heading is within 1.15x of it, with an error bar honest to 20%.
 TEST(CliHeading, SimulatedDwellsWithTheGyroscope) {
@@ -331,8 +331,28 @@ TEST(CliHeading, SimulatedDwellsWithTheGyroscope) {
   EXPECT_LT(std::abs(c.alignment->dip_deg - t.alignment->dip_deg), 0.05);
 
   const std::size_t rest_col = column(header, "true_at_rest"),
-                    heading_col = column(header, "true_heading_deg");
-  double se_est = 0, se_true = 0, sv = 0;
+                    heading_col = column(header, "true_heading_deg"),
+                    qw = column(header, "true_qw"), ax = column(header, "ax");
+  // The attitude columns: the heading of their forward axis is the heading column, and at
+  // rest their up axis is the truth's calibrated specific force, to the accelerometer's noise.
+  double worst_heading = 0, worst_up = 0;
+  for (const auto& row : rows) {
+    const Eigen::Quaterniond q(std::stod(row[qw]), std::stod(row[qw + 1]), std::stod(row[qw + 2]),
+                               std::stod(row[qw + 3]));
+    EXPECT_NEAR(q.norm(), 1.0, 1e-12);
+    const Eigen::Matrix3d C = q.toRotationMatrix();
+    const Eigen::Vector3d fwd = C * Eigen::Vector3d::UnitY();
+    worst_heading = std::max(worst_heading, std::abs(wrapped_deg(std::atan2(fwd(0), fwd(1)) / deg -
+                                                                 std::stod(row[heading_col]))));
+    if (row[rest_col] != "1") continue;
+    const Eigen::Vector3d a(std::stod(row[ax]), std::stod(row[ax + 1]), std::stod(row[ax + 2]));
+    worst_up =
+        std::max(worst_up,
+                 (C.transpose() * Eigen::Vector3d::UnitZ() - t.accelerometer->cal.apply(a)).norm());
+  }
+  EXPECT_LT(worst_heading, 1e-9);
+  EXPECT_LT(worst_up, 0.012);  // 6 sigma of |noise| with 2 mg per axis
+  double se_est = 0, se_true = 0, sv = 0, sv_true = 0;
   std::uint64_t n = 0;
   for (const auto& [file, est] : {std::make_pair(cal, true), std::make_pair(truth, false)}) {
     const fs::path out = dir / (est ? "h.csv" : "h_true.csv");
@@ -352,10 +372,8 @@ TEST(CliHeading, SimulatedDwellsWithTheGyroscope) {
       ASSERT_EQ(rows[k][rest_col], "1");
       const double err = wrapped_deg(h[k]->first - std::stod(rows[k][heading_col]));
       (est ? se_est : se_true) += err * err;
-      if (est) {
-        sv += h[k]->second * h[k]->second;
-        ++n;
-      }
+      (est ? sv : sv_true) += h[k]->second * h[k]->second;
+      n += est;
     }
     EXPECT_EQ(in_window, 1120u);
   }
@@ -363,11 +381,15 @@ TEST(CliHeading, SimulatedDwellsWithTheGyroscope) {
   const double count = static_cast<double>(n);
   const double rms_est = std::sqrt(se_est / count), rms_true = std::sqrt(se_true / count);
   const double ratio = rms_est / std::sqrt(sv / count);
+  // With the truth file the 1σ is the noise's alone, and the error must match it too: a
+  // truth in another frame (the board's, not the calibrated accelerometer's) would not.
+  const double ratio_true = rms_true / std::sqrt(sv_true / count);
   std::printf(
       "simulated dwells, seed 3: heading RMS %.4f deg (true parameters %.4f), "
-      "error / predicted 1 sigma %.3f\n",
-      rms_est, rms_true, ratio);
-  EXPECT_LT(rms_true, 1.0);
+      "error / predicted 1 sigma %.3f (true parameters %.3f)\n",
+      rms_est, rms_true, ratio, ratio_true);
+  EXPECT_GT(ratio_true, 0.8);
+  EXPECT_LT(ratio_true, 1.2);
   EXPECT_LT(rms_est, 1.15 * rms_true);
   EXPECT_GT(ratio, 0.8);
   EXPECT_LT(ratio, 1.2);
@@ -424,10 +446,15 @@ TEST(CliHeading, GyroscopeOptions) {
   EXPECT_EQ(rest_line(rad.err),
             "at rest: 320 of 1400 samples with accelerometer and gyroscope readings");
   EXPECT_EQ(rest_line(dps.err), rest_line(rad.err));
-  // deg/s read as rad/s: every window spins at 57 times its rate, and most rests are lost.
+  EXPECT_EQ(rad.err.find("warning: the gyroscope"), std::string::npos) << rad.err;
+  // deg/s read as rad/s: every window spins at 57 times its rate, the rests are lost, and
+  // the program says what to check.
   const RunResult wrong = run_magarray({"calibrate", deg_log.string(), "-o", cal.string()});
   ASSERT_EQ(wrong.code, 0) << wrong.err;
   EXPECT_NE(rest_line(wrong.err), rest_line(rad.err)) << wrong.err;
+  EXPECT_NE(wrong.err.find("warning: the gyroscope leaves 0 of the "), std::string::npos)
+      << wrong.err;
+  EXPECT_NE(wrong.err.find("--gyro-unit deg/s"), std::string::npos) << wrong.err;
   // A rate threshold no window reaches: the accelerometer's verdicts alone.
   const RunResult loose =
       run_magarray({"calibrate", log.string(), "-o", cal.string(), "--rest-max-rate", "1000"});
@@ -437,17 +464,61 @@ TEST(CliHeading, GyroscopeOptions) {
   const std::string a = rest_line(acc_only.err);
   EXPECT_EQ(rest_line(loose.err).substr(0, 16), a.substr(0, 16)) << loose.err << acc_only.err;
 
+  // The gyroscope on a third of the rows (a lower rate): a row without it is not at rest,
+  // and the program says so.
+  const fs::path sparse = dir / "sparse.csv";
+  {
+    std::ofstream f(sparse);
+    for (std::size_t i = 0; i < header.size(); ++i) f << (i ? "," : "") << header[i];
+    f << "\n";
+    for (std::size_t k = 0; k < rows.size(); ++k) {
+      for (std::size_t i = 0; i < rows[k].size(); ++i)
+        f << (i ? "," : "") << ((i >= gx && i <= gx + 2 && k % 3 != 0) ? "" : rows[k][i]);
+      f << "\n";
+    }
+  }
+  const RunResult few =
+      run_magarray({"calibrate", sparse.string(), "-o", (dir / "few.json").string()});
+  ASSERT_EQ(few.code, 0) << few.err;
+  EXPECT_NE(few.err.find("warning: only 467 of the 1400 rows with an accelerometer reading have "
+                         "a gyroscope reading"),
+            std::string::npos)
+      << few.err;
+
   const fs::path out = dir / "o.json";
-  for (const auto& args : std::vector<std::vector<std::string>>{
-           {"calibrate", no_gyro.string(), "-o", out.string(), "--rest-max-rate", "0.1"},
-           {"calibrate", no_gyro.string(), "-o", out.string(), "--gyro-unit", "deg/s"},
-           {"calibrate", log.string(), "-o", out.string(), "--gyro-unit", "rpm"},
-           {"heading", no_gyro.string(), "-c", cal.string(), "-o", out.string(), "--rest-max-rate",
-            "0.1"}}) {
+  // A log with a gyroscope but no accelerometer: its columns alone.
+  const fs::path gyro_only = dir / "gyro_only.csv";
+  {
+    std::ofstream f(gyro_only);
+    f << "mx,my,mz,gx,gy,gz\n";
+    const std::size_t mx = column(header, "mx");
+    for (const auto& row : rows)
+      f << row[mx] << "," << row[mx + 1] << "," << row[mx + 2] << "," << row[gx] << ","
+        << row[gx + 1] << "," << row[gx + 2] << "\n";
+  }
+  const std::vector<std::pair<std::vector<std::string>, std::string>> refused = {
+      {{"calibrate", no_gyro.string(), "-o", out.string(), "--rest-max-rate", "0.1"},
+       "--rest-max-rate: " + no_gyro.string() + " has no gyroscope columns (gx,gy,gz)"},
+      {{"calibrate", no_gyro.string(), "-o", out.string(), "--gyro-unit", "deg/s"},
+       "--gyro-unit: " + no_gyro.string() + " has no gyroscope columns"},
+      {{"calibrate", no_gyro.string(), "-o", out.string(), "--gyro-unit", "rad/s"},
+       "--gyro-unit: " + no_gyro.string() + " has no gyroscope columns"},
+      {{"calibrate", gyro_only.string(), "-o", out.string(), "--rest-max-rate", "0.1"},
+       "has no accelerometer columns (ax,ay,az): the gyroscope only helps"},
+      {{"calibrate", log.string(), "-o", out.string(), "--gyro-unit", "rpm"}, "--gyro-unit"},
+      {{"heading", no_gyro.string(), "-c", cal.string(), "-o", out.string(), "--rest-max-rate",
+        "0.1"},
+       "--rest-max-rate: " + no_gyro.string() + " has no gyroscope columns"}};
+  for (const auto& [args, message] : refused) {
     const RunResult r = run_magarray(args);
     EXPECT_EQ(r.code, 2) << args[3] << " " << args.back();
+    EXPECT_NE(r.err.find(message), std::string::npos) << r.err;
     EXPECT_FALSE(fs::exists(out));
   }
+  // Without the options, a gyroscope with no accelerometer is left alone.
+  const RunResult plain = run_magarray({"calibrate", gyro_only.string(), "-o", out.string()});
+  EXPECT_EQ(plain.code, 0) << plain.err;
+  fs::remove(out);
   // gx,gy without gz: the header's place is named.
   const fs::path part = dir / "part.csv";
   write_text(part, "mx,my,mz,ax,ay,az,gx,gy\n1,2,3,0,0,1,0,0\n");
@@ -457,6 +528,11 @@ TEST(CliHeading, GyroscopeOptions) {
             std::string::npos)
       << r.err;
   EXPECT_FALSE(fs::exists(out));
+  // Commands that do not read the gyroscope leave such columns alone.
+  const fs::path applied = dir / "applied.csv";
+  const RunResult ap =
+      run_magarray({"apply", "--calibration", cal.string(), part.string(), "-o", applied.string()});
+  EXPECT_EQ(ap.code, 0) << ap.err;
 }
 
 // Board tilted about one axis only, and no rests on other sides: the accelerometer's fit is
