@@ -2,13 +2,13 @@
 # the library headers in include/ never see it.
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(CLI11 2.1 REQUIRED)
-include(${PROJECT_SOURCE_DIR}/cmake/MagarrayWmmCoefficients.cmake)
-# WMM2025's coefficients are built into the program, as NOAA publishes them (data/wmm/SOURCE.md).
-magarray_wmm_coefficients(magarray_wmm_source)
+include(${PROJECT_SOURCE_DIR}/cmake/MagarrayToolFiles.cmake)
+# The file formats (the calibration JSON, ...), shared with the Python package; WMM2025's
+# coefficients are built into them, as NOAA publishes them (data/wmm/SOURCE.md).
+magarray_tool_files(magarray_tool_files)
+target_link_libraries(magarray_tool_files PRIVATE magarray_dev_options)
 
 add_library(magarray_tool STATIC
-  src/atomic_file.cpp
-  src/axes_text.cpp
   src/cli.cpp
   src/cmd_apply.cpp
   src/cmd_calibrate.cpp
@@ -17,11 +17,8 @@ add_library(magarray_tool STATIC
   src/cmd_live.cpp
   src/cmd_report.cpp
   src/cmd_simulate.cpp
-  src/csv.cpp
-  src/export.cpp
   src/fit.cpp
   src/imu.cpp
-  src/json_io.cpp
   src/layout.cpp
   src/live.cpp
   src/log.cpp
@@ -29,12 +26,10 @@ add_library(magarray_tool STATIC
   src/spool.cpp
   src/stream.cpp
   src/quality.cpp
-  src/report_html.cpp
-  src/wmm.cpp
-  ${magarray_wmm_source})
+  src/report_html.cpp)
 target_include_directories(magarray_tool PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(magarray_tool
-  PUBLIC magarray::magarray nlohmann_json::nlohmann_json
+  PUBLIC magarray::magarray magarray_tool_files nlohmann_json::nlohmann_json
   PRIVATE CLI11::CLI11 magarray_dev_options)
 # LS, AKF and consistent are the library's own (magarray/calibrate.hpp); ML needs Ceres.
 if(TARGET magarray::ceres)

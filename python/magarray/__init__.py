@@ -5,8 +5,10 @@ hands the whole batch to C++, so there is no per-sample Python loop.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Optional
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Optional, Union
 
 import numpy as np
 
@@ -15,7 +17,18 @@ from ._magarray import Status
 
 __version__: str = _magarray.__version__
 
-__all__ = ["Calibration", "MagarrayError", "Status", "Summary", "calibrate", "__version__"]
+__all__ = [
+    "AdaptiveKalmanFilter",
+    "Calibration",
+    "ConsistentEstimator",
+    "MagarrayError",
+    "Status",
+    "StreamSummary",
+    "Summary",
+    "calibrate",
+    "load_calibration",
+    "__version__",
+]
 
 _METHODS = ("consistent", "ls", "akf")
 
@@ -39,10 +52,13 @@ class Summary:
 
     Units are the samples' (raw units). ``coverage`` is the share of 288 equal-area
     direction bins visited; ``magnitude_rel_std`` the relative std of |m| after calibration.
+    For an array, ``samples`` counts epochs and ``noise_sigma`` is per sensor, as in the
+    program's file (the unified average of S sensors has sigma^2 / S).
     """
 
     status: Status
     method: str
+    sensors: int
     samples: int
     count: int
     non_finite: int
@@ -60,6 +76,10 @@ class Summary:
     coverage: Optional[float] = None
     fit_condition: Optional[float] = None
     residual_sigma: Optional[float] = None
+    #: the fit's refusals by reason, as the program's file counts them
+    rejected_by_reason: dict = field(default_factory=dict)
+    #: noise_sigma was given (not estimated)
+    noise_sigma_given: bool = False
 
     @property
     def rejected(self) -> int:
@@ -72,9 +92,28 @@ class Calibration:
 
     ``R`` is the ellipsoid matrix, ``b`` the hard-iron offset (raw units), ``Cinv`` the
     symmetric root of R scaled to F. The arrays are read-only copies.
+
+    ``method``, ``unit`` ("" when unknown), ``noise_sigma`` (per sensor, raw units, or None),
+    ``sensors`` and ``field_norm_source`` are what the program's calibration file records;
+    ``document`` is the whole file as a dict when the calibration was loaded from one
+    (its ``accelerometer`` and ``alignment`` blocks among the rest), else None.
     """
 
-    def __init__(self, R, b, Cinv, field_norm: float, summary: Optional[Summary] = None):
+    def __init__(
+        self,
+        R,
+        b,
+        Cinv,
+        field_norm: float,
+        summary: Union[Summary, "StreamSummary", None] = None,
+        *,
+        method: Optional[str] = None,
+        unit: str = "",
+        noise_sigma: Optional[float] = None,
+        sensors: int = 1,
+        field_norm_source: str = "given",
+        noise_sigma_source: str = "",
+    ):
         try:
             self.R = _frozen(np.array(R, dtype=np.float64).reshape(3, 3))
             self.b = _frozen(np.array(b, dtype=np.float64).reshape(3))
@@ -85,6 +124,14 @@ class Calibration:
             ) from None
         self.field_norm = _positive(field_norm, "field_norm")
         self.summary = summary
+        self.method = method if method is not None else (summary.method if summary else "given")
+        self.unit = unit
+        self.noise_sigma = noise_sigma
+        self.sensors = int(sensors)
+        self.field_norm_source = field_norm_source
+        self.noise_sigma_source = noise_sigma_source or ("given" if noise_sigma is not None else "")
+        self.document: Optional[dict] = None
+        self._json: Optional[str] = None
 
     def apply(self, samples) -> np.ndarray:
         """The calibrated field of each raw sample: shape (3,) or (N, 3) in, the same out."""
@@ -96,8 +143,82 @@ class Calibration:
         out = _magarray.apply(self.R, self.b, self.Cinv, self.field_norm, rows)
         return out[0] if one else out
 
+    def save(self, path: Union[str, os.PathLike], unit: Optional[str] = None) -> None:
+        """Write the program's calibration file (docs/cli.md), by the program's own writer.
+
+        unit: the data's magnetic unit ("uT", "mG", "G", "nT", ...), which ``magarray
+        export`` needs; None keeps ``self.unit``. The file is checked by the program's
+        reader first and written atomically: on any error an existing file is left as it was.
+        A calibration loaded from a file is written back whole (its other blocks kept).
+        """
+        path = os.fspath(path)
+        unit = self.unit if unit is None else unit
+        try:
+            if self._json is not None and unit == self.unit:
+                _magarray.write_calibration_json(path, self._json)
+                return
+            if self._json is not None:
+                doc = json.loads(self._json)
+                doc["unit"] = unit
+                _magarray.write_calibration_json(path, json.dumps(doc))
+                return
+            _magarray.write_calibration(
+                path, self.R, self.b, self.Cinv, self.field_norm, unit, self._fit_record()
+            )
+        except ValueError as e:
+            raise MagarrayError(str(e), Status.invalid_argument) from None
+
+    def _fit_record(self):
+        r = _magarray.FitRecord()
+        r.method = self.method
+        r.field_norm_source = self.field_norm_source
+        r.sensors = self.sensors
+        r.noise_sigma = self.noise_sigma
+        r.noise_sigma_source = self.noise_sigma_source
+        s = self.summary
+        if isinstance(s, StreamSummary):
+            rejected = sum(s.rejections.values())
+            r.rows, r.used, r.rejected = s.count + rejected, s.count, rejected
+            r.rejected_by_reason = dict(s.rejected_by_reason)
+        elif s is not None:
+            r.rows, r.used, r.rejected = s.samples, s.count, s.rejected
+            r.rejected_by_reason = dict(s.rejected_by_reason)
+            r.magnitude_rel_std = s.magnitude_rel_std
+            r.coverage = s.coverage
+            r.fit_condition = s.fit_condition
+        return r
+
     def __repr__(self) -> str:
         return f"Calibration(b={self.b.tolist()}, field_norm={self.field_norm:.6g})"
+
+
+def load_calibration(path: Union[str, os.PathLike]) -> Calibration:
+    """Read a calibration file written by ``magarray calibrate`` or :meth:`Calibration.save`.
+
+    The program's own reader validates it; a malformed file raises MagarrayError naming
+    the file and the JSON member (or line and column), as the program's exit 2 does.
+    """
+    path = os.fspath(path)
+    try:
+        d = _magarray.read_calibration(path)
+    except ValueError as e:
+        raise MagarrayError(str(e), Status.invalid_argument) from None
+    doc = json.loads(d["json"])
+    c = Calibration(
+        d["R"],
+        d["b"],
+        d["Cinv"],
+        d["field_norm"],
+        method=d["method"],
+        unit=d["unit"],
+        noise_sigma=d["noise_sigma"],
+        sensors=d["sensors"],
+        field_norm_source=doc.get("field_norm_source", ""),
+        noise_sigma_source=doc.get("noise_sigma_source", ""),
+    )
+    c.document = doc
+    c._json = d["json"]
+    return c
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -112,27 +233,28 @@ def _as_array(samples, name: str) -> np.ndarray:
         raise MagarrayError(f"{name}: not an array of numbers ({e})", Status.invalid_argument) from None
 
 
-def _as_samples(samples, allow_nan: bool, name: str) -> np.ndarray:
-    """float64, C-contiguous (N, 3): numbers converted, anything else refused clearly."""
+def _as_samples(samples, allow_nan: bool, name: str, allow_array: bool = False) -> np.ndarray:
+    """float64, C-contiguous (N, 3), or (N, S, 3) where allowed: numbers converted,
+    anything else refused clearly."""
     x = _as_array(samples, name)
     if x.dtype.kind not in "iuf":  # bool, complex, strings and objects are not readings
         raise MagarrayError(
             f"{name}: dtype {x.dtype} is not a real number type (float or integer)",
             Status.invalid_argument,
         )
-    if x.ndim == 3:
-        raise MagarrayError(
-            f"{name}: shape {x.shape}: arrays of sensors (N, S, 3) are not bound yet; "
-            "pass the unified average or one sensor's (N, 3) samples",
-            Status.invalid_argument,
-        )
-    if x.ndim != 2 or x.shape[1] != 3:
-        raise MagarrayError(f"{name}: shape {x.shape}, expected (N, 3)", Status.invalid_argument)
+    if allow_array and x.ndim == 3:
+        if x.shape[2] != 3 or x.shape[1] == 0:
+            raise MagarrayError(
+                f"{name}: shape {x.shape}, expected (N, S, 3) with S >= 1 sensors", Status.invalid_argument
+            )
+    elif x.ndim != 2 or x.shape[1] != 3:
+        expected = "(N, 3), or (N, S, 3) for an array" if allow_array else "(N, 3)"
+        raise MagarrayError(f"{name}: shape {x.shape}, expected {expected}", Status.invalid_argument)
     if x.shape[0] == 0:
         raise MagarrayError(f"{name}: no samples (shape {x.shape})", Status.too_few_samples)
     x = np.ascontiguousarray(x, dtype=np.float64)
     if not allow_nan:
-        bad = ~np.isfinite(x).all(axis=1)
+        bad = ~np.isfinite(x.reshape(x.shape[0], -1)).all(axis=1)
         if bad.any():
             row = int(np.argmax(bad))
             raise MagarrayError(
@@ -141,6 +263,22 @@ def _as_samples(samples, allow_nan: bool, name: str) -> np.ndarray:
                 Status.non_finite_sample,
             )
     return x
+
+
+def _as_mounting(mounting, sensors: int) -> Optional[np.ndarray]:
+    if mounting is None:
+        return None
+    m = _as_array(mounting, "mounting")
+    if m.dtype.kind not in "iuf" or m.shape != (sensors, 3, 3):
+        raise MagarrayError(
+            f"mounting: expected {sensors} rotations of shape ({sensors}, 3, 3) (board -> sensor), "
+            f"found dtype {m.dtype}, shape {m.shape}",
+            Status.invalid_argument,
+        )
+    m = np.ascontiguousarray(m, dtype=np.float64)
+    if not np.isfinite(m).all():
+        raise MagarrayError("mounting: not finite", Status.invalid_argument)
+    return m
 
 
 def _positive(value, name: str, allow_zero: bool = False) -> float:
@@ -160,28 +298,44 @@ def calibrate(
     noise_sigma: Optional[float] = None,
     sensor_range: Optional[float] = None,
     strict: bool = False,
+    mounting=None,
 ) -> Calibration:
     """Calibrate raw magnetometer samples, as ``magarray calibrate`` does (docs/cli.md).
 
-    samples: (N, 3) raw readings of one sensor, any real dtype (converted to float64).
+    samples: (N, 3) raw readings of one sensor, or (N, S, 3): N epochs of an array of S
+        sensors (at most 64), fitted as the unified model (docs/arrays.md): each epoch's
+        readings averaged, the average calibrated. Any real dtype (converted to float64).
     method: "consistent" (default), "ls" or "akf".
     field_norm: F in the samples' units; None keeps the raw scale (det Cinv = 1).
     noise_sigma: per-axis noise sigma, raw units, if known (consistent only); else estimated.
     sensor_range: full scale, raw units: samples at or beyond it are refused as saturated.
-    strict: a non-finite row is an error; by default it is counted and skipped.
+    strict: a non-finite row (an epoch with any non-finite reading) is an error; by
+        default it is counted and skipped.
+    mounting: for an array, the sensors' nominal mountings, (S, 3, 3) rotations from the
+        board frame to each sensor's; None: all aligned with the board.
 
     Raises MagarrayError, carrying the library's Status, when the input is bad or the data
     do not determine a calibration (too few samples, weak excitation, ...).
     """
     if method not in _METHODS:
         raise MagarrayError(f"method: unknown method {method!r} ({', '.join(_METHODS)})", Status.invalid_argument)
-    x = _as_samples(samples, allow_nan=not strict, name="samples")
+    x = _as_samples(samples, allow_nan=not strict, name="samples", allow_array=True)
+    if x.ndim == 2 and mounting is not None:
+        raise MagarrayError("mounting: only for an array's (N, S, 3) samples", Status.invalid_argument)
+    mounts = _as_mounting(mounting, x.shape[1]) if x.ndim == 3 else None
     F = 0.0 if field_norm is None else _positive(field_norm, "field_norm")
     sigma = None if noise_sigma is None else _positive(noise_sigma, "noise_sigma", allow_zero=True)
     rng = 0.0 if sensor_range is None else _positive(sensor_range, "sensor_range")
-    d = _magarray.calibrate(x, method, F, sigma, rng)
+    try:
+        if x.ndim == 3:
+            d = _magarray.calibrate_array(x, mounts, method, F, sigma, rng)
+        else:
+            d = _magarray.calibrate(x, method, F, sigma, rng)
+    except ValueError as e:
+        raise MagarrayError(str(e), Status.invalid_argument) from None
     fields = {k: d[k] for k in Summary.__dataclass_fields__ if k in d}
-    for k in ("samples", "count", "non_finite", "out_of_range", "outlier", "pinned", "robust_outliers"):
+    fields["noise_sigma_given"] = sigma is not None
+    for k in ("sensors", "samples", "count", "non_finite", "out_of_range", "outlier", "pinned", "robust_outliers"):
         fields[k] = int(fields[k])
     summary = Summary(**fields)
     if summary.status != Status.ok:
@@ -191,4 +345,208 @@ def calibrate(
             summary.status,
             summary,
         )
-    return Calibration(d["R"], d["b"], d["Cinv"], d["field_norm"], summary)
+    # sigma as the program's file records it: given, estimated, or the fit's residual.
+    if sigma is not None:
+        noise, source = sigma, "given"
+    elif summary.noise_sigma is not None:
+        noise, source = summary.noise_sigma, "estimated"
+    elif summary.residual_sigma is not None:
+        noise, source = summary.residual_sigma * float(np.sqrt(summary.sensors)), "residual"
+    else:
+        noise, source = None, ""
+    return Calibration(
+        d["R"],
+        d["b"],
+        d["Cinv"],
+        d["field_norm"],
+        summary,
+        noise_sigma=noise,
+        sensors=summary.sensors,
+        field_norm_source="unit determinant" if field_norm is None else "given",
+        noise_sigma_source=source,
+    )
+
+
+@dataclass(frozen=True)
+class StreamSummary:
+    """What a streaming estimator's solve() reports (docs/design.md §8).
+
+    ``count``: samples accepted; ``rejections``: refused samples by reason
+    (``non_finite``, ``out_of_range``, ``outlier``); ``covariance_b``: Cov(b), raw units^2,
+    under the estimator's own model; ``noise_sigma``: the consistent estimator's sigma
+    (given or estimated), ``lam``: the AKF's Lambda (raw units^4).
+    """
+
+    status: Status
+    method: str
+    count: int
+    rejections: dict
+    least_spread: float
+    covariance_b: Optional[np.ndarray] = None
+    noise_sigma: Optional[float] = None
+    lam: Optional[float] = None
+    #: the refusals by reason, as the program's file counts them
+    rejected_by_reason: dict = field(default_factory=dict)
+    #: noise_sigma was given (not estimated)
+    noise_sigma_given: bool = False
+
+
+class _Stream:
+    """The library's streaming contract in Python: add, solve, count, rejections, save and
+    restore (and merge where the estimator has it). Each add() is one call into C++."""
+
+    _method = ""
+
+    def __init__(self, core, field_norm: Optional[float], sigma_given: bool = False):
+        self._core = core
+        self._unit_determinant = field_norm is None
+        self._sigma_given = sigma_given
+
+    def add(self, samples) -> int:
+        """Feed samples in order: one (3,) or many (N, 3), any real dtype. Returns how many
+        were accepted; the refused ones (NaN, saturated, outliers) are counted by reason in
+        :meth:`rejections` and leave the estimator's state as it was."""
+        x = _as_array(samples, "samples")
+        if x.ndim == 1:
+            x = x.reshape(1, -1)
+        if x.ndim == 2 and x.shape == (0, 3):
+            return 0
+        rows = _as_samples(x, allow_nan=True, name="samples")
+        return int(self._core.add(rows))
+
+    @property
+    def count(self) -> int:
+        """Samples accepted so far."""
+        return int(self._core.count())
+
+    def rejections(self) -> dict:
+        """Refused samples by reason: non_finite, out_of_range, outlier."""
+        return {k: int(v) for k, v in self._core.rejections().items()}
+
+    def _summary(self, d) -> StreamSummary:
+        cov = d.get("covariance_b")
+        var = d.get("noise_variance")
+        return StreamSummary(
+            status=d["status"],
+            method=self._method,
+            count=int(d["count"]),
+            rejections=self.rejections(),
+            least_spread=float(d["least_spread"]),
+            covariance_b=None if cov is None else _frozen(np.array(cov)),
+            noise_sigma=None if var is None else float(np.sqrt(max(var, 0.0))),
+            lam=d.get("lambda"),
+            rejected_by_reason=dict(d["rejected_by_reason"]),
+            noise_sigma_given=self._sigma_given,
+        )
+
+    def solve(self) -> Calibration:
+        """The calibration of the samples so far, with a :class:`StreamSummary`; raises
+        MagarrayError (its status: too_few_samples, weak_excitation, ...) when the samples
+        do not determine one yet."""
+        d = self._core.solve(self._unit_determinant)
+        summary = self._summary(d)
+        if summary.status != Status.ok:
+            raise MagarrayError(
+                f"calibration refused: {_magarray.status_text(summary.status)} "
+                f"({summary.count} samples accepted)",
+                summary.status,
+                summary,
+            )
+        return Calibration(
+            d["R"],
+            d["b"],
+            d["Cinv"],
+            d["field_norm"],
+            summary,
+            method=self._method,
+            noise_sigma=summary.noise_sigma,
+            field_norm_source="unit determinant" if self._unit_determinant else "given",
+            noise_sigma_source=""
+            if summary.noise_sigma is None
+            else ("given" if summary.noise_sigma_given else "estimated"),
+        )
+
+    def calibration(self) -> Optional[Calibration]:
+        """solve() as an optional: None while the samples do not determine a calibration."""
+        try:
+            return self.solve()
+        except MagarrayError:
+            return None
+
+    def save(self) -> bytes:
+        """The whole state, options included: the library's versioned, CRC-32 protected blob."""
+        return self._core.save()
+
+    def restore(self, blob: bytes) -> None:
+        """Restore a state from save(). A damaged or foreign blob raises MagarrayError
+        (corrupt_state, version_mismatch, size_mismatch) and leaves this estimator as it was."""
+        if not isinstance(blob, (bytes, bytearray, memoryview)):
+            raise MagarrayError("restore: expected bytes from save()", Status.invalid_argument)
+        st = self._core.restore(bytes(blob))
+        if st != Status.ok:
+            raise MagarrayError(f"restore refused: {_magarray.status_text(st)}", st)
+
+    def reset(self) -> None:
+        """Forget every sample and the rejection counts; the options are kept."""
+        self._core.reset()
+
+
+def _options_error(e: ValueError) -> MagarrayError:
+    text = str(e)
+    status = Status.invalid_field_norm if "invalid field norm" in text else Status.invalid_argument
+    return MagarrayError(text, status)
+
+
+class ConsistentEstimator(_Stream):
+    """The streaming consistent estimator (consistent.hpp): 35 monomial sums, O(1) memory,
+    bias-corrected for the noise (docs/consistent.md).
+
+    field_norm: F in the samples' units; None: the raw scale is kept (det Cinv = 1).
+    noise_sigma: per-axis sigma, raw units, if known; else estimated from the data.
+    sensor_range: full scale; samples at or beyond it are refused (out_of_range).
+    """
+
+    _method = "consistent"
+
+    def __init__(self, field_norm: Optional[float] = None, noise_sigma: Optional[float] = None,
+                 sensor_range: Optional[float] = None):
+        F = 1.0 if field_norm is None else _positive(field_norm, "field_norm")
+        sigma = None if noise_sigma is None else _positive(noise_sigma, "noise_sigma", allow_zero=True)
+        rng = 0.0 if sensor_range is None else _positive(sensor_range, "sensor_range")
+        try:
+            core = _magarray.new_consistent(F, sigma, rng)
+        except ValueError as e:
+            raise _options_error(e) from None
+        super().__init__(core, field_norm, sigma is not None)
+
+    def merge(self, other: "ConsistentEstimator") -> None:
+        """Add another estimator's samples, as if they had followed this one's: equal to one
+        pass over both streams up to rounding."""
+        if not isinstance(other, ConsistentEstimator):
+            raise MagarrayError("merge: expected a ConsistentEstimator", Status.invalid_argument)
+        st = self._core.merge(other._core)
+        if st != Status.ok:
+            raise MagarrayError(f"merge refused: {_magarray.status_text(st)}", st)
+
+
+class AdaptiveKalmanFilter(_Stream):
+    """The paper's adaptive Kalman filter (akf.hpp), sample by sample.
+
+    field_norm: F in the samples' units; None: the raw scale is kept (det Cinv = 1).
+    sensor_range: full scale (out_of_range refusals). outlier_gate: the innovation gate in
+    standard deviations (default 10; 0: off). forgetting: the forgetting factor (1: none).
+    """
+
+    _method = "akf"
+
+    def __init__(self, field_norm: Optional[float] = None, sensor_range: Optional[float] = None,
+                 outlier_gate: float = 10.0, forgetting: float = 1.0):
+        F = 1.0 if field_norm is None else _positive(field_norm, "field_norm")
+        rng = 0.0 if sensor_range is None else _positive(sensor_range, "sensor_range")
+        gate = _positive(outlier_gate, "outlier_gate", allow_zero=True)
+        lam = _positive(forgetting, "forgetting")
+        try:
+            core = _magarray.new_akf(F, rng, gate, lam)
+        except ValueError as e:
+            raise _options_error(e) from None
+        super().__init__(core, field_norm)

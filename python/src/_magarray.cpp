@@ -1,21 +1,37 @@
 // The extension module magarray._magarray: the library's batch entry point and the
-// calibration's map over numpy arrays, each batch one call into C++ (docs/python.md).
+// calibration's map over numpy arrays, each batch one call into C++, and the program's
+// calibration file, read and written by the program's own code (docs/python.md).
+#include "atomic_file.hpp"
+#include "errors.hpp"
+#include "export.hpp"
+#include "json_io.hpp"
+
+#include <magarray/akf.hpp>
+#include <magarray/array_model.hpp>
 #include <magarray/calibrate.hpp>
 #include <magarray/config.hpp>
+#include <magarray/consistent.hpp>
 #include <magarray/ellipsoid.hpp>
 #include <magarray/status.hpp>
 
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/map.h>
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 
 #include <Eigen/Core>
 
+#include <cmath>
 #include <cstdint>
+#include <limits>
+#include <map>
 #include <optional>
 #include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -25,6 +41,29 @@ namespace {
 /// Samples as the Python layer hands them on: float64, C-contiguous, N rows of x, y, z.
 using Samples = nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu>;
 using Output = nb::ndarray<nb::numpy, double, nb::shape<-1, 3>>;
+/// An array's epochs, (N, S, 3), and its sensors' nominal mountings, (S, 3, 3).
+using ArraySamples = nb::ndarray<const double, nb::shape<-1, -1, 3>, nb::c_contig, nb::device::cpu>;
+using Mountings = nb::ndarray<const double, nb::shape<-1, 3, 3>, nb::c_contig, nb::device::cpu>;
+
+/// The program's largest array (tools/src/layout.hpp): SensorArray is sized at compile time.
+constexpr int max_sensors = 64;
+
+/// Calls f(std::integral_constant<int, N>{}) with N == n, for 1 <= n <= max_sensors.
+template <int N = 1, class F>
+void with_sensor_count(int n, F&& f) {
+  if constexpr (N > max_sensors) {
+    (void)f;
+    throw nb::value_error(("samples: " + std::to_string(n) + " sensors; at most " +
+                           std::to_string(max_sensors) + " are supported")
+                              .c_str());
+  } else {
+    if (n == N) {
+      f(std::integral_constant<int, N>{});
+      return;
+    }
+    with_sensor_count<N + 1>(n, std::forward<F>(f));
+  }
+}
 
 magarray::Method method_of(const std::string& name) {
   if (name == "consistent") return magarray::Method::consistent;
@@ -33,35 +72,27 @@ magarray::Method method_of(const std::string& name) {
   throw nb::value_error(("unknown method '" + name + "' (consistent, ls, akf)").c_str());
 }
 
-/// magarray::calibrate() over the rows of `samples`, with the program's options: the
-/// defaults of CalibrateOptions, F (0: unknown), σ (per axis, raw units) if known, the
-/// sensor's full scale (0: none). The GIL is released while it runs.
-nb::dict calibrate(const Samples& samples, const std::string& method, double field_norm,
-                   std::optional<double> noise_sigma, double sensor_range) {
+/// The program's options for calibrate(): the defaults of CalibrateOptions, F (0: unknown),
+/// σ² (raw units², of the samples fitted) if known, the sensor's full scale (0: none).
+magarray::CalibrateOptions<double> options_of(const std::string& method, double field_norm,
+                                              std::optional<double> noise_variance,
+                                              double sensor_range) {
   magarray::CalibrateOptions<double> o;
   o.method = method_of(method);
   o.field_norm = field_norm;
-  if (noise_sigma) o.noise_variance = *noise_sigma * *noise_sigma;
+  if (noise_variance) o.noise_variance = *noise_variance;
   o.sensor_range = sensor_range;
-  const double* data = samples.data();
-  const std::size_t n = samples.shape(0);
-  magarray::CalibrateSummary<double> s;
-  {
-    nb::gil_scoped_release release;
-    std::size_t k = 0;
-    auto source = magarray::rewindable_source(
-        [&](Eigen::Vector3d& m) {
-          if (k == n) return false;
-          m = Eigen::Map<const Eigen::Vector3d>(data + 3 * k);
-          ++k;
-          return true;
-        },
-        [&] { k = 0; });
-    (void)magarray::calibrate(o, source, &s);
-  }
+  return o;
+}
+
+/// The summary as the Python layer reads it; σ is per sensor (the fit's σ² times `sensors`,
+/// as the program writes it for an array: the unified average of S sensors has σ²/S).
+nb::dict summary_of(const magarray::CalibrateSummary<double>& s, const std::string& method,
+                    int sensors) {
   nb::dict d;
   d["status"] = s.status;
   d["method"] = method;
+  d["sensors"] = sensors;
   d["samples"] = s.samples;
   d["count"] = s.count;
   d["non_finite"] = s.rejections.non_finite;
@@ -71,8 +102,12 @@ nb::dict calibrate(const Samples& samples, const std::string& method, double fie
   d["robust_outliers"] = s.robust_outliers;
   d["robust_sigma"] = s.robust ? nb::cast(s.robust_sigma) : nb::none();
   d["fit_field_norm"] = s.fit_field_norm;
-  d["noise_sigma"] =
-      s.noise_variance ? nb::cast(std::sqrt(std::max(0.0, *s.noise_variance))) : nb::none();
+  d["noise_sigma"] = s.noise_variance
+                         ? nb::cast(std::sqrt(std::max(0.0, *s.noise_variance) * sensors))
+                         : nb::none();
+  std::map<std::string, std::uint64_t> by_reason;
+  magarray::tool::count_rejections(s, by_reason);  // as the program's file counts them
+  d["rejected_by_reason"] = by_reason;
   d["least_spread"] = s.excitation.least_spread();
   d["condition"] = s.condition;
   const bool has_cal =
@@ -94,6 +129,84 @@ nb::dict calibrate(const Samples& samples, const std::string& method, double fie
   return d;
 }
 
+/// magarray::calibrate() over the rows of `samples`, with the program's options
+/// (options_of(); σ per axis, raw units). The GIL is released while it runs.
+nb::dict calibrate(const Samples& samples, const std::string& method, double field_norm,
+                   std::optional<double> noise_sigma, double sensor_range) {
+  std::optional<double> var;
+  if (noise_sigma) var = *noise_sigma * *noise_sigma;
+  const auto o = options_of(method, field_norm, var, sensor_range);
+  const double* data = samples.data();
+  const std::size_t n = samples.shape(0);
+  magarray::CalibrateSummary<double> s;
+  {
+    nb::gil_scoped_release release;
+    std::size_t k = 0;
+    auto source = magarray::rewindable_source(
+        [&](Eigen::Vector3d& m) {
+          if (k == n) return false;
+          m = Eigen::Map<const Eigen::Vector3d>(data + 3 * k);
+          ++k;
+          return true;
+        },
+        [&] { k = 0; });
+    (void)magarray::calibrate(o, source, &s);
+  }
+  return summary_of(s, method, 1);
+}
+
+/// The unified model of an array (docs/design.md §2), as the program fits it: each epoch's
+/// S readings averaged by SensorArray (turned into the board frame by the nominal mountings,
+/// board → sensor, when given), the average calibrated. An epoch the array refuses (a
+/// non-finite reading) goes on as a non-finite sample, so the fit counts and skips it.
+/// σ is per sensor: the average has σ²/S.
+nb::dict calibrate_array(const ArraySamples& samples, std::optional<Mountings> mounting,
+                         const std::string& method, double field_norm,
+                         std::optional<double> noise_sigma, double sensor_range) {
+  const std::size_t n = samples.shape(0);
+  const int sensors = static_cast<int>(samples.shape(1));
+  if (sensors < 1) throw nb::value_error("samples: an array needs at least one sensor (S >= 1)");
+  if (mounting && mounting->shape(0) != samples.shape(1))
+    throw nb::value_error(("mounting: " + std::to_string(mounting->shape(0)) + " rotations for " +
+                           std::to_string(sensors) + " sensors")
+                              .c_str());
+  std::optional<double> var;
+  if (noise_sigma) var = *noise_sigma * *noise_sigma / sensors;
+  const auto o = options_of(method, field_norm, var, sensor_range);
+  magarray::CalibrateSummary<double> s;
+  with_sensor_count(sensors, [&](auto N_) {
+    constexpr int N = decltype(N_)::value;
+    using Array = magarray::SensorArray<double, N>;
+    typename Array::Mountings mounts;
+    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
+      mounts[i] =
+          mounting ? Eigen::Matrix3d(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(
+                         mounting->data() + 9 * i))
+                   : Eigen::Matrix3d::Identity();
+    Array array(mounts);
+    if (array.validate() != magarray::Status::ok)
+      throw nb::value_error(
+          "mounting: every nominal mounting must be a proper rotation (board -> sensor; "
+          "orthonormal to 1e-3, determinant +1)");
+    const double* data = samples.data();
+    nb::gil_scoped_release release;
+    typename Array::Readings readings;
+    std::size_t k = 0;
+    auto source = magarray::rewindable_source(
+        [&](Eigen::Vector3d& m) {
+          if (k == n) return false;
+          readings = Eigen::Map<const typename Array::Readings>(data + 3 * N * k);
+          if (array.average(readings, typename Array::Mask().set(), m) != magarray::Status::ok)
+            m.setConstant(std::numeric_limits<double>::quiet_NaN());
+          ++k;
+          return true;
+        },
+        [&] { k = 0; });
+    (void)magarray::calibrate(o, source, &s);
+  });
+  return summary_of(s, method, sensors);
+}
+
 /// Cinv (m̃ − b) for each row: Calibration::apply.
 Output apply(const Eigen::Matrix3d& R, const Eigen::Vector3d& b, const Eigen::Matrix3d& Cinv,
              double field_norm, const Samples& samples) {
@@ -109,6 +222,222 @@ Output apply(const Eigen::Matrix3d& R, const Eigen::Vector3d& b, const Eigen::Ma
           c.apply(Eigen::Map<const Eigen::Vector3d>(in + 3 * k));
   }
   return Output(out, {n, 3}, owner);
+}
+
+/// A calibration file, validated by the program's reader (tools/src/json_io.cpp): the
+/// calibration, what the Python layer shows of the rest, and the file's JSON text.
+nb::dict read_calibration_file(const std::string& path) {
+  namespace tool = magarray::tool;
+  tool::Json j;
+  tool::CalibrationFile c;
+  try {
+    j = tool::parse_json_file(path);
+    c = tool::calibration_from_json(j, path);
+  } catch (const tool::InputError& e) {
+    throw nb::value_error(e.what());
+  } catch (const tool::SystemError& e) {
+    throw std::runtime_error(e.what());  // OSError-like: the file could not be read
+  }
+  nb::dict d;
+  d["R"] = Eigen::Matrix3d(c.cal.R);
+  d["b"] = Eigen::Vector3d(c.cal.b);
+  d["Cinv"] = Eigen::Matrix3d(c.cal.Cinv);
+  d["field_norm"] = c.cal.field_norm;
+  d["method"] = c.method;
+  d["unit"] = c.unit;
+  d["sensors"] = c.sensors;
+  d["noise_sigma"] = c.noise_sigma ? nb::cast(*c.noise_sigma) : nb::none();
+  d["json"] = j.dump();
+  return d;
+}
+
+/// What the Python layer knows of a fit, for the file: the figures of its Summary.
+struct FitRecord {
+  std::string method, field_norm_source, noise_sigma_source;
+  std::optional<double> noise_sigma;
+  int sensors = 1;
+  std::uint64_t rows = 0, used = 0, rejected = 0;
+  std::map<std::string, std::uint64_t> rejected_by_reason;
+  std::optional<double> magnitude_rel_std, coverage, fit_condition;
+};
+
+/// Writes a calibration file as the program does: the same members by the same writer,
+/// checked by the program's reader before anything is written, then written atomically (a
+/// failure leaves any existing file as it was). `unit` must be one the program knows, or "".
+void write_calibration_file(const std::string& path, const Eigen::Matrix3d& R,
+                            const Eigen::Vector3d& b, const Eigen::Matrix3d& Cinv,
+                            double field_norm, const std::string& unit, const FitRecord& fit) {
+  namespace tool = magarray::tool;
+  if (!unit.empty() && !tool::gauss_per_unit(unit))
+    throw nb::value_error(("unit: " + tool::quote(unit) +
+                           " is not a known magnetic unit; accepted: " + tool::known_units() +
+                           " (or None)")
+                              .c_str());
+  tool::CalibrationFile c;
+  c.method = fit.method;
+  c.unit = unit;
+  c.field_norm_source = fit.field_norm_source;
+  c.cal = magarray::Calibration<double>{R, b, Cinv, field_norm};
+  c.noise_sigma = fit.noise_sigma;
+  c.noise_sigma_source = fit.noise_sigma_source;
+  c.sensors = fit.sensors;
+  c.rows = fit.rows;
+  c.used = fit.used;
+  c.rejected = fit.rejected;
+  c.rejected_by_reason = fit.rejected_by_reason;
+  if (fit.magnitude_rel_std && fit.coverage && fit.fit_condition) {
+    tool::Quality q;
+    q.magnitude_rel_std = *fit.magnitude_rel_std;
+    q.direction_coverage = *fit.coverage;
+    q.direction_bins = static_cast<int>(magarray::DirectionCoverage::bins);
+    q.fit_condition = *fit.fit_condition;
+    c.quality = q;
+  }
+  c.input = {{"program", "magarray (Python package)"}};
+  try {
+    const tool::Json j = tool::to_json(c);
+    (void)tool::calibration_from_json(j, path);  // what the program would refuse, refused here
+    tool::write_file_atomic(path, tool::pretty_json(j));
+  } catch (const tool::InputError& e) {
+    throw nb::value_error(e.what());
+  } catch (const tool::SystemError& e) {
+    throw std::runtime_error(e.what());
+  }
+}
+
+/// Writes a calibration file's JSON text (a loaded file, kept whole) after the program's
+/// reader has checked it, atomically, indented as the program writes it.
+void write_calibration_json(const std::string& path, const std::string& text) {
+  namespace tool = magarray::tool;
+  try {
+    const tool::Json j = tool::Json::parse(text);
+    (void)tool::calibration_from_json(j, path);
+    tool::write_file_atomic(path, tool::pretty_json(j));
+  } catch (const tool::Json::exception& e) {
+    throw nb::value_error((path + ": not JSON (" + e.what() + ")").c_str());
+  } catch (const tool::InputError& e) {
+    throw nb::value_error(e.what());
+  } catch (const tool::SystemError& e) {
+    throw std::runtime_error(e.what());
+  }
+}
+
+/// A streaming estimator of the library's contract (docs/design.md §8) held for Python:
+/// add() takes a batch and feeds it sample by sample, in order, with the GIL released.
+template <class E>
+struct Stream {
+  E est;
+
+  explicit Stream(const typename E::Options& o) : est(o) {}
+
+  /// Every row in order; refused rows are counted by reason (rejections()), the state
+  /// untouched by them. Returns the rows accepted.
+  std::uint64_t add(const Samples& samples) {
+    const double* data = samples.data();
+    const std::size_t n = samples.shape(0);
+    std::uint64_t accepted = 0;
+    nb::gil_scoped_release release;
+    for (std::size_t k = 0; k < n; ++k)
+      accepted += est.add(Eigen::Map<const Eigen::Vector3d>(data + 3 * k)) == magarray::Status::ok;
+    return accepted;
+  }
+
+  nb::dict rejections() const {
+    const magarray::Rejections& r = est.rejections();
+    nb::dict d;
+    d["non_finite"] = r.non_finite;
+    d["out_of_range"] = r.out_of_range;
+    d["outlier"] = r.outlier;
+    return d;
+  }
+
+  /// solve(): the status, the counts, and the calibration with Cov(b̂) when ok; with
+  /// `unit_determinant`, the calibration rescaled to det C̄⁻¹ = 1 (F unknown: the raw scale).
+  nb::dict solve(bool unit_determinant) const {
+    typename E::Summary s;
+    est.solve(s);
+    if (s.status == magarray::Status::ok && unit_determinant) {
+      magarray::Calibration<double> c;
+      s.status = s.calibration.with_unit_determinant(c);
+      s.calibration = c;
+    }
+    nb::dict d;
+    d["status"] = s.status;
+    d["count"] = s.count;
+    d["least_spread"] = s.excitation.least_spread();
+    magarray::CalibrateSummary<double> counts;
+    counts.rejections = s.rejections;
+    std::map<std::string, std::uint64_t> by_reason;
+    magarray::tool::count_rejections(counts, by_reason);  // as the program's file counts them
+    d["rejected_by_reason"] = by_reason;
+    if (s.status == magarray::Status::ok) {
+      d["R"] = Eigen::Matrix3d(s.calibration.R);
+      d["b"] = Eigen::Vector3d(s.calibration.b);
+      d["Cinv"] = Eigen::Matrix3d(s.calibration.Cinv);
+      d["field_norm"] = s.calibration.field_norm;
+      d["covariance_b"] = Eigen::Matrix3d(s.covariance_b);
+    }
+    if constexpr (std::is_same_v<E, magarray::ConsistentEstimator<double>>) {
+      d["noise_variance"] =
+          s.status == magarray::Status::ok ? nb::cast(s.noise_variance) : nb::none();
+    } else {
+      d["lambda"] = s.lambda;
+    }
+    return d;
+  }
+
+  /// The whole state (options included), as the library's versioned, CRC-protected blob.
+  nb::bytes save() const {
+    std::vector<std::uint8_t> buf(E::state_bytes);
+    const magarray::Status st = est.save(buf.data(), buf.size());
+    if (st != magarray::Status::ok) throw nb::value_error(magarray::to_string(st));
+    return nb::bytes(reinterpret_cast<const char*>(buf.data()), buf.size());
+  }
+
+  /// restore(): a damaged or foreign blob is refused and leaves the estimator as it was.
+  magarray::Status restore(const nb::bytes& blob) {
+    return est.restore(reinterpret_cast<const std::uint8_t*>(blob.c_str()), blob.size());
+  }
+};
+
+using ConsistentStream = Stream<magarray::ConsistentEstimator<double>>;
+using AkfStream = Stream<magarray::AdaptiveKalmanFilter<double>>;
+
+/// The consistent estimator's options: F (required by the estimator; the Python layer
+/// passes the data's scale when F is unknown), σ per axis if known, the full scale.
+ConsistentStream* new_consistent(double field_norm, std::optional<double> noise_sigma,
+                                 double sensor_range) {
+  magarray::ConsistentEstimator<double>::Options o;
+  o.field_norm = field_norm;
+  if (noise_sigma) o.noise_variance = *noise_sigma * *noise_sigma;
+  o.sensor_range = sensor_range;
+  if (const magarray::Status st = o.validate(); st != magarray::Status::ok)
+    throw nb::value_error(("options refused: " + std::string(magarray::to_string(st))).c_str());
+  return new ConsistentStream(o);
+}
+
+/// The AKF's options: F, the full scale, the innovation gate (σ of the normalized
+/// innovation; 0: no gate), the forgetting factor (1: none).
+AkfStream* new_akf(double field_norm, double sensor_range, double outlier_gate, double forgetting) {
+  magarray::AdaptiveKalmanFilter<double>::Options o;
+  o.field_norm = field_norm;
+  o.sensor_range = sensor_range;
+  o.outlier_gate = outlier_gate;
+  o.forgetting = forgetting;
+  if (const magarray::Status st = o.validate(); st != magarray::Status::ok)
+    throw nb::value_error(("options refused: " + std::string(magarray::to_string(st))).c_str());
+  return new AkfStream(o);
+}
+
+template <class T>
+void bind_stream(nb::class_<T>& c) {
+  c.def("add", &T::add, "samples"_a.noconvert(), "Feed float64 (N, 3) C-contiguous rows in order")
+      .def("count", [](const T& t) { return t.est.count(); })
+      .def("rejections", &T::rejections)
+      .def("solve", &T::solve, "unit_determinant"_a)
+      .def("save", &T::save)
+      .def("restore", &T::restore, "blob"_a)
+      .def("reset", [](T& t) { t.est.reset(); });
 }
 
 }  // namespace
@@ -142,6 +471,44 @@ NB_MODULE(_magarray, m) {
   m.def("calibrate", &calibrate, "samples"_a.noconvert(), "method"_a, "field_norm"_a,
         "noise_sigma"_a, "sensor_range"_a,
         "magarray::calibrate() over float64 (N, 3) C-contiguous samples");
+  m.def("calibrate_array", &calibrate_array, "samples"_a.noconvert(), "mounting"_a.noconvert(),
+        "method"_a, "field_norm"_a, "noise_sigma"_a, "sensor_range"_a,
+        "The unified model over float64 (N, S, 3) C-contiguous epochs of S sensors");
+  nb::class_<FitRecord>(m, "FitRecord", "What a calibration file records of its fit")
+      .def(nb::init<>())
+      .def_rw("method", &FitRecord::method)
+      .def_rw("field_norm_source", &FitRecord::field_norm_source)
+      .def_rw("noise_sigma_source", &FitRecord::noise_sigma_source)
+      .def_rw("noise_sigma", &FitRecord::noise_sigma)
+      .def_rw("sensors", &FitRecord::sensors)
+      .def_rw("rows", &FitRecord::rows)
+      .def_rw("used", &FitRecord::used)
+      .def_rw("rejected", &FitRecord::rejected)
+      .def_rw("rejected_by_reason", &FitRecord::rejected_by_reason)
+      .def_rw("magnitude_rel_std", &FitRecord::magnitude_rel_std)
+      .def_rw("coverage", &FitRecord::coverage)
+      .def_rw("fit_condition", &FitRecord::fit_condition);
+  m.def("read_calibration", &read_calibration_file, "path"_a,
+        "A calibration file, validated by the program's reader");
+  m.def("write_calibration", &write_calibration_file, "path"_a, "R"_a, "b"_a, "Cinv"_a,
+        "field_norm"_a, "unit"_a, "fit"_a, "A calibration file, as the program writes it");
+  m.def("write_calibration_json", &write_calibration_json, "path"_a, "text"_a,
+        "A calibration file's JSON text, checked by the program's reader, written atomically");
+  {
+    nb::class_<ConsistentStream> c(m, "ConsistentStream", "ConsistentEstimator<double>");
+    bind_stream(c);
+    c.def(
+        "merge", [](ConsistentStream& a, const ConsistentStream& b) { return a.est.merge(b.est); },
+        "other"_a);
+    m.def("new_consistent", &new_consistent, "field_norm"_a, "noise_sigma"_a, "sensor_range"_a,
+          nb::rv_policy::take_ownership);
+  }
+  {
+    nb::class_<AkfStream> c(m, "AkfStream", "AdaptiveKalmanFilter<double>");
+    bind_stream(c);
+    m.def("new_akf", &new_akf, "field_norm"_a, "sensor_range"_a, "outlier_gate"_a, "forgetting"_a,
+          nb::rv_policy::take_ownership);
+  }
   m.def("apply", &apply, "R"_a, "b"_a, "Cinv"_a, "field_norm"_a, "samples"_a.noconvert(),
         "Calibration::apply() over float64 (N, 3) C-contiguous samples");
 }

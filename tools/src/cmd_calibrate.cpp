@@ -24,33 +24,12 @@
 
 namespace magarray::tool {
 
-std::string number_text(double v) {
-  char buf[64];
-  const auto r = std::to_chars(buf, buf + sizeof buf, v);
-  return std::string(buf, r.ptr);
-}
-
 namespace {
 
 std::string vec_text(const Eigen::Vector3d& v) {
   char buf[128];
   std::snprintf(buf, sizeof buf, "[%.6g, %.6g, %.6g]", v(0), v(1), v(2));
   return buf;
-}
-
-/// The fit's refusals as the calibration file counts them, one reason per cause
-/// ("estimator: outlier (the filter's gate)", "estimator: outlier (robust pass)").
-void count_rejections(const magarray::CalibrateSummary<double>& s,
-                      std::map<std::string, std::uint64_t>& by_reason) {
-  const Rejections& r = s.rejections;
-  const std::pair<const char*, std::uint64_t> counts[] = {
-      {"non-finite sample", r.non_finite},
-      {"sample out of sensor range", r.out_of_range},
-      {"outlier (the filter's gate)", r.outlier},
-      {"pinned at the converter limit", s.pinned},
-      {"outlier (robust pass)", s.robust_outliers}};
-  for (const auto& [what, n] : counts)
-    if (n > 0) by_reason[std::string("estimator: ") + what] += n;
 }
 
 /// --location LAT,LON[,ALT_M] and --date: the field model's values there (docs/cli.md, "The

@@ -12,6 +12,7 @@
 
 #include <sys/stat.h>
 
+#include <charconv>
 #include <cmath>
 #include <cstdint>
 #include <fstream>
@@ -266,6 +267,25 @@ Json parse_json_file(const std::string& path) {
     throw InputError(path + ":" + position(text, stop) + ": JSON syntax error near " +
                      quote(text.substr(from, 20)) + " (" + what + ")");
   }
+}
+
+std::string number_text(double v) {
+  char buf[64];
+  const auto r = std::to_chars(buf, buf + sizeof buf, v);
+  return std::string(buf, r.ptr);
+}
+
+void count_rejections(const magarray::CalibrateSummary<double>& s,
+                      std::map<std::string, std::uint64_t>& by_reason) {
+  const Rejections& r = s.rejections;
+  const std::pair<const char*, std::uint64_t> counts[] = {
+      {"non-finite sample", r.non_finite},
+      {"sample out of sensor range", r.out_of_range},
+      {"outlier (the filter's gate)", r.outlier},
+      {"pinned at the converter limit", s.pinned},
+      {"outlier (robust pass)", s.robust_outliers}};
+  for (const auto& [what, n] : counts)
+    if (n > 0) by_reason[std::string("estimator: ") + what] += n;
 }
 
 Json to_json(const CalibrationFile& c) {

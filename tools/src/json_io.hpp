@@ -3,6 +3,7 @@
 
 #include "axes_text.hpp"
 
+#include <magarray/calibrate.hpp>
 #include <magarray/ellipsoid.hpp>
 
 #include <nlohmann/json.hpp>
@@ -108,6 +109,12 @@ struct CalibrationFile {
   Json input = Json::object();  ///< provenance: file, columns, ...
   Json extra = Json::object();  ///< further members written as they are (e.g. "scenario")
 };
+
+/// The fit's refusals as the calibration file counts them, one reason per cause
+/// ("estimator: outlier (the filter's gate)", "estimator: outlier (robust pass)"), added to
+/// `by_reason` (CalibrationFile::rejected_by_reason).
+void count_rejections(const magarray::CalibrateSummary<double>& s,
+                      std::map<std::string, std::uint64_t>& by_reason);
 
 Json to_json(const CalibrationFile& c);
 /// Validates and reads a calibration. Throws InputError naming `path` and the
