@@ -19,14 +19,18 @@ __version__: str = _magarray.__version__
 
 __all__ = [
     "AdaptiveKalmanFilter",
+    "Bound",
     "Calibration",
     "ConsistentEstimator",
     "MagarrayError",
+    "Simulation",
     "Status",
     "StreamSummary",
     "Summary",
     "calibrate",
+    "crlb",
     "load_calibration",
+    "simulate",
     "__version__",
 ]
 
@@ -187,6 +191,18 @@ class Calibration:
             r.coverage = s.coverage
             r.fit_condition = s.fit_condition
         return r
+
+    def crlb(self, samples, noise_sigma: Optional[float] = None) -> "Bound":
+        """The Cramer-Rao bound of (R, b) at this calibration for these raw samples: the
+        least covariance any unbiased estimator can reach from them (docs/design.md §5).
+        The directions are those of the calibrated samples; sigma defaults to this
+        calibration's ``noise_sigma`` (per axis, raw units; for an array's average pass
+        sigma / sqrt(S))."""
+        sigma = self.noise_sigma if noise_sigma is None else noise_sigma
+        if sigma is None:
+            raise MagarrayError("crlb: no noise_sigma known; pass one", Status.invalid_argument)
+        m = self.apply(_as_samples(samples, allow_nan=False, name="samples"))
+        return crlb(np.linalg.inv(self.Cinv), self.field_norm, m, noise_sigma=sigma)
 
     def __repr__(self) -> str:
         return f"Calibration(b={self.b.tolist()}, field_norm={self.field_norm:.6g})"
@@ -550,3 +566,121 @@ class AdaptiveKalmanFilter(_Stream):
         except ValueError as e:
             raise _options_error(e) from None
         super().__init__(core, field_norm)
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A Cramer-Rao bound of (R, b): ``covariance`` is 12x12 over [vec R (column-major); b],
+    R dimensionless (F in raw units), b in raw units. ``rms_R`` and ``rms_b`` are the RMS
+    of the paper's metrics e_R = |vec(R_hat - R)| and e_b = |b_hat - b| / F it allows."""
+
+    covariance: np.ndarray
+    field_norm: float
+
+    @property
+    def cov_R(self) -> np.ndarray:
+        return self.covariance[:9, :9]
+
+    @property
+    def cov_b(self) -> np.ndarray:
+        return self.covariance[9:, 9:]
+
+    @property
+    def rms_R(self) -> float:
+        return float(np.sqrt(np.trace(self.cov_R)))
+
+    @property
+    def rms_b(self) -> float:
+        return float(np.sqrt(np.trace(self.cov_b)) / self.field_norm)
+
+
+def crlb(C, field_norm: float, directions, noise_sigma: Optional[float] = None,
+         noise_covariance=None) -> Bound:
+    """The Cramer-Rao bound of (vec R, b) for a sensor m_raw = C F u + b + noise seen from
+    the body-frame field directions u (rows of ``directions``, any length: normalized), with
+    per-axis noise sigma (``noise_sigma``) or a full covariance in the raw frame
+    (``noise_covariance``, 3x3), raw units (crlb.hpp, docs/design.md §5). Raises
+    MagarrayError when the bound does not exist: too few or too clustered directions, a
+    singular C, a bad sigma."""
+    try:
+        Cm = np.array(C, dtype=np.float64).reshape(3, 3)
+    except (TypeError, ValueError):
+        raise MagarrayError("crlb: C must be 3x3", Status.invalid_argument) from None
+    F = _positive(field_norm, "field_norm")
+    if (noise_sigma is None) == (noise_covariance is None):
+        raise MagarrayError("crlb: give one of noise_sigma and noise_covariance", Status.invalid_argument)
+    sigma = None if noise_sigma is None else _positive(noise_sigma, "noise_sigma")
+    cov = None
+    if noise_covariance is not None:
+        try:
+            cov = np.array(noise_covariance, dtype=np.float64).reshape(3, 3)
+        except (TypeError, ValueError):
+            raise MagarrayError("crlb: noise_covariance must be 3x3", Status.invalid_argument) from None
+    u = _as_samples(directions, allow_nan=False, name="directions")
+    c = _magarray.crlb(Cm, F, sigma, cov, u)
+    if c is None:
+        raise MagarrayError(
+            "crlb: no bound: the directions do not determine the ellipsoid (too few or too "
+            "clustered), or C, F or the noise is not usable",
+            Status.singular,
+        )
+    return Bound(_frozen(np.array(c)), F)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """A run of the paper's scenario (sim/scenario.hpp), as ``magarray simulate`` writes it.
+
+    ``readings``: (N, S, 3) raw readings of S sensors, mG; ``field_body``: (N, 3) the
+    noise-free board-frame field, mG; ``t``: (N,) seconds. The truth: per sensor ``C``
+    (S, 3, 3) soft iron, ``b`` (S, 3) hard iron, ``mounting`` (S, 3, 3) the true board-to-
+    sensor rotation; the unified model's ``C_bar``, ``b_bar``, ``R_bar``; ``field_norm`` F.
+    """
+
+    readings: np.ndarray
+    field_body: np.ndarray
+    t: np.ndarray
+    C: np.ndarray
+    b: np.ndarray
+    mounting: np.ndarray
+    C_bar: np.ndarray
+    b_bar: np.ndarray
+    R_bar: np.ndarray
+    field_nav: np.ndarray
+    field_norm: float
+
+    def sensor(self, i: int) -> np.ndarray:
+        """Sensor i's (N, 3) readings (i = 0 is the paper's sensor #1)."""
+        return self.readings[:, i, :]
+
+
+def simulate(
+    scenario: str = "paper",
+    sensors: int = 32,
+    samples: int = 3000,
+    seed: int = 1,
+    noise_sigma: float = 1.0,
+    soft_iron_std: float = 0.0,
+    mounting_std_deg: float = 0.1,
+    tilt_amplitude_deg: float = 20.0,
+    field_norm: float = 491.682,
+    bias_std: float = 490.0,
+    rate_hz: float = 50.0,
+) -> Simulation:
+    """The paper's scenario ("paper": +-20 deg tilt, one turn of yaw) or its full-sphere
+    variant ("full-sphere"), with the program's defaults (``magarray simulate``, docs/cli.md):
+    the same seed gives the same numbers as the program."""
+    for name, v in (("sensors", sensors), ("samples", samples), ("seed", seed)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise MagarrayError(f"{name}: expected an integer, got {v!r}", Status.invalid_argument)
+    if not 1 <= sensors <= 64:
+        raise MagarrayError(f"sensors: {sensors}; 1 to 64", Status.invalid_argument)
+    if samples < 1 or seed < 0:
+        raise MagarrayError("samples must be at least 1 and seed non-negative", Status.invalid_argument)
+    try:
+        d = _magarray.simulate(scenario, int(sensors), int(samples), int(seed), float(noise_sigma),
+                               float(soft_iron_std), float(mounting_std_deg), float(tilt_amplitude_deg),
+                               float(field_norm), float(bias_std), float(rate_hz))
+    except (TypeError, ValueError) as e:
+        raise MagarrayError(str(e), Status.invalid_argument) from None
+    return Simulation(**{k: (_frozen(np.asarray(v)) if k != "field_norm" else float(v)) for k, v in d.items()})
