@@ -135,7 +135,6 @@ class Calibration:
         self.field_norm_source = field_norm_source
         self.noise_sigma_source = noise_sigma_source or ("given" if noise_sigma is not None else "")
         self.document: Optional[dict] = None
-        self._json: Optional[str] = None
 
     def apply(self, samples) -> np.ndarray:
         """The calibrated field of each raw sample: shape (3,) or (N, 3) in, the same out."""
@@ -153,19 +152,20 @@ class Calibration:
         unit: the data's magnetic unit ("uT", "mG", "G", "nT", ...), which ``magarray
         export`` needs; None keeps ``self.unit``. The file is checked by the program's
         reader first and written atomically: on any error an existing file is left as it was.
-        A calibration loaded from a file is written back whole (its other blocks kept).
+        A calibration loaded from a file is written back whole: its ``document``, edits
+        included, checked by the reader like any file. Raises MagarrayError for what the
+        reader refuses (an unknown unit among them) and OSError when the file cannot be
+        written.
         """
         path = os.fspath(path)
-        unit = self.unit if unit is None else unit
         try:
-            if self._json is not None and unit == self.unit:
-                _magarray.write_calibration_json(path, self._json)
-                return
-            if self._json is not None:
-                doc = json.loads(self._json)
-                doc["unit"] = unit
+            if self.document is not None:
+                doc = dict(self.document)
+                if unit is not None:
+                    doc["unit"] = unit
                 _magarray.write_calibration_json(path, json.dumps(doc))
                 return
+            unit = self.unit if unit is None else unit
             _magarray.write_calibration(
                 path, self.R, self.b, self.Cinv, self.field_norm, unit, self._fit_record()
             )
@@ -195,14 +195,24 @@ class Calibration:
     def crlb(self, samples, noise_sigma: Optional[float] = None) -> "Bound":
         """The Cramer-Rao bound of (R, b) at this calibration for these raw samples: the
         least covariance any unbiased estimator can reach from them (docs/design.md §5).
-        The directions are those of the calibrated samples; sigma defaults to this
-        calibration's ``noise_sigma`` (per axis, raw units; for an array's average pass
-        sigma / sqrt(S))."""
-        sigma = self.noise_sigma if noise_sigma is None else noise_sigma
+        ``samples`` are the samples the calibration was fitted to: (N, 3), or an array's
+        (N, S, 3) epochs, whose average was fitted. The directions are those of the
+        calibrated samples. sigma is per sensor (per axis, raw units) and defaults to this
+        calibration's ``noise_sigma``; the average of S sensors has sigma / sqrt(S)."""
+        sigma = self.noise_sigma if noise_sigma is None else _positive(noise_sigma, "noise_sigma")
         if sigma is None:
             raise MagarrayError("crlb: no noise_sigma known; pass one", Status.invalid_argument)
-        m = self.apply(_as_samples(samples, allow_nan=False, name="samples"))
-        return crlb(np.linalg.inv(self.Cinv), self.field_norm, m, noise_sigma=sigma)
+        x = _as_samples(samples, allow_nan=False, name="samples", allow_array=True)
+        if x.ndim == 3:
+            if x.shape[1] != self.sensors:
+                raise MagarrayError(
+                    f"crlb: samples of {x.shape[1]} sensors for a calibration of {self.sensors}",
+                    Status.size_mismatch,
+                )
+            x = x.mean(axis=1)
+        m = self.apply(x)
+        return crlb(np.linalg.inv(self.Cinv), self.field_norm, m,
+                    noise_sigma=sigma / float(np.sqrt(self.sensors)))
 
     def __repr__(self) -> str:
         return f"Calibration(b={self.b.tolist()}, field_norm={self.field_norm:.6g})"
@@ -212,7 +222,8 @@ def load_calibration(path: Union[str, os.PathLike]) -> Calibration:
     """Read a calibration file written by ``magarray calibrate`` or :meth:`Calibration.save`.
 
     The program's own reader validates it; a malformed file raises MagarrayError naming
-    the file and the JSON member (or line and column), as the program's exit 2 does.
+    the file and the JSON member (or line and column), as the program's exit 2 does, and a
+    file that cannot be read raises OSError.
     """
     path = os.fspath(path)
     try:
@@ -233,7 +244,6 @@ def load_calibration(path: Union[str, os.PathLike]) -> Calibration:
         noise_sigma_source=doc.get("noise_sigma_source", ""),
     )
     c.document = doc
-    c._json = d["json"]
     return c
 
 
@@ -413,9 +423,9 @@ class _Stream:
 
     _method = ""
 
-    def __init__(self, core, field_norm: Optional[float], sigma_given: bool = False):
+    def __init__(self, core, unit_determinant: bool, sigma_given: bool = False):
         self._core = core
-        self._unit_determinant = field_norm is None
+        self._unit_determinant = unit_determinant
         self._sigma_given = sigma_given
 
     def add(self, samples) -> int:
@@ -517,23 +527,27 @@ class ConsistentEstimator(_Stream):
     """The streaming consistent estimator (consistent.hpp): 35 monomial sums, O(1) memory,
     bias-corrected for the noise (docs/consistent.md).
 
-    field_norm: F in the samples' units; None: the raw scale is kept (det Cinv = 1).
+    field_norm: F in the samples' units. Required: the estimator's checks (the weak-motion
+        threshold, a fraction of F) are in its scale. When F is not known, give the field's
+        rough size in the samples' units and ``unit_determinant=True``.
     noise_sigma: per-axis sigma, raw units, if known; else estimated from the data.
     sensor_range: full scale; samples at or beyond it are refused (out_of_range).
+    unit_determinant: solve() keeps the raw scale (det Cinv = 1), as the program does with F
+        unknown.
     """
 
     _method = "consistent"
 
-    def __init__(self, field_norm: Optional[float] = None, noise_sigma: Optional[float] = None,
-                 sensor_range: Optional[float] = None):
-        F = 1.0 if field_norm is None else _positive(field_norm, "field_norm")
+    def __init__(self, field_norm: float, noise_sigma: Optional[float] = None,
+                 sensor_range: Optional[float] = None, unit_determinant: bool = False):
+        F = _positive(field_norm, "field_norm")
         sigma = None if noise_sigma is None else _positive(noise_sigma, "noise_sigma", allow_zero=True)
         rng = 0.0 if sensor_range is None else _positive(sensor_range, "sensor_range")
         try:
             core = _magarray.new_consistent(F, sigma, rng)
         except ValueError as e:
             raise _options_error(e) from None
-        super().__init__(core, field_norm, sigma is not None)
+        super().__init__(core, bool(unit_determinant), sigma is not None)
 
     def merge(self, other: "ConsistentEstimator") -> None:
         """Add another estimator's samples, as if they had followed this one's: equal to one
@@ -548,16 +562,19 @@ class ConsistentEstimator(_Stream):
 class AdaptiveKalmanFilter(_Stream):
     """The paper's adaptive Kalman filter (akf.hpp), sample by sample.
 
-    field_norm: F in the samples' units; None: the raw scale is kept (det Cinv = 1).
+    field_norm: F in the samples' units. Required: the filter's gates (a sample farther than
+        8 F from its centre is an outlier) are in its scale. When F is not known, give the
+        field's rough size in the samples' units and ``unit_determinant=True``.
     sensor_range: full scale (out_of_range refusals). outlier_gate: the innovation gate in
     standard deviations (default 10; 0: off). forgetting: the forgetting factor (1: none).
+    unit_determinant: solve() keeps the raw scale (det Cinv = 1).
     """
 
     _method = "akf"
 
-    def __init__(self, field_norm: Optional[float] = None, sensor_range: Optional[float] = None,
-                 outlier_gate: float = 10.0, forgetting: float = 1.0):
-        F = 1.0 if field_norm is None else _positive(field_norm, "field_norm")
+    def __init__(self, field_norm: float, sensor_range: Optional[float] = None,
+                 outlier_gate: float = 10.0, forgetting: float = 1.0, unit_determinant: bool = False):
+        F = _positive(field_norm, "field_norm")
         rng = 0.0 if sensor_range is None else _positive(sensor_range, "sensor_range")
         gate = _positive(outlier_gate, "outlier_gate", allow_zero=True)
         lam = _positive(forgetting, "forgetting")
@@ -565,7 +582,7 @@ class AdaptiveKalmanFilter(_Stream):
             core = _magarray.new_akf(F, rng, gate, lam)
         except ValueError as e:
             raise _options_error(e) from None
-        super().__init__(core, field_norm)
+        super().__init__(core, bool(unit_determinant))
 
 
 @dataclass(frozen=True)

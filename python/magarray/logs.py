@@ -64,9 +64,11 @@ def _not_a_log(path: str, what: str, exc: Exception) -> MagarrayError:
 
 # --- PX4 ULog -----------------------------------------------------------------------------
 
-#: The ULog topic of the raw magnetometer: each driver publishes it in the board frame (FRD,
-#: after the driver's own rotation), in gauss, before any calibration. vehicle_magnetometer
-#: is the calibrated, selected field and is not read.
+#: The ULog topic of the raw magnetometer: each driver publishes it in gauss, before any
+#: calibration, in the frame of the board the chip sits on (the driver's chip rotation
+#: applied), before PX4 turns it into the vehicle frame (SENS_BOARD_ROT for an internal
+#: sensor, CAL_MAGn_ROT for an external one). vehicle_magnetometer is the calibrated,
+#: selected field and is not read.
 PX4_RAW_MAG_TOPIC = "sensor_mag"
 PX4_RAW_ACCEL_TOPIC = "sensor_accel"
 
@@ -104,7 +106,8 @@ def read_ulog(path: PathLike) -> Log:
                     t=np.asarray(stamp, dtype=np.float64) * 1e-6,
                     xyz=xyz,
                     unit=unit,
-                    frame="board FRD (x forward, y right, z down), after the driver's rotation",
+                    frame="the sensor's board (driver's chip rotation applied), before "
+                    "SENS_BOARD_ROT or CAL_MAGn_ROT",
                     notes=[] if len(ids) <= 1 else [f"device_id changes within the topic: {ids.tolist()}"],
                 )
             )
@@ -168,14 +171,19 @@ def read_dataflash(path: PathLike) -> Log:
     that ArduPilot applied to the logged ``MAG`` messages undone, and the accelerometers
     (``IMU``, m/s^2, as logged: already calibrated by ArduPilot's INS_ACC* parameters).
 
-    ``MAG`` holds the corrected field, field = M (k (raw + ofs)) + mot, in milligauss: the
-    offsets ``ofs`` are the message's own ``OfsX..Z``, M comes from ``COMPASS_DIA*`` and
-    ``COMPASS_ODI*`` and k from ``COMPASS_SCALE*`` (as the ``PARM`` messages set them
-    before each row), ``mot`` is the message's ``MOX..MOZ``. The raw readings are
-    M^-1 (field - mot) / k - ofs, in the board frame after ArduPilot's orientation
-    (COMPASS_ORIENT*, AHRS_ORIENTATION), to the log's precision (1 mG rounded, times |M^-1|/k).
-    Rows with motor compensation active (mot != 0) are NaN and said in ``notes``:
-    the compensation is a model of the motors' field, not a calibration to undo.
+    ``MAG`` holds the corrected field, field = M (k (raw + ofs)) + mot, in milligauss,
+    truncated to int16. The offsets ``ofs`` are ``COMPASS_OFS*`` (the message's own
+    ``OfsX..Z``, truncated, when the parameters are not in the log), M comes from
+    ``COMPASS_DIA*`` and ``COMPASS_ODI*`` and k from ``COMPASS_SCALE*``, as the ``PARM``
+    messages set them before each row (rows logged before the parameters take their first
+    logged values). The raw readings are M^-1 field / k - ofs, in the board frame after
+    ArduPilot's orientation (COMPASS_ORIENT*, AHRS_ORIENTATION), to the log's precision: the
+    field's truncation, up to 1 mG per axis, times |M^-1|/k.
+
+    Rows with motor compensation active (``MOX..MOZ`` nonzero) are NaN and said in
+    ``notes``: each logged field averages samples compensated with the throttle or current
+    of their own instant, and the message holds only the last compensation, so the raw
+    readings of those rows cannot be recovered.
     """
     path = os.fspath(path)
     try:
@@ -215,6 +223,13 @@ def read_dataflash(path: PathLike) -> Log:
             imu_rows.setdefault(i, []).append((m.TimeUS, m.AccX, m.AccY, m.AccZ))
     if not mag_rows:
         raise MagarrayError(f"{path}: no MAG messages (no magnetometer logged)", Status.too_few_samples)
+    # Rows logged before a parameter's first PARM message take that first value: ArduPilot
+    # interleaves its startup parameter dump with the other messages.
+    first: Dict[str, float] = {}
+    for v in sorted(snapshots):
+        for name, value in snapshots[v].items():
+            first.setdefault(name, value)
+    effective = {v: {**first, **snap} for v, snap in snapshots.items()}
 
     mags = []
     for i in sorted(mag_rows):
@@ -223,28 +238,39 @@ def read_dataflash(path: PathLike) -> Log:
         raw = np.full_like(field_mg, np.nan)
         notes = []
         for v in np.unique(ver):
-            p = snapshots[int(v)]
+            p = effective[int(v)]
             n = _state_of_priority(p, i)
             rows = ver == v
-            # The parameter set must be this compass's: its COMPASS_OFS* are the logged offsets
-            # (int16 mG). Otherwise its DIA/ODI/SCALE would be another compass's.
+            # The parameter set must be this compass's: the logged offsets are its COMPASS_OFS*
+            # truncated to int16 mG. Otherwise its DIA/ODI/SCALE would be another compass's.
             ofs_param = [p.get(f"COMPASS_OFS{_compass_suffix(n)}_{a}") for a in "XYZ"]
-            if None not in ofs_param and np.abs(ofs[rows] - np.array(ofs_param)).max() > 1.0:
+            offsets = ofs[rows]
+            if None not in ofs_param:
+                exact = np.array(ofs_param)
+                if np.abs(ofs[rows] - np.trunc(exact)).max() > 0.5:
+                    notes.append(
+                        f"{int(rows.sum())} rows: the logged offsets differ from "
+                        f"COMPASS_OFS{_compass_suffix(n)}: which parameters belong to this compass "
+                        "is unknown, so its rows are NaN"
+                    )
+                    continue
+                offsets = np.broadcast_to(exact, offsets.shape)
+            else:
                 notes.append(
-                    f"{int(rows.sum())} rows: the logged offsets differ from COMPASS_OFS{_compass_suffix(n)}: "
-                    "which parameters belong to this compass is unknown, so its rows are NaN"
+                    f"{int(rows.sum())} rows: no COMPASS_OFS{_compass_suffix(n)} in the log; the "
+                    "logged offsets OfsX..Z (truncated to 1 mG) are used"
                 )
-                continue
             M, k = _correction(p, n)
-            raw[rows] = np.linalg.solve(M, field_mg[rows].T).T / k - ofs[rows]
+            raw[rows] = np.linalg.solve(M, field_mg[rows].T).T / k - offsets
         compensated = np.any(mot != 0, axis=1)
         raw[compensated] = np.nan
         if compensated.any():
             notes.append(
                 f"{int(compensated.sum())} of {len(a)} rows have motor compensation active "
-                "(MOX..MOZ nonzero): their raw readings cannot be recovered and are NaN"
+                "(MOX..MOZ nonzero): their raw readings cannot be recovered and are NaN (the logged "
+                "field averages samples compensated at their own instants)"
             )
-        p = snapshots[int(ver[-1])]
+        p = effective[int(ver[-1])]
         dev = p.get(f"COMPASS_DEV_ID{_compass_suffix(_state_of_priority(p, i))}")
         mags.append(
             Sensor(

@@ -29,6 +29,7 @@
 #include <cstdint>
 #include <limits>
 #include <map>
+#include <mutex>
 #include <optional>
 #include <string>
 #include <type_traits>
@@ -226,6 +227,12 @@ Output apply(const Eigen::Matrix3d& R, const Eigen::Vector3d& b, const Eigen::Ma
   return Output(out, {n, 3}, owner);
 }
 
+/// The program's SystemError (a file that cannot be read or written) as Python's OSError.
+[[noreturn]] void throw_os_error(const char* what) {
+  PyErr_SetString(PyExc_OSError, what);
+  throw nb::python_error();
+}
+
 /// A calibration file, validated by the program's reader (tools/src/json_io.cpp): the
 /// calibration, what the Python layer shows of the rest, and the file's JSON text.
 nb::dict read_calibration_file(const std::string& path) {
@@ -238,7 +245,7 @@ nb::dict read_calibration_file(const std::string& path) {
   } catch (const tool::InputError& e) {
     throw nb::value_error(e.what());
   } catch (const tool::SystemError& e) {
-    throw std::runtime_error(e.what());  // OSError-like: the file could not be read
+    throw_os_error(e.what());  // the file could not be read
   }
   nb::dict d;
   d["R"] = Eigen::Matrix3d(c.cal.R);
@@ -303,7 +310,7 @@ void write_calibration_file(const std::string& path, const Eigen::Matrix3d& R,
   } catch (const tool::InputError& e) {
     throw nb::value_error(e.what());
   } catch (const tool::SystemError& e) {
-    throw std::runtime_error(e.what());
+    throw_os_error(e.what());
   }
 }
 
@@ -313,22 +320,31 @@ void write_calibration_json(const std::string& path, const std::string& text) {
   namespace tool = magarray::tool;
   try {
     const tool::Json j = tool::Json::parse(text);
-    (void)tool::calibration_from_json(j, path);
+    const tool::CalibrationFile c = tool::calibration_from_json(j, path);
+    if (!c.unit.empty() && !tool::gauss_per_unit(c.unit))
+      throw nb::value_error(("unit: " + tool::quote(c.unit) +
+                             " is not a known magnetic unit; accepted: " + tool::known_units() +
+                             " (or None)")
+                                .c_str());
     tool::write_file_atomic(path, tool::pretty_json(j));
   } catch (const tool::Json::exception& e) {
     throw nb::value_error((path + ": not JSON (" + e.what() + ")").c_str());
   } catch (const tool::InputError& e) {
     throw nb::value_error(e.what());
   } catch (const tool::SystemError& e) {
-    throw std::runtime_error(e.what());
+    throw_os_error(e.what());
   }
 }
 
 /// A streaming estimator of the library's contract (docs/design.md §8) held for Python:
 /// add() takes a batch and feeds it sample by sample, in order, with the GIL released.
 template <class E>
+///
+/// The GIL is released while a batch runs, so a mutex keeps another Python thread from using
+/// the same estimator meanwhile (the library's estimators are not internally synchronized).
 struct Stream {
   E est;
+  mutable std::mutex lock;
 
   explicit Stream(const typename E::Options& o) : est(o) {}
 
@@ -339,13 +355,14 @@ struct Stream {
     const std::size_t n = samples.shape(0);
     std::uint64_t accepted = 0;
     nb::gil_scoped_release release;
+    const std::lock_guard<std::mutex> guard(lock);
     for (std::size_t k = 0; k < n; ++k)
       accepted += est.add(Eigen::Map<const Eigen::Vector3d>(data + 3 * k)) == magarray::Status::ok;
     return accepted;
   }
 
   nb::dict rejections() const {
-    const magarray::Rejections& r = est.rejections();
+    const magarray::Rejections r = locked([&] { return est.rejections(); });
     nb::dict d;
     d["non_finite"] = r.non_finite;
     d["out_of_range"] = r.out_of_range;
@@ -357,7 +374,7 @@ struct Stream {
   /// `unit_determinant`, the calibration rescaled to det C̄⁻¹ = 1 (F unknown: the raw scale).
   nb::dict solve(bool unit_determinant) const {
     typename E::Summary s;
-    est.solve(s);
+    locked([&] { return est.solve(s); });
     if (s.status == magarray::Status::ok && unit_determinant) {
       magarray::Calibration<double> c;
       s.status = s.calibration.with_unit_determinant(c);
@@ -391,14 +408,35 @@ struct Stream {
   /// The whole state (options included), as the library's versioned, CRC-protected blob.
   nb::bytes save() const {
     std::vector<std::uint8_t> buf(E::state_bytes);
-    const magarray::Status st = est.save(buf.data(), buf.size());
+    const magarray::Status st = locked([&] { return est.save(buf.data(), buf.size()); });
     if (st != magarray::Status::ok) throw nb::value_error(magarray::to_string(st));
     return nb::bytes(reinterpret_cast<const char*>(buf.data()), buf.size());
   }
 
   /// restore(): a damaged or foreign blob is refused and leaves the estimator as it was.
   magarray::Status restore(const nb::bytes& blob) {
-    return est.restore(reinterpret_cast<const std::uint8_t*>(blob.c_str()), blob.size());
+    // The buffer is read with the GIL held; the caller's reference keeps it alive.
+    const auto* data = reinterpret_cast<const std::uint8_t*>(blob.c_str());
+    const std::size_t size = blob.size();
+    return locked([&] { return est.restore(data, size); });
+  }
+
+  std::uint64_t count() const {
+    return locked([&] { return est.count(); });
+  }
+  void reset() {
+    locked([&] {
+      est.reset();
+      return 0;
+    });
+  }
+
+  /// f() with the estimator to itself (waits for a batch another thread is feeding).
+  template <class F>
+  auto locked(F&& f) const {
+    nb::gil_scoped_release release;  // a waiting thread must not hold the GIL
+    const std::lock_guard<std::mutex> guard(lock);
+    return f();
   }
 };
 
@@ -434,12 +472,12 @@ AkfStream* new_akf(double field_norm, double sensor_range, double outlier_gate, 
 template <class T>
 void bind_stream(nb::class_<T>& c) {
   c.def("add", &T::add, "samples"_a.noconvert(), "Feed float64 (N, 3) C-contiguous rows in order")
-      .def("count", [](const T& t) { return t.est.count(); })
+      .def("count", &T::count)
       .def("rejections", &T::rejections)
       .def("solve", &T::solve, "unit_determinant"_a)
       .def("save", &T::save)
       .def("restore", &T::restore, "blob"_a)
-      .def("reset", [](T& t) { t.est.reset(); });
+      .def("reset", &T::reset);
 }
 
 /// `v` as a float64 numpy array of `shape` that owns it.
@@ -533,6 +571,8 @@ std::optional<Eigen::Matrix<double, 12, 12>> crlb(const Eigen::Matrix3d& C, doub
   std::vector<Eigen::Vector3d> u(directions.shape(0));
   for (std::size_t k = 0; k < u.size(); ++k)
     u[k] = Eigen::Map<const Eigen::Vector3d>(directions.data() + 3 * k);
+  if (!noise_sigma && !noise_covariance)
+    throw nb::value_error("crlb: give noise_sigma or noise_covariance");
   std::optional<magarray::CalibrationCovariance<double>> c;
   {
     nb::gil_scoped_release release;
@@ -601,7 +641,18 @@ NB_MODULE(_magarray, m) {
     nb::class_<ConsistentStream> c(m, "ConsistentStream", "ConsistentEstimator<double>");
     bind_stream(c);
     c.def(
-        "merge", [](ConsistentStream& a, const ConsistentStream& b) { return a.est.merge(b.est); },
+        "merge",
+        [](ConsistentStream& a, const ConsistentStream& b) {
+          if (&a == &b) {  // a merge with itself: of a copy, under one lock
+            return a.locked([&] {
+              const auto copy = a.est;
+              return a.est.merge(copy);
+            });
+          }
+          nb::gil_scoped_release release;
+          const std::scoped_lock guard(a.lock, b.lock);
+          return a.est.merge(b.est);
+        },
         "other"_a);
     m.def("new_consistent", &new_consistent, "field_norm"_a, "noise_sigma"_a, "sensor_range"_a,
           nb::rv_policy::take_ownership);

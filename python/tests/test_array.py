@@ -63,9 +63,24 @@ def test_noise_sigma_is_per_sensor(cli, array_log, tmp_path):
     j = json.loads(out.read_text())
     c = magarray.calibrate(epochs, field_norm=F, noise_sigma=2.0)
     assert np.array_equal(c.b, np.array(j["b"])) and np.array_equal(c.Cinv, np.array(j["Cinv"]))
-    # Given per sensor: the fit of the average differs from the one told sigma = 2 for it.
-    one = magarray.calibrate(epochs.mean(axis=1), field_norm=F, noise_sigma=2.0)
-    assert not np.array_equal(c.b, one.b)
+    # Given per sensor: the average has sigma / sqrt(S).
+    avg = magarray.calibrate(epochs.mean(axis=1), field_norm=F, noise_sigma=2.0 / np.sqrt(S))
+    assert np.abs(c.b - avg.b).max() < 1e-12 * F
+    assert np.abs(c.Cinv - avg.Cinv).max() < 1e-12
+    wrong = magarray.calibrate(epochs.mean(axis=1), field_norm=F, noise_sigma=2.0)
+    assert np.abs(c.b - wrong.b).max() > 1e-9 * F
+
+
+def test_the_bound_of_an_array_is_that_of_its_average(array_log):
+    _, epochs = array_log
+    c = magarray.calibrate(epochs, field_norm=F)
+    bound = c.crlb(epochs)
+    m = c.apply(epochs.mean(axis=1))
+    avg = magarray.crlb(np.linalg.inv(c.Cinv), F, m, noise_sigma=c.noise_sigma / np.sqrt(S))
+    assert np.allclose(bound.covariance, avg.covariance, rtol=1e-12, atol=0)
+    with pytest.raises(magarray.MagarrayError) as e:
+        c.crlb(epochs[:, :2, :])
+    assert e.value.status == magarray.Status.size_mismatch
 
 
 def test_one_sensor_array_is_the_single_sensor_fit(array_log):

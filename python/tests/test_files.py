@@ -76,6 +76,16 @@ def test_save_and_load_round_trip(full_sphere_log, tmp_path):
     assert json.loads((tmp_path / "again.json").read_text()) == doc
     e.save(tmp_path / "unit.json", unit="uT")
     assert magarray.load_calibration(tmp_path / "unit.json").unit == "uT"
+    # Edits to the document are written, and checked by the reader like any file.
+    e.document["noise_sigma"] = 2.5
+    e.save(tmp_path / "edited.json")
+    assert magarray.load_calibration(tmp_path / "edited.json").noise_sigma == 2.5
+    e.document["b"] = [1, 2]
+    with pytest.raises(magarray.MagarrayError, match="/b"):
+        e.save(tmp_path / "broken.json")
+    with pytest.raises(magarray.MagarrayError, match="not a known magnetic unit"):
+        d.save(tmp_path / "furlongs.json", unit="furlongs")
+    assert not (tmp_path / "broken.json").exists() and not (tmp_path / "furlongs.json").exists()
 
 
 def test_an_array_file_counts_its_sensors(cli, tmp_path):
@@ -144,6 +154,6 @@ def test_a_refused_save_leaves_the_file_as_it_was(full_sphere_log, tmp_path):
     with pytest.raises(magarray.MagarrayError):
         bad.save(path)
     assert path.read_text() == "precious"
-    with pytest.raises((magarray.MagarrayError, OSError, RuntimeError)):
+    with pytest.raises(OSError):
         c.save(tmp_path / "no" / "such" / "dir" / "c.json")
     assert sorted(os.listdir(tmp_path)) == ["c.json"]

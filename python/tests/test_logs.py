@@ -66,15 +66,15 @@ def test_ulog_without_raw_topic_says_what_to_log(tmp_path):
 
 
 def _ardupilot_field(raw, ofs, M, k):
-    """What ArduPilot logs in MAG: M (k (raw + ofs)), milligauss, as int16."""
-    return np.round(((raw + ofs) * k) @ M.T).astype(int)
+    """What ArduPilot logs in MAG: M (k (raw + ofs)), milligauss, cast to int16 (truncated)."""
+    return np.trunc(((raw + ofs) * k) @ M.T).astype(int)
 
 
 def test_dataflash_round_trip_undoes_the_calibration(tmp_path):
     F = 500.0
     raw0 = _ellipsoid_samples(3000, F, np.array([40.0, -25.0, 60.0]), seed=3)
     raw1 = _ellipsoid_samples(3000, F, np.array([-10.0, 80.0, -30.0]), seed=4)
-    ofs0, ofs1 = np.array([-40.0, 25.0, -60.0]), np.array([12.0, -75.0, 31.0])
+    ofs0, ofs1 = np.array([-40.3, 25.7, -60.2]), np.array([12.6, -75.4, 31.1])
     M0 = np.array([[1.02, 0.01, -0.02], [0.01, 0.97, 0.015], [-0.02, 0.015, 1.01]])
     M1 = np.array([[0.95, -0.03, 0.0], [-0.03, 1.04, 0.02], [0.0, 0.02, 0.99]])
     k0, k1 = 1.1, 0.9
@@ -88,8 +88,8 @@ def test_dataflash_round_trip_undoes_the_calibration(tmp_path):
         params.append((0, f"COMPASS_SCALE{suffix}", k))
     params += [(0, "COMPASS_DEV_ID", 97539.0), (0, "COMPASS_DEV_ID2", 131874.0)]
     f0, f1 = _ardupilot_field(raw0, ofs0, M0, k0), _ardupilot_field(raw1, ofs1, M1, k1)
-    mags = [(1000 * (t + 1), 0, f0[t], ofs0.astype(int), (0, 0, 0)) for t in range(len(raw0))]
-    mags += [(1000 * (t + 1) + 5, 1, f1[t], ofs1.astype(int), (0, 0, 0)) for t in range(len(raw1))]
+    mags = [(1000 * (t + 1), 0, f0[t], np.trunc(ofs0).astype(int), (0, 0, 0)) for t in range(len(raw0))]
+    mags += [(1000 * (t + 1) + 5, 1, f1[t], np.trunc(ofs1).astype(int), (0, 0, 0)) for t in range(len(raw1))]
     # The last 100 rows of compass 0 with motor compensation active.
     mags = [(t, i, f, o, (3, -2, 1) if i == 0 and t > 1000 * 2900 else mo) for t, i, f, o, mo in mags]
     imus = [(2000 * t, 0, (0.0, 0.0, -9.80665)) for t in range(50)]
@@ -99,12 +99,16 @@ def test_dataflash_round_trip_undoes_the_calibration(tmp_path):
     assert log.source == "ardupilot-dataflash"
     m0, m1 = log.magnetometers
     assert (m0.unit, m0.device_id, m1.device_id) == ("mG", 97539, 131874)
-    # To the log's precision: int16 mG, through (k M)^-1.
+    # To the log's precision: the field truncated to int16 mG (up to 1 per axis), through
+    # (k M)^-1; the offsets are COMPASS_OFS, exact.
     for raw, got, M, k in ((raw0, m0.xyz, M0, k0), (raw1, m1.xyz, M1, k1)):
         ok = np.isfinite(got).all(axis=1)
-        bound = 0.5 * np.sqrt(3) * np.linalg.norm(np.linalg.inv(M), 2) / k
-        assert np.abs(got[ok] - raw[ok]).max() <= bound
-        assert np.abs(got[ok] - raw[ok]).max() > 0.05  # the rounding is there: the test can fail
+        err = np.linalg.norm(got[ok] - raw[ok], axis=1)
+        assert err.max() <= np.sqrt(3) * np.linalg.norm(np.linalg.inv(M), 2) / k
+        assert err.max() > 0.1  # the truncation is there: the test can fail
+        # Truncation toward zero: the error has no sign of its own once undone, but its
+        # mean is far below the offsets' 0.2-0.7 mG fractions that truncated offsets would add.
+        assert np.abs((got[ok] - raw[ok]).mean(axis=0)).max() < 0.15
     assert np.isnan(m0.xyz[-100:]).all() and np.isfinite(m0.xyz[:-100]).all()
     assert "100 of 3000 rows have motor compensation active" in m0.notes[0]
     assert m1.notes == [] and np.isfinite(m1.xyz).all()
@@ -126,10 +130,33 @@ def test_dataflash_without_the_compass_parameters_is_not_guessed(tmp_path):
     m = logs.read_dataflash(path).magnetometers[0]
     assert np.isnan(m.xyz).all()
     assert "differ from COMPASS_OFS" in m.notes[0]
-    # Without parameters at all, ArduPilot's defaults (no soft iron, no scale) apply.
+    # Without parameters at all, ArduPilot's defaults (no soft iron, no scale) apply, with
+    # the logged (integer) offsets, and the note says so.
     write_dataflash(path, [], mags)
     m = logs.read_dataflash(path).magnetometers[0]
-    assert np.abs(m.xyz - raw).max() <= 0.5 * np.sqrt(3)
+    assert np.linalg.norm(m.xyz - raw, axis=1).max() <= np.sqrt(3)
+    assert "logged offsets OfsX..Z" in m.notes[0]
+
+
+def test_dataflash_parameters_follow_the_priority_and_the_log_order(tmp_path):
+    # Instance 0 is the compass of COMPASS_PRIO1_ID: here the second parameter set. Its
+    # parameters come after its first MAG rows, as in ArduPilot's interleaved startup dump.
+    raw = _ellipsoid_samples(300, 500.0, np.array([5.0, -3.0, 8.0]), seed=8)
+    ofs, M, k = np.array([7.25, -3.5, 2.75]), np.diag([1.1, 0.9, 1.05]), 1.2
+    f = _ardupilot_field(raw, ofs, M, k)
+    params = [(50500, "COMPASS_DEV_ID", 11.0), (50500, "COMPASS_DEV_ID2", 22.0),
+              (50500, "COMPASS_PRIO1_ID", 22.0), (50500, "COMPASS_SCALE2", k)]
+    params += [(50500, f"COMPASS_OFS2_{a}", float(o)) for a, o in zip("XYZ", ofs)]
+    params += [(50500, f"COMPASS_DIA2_{a}", float(d)) for a, d in zip("XYZ", np.diag(M))]
+    params += [(50500, f"COMPASS_OFS_{a}", 99.0) for a in "XYZ"]  # the other compass's
+    mags = [(1000 * (t + 1), 0, f[t], np.trunc(ofs).astype(int), (0, 0, 0)) for t in range(len(raw))]
+    path = tmp_path / "prio.bin"
+    write_dataflash(path, params, mags)
+    m = logs.read_dataflash(path).magnetometers[0]
+    assert m.device_id == 22 and m.notes == []
+    err = np.linalg.norm(m.xyz - raw, axis=1)
+    assert err.max() <= np.sqrt(3) * np.linalg.norm(np.linalg.inv(M), 2) / k
+    assert err[:50].max() <= err.max()  # the rows before the PARM messages are undone too
 
 
 def test_files_that_are_not_logs_are_refused(tmp_path):

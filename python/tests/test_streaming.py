@@ -118,20 +118,31 @@ def test_save_restore_and_merge(truth_log):
     assert r.save() == blob
     with pytest.raises(magarray.MagarrayError, match="expected a ConsistentEstimator"):
         a.merge(magarray.AdaptiveKalmanFilter(field_norm=F))
+    whole_blob = whole.save()
+    whole.merge(whole)  # with itself: every sample twice
+    assert whole.count == 2 * len(samples)
+    twice = magarray.ConsistentEstimator(field_norm=F)
+    twice.restore(whole_blob)
+    twice.add(samples)
+    assert np.abs(whole.solve().b - twice.solve().b).max() < 1e-9 * F
     a.reset()
     assert a.count == 0
 
 
-def test_unknown_field_norm_keeps_the_raw_scale(truth_log):
+@pytest.mark.parametrize("cls", [magarray.ConsistentEstimator, magarray.AdaptiveKalmanFilter])
+def test_unit_determinant_keeps_the_raw_scale(truth_log, cls):
     samples, _ = truth_log
-    est = magarray.ConsistentEstimator()
+    est = cls(field_norm=400.0, unit_determinant=True)  # a rough F: the scale of the checks
     est.add(samples)
     c = est.solve()
     assert np.linalg.det(c.Cinv) == pytest.approx(1.0, abs=1e-12)
     assert c.field_norm_source == "unit determinant"
-    known = magarray.ConsistentEstimator(field_norm=F)
+    known = cls(field_norm=F)
     known.add(samples)
-    assert np.allclose(c.b, known.solve().b, rtol=0, atol=1e-9 * F)
+    assert np.allclose(c.b, known.solve().b, rtol=0, atol=1e-6 * F)
+    assert est.rejections() == {"non_finite": 0, "out_of_range": 0, "outlier": 0}
+    with pytest.raises(TypeError):
+        cls()  # F is required: the estimators' gates and checks are in its scale
 
 
 @pytest.mark.parametrize(
@@ -175,3 +186,24 @@ def test_a_stream_calibration_is_saved_for_the_program(cli, truth_log, tmp_path)
     d = magarray.load_calibration(path)
     assert np.array_equal(d.b, c.b)
     run(cli, "export", "--calibration", path, "--format", "ardupilot", "-o", tmp_path / "ap.param")
+
+
+def test_threads_share_an_estimator_safely(truth_log):
+    # add() releases the GIL; the estimator is locked, so concurrent batches all count.
+    import threading
+
+    samples, _ = truth_log
+    est = magarray.ConsistentEstimator(field_norm=F)
+    threads = [threading.Thread(target=lambda: [est.add(samples) for _ in range(5)]) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for _ in range(20):
+        est.save()
+        est.rejections()
+    for t in threads:
+        t.join()
+    assert est.count == 20 * len(samples)
+    one = magarray.ConsistentEstimator(field_norm=F)
+    for _ in range(20):
+        one.add(samples)
+    assert np.abs(est.solve().b - one.solve().b).max() < 1e-9 * F
