@@ -14,7 +14,7 @@ include(${CMAKE_CURRENT_SOURCE_DIR}/../cmake/MagarrayToolFiles.cmake)
 magarray_tool_files(magarray_tool_files)
 
 # NOMINSIZE: nanobind optimizes for size by default (-Os); the batch loops want -O3.
-nanobind_add_module(_magarray NB_STATIC NOMINSIZE src/_magarray.cpp)
+nanobind_add_module(_magarray NB_STATIC NOMINSIZE src/_magarray.cpp src/array.cpp src/simulate.cpp)
 target_link_libraries(_magarray PRIVATE magarray::magarray magarray_tool_files)
 target_compile_features(_magarray PRIVATE cxx_std_17)
 install(TARGETS _magarray LIBRARY DESTINATION magarray)

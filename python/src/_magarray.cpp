@@ -16,6 +16,8 @@
 #include <magarray/sim/scenario.hpp>
 #include <magarray/status.hpp>
 
+#include "binding.hpp"
+
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -39,34 +41,7 @@
 namespace nb = nanobind;
 using namespace nb::literals;
 
-namespace {
-
-/// Samples as the Python layer hands them on: float64, C-contiguous, N rows of x, y, z.
-using Samples = nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu>;
-using Output = nb::ndarray<nb::numpy, double, nb::shape<-1, 3>>;
-/// An array's epochs, (N, S, 3), and its sensors' nominal mountings, (S, 3, 3).
-using ArraySamples = nb::ndarray<const double, nb::shape<-1, -1, 3>, nb::c_contig, nb::device::cpu>;
-using Mountings = nb::ndarray<const double, nb::shape<-1, 3, 3>, nb::c_contig, nb::device::cpu>;
-
-/// The program's largest array (tools/src/layout.hpp): SensorArray is sized at compile time.
-constexpr int max_sensors = 64;
-
-/// Calls f(std::integral_constant<int, N>{}) with N == n, for 1 <= n <= max_sensors.
-template <int N = 1, class F>
-void with_sensor_count(int n, F&& f) {
-  if constexpr (N > max_sensors) {
-    (void)f;
-    throw nb::value_error(("samples: " + std::to_string(n) + " sensors; at most " +
-                           std::to_string(max_sensors) + " are supported")
-                              .c_str());
-  } else {
-    if (n == N) {
-      f(std::integral_constant<int, N>{});
-      return;
-    }
-    with_sensor_count<N + 1>(n, std::forward<F>(f));
-  }
-}
+namespace magarray::python {
 
 magarray::Method method_of(const std::string& name) {
   if (name == "consistent") return magarray::Method::consistent;
@@ -132,82 +107,33 @@ nb::dict summary_of(const magarray::CalibrateSummary<double>& s, const std::stri
   return d;
 }
 
+/// magarray::calibrate() over n rows of x, y, z at `data`, with the GIL released. The one
+/// instantiation of the batch entry point: an array's epochs are averaged first.
+magarray::CalibrateSummary<double> calibrate_rows(const magarray::CalibrateOptions<double>& o,
+                                                  const double* data, std::size_t n) {
+  magarray::CalibrateSummary<double> s;
+  nb::gil_scoped_release release;
+  std::size_t k = 0;
+  auto source = magarray::rewindable_source(
+      [&](Eigen::Vector3d& m) {
+        if (k == n) return false;
+        m = Eigen::Map<const Eigen::Vector3d>(data + 3 * k);
+        ++k;
+        return true;
+      },
+      [&] { k = 0; });
+  (void)magarray::calibrate(o, source, &s);
+  return s;
+}
+
 /// magarray::calibrate() over the rows of `samples`, with the program's options
-/// (options_of(); σ per axis, raw units). The GIL is released while it runs.
+/// (options_of(); σ per axis, raw units).
 nb::dict calibrate(const Samples& samples, const std::string& method, double field_norm,
                    std::optional<double> noise_sigma, double sensor_range) {
   std::optional<double> var;
   if (noise_sigma) var = *noise_sigma * *noise_sigma;
   const auto o = options_of(method, field_norm, var, sensor_range);
-  const double* data = samples.data();
-  const std::size_t n = samples.shape(0);
-  magarray::CalibrateSummary<double> s;
-  {
-    nb::gil_scoped_release release;
-    std::size_t k = 0;
-    auto source = magarray::rewindable_source(
-        [&](Eigen::Vector3d& m) {
-          if (k == n) return false;
-          m = Eigen::Map<const Eigen::Vector3d>(data + 3 * k);
-          ++k;
-          return true;
-        },
-        [&] { k = 0; });
-    (void)magarray::calibrate(o, source, &s);
-  }
-  return summary_of(s, method, 1);
-}
-
-/// The unified model of an array (docs/design.md §2), as the program fits it: each epoch's
-/// S readings averaged by SensorArray (turned into the board frame by the nominal mountings,
-/// board → sensor, when given), the average calibrated. An epoch the array refuses (a
-/// non-finite reading) goes on as a non-finite sample, so the fit counts and skips it.
-/// σ is per sensor: the average has σ²/S.
-nb::dict calibrate_array(const ArraySamples& samples, std::optional<Mountings> mounting,
-                         const std::string& method, double field_norm,
-                         std::optional<double> noise_sigma, double sensor_range) {
-  const std::size_t n = samples.shape(0);
-  const int sensors = static_cast<int>(samples.shape(1));
-  if (sensors < 1) throw nb::value_error("samples: an array needs at least one sensor (S >= 1)");
-  if (mounting && mounting->shape(0) != samples.shape(1))
-    throw nb::value_error(("mounting: " + std::to_string(mounting->shape(0)) + " rotations for " +
-                           std::to_string(sensors) + " sensors")
-                              .c_str());
-  std::optional<double> var;
-  if (noise_sigma) var = *noise_sigma * *noise_sigma / sensors;
-  const auto o = options_of(method, field_norm, var, sensor_range);
-  magarray::CalibrateSummary<double> s;
-  with_sensor_count(sensors, [&](auto N_) {
-    constexpr int N = decltype(N_)::value;
-    using Array = magarray::SensorArray<double, N>;
-    typename Array::Mountings mounts;
-    for (std::size_t i = 0; i < static_cast<std::size_t>(N); ++i)
-      mounts[i] =
-          mounting ? Eigen::Matrix3d(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(
-                         mounting->data() + 9 * i))
-                   : Eigen::Matrix3d::Identity();
-    Array array(mounts);
-    if (array.validate() != magarray::Status::ok)
-      throw nb::value_error(
-          "mounting: every nominal mounting must be a proper rotation (board -> sensor; "
-          "orthonormal to 1e-3, determinant +1)");
-    const double* data = samples.data();
-    nb::gil_scoped_release release;
-    typename Array::Readings readings;
-    std::size_t k = 0;
-    auto source = magarray::rewindable_source(
-        [&](Eigen::Vector3d& m) {
-          if (k == n) return false;
-          readings = Eigen::Map<const typename Array::Readings>(data + 3 * N * k);
-          if (array.average(readings, typename Array::Mask().set(), m) != magarray::Status::ok)
-            m.setConstant(std::numeric_limits<double>::quiet_NaN());
-          ++k;
-          return true;
-        },
-        [&] { k = 0; });
-    (void)magarray::calibrate(o, source, &s);
-  });
-  return summary_of(s, method, sensors);
+  return summary_of(calibrate_rows(o, samples.data(), samples.shape(0)), method, 1);
 }
 
 /// Cinv (m̃ − b) for each row: Calibration::apply.
@@ -374,7 +300,7 @@ struct Stream {
   /// `unit_determinant`, the calibration rescaled to det C̄⁻¹ = 1 (F unknown: the raw scale).
   nb::dict solve(bool unit_determinant) const {
     typename E::Summary s;
-    locked([&] { return est.solve(s); });
+    (void)locked([&] { return est.solve(s); });
     if (s.status == magarray::Status::ok && unit_determinant) {
       magarray::Calibration<double> c;
       s.status = s.calibration.with_unit_determinant(c);
@@ -480,86 +406,6 @@ void bind_stream(nb::class_<T>& c) {
       .def("reset", &T::reset);
 }
 
-/// `v` as a float64 numpy array of `shape` that owns it.
-nb::ndarray<nb::numpy, double> owned(std::vector<double>&& v,
-                                     std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<double>(std::move(v));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<double>*>(p); });
-  return nb::ndarray<nb::numpy, double>(heap->data(), shape, owner);
-}
-
-/// The paper's scenario or its full-sphere variant (sim/scenario.hpp), as `magarray simulate`
-/// runs it: every epoch's readings (N, S, 3), the noise-free board-frame field (N, 3), the
-/// times, and the truth (per sensor C_i, b_i, the true mounting; the unified C̄, b̄, R̄).
-nb::dict simulate(const std::string& scenario, int sensors, std::uint64_t samples,
-                  std::uint64_t seed, double noise_sigma, double soft_iron_std,
-                  double mounting_std_deg, double tilt_amplitude_deg, double field_norm,
-                  double bias_std, double rate_hz) {
-  namespace sim = magarray::sim;
-  sim::ScenarioParams p;
-  if (scenario == "paper")
-    p.motion = sim::Motion::paper_tilt;
-  else if (scenario == "full-sphere")
-    p.motion = sim::Motion::full_sphere;
-  else
-    throw nb::value_error(
-        ("scenario: unknown scenario '" + scenario + "' (paper, full-sphere)").c_str());
-  const auto finite_non_negative = [](double v) { return std::isfinite(v) && v >= 0; };
-  if (samples < 1) throw nb::value_error("samples: at least 1");
-  if (!finite_non_negative(noise_sigma) || !finite_non_negative(soft_iron_std) ||
-      !finite_non_negative(mounting_std_deg) || !finite_non_negative(bias_std))
-    throw nb::value_error("standard deviations must be finite and non-negative");
-  if (!(std::isfinite(field_norm) && field_norm > 0)) throw nb::value_error("field_norm: positive");
-  if (!(std::isfinite(rate_hz) && rate_hz > 0)) throw nb::value_error("rate_hz: positive");
-  if (!std::isfinite(tilt_amplitude_deg)) throw nb::value_error("tilt_amplitude_deg: finite");
-  p.samples = samples;
-  p.seed = seed;
-  p.noise_std = noise_sigma;
-  p.soft_iron_std = soft_iron_std;
-  p.mounting_std_deg = mounting_std_deg;
-  p.tilt_amplitude_deg = tilt_amplitude_deg;
-  p.field_norm = field_norm;
-  p.bias_std = bias_std;
-  p.rate_hz = rate_hz;
-  nb::dict d;
-  with_sensor_count(sensors, [&](auto N_) {
-    constexpr int N = decltype(N_)::value;
-    sim::Scenario<double, N> sc(p);
-    const auto truth = sc.truth();
-    const std::size_t n = samples, S = static_cast<std::size_t>(N);
-    std::vector<double> readings(n * S * 3), field(n * 3), t(n);
-    {
-      nb::gil_scoped_release release;
-      sim::Epoch<double, N> e;
-      for (std::size_t k = 0; sc.next(e); ++k) {
-        Eigen::Map<Eigen::Matrix<double, 3, N>>(readings.data() + 3 * S * k) = e.readings;
-        Eigen::Map<Eigen::Vector3d>(field.data() + 3 * k) = e.field_body;
-        t[k] = e.t;
-      }
-    }
-    std::vector<double> C(S * 9), b(S * 3), mount(S * 9);
-    for (std::size_t i = 0; i < S; ++i) {
-      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(C.data() + 9 * i) =
-          truth.sensors[i].C;
-      Eigen::Map<Eigen::Vector3d>(b.data() + 3 * i) = truth.sensors[i].b;
-      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(mount.data() + 9 * i) =
-          truth.sensors[i].mounting;
-    }
-    d["readings"] = owned(std::move(readings), {n, S, 3});
-    d["field_body"] = owned(std::move(field), {n, 3});
-    d["t"] = owned(std::move(t), {n});
-    d["C"] = owned(std::move(C), {S, 3, 3});
-    d["b"] = owned(std::move(b), {S, 3});
-    d["mounting"] = owned(std::move(mount), {S, 3, 3});
-    d["C_bar"] = Eigen::Matrix3d(truth.C_bar);
-    d["b_bar"] = Eigen::Vector3d(truth.b_bar);
-    d["R_bar"] = Eigen::Matrix3d(truth.R_bar);
-    d["field_nav"] = Eigen::Vector3d(truth.field_nav);
-    d["field_norm"] = truth.field_norm;
-  });
-  return d;
-}
-
 /// The Cramér–Rao bound of (vec R, b) (crlb.hpp, docs/design.md §5) for a sensor m̃ = C F u + b
 /// + η seen from the body-frame field directions u (rows), with η ~ N(0, Σ): Σ = σ² I when
 /// `noise_sigma` is given, else `noise_covariance`. None when the bound does not exist
@@ -583,9 +429,10 @@ std::optional<Eigen::Matrix<double, 12, 12>> crlb(const Eigen::Matrix3d& C, doub
   return c->covariance;
 }
 
-}  // namespace
+}  // namespace magarray::python
 
 NB_MODULE(_magarray, m) {
+  using namespace magarray::python;
   m.doc() = "magarray's C++ core (use the magarray package, not this module)";
   m.attr("__version__") = MAGARRAY_VERSION_STRING;
   nb::enum_<magarray::Status>(m, "Status", "A library status (magarray/status.hpp)")
