@@ -5,6 +5,7 @@
 #include "errors.hpp"
 #include "wmm.hpp"
 
+#include <magarray/calibrate.hpp>
 #include <magarray/consistent.hpp>
 
 #include <Eigen/Cholesky>

@@ -3,7 +3,6 @@
 
 #include "axes_text.hpp"
 
-#include <magarray/calibrate.hpp>
 #include <magarray/ellipsoid.hpp>
 
 #include <nlohmann/json.hpp>
@@ -13,6 +12,13 @@
 #include <optional>
 #include <string>
 #include <vector>
+
+namespace magarray {
+// Declared only: a header of the program's tools must not bring magarray::CalibrateOptions
+// into TUs that also see magarray::tool::CalibrateOptions through using-directives.
+template <class S>
+struct CalibrateSummary;
+}  // namespace magarray
 
 namespace magarray::tool {
 
