@@ -82,8 +82,6 @@ class Summary:
     residual_sigma: Optional[float] = None
     #: the fit's refusals by reason, as the program's file counts them
     rejected_by_reason: dict = field(default_factory=dict)
-    #: noise_sigma was given (not estimated)
-    noise_sigma_given: bool = False
 
     @property
     def rejected(self) -> int:
@@ -360,7 +358,6 @@ def calibrate(
     except ValueError as e:
         raise MagarrayError(str(e), Status.invalid_argument) from None
     fields = {k: d[k] for k in Summary.__dataclass_fields__ if k in d}
-    fields["noise_sigma_given"] = sigma is not None
     for k in ("sensors", "samples", "count", "non_finite", "out_of_range", "outlier", "pinned", "robust_outliers"):
         fields[k] = int(fields[k])
     summary = Summary(**fields)

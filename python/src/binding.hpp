@@ -3,6 +3,8 @@
 // (the 64 fixed-size instantiations of the array and the simulator compile in parallel).
 #pragma once
 
+#include "sensor_count.hpp"
+
 #include <magarray/calibrate.hpp>
 
 #include <nanobind/nanobind.h>
@@ -25,24 +27,16 @@ using Output = nb::ndarray<nb::numpy, double, nb::shape<-1, 3>>;
 using ArraySamples = nb::ndarray<const double, nb::shape<-1, -1, 3>, nb::c_contig, nb::device::cpu>;
 using Mountings = nb::ndarray<const double, nb::shape<-1, 3, 3>, nb::c_contig, nb::device::cpu>;
 
-/// The program's largest array (tools/src/layout.hpp): SensorArray is sized at compile time.
-constexpr int max_sensors = 64;
-
-/// Calls f(std::integral_constant<int, N>{}) with N == n, for 1 <= n <= max_sensors.
-template <int N = 1, class F>
+/// The program's sensor-count dispatch (tools/src/sensor_count.hpp): calls
+/// f(std::integral_constant<int, N>{}) with N == n; a count beyond the program's (1 to
+/// tool::max_sensors) is a ValueError.
+template <class F>
 void with_sensor_count(int n, F&& f) {
-  if constexpr (N > max_sensors) {
-    (void)f;
+  if (n < 1 || n > tool::max_sensors)
     throw nb::value_error(("samples: " + std::to_string(n) + " sensors; at most " +
-                           std::to_string(max_sensors) + " are supported")
+                           std::to_string(tool::max_sensors) + " are supported")
                               .c_str());
-  } else {
-    if (n == N) {
-      f(std::integral_constant<int, N>{});
-      return;
-    }
-    with_sensor_count<N + 1>(n, std::forward<F>(f));
-  }
+  tool::with_sensor_count(n, std::forward<F>(f));
 }
 
 /// The program's options for calibrate(): the defaults of CalibrateOptions, F (0: unknown),
